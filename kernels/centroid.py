@@ -1,0 +1,162 @@
+"""Clump centroid trajectories, member spreads and guide selection scores."""
+
+import warp as wp
+
+from .fixedpoint import from_fixed, to_fixed
+from .trajectory import point_segment_dist2
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def clump_longest_length(
+    label: wp.array(dtype=wp.int32), curve_length: wp.array(dtype=wp.float32), clump_length: wp.array(dtype=wp.float32)
+):
+    c = wp.tid()
+    wp.atomic_max(clump_length, label[c], curve_length[c])
+
+
+@wp.kernel
+def slice_spacing(
+    label: wp.array(dtype=wp.int32),
+    clump_length: wp.array(dtype=wp.float32),
+    slice_count: int,
+    # outputs
+    spacing: wp.array(dtype=wp.float32),
+):
+    """Arc-length step of the clump's slices: its longest curve split into ``slice_count - 1`` steps."""
+    c = wp.tid()
+    spacing[c] = clump_length[label[c]] / float(slice_count - 1)
+
+
+@wp.kernel
+def accumulate_slices(
+    label: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    inv_quantum: float,
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_count: wp.array2d(dtype=wp.int32),
+):
+    """Adds each member's position at every slice it reaches to its clump's slice sum."""
+    c, j = wp.tid()
+    if j >= valid_samples[c]:
+        return
+    k = label[c]
+    p = slice_samples[c, j]
+    wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 2, to_fixed(p[2], inv_quantum))
+    wp.atomic_add(slice_count, k, j, 1)
+
+
+@wp.kernel
+def finish_centroids(
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_count: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    # outputs
+    centroid: wp.array2d(dtype=wp.vec3),
+):
+    """Mean position per (clump, slice); a slice no member reaches repeats the previous one."""
+    k = wp.tid()
+    previous = wp.vec3(0.0, 0.0, 0.0)
+    for j in range(centroid.shape[1]):
+        n = slice_count[k, j]
+        if n > 0:
+            previous = wp.vec3(
+                from_fixed(slice_sum[k, j, 0], n, inv_quantum),
+                from_fixed(slice_sum[k, j, 1], n, inv_quantum),
+                from_fixed(slice_sum[k, j, 2], n, inv_quantum),
+            )
+        centroid[k, j] = previous
+
+
+@wp.func
+def distance_to_centroid(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int) -> float:
+    best = wp.length_sq(p - centroid[k, 0])
+    for s in range(centroid.shape[1] - 1):
+        best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
+    return wp.sqrt(best)
+
+
+@wp.kernel
+def member_spread(
+    label: wp.array(dtype=wp.int32),
+    samples: wp.array2d(dtype=wp.vec3),
+    centroid: wp.array2d(dtype=wp.vec3),
+    clump_length: wp.array(dtype=wp.float32),
+    first_sample: int,
+    # outputs
+    spread: wp.array(dtype=wp.float32),
+    clump_spread: wp.array(dtype=wp.float32),
+):
+    """Mean distance from a member's samples (from ``first_sample`` on) to its clump's centroid
+    polyline, relative to the clump's longest curve: the pair distance's measure, taken against the
+    centroid. The clump keeps the largest of its members'."""
+    c = wp.tid()
+    k = label[c]
+    sample_count = samples.shape[1]
+    total = float(0.0)
+    for j in range(first_sample, sample_count):
+        total += distance_to_centroid(samples[c, j], centroid, k)
+    value = float(0.0)
+    if clump_length[k] > 0.0:
+        value = total / (float(sample_count - first_sample) * clump_length[k])
+    spread[c] = value
+    wp.atomic_max(clump_spread, k, value)
+
+
+@wp.kernel
+def score_members(
+    label: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    centroid: wp.array2d(dtype=wp.vec3),
+    curve_length: wp.array(dtype=wp.float32),
+    straightness: wp.array(dtype=wp.float32),
+    clump_length: wp.array(dtype=wp.float32),
+    first_slice: int,
+    straightness_bias: float,
+    length_bias: float,
+    min_length_ratio: float,
+    # outputs
+    score: wp.array(dtype=wp.float32),
+    best_score: wp.array(dtype=wp.float32),
+):
+    """Guide score of each member, lower is better: mean distance to the centroid over every
+    slice (the tip standing in for slices past the member's end) relative to the clump's longest
+    curve, plus ``straightness_bias * (1 - straightness)`` and ``length_bias * (1 - length / longest)``.
+    Members shorter than ``min_length_ratio`` x longest score +inf (never chosen unless all are)."""
+    c = wp.tid()
+    k = label[c]
+    longest = clump_length[k]
+    slices = slice_samples.shape[1]
+    total = float(0.0)
+    for j in range(first_slice, slices):
+        total += wp.length(slice_samples[c, j] - centroid[k, j])
+    distance = float(0.0)
+    length_ratio = float(1.0)
+    if longest > 0.0:
+        distance = total / (float(slices - first_slice) * longest)
+        length_ratio = curve_length[c] / longest
+    value = distance + straightness_bias * (1.0 - straightness[c]) + length_bias * (1.0 - length_ratio)
+    if length_ratio < min_length_ratio:
+        value = 3.0e38
+    score[c] = value
+    wp.atomic_min(best_score, k, value)
+
+
+@wp.kernel
+def pick_best_member(
+    label: wp.array(dtype=wp.int32),
+    score: wp.array(dtype=wp.float32),
+    best_score: wp.array(dtype=wp.float32),
+    # outputs
+    guide: wp.array(dtype=wp.int32),
+):
+    """Ties between equal scores go to the lowest curve index."""
+    c = wp.tid()
+    k = label[c]
+    if score[c] == best_score[k]:
+        wp.atomic_min(guide, k, c)

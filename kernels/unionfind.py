@@ -1,0 +1,111 @@
+"""Union-find over neighbour edges, dissolution and relabelling, as data-parallel passes.
+
+Every decision here is made on integers or by exact float comparisons
+(``min``), so the result does not depend on thread order.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def find_root(parent: wp.array(dtype=wp.int32), i: int) -> int:
+    # parent[i] <= i always holds, so the walk ends
+    while parent[i] != i:
+        i = parent[i]
+    return i
+
+
+@wp.kernel
+def hook_edges(
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    pair_distance: wp.array2d(dtype=wp.float32),
+    threshold: float,
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+):
+    """Links the roots of both ends of every edge under ``threshold``, the larger root under the smaller."""
+    c, k = wp.tid()
+    n = neighbour_index[c, k]
+    if n < 0 or not (pair_distance[c, k] < threshold):
+        return
+    rc = find_root(parent, c)
+    rn = find_root(parent, n)
+    if rc == rn:
+        return
+    wp.atomic_min(parent, wp.max(rc, rn), wp.min(rc, rn))
+    changed[0] = 1
+
+
+@wp.kernel
+def compress_paths(parent: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    parent[i] = find_root(parent, i)
+
+
+@wp.kernel
+def mark_smallest_member(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    wp.atomic_min(smallest_member, label[i], i)
+
+
+@wp.kernel
+def flag_heads(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32), head: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    head[i] = wp.where(smallest_member[label[i]] == i, 1, 0)
+
+
+@wp.kernel
+def apply_dense_labels(
+    label: wp.array(dtype=wp.int32),
+    smallest_member: wp.array(dtype=wp.int32),
+    head_scan: wp.array(dtype=wp.int32),
+    # outputs
+    dense_label: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    dense_label[i] = head_scan[smallest_member[label[i]]] - 1
+
+
+@wp.kernel
+def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    wp.atomic_add(size, label[i], 1)
+
+
+@wp.kernel
+def absorb_small_clumps(
+    label: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    pair_distance: wp.array2d(dtype=wp.float32),
+    min_size: int,
+    # outputs
+    new_label: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+):
+    """A curve of a clump under ``min_size`` joins the clump of its nearest neighbour (by trajectory
+    distance, ties by curve index) that lies in a clump of at least ``min_size``; with none among its
+    neighbours it stays where it is."""
+    c = wp.tid()
+    own = label[c]
+    new_label[c] = own
+    if size[own] >= min_size:
+        return
+    best = float(3.4e38)
+    best_curve = int(-1)
+    for k in range(neighbour_index.shape[1]):
+        n = neighbour_index[c, k]
+        if n < 0:
+            continue
+        if size[label[n]] < min_size:
+            continue
+        d = pair_distance[c, k]
+        if d < best or (d == best and n < best_curve):
+            best = d
+            best_curve = n
+    if best_curve >= 0:
+        new_label[c] = label[best_curve]
+        changed[0] = 1

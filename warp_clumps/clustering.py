@@ -1,0 +1,272 @@
+"""Trajectory clustering: resample, K nearest roots, pair distances, union-find, guard, dissolution."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .device_groom import DeviceGroom
+from .kernels import centroid as ck
+from .kernels import neighbours as nk
+from .kernels import resample as rk
+from .kernels import seeds as sk
+from .kernels import trajectory as tk
+from .labels import connected_components, dense_labels, dissolve_small_clumps, smallest_members
+from .params import ClumpParams
+from .progress import ProgressCallback, report
+
+__all__ = ["Resampled", "ClumpSlices", "Clustering", "resample", "nearest_roots", "cluster", "clump_slices"]
+
+_log = logging.getLogger(__name__)
+
+# grid resolution of the root hash grid; cells hash into it, so it only bounds memory
+_GRID_DIM = 128
+# how many rounds of the parallel seed cover run before the rest are made seeds at once
+_MAX_SEED_ROUNDS = 64
+# how many times an over-spread clump may be split again, at half the link radius each time
+_MAX_SPLIT_ROUNDS = 8
+
+
+@dataclass
+class Resampled:
+    """Curves sampled at arc lengths: ``samples [C, S]`` vec3, and per curve the samples
+    that lie on it (``valid``), its length and its straightness (chord / arc)."""
+
+    samples: wp.array
+    valid: wp.array
+    length: wp.array
+    straightness: wp.array
+
+
+def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None) -> Resampled:
+    """Sample every curve at ``sample_count`` regular arc fractions, or at ``j * spacing[c]``.
+
+    One launch over all curves.
+    """
+    device = dg.device
+    c = dg.curve_count
+    out = Resampled(
+        samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
+        valid=wp.empty(c, dtype=wp.int32, device=device),
+        length=wp.empty(c, dtype=wp.float32, device=device),
+        straightness=wp.empty(c, dtype=wp.float32, device=device),
+    )
+    use_fractions = 1 if spacing is None else 0
+    if spacing is None:
+        spacing = wp.zeros(c, dtype=wp.float32, device=device)
+    wp.launch(rk.resample_curves, dim=c, inputs=[dg.points, dg.curve_offsets, spacing, use_fractions],
+              outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
+    return out
+
+
+def _initial_radius(roots: np.ndarray, k: int) -> float:
+    """Root-density estimate of the radius holding ``k`` neighbours, from a strided subset.
+
+    Roots lie on a skin, a surface, so the k-th neighbour distance scales with
+    the square root of the subset fraction. Curves that find fewer than ``k``
+    within it get a wider radius afterwards, so the estimate only sets speed.
+    """
+    count = roots.shape[0]
+    take = min(count, 2048)
+    subset = roots[:: max(1, count // take)][:take].astype(np.float64)
+    if subset.shape[0] <= k:
+        return 0.0
+    d2 = ((subset[:, None, :] - subset[None, :, :]) ** 2).sum(-1)
+    kth = np.sqrt(np.partition(d2, k, axis=1)[:, k])
+    return float(np.median(kth) * np.sqrt(subset.shape[0] / count) * 1.5)
+
+
+def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
+    """The ``k`` nearest other roots of every curve, sorted by distance (ties by index).
+
+    Uses a ``wp.HashGrid`` built with the query radius; curves that found fewer
+    than ``k`` are queried again with twice the radius, until the radius covers
+    every root. Rows are padded with -1 when the groom has ``k`` curves or fewer.
+
+    Returns:
+        ``neighbour_index`` int32 ``[C, k]`` and ``neighbour_dist2`` float32 ``[C, k]``.
+    """
+    device = dg.device
+    count = dg.curve_count
+    index = wp.full((count, k), -1, dtype=wp.int32, device=device)
+    dist2 = wp.full((count, k), 3.0e38, dtype=wp.float32, device=device)
+    wanted = min(k, count - 1)
+    if wanted <= 0:
+        return index, dist2
+    lo, hi = dg.roots_host.min(axis=0), dg.roots_host.max(axis=0)
+    diagonal = float(np.linalg.norm((hi - lo).astype(np.float64)))
+    full_radius = diagonal * 1.001 + 1e-30
+    radius = min(max(_initial_radius(dg.roots_host, wanted), diagonal * 1e-6), full_radius)
+    if radius <= 0.0:
+        radius = full_radius
+    found = wp.zeros(count, dtype=wp.int32, device=device)
+    grid = wp.HashGrid(_GRID_DIM, _GRID_DIM, _GRID_DIM, device=device)
+    pending = np.arange(count, dtype=np.int32)
+    while True:
+        grid.build(dg.roots, radius)
+        query = wp.array(pending, dtype=wp.int32, device=device)
+        wp.launch(nk.nearest_roots, dim=pending.size, inputs=[grid.id, dg.roots, query, float(radius)],
+                  outputs=[index, dist2, found], device=device)
+        short = found.numpy()[pending] < wanted
+        if not short.any() or radius >= full_radius:
+            break
+        pending = pending[short]
+        radius = min(radius * 2.0, full_radius)
+        _log.debug("widening root radius to %g for %d curves", radius, pending.size)
+    return index, dist2
+
+
+@dataclass
+class ClumpSlices:
+    """Per clump: longest member length and centroid trajectory at ``S`` arc slices; per member:
+    its positions at those slices (the tip past its end) and how many slices it reaches."""
+
+    clump_length: wp.array
+    slice_samples: wp.array
+    valid: wp.array
+    centroid: wp.array
+
+
+def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
+                 slice_count: int) -> ClumpSlices:
+    """Centroid trajectories of all clumps: members resampled at their clump's arc slices and
+    averaged per slice in order-independent fixed point."""
+    device = dg.device
+    c = dg.curve_count
+    clump_length = wp.zeros(clump_count, dtype=wp.float32, device=device)
+    wp.launch(ck.clump_longest_length, dim=c, inputs=[label, curve_length, clump_length], device=device)
+    spacing = wp.empty(c, dtype=wp.float32, device=device)
+    wp.launch(ck.slice_spacing, dim=c, inputs=[label, clump_length, slice_count], outputs=[spacing], device=device)
+    sliced = resample(dg, slice_count, spacing)
+    slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
+    slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
+    wp.launch(ck.accumulate_slices, dim=(c, slice_count),
+              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum], outputs=[slice_sum, slice_hits],
+              device=device)
+    centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
+    wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum],
+              outputs=[centroid], device=device)
+    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid)
+
+
+def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
+                  resampled: Resampled, first_sample: int) -> tuple[wp.array, wp.array]:
+    """Per curve, the mean distance of its samples to its clump's centroid trajectory relative
+    to the clump's longest curve; per clump, the largest of its members'."""
+    device = dg.device
+    spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
+    clump_spread = wp.zeros(clump_count, dtype=wp.float32, device=device)
+    wp.launch(ck.member_spread, dim=dg.curve_count,
+              inputs=[label, resampled.samples, slices.centroid, slices.clump_length, first_sample],
+              outputs=[spread, clump_spread], device=device)
+    return spread, clump_spread
+
+
+def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
+                         pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
+                         progress: ProgressCallback) -> tuple[wp.array, int]:
+    device = dg.device
+    c = dg.curve_count
+    radius = float(params.threshold)
+    state = wp.empty(c, dtype=wp.int32, device=device)
+    state_next = wp.empty(c, dtype=wp.int32, device=device)
+    priority = wp.empty(c, dtype=wp.int64, device=device)
+    flag = wp.zeros(1, dtype=wp.int32, device=device)
+    for split_round in range(_MAX_SPLIT_ROUNDS):
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        flag.zero_()
+        wp.launch(sk.prepare_split, dim=c,
+                  inputs=[label, clump_spread, float(params.max_member_distance), neighbour_index, pair_distance,
+                          radius], outputs=[state, priority, flag], device=device)
+        to_split = int(flag.numpy()[0])
+        if to_split == 0:
+            break
+        _log.debug("guard round %d: splitting clumps holding %d curves (link radius %g)", split_round, to_split, radius)
+        for seed_round in range(_MAX_SEED_ROUNDS + 1):
+            flag.zero_()
+            force = 1 if seed_round == _MAX_SEED_ROUNDS else 0
+            wp.launch(sk.seed_round, dim=c,
+                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, force],
+                      outputs=[state_next, flag], device=device)
+            state, state_next = state_next, state
+            if int(flag.numpy()[0]) == 0:
+                break
+        # one more pass so curves next to the last seeds are covered rather than left undecided
+        wp.launch(sk.seed_round, dim=c, inputs=[label, neighbour_index, pair_distance, radius, priority, state, 1],
+                  outputs=[state_next, flag], device=device)
+        state, state_next = state_next, state
+        representative = smallest_members(label, clump_count)
+        seeded = wp.empty(c, dtype=wp.int32, device=device)
+        wp.launch(sk.join_nearest_seed, dim=c,
+                  inputs=[label, representative, neighbour_index, pair_distance, radius, state], outputs=[seeded],
+                  device=device)
+        label, clump_count = dense_labels(seeded)
+        radius *= 0.5
+        report(progress, "guard", (split_round + 1) / _MAX_SPLIT_ROUNDS)
+    return label, clump_count
+
+
+@dataclass
+class Clustering:
+    """What the clustering leaves on the device for the later stages.
+
+    Attributes:
+        label: int32 ``[C]`` clump id per curve, ``0..clump_count-1`` in the
+            order of each clump's smallest curve index.
+        clump_count: K.
+        resampled: The curves at regular arc fractions.
+        neighbour_index: int32 ``[C, neighbours]``, -1 padded.
+        pair_distance: float32 ``[C, neighbours]`` relative trajectory distance.
+    """
+
+    label: wp.array
+    clump_count: int
+    resampled: Resampled
+    neighbour_index: wp.array
+    pair_distance: wp.array
+
+
+def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None):
+    """Resample, find the K nearest roots and their relative trajectory distances."""
+    device = dg.device
+    resampled = resample(dg, params.samples)
+    report(progress, "resample", 1.0)
+    neighbour_index, _ = nearest_roots(dg, params.neighbours)
+    report(progress, "neighbours", 1.0)
+    pair_distance = wp.empty(neighbour_index.shape, dtype=wp.float32, device=device)
+    wp.launch(tk.pair_distances, dim=neighbour_index.shape,
+              inputs=[resampled.samples, resampled.length, neighbour_index, params.first_compared_sample, 0],
+              outputs=[pair_distance], device=device)
+    report(progress, "distances", 1.0)
+    return resampled, neighbour_index, pair_distance
+
+
+def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
+    """Cluster curves by trajectory, following the spec's Clustering section.
+
+    1. Resample every curve at ``params.samples`` arc fractions.
+    2. Find each curve's ``params.neighbours`` nearest roots.
+    3. Link each (curve, neighbour) pair whose relative trajectory distance is
+       under ``params.threshold``; union-find gives the components.
+    4. Chaining guard (``params.max_member_distance > 0``): a component whose
+       members stray further than that from its centroid trajectory is split
+       around seed curves, each member joining its nearest linked seed;
+       repeated at half the link radius while any clump is still too spread.
+    5. Clumps under ``params.min_clump_size`` are dissolved into the nearest
+       larger clump.
+    """
+    resampled, neighbour_index, pair_distance = neighbour_distances(dg, params, progress)
+    label, clump_count = dense_labels(connected_components(neighbour_index, pair_distance, params.threshold))
+    report(progress, "union-find", 1.0)
+    if params.max_member_distance > 0.0:
+        label, clump_count = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
+                                                  resampled, params, progress)
+    report(progress, "guard", 1.0)
+    label, clump_count = dissolve_small_clumps(label, clump_count, neighbour_index, pair_distance,
+                                               params.min_clump_size)
+    report(progress, "dissolve", 1.0)
+    return Clustering(label, clump_count, resampled, neighbour_index, pair_distance)

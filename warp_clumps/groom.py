@@ -1,0 +1,171 @@
+"""The groom: curves stored flat, as points plus per-curve vertex counts."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import GroomError
+
+__all__ = ["Groom"]
+
+
+def _as_attribute(name: str, value: Any, expected_len: int, kind: str) -> np.ndarray:
+    array = np.asarray(value)
+    if array.ndim == 0:
+        raise GroomError(f"{kind} attribute '{name}' is a scalar; expected an array of length {expected_len}")
+    if array.shape[0] != expected_len:
+        raise GroomError(
+            f"{kind} attribute '{name}' has length {array.shape[0]}; expected {expected_len} "
+            f"(one value per {'point' if kind == 'point' else 'curve'})"
+        )
+    if array.dtype.kind == "f" and expected_len:
+        bad_rows = np.flatnonzero(~np.isfinite(array.reshape(expected_len, -1)).all(axis=1))
+        if bad_rows.size:
+            raise GroomError(f"{kind} attribute '{name}' has a non-finite value at {kind} {int(bad_rows[0])}")
+    if array.dtype.kind not in "biufU":
+        raise GroomError(f"{kind} attribute '{name}' has unsupported dtype {array.dtype}; expected numbers or strings")
+    return array
+
+
+class Groom:
+    """A set of curves growing from a skin, stored flat.
+
+    The first vertex of each curve is its root. Points are float32 ``[P, 3]``;
+    ``curve_vertex_counts`` holds one vertex count per curve, as USD's
+    ``curveVertexCounts``.
+
+    Args:
+        points: Curve vertices, shape ``[P, 3]``, finite numbers.
+        curve_vertex_counts: Vertices per curve, shape ``[C]``, integers >= 1
+            that add up to ``P``.
+        point_attributes: Optional per-point arrays ``{name: [P, ...]}``
+            (for instance ``width``, ``Cd``).
+        curve_attributes: Optional per-curve arrays ``{name: [C, ...]}``
+            (for instance ``clumpid``).
+        metadata: Optional free-form information carried from a reader to a
+            writer (source prim paths, up axis, units).
+
+    Raises:
+        GroomError: If any array has the wrong shape, dtype or length, a count
+            is below 1, the counts do not add up to the point count, or a
+            point is NaN or infinite. The message names the curve or attribute.
+    """
+
+    def __init__(
+        self,
+        points: Any,
+        curve_vertex_counts: Any,
+        point_attributes: Mapping[str, Any] | None = None,
+        curve_attributes: Mapping[str, Any] | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        pts = np.asarray(points)
+        if pts.dtype.kind not in "fiu":
+            raise GroomError(f"points have dtype {pts.dtype}; expected float32 numbers")
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise GroomError(f"points have shape {pts.shape}; expected [P, 3]")
+        pts = np.ascontiguousarray(pts, dtype=np.float32)
+        counts = np.asarray(curve_vertex_counts)
+        if counts.ndim != 1:
+            raise GroomError(f"curve_vertex_counts has shape {counts.shape}; expected [C]")
+        if counts.size and counts.dtype.kind not in "iu":
+            if counts.dtype.kind == "f" and np.all(np.isfinite(counts)) and np.all(counts == np.round(counts)):
+                counts = counts.astype(np.int64)
+            else:
+                raise GroomError(f"curve_vertex_counts has dtype {counts.dtype}; expected integers")
+        counts = counts.astype(np.int64)
+        if counts.size == 0:
+            raise GroomError("the groom has no curves (curve_vertex_counts is empty)")
+        low = np.flatnonzero(counts < 1)
+        if low.size:
+            raise GroomError(f"curve {int(low[0])} has {int(counts[low[0]])} vertices; every curve needs at least 1")
+        total = int(counts.sum())
+        if total != pts.shape[0]:
+            raise GroomError(
+                f"curve_vertex_counts add up to {total} points but {pts.shape[0]} points were given"
+            )
+        if total >= 2**31:
+            raise GroomError(f"the groom has {total} points; at most 2**31 - 1 are supported")
+        finite = np.isfinite(pts).all(axis=1)
+        if not finite.all():
+            bad_point = int(np.flatnonzero(~finite)[0])
+            offsets = np.concatenate([[0], np.cumsum(counts)])
+            bad_curve = int(np.searchsorted(offsets, bad_point, side="right") - 1)
+            raise GroomError(f"curve {bad_curve} has a non-finite point (point {bad_point}: {pts[bad_point].tolist()})")
+        self._points = pts
+        self._counts = counts.astype(np.int32)
+        self._offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        self.point_attributes: dict[str, np.ndarray] = {
+            str(k): _as_attribute(str(k), v, total, "point") for k, v in (point_attributes or {}).items()
+        }
+        self.curve_attributes: dict[str, np.ndarray] = {
+            str(k): _as_attribute(str(k), v, counts.size, "curve") for k, v in (curve_attributes or {}).items()
+        }
+        self.metadata: dict[str, Any] = dict(metadata or {})
+
+    @property
+    def points(self) -> np.ndarray:
+        """float32 ``[P, 3]`` curve vertices."""
+        return self._points
+
+    @property
+    def curve_vertex_counts(self) -> np.ndarray:
+        """int32 ``[C]`` vertices per curve."""
+        return self._counts
+
+    @property
+    def curve_offsets(self) -> np.ndarray:
+        """int32 ``[C + 1]`` prefix sum of the vertex counts: curve ``c`` is ``points[offsets[c]:offsets[c+1]]``."""
+        return self._offsets
+
+    @property
+    def curve_count(self) -> int:
+        """Number of curves ``C``."""
+        return int(self._counts.size)
+
+    @property
+    def point_count(self) -> int:
+        """Number of points ``P``."""
+        return int(self._points.shape[0])
+
+    @property
+    def roots(self) -> np.ndarray:
+        """float32 ``[C, 3]`` first vertex of each curve."""
+        return self._points[self._offsets[:-1]]
+
+    @property
+    def curve_index_per_point(self) -> np.ndarray:
+        """int32 ``[P]`` the curve each point belongs to."""
+        return np.repeat(np.arange(self.curve_count, dtype=np.int32), self._counts)
+
+    def subset(self, curves: Any) -> "Groom":
+        """Return a new groom holding the given curves, in the given order.
+
+        Args:
+            curves: Curve indices (an int array) or a boolean mask of length ``C``.
+
+        Returns:
+            A ``Groom`` with the selected curves and their attributes.
+        """
+        idx = np.asarray(curves)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        idx = idx.astype(np.int64)
+        counts = self._counts[idx]
+        starts = self._offsets[idx]
+        point_idx = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(int(counts.sum()))
+        return Groom(
+            self._points[point_idx],
+            counts,
+            {k: v[point_idx] for k, v in self.point_attributes.items()},
+            {k: v[idx] for k, v in self.curve_attributes.items()},
+            self.metadata,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Groom(curves={self.curve_count}, points={self.point_count}, "
+            f"point_attributes={sorted(self.point_attributes)}, curve_attributes={sorted(self.curve_attributes)})"
+        )
