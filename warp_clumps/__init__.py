@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from . import synthetic
 from .errors import GroomError, GroomFileError
+from .extract import ClumpResult, extract_clumps
 from .groom import Groom
 from .params import ClumpParams
 
-__all__ = ["Groom", "GroomError", "GroomFileError", "ClumpParams"]
+__all__ = ["Groom", "GroomError", "GroomFileError", "ClumpParams", "ClumpResult", "extract_clumps", "synthetic"]
 __version__ = "0.1.0"

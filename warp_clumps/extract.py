@@ -1,0 +1,217 @@
+"""The public entry point: clumps and guides of a groom."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from .clustering import cluster, clump_slices, member_spread, resample
+from .device_groom import upload_groom
+from .errors import GroomError
+from .groom import Groom
+from .guides import clump_colors, generate_guides, measure_widths, select_guides
+from .labels import dense_labels
+from .params import ClumpParams
+from .progress import ProgressCallback, report
+
+__all__ = ["ClumpResult", "extract_clumps", "external_clump_labels"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass
+class ClumpResult:
+    """Clumps and guides of a groom.
+
+    Attributes:
+        clumpid: int32 ``[C]`` clump per curve, ``0..clump_count-1``, numbered in
+            the order of each clump's smallest curve index.
+        clump_count: K.
+        guideid: int32 ``[C]``. Selection mode: the input curve index of the
+            clump's guide. Generation mode: the index of the clump's guide in
+            ``guides`` (which equals the clump id).
+        is_guide: bool ``[C]``; selection: exactly one True per clump;
+            generation: all False (no input curve is a guide).
+        guides: One curve per clump, in clump order, with point attribute
+            ``clumpwidth`` and curve attributes ``clumpradius`` and ``clumpid``.
+        clump_width: float32 ``[guide points]``, the same as
+            ``guides.point_attributes["clumpwidth"]``, scene units.
+        clump_radius: float32 ``[K]``, scene units.
+        clump_color: float32 ``[K, 3]`` RGB in [0, 1].
+        member_distance: float32 ``[C]``: each curve's mean distance to its
+            clump's centroid trajectory, relative to the clump's longest curve.
+        mode: ``"select"`` or ``"generate"``.
+        params: The parameters used.
+        device: The Warp device it ran on.
+    """
+
+    clumpid: np.ndarray
+    clump_count: int
+    guideid: np.ndarray
+    is_guide: np.ndarray
+    guides: Groom
+    clump_width: np.ndarray
+    clump_radius: np.ndarray
+    clump_color: np.ndarray
+    member_distance: np.ndarray
+    mode: str
+    params: ClumpParams
+    device: str
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def external_clump_labels(groom: Groom, clump_ids: Any, attribute: str) -> np.ndarray:
+    """Clump ids given from outside (spec: External Clump IDs), relabelled ``0..K-1``.
+
+    Args:
+        groom: The groom.
+        clump_ids: ``True`` or an attribute name to read a curve attribute of
+            the groom, or an integer array ``[C]``.
+        attribute: The attribute name used when ``clump_ids`` is ``True``.
+
+    Returns:
+        int32 ``[C]`` labels in ``[0, C)``, equal for curves with equal ids.
+        Ids may be any integers; a negative id means "in no clump", and each
+        such curve becomes a clump of its own.
+
+    Raises:
+        GroomError: If the attribute is missing, or the ids are not integers
+            or have the wrong length.
+    """
+    if clump_ids is True or isinstance(clump_ids, str):
+        name = attribute if clump_ids is True else clump_ids
+        if name not in groom.curve_attributes:
+            raise GroomError(f"curve attribute '{name}' (external clump ids) is not on the groom; "
+                             f"it has: {', '.join(sorted(groom.curve_attributes)) or 'no curve attributes'}")
+        ids = groom.curve_attributes[name]
+        source = f"curve attribute '{name}'"
+    else:
+        ids = np.asarray(clump_ids)
+        source = "clump_ids"
+    if ids.ndim == 2 and ids.shape[1] == 1:
+        ids = ids[:, 0]
+    if ids.ndim != 1 or ids.shape[0] != groom.curve_count:
+        raise GroomError(f"{source} has shape {ids.shape}; expected one id per curve ({groom.curve_count},)")
+    if ids.dtype.kind == "f":
+        if not np.all(np.isfinite(ids)) or not np.all(ids == np.round(ids)):
+            bad = int(np.flatnonzero(~np.isfinite(ids) | (ids != np.round(ids)))[0])
+            raise GroomError(f"{source} holds a non-integer id {ids[bad]!r} at curve {bad}")
+        ids = ids.astype(np.int64)
+    if ids.dtype.kind not in "iu":
+        raise GroomError(f"{source} has dtype {ids.dtype}; expected integers")
+    ids = ids.astype(np.int64)
+    _, first_index, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    label = first_index[inverse].astype(np.int64)
+    negative = ids < 0
+    label[negative] = np.flatnonzero(negative)
+    return label.astype(np.int32)
+
+
+def extract_clumps(
+    groom: Groom,
+    *,
+    device: str = "cpu",
+    params: ClumpParams | None = None,
+    clump_ids: Any = None,
+    progress: ProgressCallback = None,
+    **parameters: Any,
+) -> ClumpResult:
+    """Cluster a groom into clumps and pick or make one guide per clump.
+
+    Args:
+        groom: The curves.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``.
+        params: A ``ClumpParams``; keyword ``parameters`` override its fields
+            (``neighbours``, ``samples``, ``sample_start``, ``threshold``,
+            ``min_clump_size``, ``max_member_distance``, ``mode``,
+            ``straightness_bias``, ``length_bias``, ``min_length_ratio``,
+            ``guide_points``, ``smoothing_iterations``,
+            ``smoothing_strength``, ``slab_fraction``, ``clump_attribute``).
+        clump_ids: ``None`` to cluster by trajectory; ``True`` to read the
+            curve attribute ``params.clump_attribute``; an attribute name; or
+            an integer array ``[C]``. Negative ids put a curve in a clump of
+            its own. Clustering is skipped when ids are given.
+        progress: Optional ``callback(stage, fraction)``.
+
+    Returns:
+        A :class:`ClumpResult`.
+
+    Raises:
+        GroomError: Bad groom, parameters or clump ids.
+    """
+    if not isinstance(groom, Groom):
+        raise GroomError(f"extract_clumps expects a warp_clumps.Groom, got {type(groom).__name__}")
+    params = (params or ClumpParams()).replace(**parameters) if parameters else (params or ClumpParams())
+    try:
+        dev = wp.get_device(device)
+    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
+        raise GroomError(f"device {device!r} is not available: {exc}") from None
+    with wp.ScopedDevice(dev):
+        dg = upload_groom(groom, dev)
+        if clump_ids is not None:
+            label, clump_count = dense_labels(wp.array(external_clump_labels(groom, clump_ids, params.clump_attribute),
+                                                       dtype=wp.int32, device=dev))
+            resampled = resample(dg, params.samples)
+            report(progress, "external ids", 1.0)
+        else:
+            clustering = cluster(dg, params, progress)
+            label, clump_count, resampled = clustering.label, clustering.clump_count, clustering.resampled
+        point_curve = wp.array(groom.curve_index_per_point, dtype=wp.int32, device=dev)
+        label_host = label.numpy()
+        if params.mode == "select":
+            guide_curve = select_guides(dg, label, clump_count, resampled, params)
+            guide_host = guide_curve.numpy()
+            guides = groom.subset(guide_host)
+            guideid = guide_host[label_host]
+            is_guide = np.zeros(groom.curve_count, dtype=bool)
+            is_guide[guide_host] = True
+            guide_local = wp.array(guides.points.astype(np.float64) - dg.origin, dtype=wp.vec3, device=dev)
+            skip = guide_curve
+        else:
+            generated = generate_guides(dg, groom, label, clump_count, resampled, point_curve, params)
+            local = generated.points.numpy().reshape(-1, 3)
+            guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
+                           np.full(clump_count, params.guide_points, np.int32),
+                           generated.point_attributes, generated.curve_attributes)
+            guideid = label_host.astype(np.int32)
+            is_guide = np.zeros(groom.curve_count, dtype=bool)
+            guide_local = wp.array(local, dtype=wp.vec3, device=dev)
+            skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
+        report(progress, "guides", 1.0)
+        guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
+        width, radius = measure_widths(dg, label, clump_count, point_curve, guide_local, guide_offsets, skip, params)
+        report(progress, "width", 1.0)
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        width_host, radius_host = width.numpy(), radius.numpy()
+    guides.point_attributes["clumpwidth"] = width_host
+    guides.curve_attributes["clumpradius"] = radius_host
+    guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
+    spread_host = spread.numpy()
+    sizes = np.bincount(label_host, minlength=clump_count)
+    stats = {
+        "clump_count": clump_count,
+        "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
+        "largest_clump": int(sizes.max()) if clump_count else 0,
+        "mean_member_distance": float(spread_host.mean()),
+        "max_member_distance": float(spread_host.max()),
+    }
+    return ClumpResult(
+        clumpid=label_host.astype(np.int32),
+        clump_count=clump_count,
+        guideid=guideid.astype(np.int32),
+        is_guide=is_guide,
+        guides=guides,
+        clump_width=width_host,
+        clump_radius=radius_host,
+        clump_color=clump_colors(clump_count),
+        member_distance=spread_host,
+        mode=params.mode,
+        params=params,
+        device=str(dev),
+        stats=stats,
+    )

@@ -1,0 +1,177 @@
+"""Guides per clump: selection or generation, then clump width, radius and colours."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .attributes import column_inv_quantum, float_columns, mode_per_group, split_columns
+from .clustering import Resampled, clump_slices
+from .device_groom import DeviceGroom
+from .groom import Groom
+from .kernels import binning as bk
+from .kernels import centroid as ck
+from .kernels import slab as sk
+from .params import ClumpParams
+
+__all__ = ["select_guides", "generate_guides", "measure_widths", "clump_colors", "GeneratedGuides"]
+
+
+def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled: Resampled,
+                  params: ClumpParams) -> wp.array:
+    """The most representative member of every clump (spec: Guide Selection).
+
+    Returns:
+        int32 ``[clump_count]``: the selected curve index per clump.
+    """
+    device = dg.device
+    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+    score = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
+    best = wp.full(clump_count, 3.4e38, dtype=wp.float32, device=device)
+    wp.launch(ck.score_members, dim=dg.curve_count,
+              inputs=[label, slices.slice_samples, slices.centroid, resampled.length, resampled.straightness,
+                      slices.clump_length, params.first_compared_sample, float(params.straightness_bias),
+                      float(params.length_bias), float(params.min_length_ratio)],
+              outputs=[score, best], device=device)
+    guide = wp.full(clump_count, dg.curve_count, dtype=wp.int32, device=device)
+    wp.launch(ck.pick_best_member, dim=dg.curve_count, inputs=[label, score, best], outputs=[guide], device=device)
+    return guide
+
+
+@dataclass
+class GeneratedGuides:
+    """Generated guides: points ``[K, B]`` (local coordinates), point attributes ``[K, B, ...]``,
+    curve attributes ``[K, ...]``."""
+
+    points: wp.array
+    point_attributes: dict[str, np.ndarray]
+    curve_attributes: dict[str, np.ndarray]
+
+
+def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count: int, resampled: Resampled,
+                    point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
+    """A centroid curve through every clump (spec: Guide Generation).
+
+    The clump is cut by planes perpendicular to its direction (root centroid
+    to tip centroid) into ``guide_points`` bins over its extent; every member
+    point adds its position and float point attributes to its bin's mean.
+    Float curve attributes are averaged over members; integer and string
+    attributes take the most common value (per bin for point attributes, per
+    clump for curve attributes; ties to the smallest value). Laplacian
+    smoothing then removes noise, the first and last points held.
+    """
+    device = dg.device
+    bins = params.guide_points
+    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+    origin = wp.empty(clump_count, dtype=wp.vec3, device=device)
+    direction = wp.empty(clump_count, dtype=wp.vec3, device=device)
+    wp.launch(bk.clump_axes, dim=clump_count, inputs=[slices.centroid], outputs=[origin, direction], device=device)
+    projection = wp.empty(dg.point_count, dtype=wp.float32, device=device)
+    extent = wp.zeros(clump_count, dtype=wp.float32, device=device)
+    wp.launch(bk.project_points, dim=dg.point_count, inputs=[dg.points, point_curve, label, origin, direction],
+              outputs=[projection, extent], device=device)
+
+    point_columns, point_layout = float_columns(groom.point_attributes, groom.point_count)
+    attr = wp.array(point_columns, dtype=wp.float32, device=device)
+    attr_q = wp.array(column_inv_quantum(point_columns), dtype=wp.float32, device=device)
+    width = point_columns.shape[1]
+    bin_sum = wp.zeros((clump_count, bins, 3), dtype=wp.int64, device=device)
+    bin_attr = wp.zeros((clump_count, bins, max(width, 1)), dtype=wp.int64, device=device)
+    bin_count = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)
+    wp.launch(bk.accumulate_bins, dim=dg.point_count,
+              inputs=[dg.points, point_curve, label, projection, extent, attr, attr_q, dg.inv_quantum],
+              outputs=[bin_sum, bin_attr, bin_count], device=device)
+    guide_points = wp.empty((clump_count, bins), dtype=wp.vec3, device=device)
+    guide_attr = wp.empty((clump_count, bins, width), dtype=wp.float32, device=device)
+    wp.launch(bk.finish_bins, dim=clump_count,
+              inputs=[bin_sum, bin_attr, bin_count, attr_q, dg.inv_quantum, params.smoothing_iterations,
+                      float(params.smoothing_strength)],
+              outputs=[guide_points, guide_attr], device=device)
+    point_attributes = split_columns(guide_attr.numpy().reshape(clump_count * bins, width), point_layout)
+
+    label_host = label.numpy()
+    other_point = {k: v for k, v in groom.point_attributes.items() if v.dtype.kind != "f"}
+    if other_point:
+        bin_of_point = np.minimum((projection.numpy() / np.maximum(extent.numpy()[label_host[groom.curve_index_per_point]], 1e-30) * bins).astype(np.int64), bins - 1)
+        group = label_host[groom.curve_index_per_point].astype(np.int64) * bins + np.maximum(bin_of_point, 0)
+        for name, values in other_point.items():
+            point_attributes[name] = mode_per_group(group, values, clump_count * bins)
+
+    curve_columns, curve_layout = float_columns(groom.curve_attributes, groom.curve_count)
+    curve_attributes: dict[str, np.ndarray] = {}
+    if curve_columns.shape[1]:
+        cq = wp.array(column_inv_quantum(curve_columns), dtype=wp.float32, device=device)
+        csum = wp.zeros((clump_count, curve_columns.shape[1]), dtype=wp.int64, device=device)
+        ccount = wp.zeros(clump_count, dtype=wp.int32, device=device)
+        wp.launch(bk.accumulate_curve_attributes, dim=groom.curve_count,
+                  inputs=[label, wp.array(curve_columns, dtype=wp.float32, device=device), cq],
+                  outputs=[csum, ccount], device=device)
+        cmean = wp.empty((clump_count, curve_columns.shape[1]), dtype=wp.float32, device=device)
+        wp.launch(bk.finish_curve_attributes, dim=cmean.shape, inputs=[csum, ccount, cq], outputs=[cmean],
+                  device=device)
+        curve_attributes = split_columns(cmean.numpy(), curve_layout)
+    for name, values in groom.curve_attributes.items():
+        if values.dtype.kind != "f":
+            curve_attributes[name] = mode_per_group(label_host, values, clump_count)
+    return GeneratedGuides(guide_points, point_attributes, curve_attributes)
+
+
+def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int, point_curve: wp.array,
+                   guide_points: wp.array, guide_offsets: wp.array, skip_curve: wp.array,
+                   params: ClumpParams) -> tuple[wp.array, wp.array]:
+    """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
+
+    Width at a guide point: the mean distance to that point of the clump's
+    points inside the slab through it, perpendicular to the local tangent and
+    ``slab_fraction`` x the guide's arc length thick; 0 where the slab holds
+    none. Radius: sqrt(2) x the slab's RMS distance (the radius of a uniformly
+    filled tube with that spread), averaged over the guide points whose slab
+    holds points.
+
+    Returns:
+        ``width`` float32 ``[guide points]`` and ``radius`` float32 ``[clump_count]``.
+    """
+    device = dg.device
+    n = guide_points.shape[0]
+    tangent = wp.empty(n, dtype=wp.vec3, device=device)
+    half = wp.empty(n, dtype=wp.float32, device=device)
+    wp.launch(sk.guide_tangents, dim=clump_count, inputs=[guide_points, guide_offsets, float(params.slab_fraction)],
+              outputs=[tangent, half], device=device)
+    largest = 2.0**31 / dg.inv_quantum * 3.5  # no point lies further than this from any other
+    inv_q = float(2.0**31 / largest)
+    inv_q_sq = float(2.0**31 / (largest * largest))
+    dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    hits = wp.zeros(n, dtype=wp.int32, device=device)
+    wp.launch(sk.accumulate_slabs, dim=dg.point_count,
+              inputs=[dg.points, point_curve, label, skip_curve, guide_points, guide_offsets, tangent, half,
+                      inv_q, inv_q_sq],
+              outputs=[dist_sum, dist_sq_sum, hits], device=device)
+    width = wp.empty(n, dtype=wp.float32, device=device)
+    radius = wp.empty(clump_count, dtype=wp.float32, device=device)
+    wp.launch(sk.finish_widths, dim=clump_count, inputs=[guide_offsets, dist_sum, dist_sq_sum, hits, inv_q, inv_q_sq],
+              outputs=[width, radius], device=device)
+    return width, radius
+
+
+def clump_colors(clump_count: int) -> np.ndarray:
+    """float32 ``[K, 3]`` RGB in [0, 1]: hues spread by the golden ratio over a hashed clump order,
+    so neighbouring ids (which are usually neighbouring clumps) get unlike colours."""
+    k = np.arange(clump_count, dtype=np.uint64)
+    mixed = (k * np.uint64(0x9E3779B1)) % np.uint64(2**32)
+    hue = (k.astype(np.float64) * 0.6180339887498949) % 1.0
+    saturation = 0.55 + 0.35 * ((mixed >> np.uint64(8)) % np.uint64(3)).astype(np.float64) / 2.0
+    value = 0.95 - 0.2 * ((mixed >> np.uint64(12)) % np.uint64(2)).astype(np.float64)
+    h6 = hue * 6.0
+    i = np.floor(h6).astype(np.int64) % 6
+    f = h6 - np.floor(h6)
+    p = value * (1 - saturation)
+    q = value * (1 - saturation * f)
+    t = value * (1 - saturation * (1 - f))
+    table = np.stack([
+        np.stack([value, t, p], 1), np.stack([q, value, p], 1), np.stack([p, value, t], 1),
+        np.stack([p, q, value], 1), np.stack([t, p, value], 1), np.stack([value, p, q], 1),
+    ])
+    return table[i, np.arange(clump_count)].astype(np.float32)
