@@ -1,0 +1,97 @@
+"""Reading grooms from files and writing results."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import GroomError, GroomFileError
+from ..groom import Groom
+from . import strands
+from .usd import read_usd, write_usd
+
+__all__ = ["read_groom", "write_usd", "write_npz", "READERS"]
+
+# largest file the binary readers load into memory at once
+_MAX_FILE_BYTES = 8 << 30
+
+READERS = {
+    ".hair": strands.read_hair,
+    ".data": strands.read_data,
+    ".bin": strands.read_ct2hair_bin,
+    ".tfx": strands.read_tfx,
+    ".ply": strands.read_ply,
+}
+
+
+def _read_npz(path: str) -> Groom:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "points" not in data or "curve_vertex_counts" not in data:
+                raise GroomFileError(f"{path}: expected arrays 'points' and 'curve_vertex_counts'; found {sorted(data.files)}")
+            point_attrs = {k[len("point:"):]: data[k] for k in data.files if k.startswith("point:")}
+            curve_attrs = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
+            return Groom(data["points"], data["curve_vertex_counts"], point_attrs, curve_attrs,
+                         {"source": path, "source_format": "npz"})
+    except GroomError:
+        raise
+    except Exception as exc:
+        raise GroomFileError(f"{path}: not a readable .npz groom: {exc}") from None
+
+
+def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float | None = None) -> Groom:
+    """Read a groom from a file, by its extension.
+
+    Formats: USD (``.usd``, ``.usda``, ``.usdc``; ``prim`` and ``time``
+    apply), cyHair ``.hair``, USC-HairSalon ``.data``, CT2Hair ``.bin``,
+    TressFX ``.tfx``, hairutil's PLY strands ``.ply``, and ``.npz`` in the
+    library's own layout (``points``, ``curve_vertex_counts``,
+    ``point:NAME``, ``curve:NAME``).
+
+    Raises:
+        GroomFileError: Unknown extension, missing file, or a file that does
+            not match its format (the message names the byte offset or field).
+    """
+    path = os.fspath(path)
+    ext = Path(path).suffix.lower()
+    if not os.path.isfile(path):
+        raise GroomFileError(f"{path}: no such file")
+    if ext in (".usd", ".usda", ".usdc"):
+        return read_usd(path, prim=prim, time=time)
+    if ext == ".npz":
+        return _read_npz(path)
+    if ext not in READERS:
+        raise GroomFileError(f"{path}: unknown groom format '{ext}'; expected one of "
+                             f".usd .usda .usdc .npz {' '.join(READERS)}")
+    size = os.path.getsize(path)
+    if size > _MAX_FILE_BYTES:
+        raise GroomFileError(f"{path}: {size} bytes is larger than the {_MAX_FILE_BYTES}-byte limit")
+    with open(path, "rb") as f:
+        data = f.read()
+    groom = READERS[ext](data, path)
+    groom.metadata.update({"source": path, "source_format": ext[1:]})
+    return groom
+
+
+def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
+    """Write a groom (and a result's clump ids, guide ids and colours) as ``.npz``, atomically."""
+    path = os.fspath(path)
+    arrays = {"points": groom.points, "curve_vertex_counts": groom.curve_vertex_counts}
+    arrays.update({f"point:{k}": v for k, v in groom.point_attributes.items()})
+    arrays.update({f"curve:{k}": v for k, v in groom.curve_attributes.items()})
+    if result is not None:
+        arrays["curve:clumpid"] = result.clumpid
+        arrays["curve:guideid"] = result.guideid
+        arrays["curve:guide"] = result.is_guide.astype(np.int32)
+        arrays["curve:Cd"] = result.clump_color[result.clumpid]
+    temp = f"{path}.{os.getpid()}.partial.npz"
+    try:
+        np.savez_compressed(temp, **arrays)
+        os.replace(temp, path)
+    except OSError as exc:
+        raise GroomFileError(f"{path}: could not write: {exc}") from None
+    finally:
+        if os.path.exists(temp):
+            os.remove(temp)
