@@ -150,7 +150,7 @@ def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) 
     points = path + offset[curve] * converge + rng.normal(0, 0.02, path.shape)
     stray_path = centre[kk] + offset[curve] + stray_dir[curve] * length * 0.6 * s
     points = np.where(stray[curve][:, None], stray_path, points)
-    return SyntheticGroom(Groom(points.astype(np.float32), counts), truth, "head_hair")
+    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "head_hair")
 
 
 def _nearest_lattice_centre(theta: np.ndarray, x: np.ndarray, theta_c: np.ndarray, x_c: np.ndarray,
@@ -218,7 +218,7 @@ def flat_fur(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) -
     xx = x[curve] + (x_c[kk] - x[curve]) * gather + length * s  # combed along +x
     lift = length * 0.12 * np.sin(np.pi * s * 0.5)
     points = surface(th, xx, lift) + rng.normal(0, 0.005 * length, (curve.size, 3))
-    return SyntheticGroom(Groom(points.astype(np.float32), counts), truth, "flat_fur")
+    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "flat_fur")
 
 
 def curly_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) -> SyntheticGroom:
@@ -264,8 +264,11 @@ def curly_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0)
     m_r = (member_r[curve] * (0.25 + 0.75 * (1 - np.clip(s / 0.3, 0, 1)) ** 2))[:, None]
     wind = m_r * (np.cos(m_angle)[:, None] * e1[kk] + np.sin(m_angle)[:, None] * e2[kk])
     points = axis + helix + wind + rng.normal(0, 0.02, axis.shape)
-    return SyntheticGroom(Groom(points.astype(np.float32), counts), truth, "curly_hair")
+    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "curly_hair")
 
+
+# synthetic grooms are in centimetres with Z up
+_METADATA = {"up_axis": "Z", "meters_per_unit": 0.01}
 
 KINDS = {"head_hair": head_hair, "flat_fur": flat_fur, "curly_hair": curly_hair}
 

@@ -1,0 +1,175 @@
+"""The ``warp-clumps`` command."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import sys
+import time
+from typing import Sequence
+
+from .errors import GroomError
+from .params import MODES, ClumpParams
+
+__all__ = ["main"]
+
+# Warp's log level for warnings and errors only (its module-load lines are info)
+_WARP_QUIET_LOG_LEVEL = 30
+
+_HELP = {
+    "neighbours": "K nearest roots compared per curve",
+    "samples": "arc-length samples per curve",
+    "sample_start": "arc fraction skipped at the root when comparing trajectories, in [0, 1)",
+    "threshold": "relative trajectory distance (fraction of curve length) under which curves link",
+    "min_clump_size": "clumps with fewer curves are dissolved into the nearest larger clump",
+    "max_member_distance": "chaining guard: split clumps whose members stray further than this from "
+                           "the centroid trajectory (fraction of length); 0 = plain union-find",
+    "straightness_bias": "selection: weight preferring straighter guides",
+    "length_bias": "selection: weight preferring longer guides",
+    "min_length_ratio": "selection: members shorter than this fraction of the clump's longest are not eligible",
+    "guide_points": "generation: points per generated guide",
+    "smoothing_iterations": "generation: Laplacian smoothing passes",
+    "smoothing_strength": "generation: step of each smoothing pass, in [0, 1]",
+    "slab_fraction": "clump width: slab thickness as a fraction of the guide's arc length",
+}
+
+
+class _Bar:
+    """A one-line progress display on stderr, one stage at a time."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet or not sys.stderr.isatty() and os.environ.get("WARP_CLUMPS_PROGRESS") != "1"
+        self.start = time.perf_counter()
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if self.quiet:
+            return
+        filled = int(fraction * 20)
+        sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {time.perf_counter() - self.start:6.1f}s")
+        if fraction >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    def say(self, message: str) -> None:
+        if not self.quiet:
+            sys.stderr.write(message + "\n")
+
+
+def _add_parameters(parser: argparse.ArgumentParser) -> None:
+    defaults = ClumpParams()
+    group = parser.add_argument_group("clustering and guide parameters")
+    for f in dataclasses.fields(ClumpParams):
+        if f.name in ("mode", "clump_attribute"):
+            continue
+        value = getattr(defaults, f.name)
+        group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value, metavar="N" if isinstance(value, int) else "X",
+                           help=f"{_HELP[f.name]} (default {value})")
+
+
+def _params(args: argparse.Namespace) -> ClumpParams:
+    names = [f.name for f in dataclasses.fields(ClumpParams) if f.name not in ("mode", "clump_attribute")]
+    return ClumpParams(**{n: getattr(args, n) for n in names}, mode=args.mode, clump_attribute=args.clump_attribute)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="warp-clumps", description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_text in (("extract", "cluster a groom file and write USD with clumps and guides"),
+                            ("demo", "run the whole job on an embedded synthetic groom")):
+        p = sub.add_parser(name, help=help_text)
+        if name == "extract":
+            p.add_argument("input", help="groom file: .usd/.usda/.usdc, .hair, .data, .bin, .tfx, .ply or .npz")
+            p.add_argument("-o", "--output", required=True, help="output .usd/.usda/.usdc (or .npz)")
+            p.add_argument("--prim", help="USD input: read only the BasisCurves prim at this path")
+            p.add_argument("--time", type=float, help="USD input: time code of the points")
+            p.add_argument("--clump-attribute", default=None, metavar="NAME",
+                           help="use this curve attribute as external clump ids instead of clustering")
+        else:
+            p.add_argument("-o", "--output-dir", default="warp_clumps_demo", help="folder for demo.usda and demo.png")
+            p.add_argument("--curves", type=int, default=20000, help="curves in the demo groom (default 20000)")
+            p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"])
+        p.add_argument("--mode", choices=MODES, default="select", help="select an existing curve or generate one per clump")
+        p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
+        p.add_argument("--preview", metavar="PNG", help="write a preview image")
+        p.add_argument("--report", metavar="JSON", help="write clump statistics as JSON")
+        p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        _add_parameters(p)
+    return parser
+
+
+def _run(args: argparse.Namespace, bar: _Bar) -> int:
+    import warp as wp
+
+    wp.config.quiet = True  # no banner
+    wp.config.log_level = _WARP_QUIET_LOG_LEVEL  # no per-module load lines
+    from .extract import extract_clumps
+    from .io import read_groom, write_npz, write_usd
+    from .preview import write_preview
+    from .synthetic import make_groom
+
+    clump_attribute = getattr(args, "clump_attribute", None)
+    args.clump_attribute = clump_attribute or "clumpid"
+    params = _params(args)
+    if args.command == "demo":
+        os.makedirs(args.output_dir, exist_ok=True)
+        groom = make_groom(args.kind, args.curves).groom
+        output = os.path.join(args.output_dir, "demo.usda")
+        preview = args.preview or os.path.join(args.output_dir, "demo.png")
+    else:
+        output = args.output
+        if not output.lower().endswith((".usd", ".usda", ".usdc", ".npz")):
+            raise GroomError(f"{output}: the output must end in .usd, .usda, .usdc or .npz")
+        if os.path.abspath(output) == os.path.abspath(args.input):
+            raise GroomError(f"{output}: the output would overwrite the input")
+        groom = read_groom(args.input, prim=args.prim, time=args.time)
+        preview = args.preview
+    bar.say(f"{groom.curve_count} curves, {groom.point_count} points on {args.device}")
+    started = time.perf_counter()
+    result = extract_clumps(groom, device=args.device, params=params,
+                            clump_ids=True if clump_attribute else None, progress=bar)
+    elapsed = time.perf_counter() - started
+    if output.lower().endswith(".npz"):
+        write_npz(output, groom, result)
+    else:
+        write_usd(output, groom, result)
+    if preview:
+        write_preview(preview, groom, result)
+    if args.report:
+        report = dict(result.stats, seconds=elapsed, device=result.device, curves=groom.curve_count,
+                      params=dataclasses.asdict(params))
+        with open(args.report, "w") as f:
+            json.dump(report, f, indent=2)
+    bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s; wrote {output}" + (f" and {preview}" if preview else ""))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``warp-clumps`` command; returns the exit code."""
+    args = _parser().parse_args(argv)
+    debug = getattr(args, "debug", False)
+    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, format="%(name)s: %(message)s")
+    bar = _Bar(args.quiet)
+    try:
+        return _run(args, bar)
+    except GroomError as exc:
+        if debug:
+            raise
+        print(f"warp-clumps: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("warp-clumps: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # any other failure is still one line unless --debug
+        if debug:
+            raise
+        print(f"warp-clumps: internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""Preview image: the groom coloured by clump, guides drawn over it, from two views."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .errors import GroomError
+from .groom import Groom
+
+__all__ = ["write_preview"]
+
+
+def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -> None:
+    """Write a PNG with a front and a side view (orthographic), curves coloured by clump and
+    guides drawn dark over them. Needs matplotlib (``pip install 'warp-clumps[preview]'``).
+
+    Args:
+        path: Output PNG.
+        groom: The groom.
+        result: Its ``ClumpResult``.
+        max_curves: At most this many curves are drawn (an even stride), so
+            million-curve grooms still render quickly.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from matplotlib.collections import LineCollection
+    except ImportError:
+        raise GroomError("the preview needs matplotlib: pip install 'warp-clumps[preview]'") from None
+    up = 2 if groom.metadata.get("up_axis", "Y") == "Z" else 1
+    side = 0
+    depth = ({0, 1, 2} - {up, side}).pop()
+    stride = max(1, groom.curve_count // max_curves)
+    point_curve = groom.curve_index_per_point
+    drawn = (point_curve % stride == 0)
+    seg_from = np.flatnonzero(drawn[:-1] & (point_curve[:-1] == point_curve[1:]))
+    colours = result.clump_color[result.clumpid[point_curve[seg_from]]]
+    g_pc = result.guides.curve_index_per_point
+    g_seg = np.flatnonzero(g_pc[:-1] == g_pc[1:])
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.5), dpi=110)
+    for ax, (h, title) in zip(axes, [(side, "front"), (depth, "side")]):
+        segs = np.stack([groom.points[seg_from][:, [h, up]], groom.points[seg_from + 1][:, [h, up]]], axis=1)
+        ax.add_collection(LineCollection(segs, colors=colours, linewidths=0.35, alpha=0.8))
+        gsegs = np.stack([result.guides.points[g_seg][:, [h, up]], result.guides.points[g_seg + 1][:, [h, up]]], axis=1)
+        ax.add_collection(LineCollection(gsegs, colors="black", linewidths=0.5, alpha=0.75))
+        ax.autoscale()
+        ax.set_aspect("equal")
+        ax.set_title(f"{title} view")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps, guides ({result.mode}) in black")
+    fig.tight_layout()
+    temp = f"{path}.{os.getpid()}.partial.png"
+    try:
+        fig.savefig(temp)
+        os.replace(temp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(temp):
+            os.remove(temp)
