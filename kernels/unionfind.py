@@ -82,13 +82,14 @@ def absorb_small_clumps(
     neighbour_index: wp.array2d(dtype=wp.int32),
     pair_distance: wp.array2d(dtype=wp.float32),
     min_size: int,
+    reach: float,
     # outputs
     new_label: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
 ):
     """A curve of a clump under ``min_size`` joins the clump of its nearest neighbour (by trajectory
-    distance, ties by curve index) that lies in a clump of at least ``min_size``; with none among its
-    neighbours it stays where it is."""
+    distance, ties by curve index) that lies in a clump of at least ``min_size`` and closer than
+    ``reach``; with none among its neighbours it stays where it is."""
     c = wp.tid()
     own = label[c]
     new_label[c] = own
@@ -103,6 +104,8 @@ def absorb_small_clumps(
         if size[label[n]] < min_size:
             continue
         d = pair_distance[c, k]
+        if not (d < reach):
+            continue
         if d < best or (d == best and n < best_curve):
             best = d
             best_curve = n

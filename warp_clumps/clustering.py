@@ -256,8 +256,10 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
        members stray further than that from its centroid trajectory is split
        around seed curves, each member joining its nearest linked seed;
        repeated at half the link radius while any clump is still too spread.
-    5. Clumps under ``params.min_clump_size`` are dissolved into the nearest
-       larger clump.
+    5. Clumps under ``params.min_clump_size`` are dissolved: each curve joins
+       the clump of its nearest neighbour (trajectory distance) in a larger
+       clump; with the guard on, only a neighbour closer than
+       ``max_member_distance``. A curve with no such neighbour keeps its clump.
     """
     resampled, neighbour_index, pair_distance = neighbour_distances(dg, params, progress)
     label, clump_count = dense_labels(connected_components(neighbour_index, pair_distance, params.threshold))
@@ -266,7 +268,9 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
         label, clump_count = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
                                                   resampled, params, progress)
     report(progress, "guard", 1.0)
+    # with the guard on, a dissolved curve only joins a clump it lies close to
+    reach = params.max_member_distance if params.max_member_distance > 0.0 else float("inf")
     label, clump_count = dissolve_small_clumps(label, clump_count, neighbour_index, pair_distance,
-                                               params.min_clump_size)
+                                               params.min_clump_size, reach)
     report(progress, "dissolve", 1.0)
     return Clustering(label, clump_count, resampled, neighbour_index, pair_distance)

@@ -78,12 +78,14 @@ def dissolve_small_clumps(
     neighbour_index: wp.array,
     pair_distance: wp.array,
     min_size: int,
+    reach: float = float("inf"),
     max_passes: int = 8,
 ) -> tuple[wp.array, int]:
     """Move the curves of clumps under ``min_size`` into the nearest larger clump.
 
     Each curve of a small clump joins the clump of its nearest neighbour by
-    trajectory distance that lies in a clump of at least ``min_size`` curves.
+    trajectory distance that lies in a clump of at least ``min_size`` curves,
+    if that distance is under ``reach``.
     Passes repeat while curves move, so a chain of small clumps drains into a
     large one. A curve with no such neighbour among its K stays, and its clump
     is kept even though it is small.
@@ -101,7 +103,7 @@ def dissolve_small_clumps(
         changed.zero_()
         moved = wp.empty_like(label)
         wp.launch(uf.absorb_small_clumps, dim=curve_count,
-                  inputs=[label, size, neighbour_index, pair_distance, int(min_size)],
+                  inputs=[label, size, neighbour_index, pair_distance, int(min_size), min(float(reach), 3.4e38)],
                   outputs=[moved, changed], device=device)
         label = moved
         if int(changed.numpy()[0]) == 0:

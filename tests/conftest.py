@@ -1,0 +1,24 @@
+import numpy as np
+import pytest
+import warp as wp
+
+wp.config.quiet = True
+wp.config.log_level = 30
+wp.init()
+
+DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request):
+    return request.param
+
+
+def straight_curves(roots, direction, length=1.0, points=10):
+    """Straight curves from each root along ``direction``: points [C*points, 3], counts."""
+    roots = np.asarray(roots, dtype=np.float64)
+    t = np.linspace(0.0, 1.0, points)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    pts = roots[:, None, :] + t[None, :, None] * d * length
+    return pts.reshape(-1, 3), np.full(len(roots), points)

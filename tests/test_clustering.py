@@ -1,0 +1,137 @@
+"""Clustering behaviour on hand-built grooms with known answers."""
+
+import numpy as np
+import pytest
+
+from warp_clumps import Groom, GroomError, extract_clumps, synthetic
+from warp_clumps.metrics import adjusted_rand_index
+
+
+def bundle(roots, path, points=12):
+    """Curves from ``roots`` that follow ``path(t)`` (a [T, 3] offset from the root)."""
+    t = np.linspace(0, 1, points)
+    offsets = path(t)
+    pts = np.asarray(roots)[:, None, :] + offsets[None]
+    return pts.reshape(-1, 3), [points] * len(roots)
+
+
+def diverging_pair(rng):
+    """Two groups of 10 curves sharing one root patch; their paths split after half their length."""
+    roots = rng.normal(0, 0.002, (20, 3)) * [1, 1, 0]
+    t = np.linspace(0, 1, 21)
+    sep = np.clip((t - 0.5) / 0.5, 0, 1) * 0.05
+    a = np.stack([sep, np.zeros_like(t), t], 1)
+    b = np.stack([-sep, np.zeros_like(t), t], 1)
+    pts = np.concatenate([roots[:10, None] + a, roots[10:, None] + b]).reshape(-1, 3)
+    return Groom(pts.astype(np.float32), [21] * 20)
+
+
+def test_sample_start_splits_shared_base_that_diverges():
+    groom = diverging_pair(np.random.default_rng(0))
+    split = extract_clumps(groom, sample_start=0.75, min_clump_size=1)
+    assert split.clump_count == 2
+    np.testing.assert_array_equal(split.clumpid, [0] * 10 + [1] * 10)
+    merged = extract_clumps(groom, sample_start=0.0, min_clump_size=1)
+    assert merged.clump_count == 1
+
+
+def spread_root_clumps(rng, per_clump=15):
+    """Three clumps whose root discs (radius 0.3) overlap across 0.4 gaps, converging on paths
+    that head apart."""
+    centres = np.array([[0, 0, 0], [0.4, 0, 0], [0.2, 0.35, 0]])
+    directions = np.array([[1, 0, 1], [-1, 0, 1], [0, 1, 1]], float)
+    pts, counts, truth = [], [], []
+    t = np.linspace(0, 1, 16)
+    for k in range(3):
+        r = np.sqrt(rng.random(per_clump)) * 0.3
+        a = rng.uniform(0, 2 * np.pi, per_clump)
+        roots = centres[k] + np.stack([r * np.cos(a), r * np.sin(a), np.zeros(per_clump)], 1)
+        converge = np.clip(1 - t / 0.2, 0, 1)[None, :, None]
+        path = centres[k] + t[None, :, None] * directions[k] * 3
+        curves = path + (roots[:, None] - centres[k]) * converge
+        pts.append(curves.reshape(-1, 3))
+        counts += [16] * per_clump
+        truth += [k] * per_clump
+    return Groom(np.concatenate(pts).astype(np.float32), counts), np.array(truth)
+
+
+def test_clump_with_spread_roots_travelling_together_stays_one():
+    groom, truth = spread_root_clumps(np.random.default_rng(1))
+    result = extract_clumps(groom, sample_start=0.25)
+    assert result.clump_count == 3
+    assert adjusted_rand_index(truth, result.clumpid) == 1.0
+
+
+def test_small_clump_joins_nearest_larger_clump():
+    rng = np.random.default_rng(2)
+    big_a = rng.normal(0, 0.01, (20, 3)) * [1, 1, 0]
+    big_b = big_a + [2.0, 0, 0]
+    small = np.array([[0.3, 0, 0], [0.31, 0.01, 0]])  # nearer to clump a than to b
+    roots = np.concatenate([big_a, big_b, small])
+    pts, counts = bundle(roots, lambda t: np.stack([0 * t, 0 * t, t], 1))
+    groom = Groom(pts.astype(np.float32), counts)
+    kept = extract_clumps(groom, min_clump_size=1, neighbours=8)
+    assert kept.clump_count == 3
+    result = extract_clumps(groom, min_clump_size=5, neighbours=8)
+    assert result.clump_count == 2
+    assert (result.clumpid[40:] == result.clumpid[0]).all()
+
+
+def test_small_clumps_with_no_larger_clump_in_reach_stay():
+    roots = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [5, 0, 0], [5.01, 0, 0], [5, 0.01, 0]])
+    pts, counts = bundle(roots, lambda t: np.stack([0 * t, 0 * t, t], 1))
+    result = extract_clumps(Groom(pts.astype(np.float32), counts), min_clump_size=10)
+    assert result.clump_count == 2
+    np.testing.assert_array_equal(result.clumpid, [0, 0, 0, 1, 1, 1])
+
+
+def same_partition(a, b):
+    return adjusted_rand_index(a, b) == 1.0
+
+
+def test_partition_invariant_to_order_translation_and_scale():
+    groom = synthetic.head_hair(3000, seed=5).groom
+    base = extract_clumps(groom).clumpid
+    order = np.random.default_rng(0).permutation(groom.curve_count)
+    shuffled = extract_clumps(groom.subset(order)).clumpid
+    unshuffled = np.empty_like(shuffled)
+    unshuffled[order] = shuffled
+    assert same_partition(base, unshuffled)
+    moved = Groom(groom.points + np.float32([1024.0, -2048.0, 512.0]), groom.curve_vertex_counts)
+    assert same_partition(base, extract_clumps(moved).clumpid)
+    scaled = Groom(groom.points * np.float32(4.0), groom.curve_vertex_counts)
+    assert same_partition(base, extract_clumps(scaled).clumpid)
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "flat_fur", "curly_hair"])
+def test_synthetic_grooms_recover_known_clumps(kind):
+    sg = synthetic.make_groom(kind, 4000, seed=1)
+    result = extract_clumps(sg.groom)
+    assert adjusted_rand_index(sg.truth_labels(), result.clumpid) > 0.85
+
+
+def test_chaining_guard_bounds_member_distance():
+    # a smooth comb with no gaps: plain union-find chains it into one clump
+    rng = np.random.default_rng(3)
+    roots = np.stack([rng.uniform(0, 0.6, 600), rng.uniform(0, 0.6, 600), np.zeros(600)], 1)
+    pts, counts = bundle(roots, lambda t: np.stack([0.3 * t, 0 * t, t], 1))
+    groom = Groom(pts.astype(np.float32), counts)
+    plain = extract_clumps(groom, max_member_distance=0.0)
+    guarded = extract_clumps(groom, min_clump_size=1)
+    assert plain.clump_count == 1
+    assert guarded.clump_count > 10
+    assert plain.stats["max_member_distance"] > 0.15
+    # before dissolution every member lies within the guard's bound of its clump's centroid
+    assert guarded.stats["max_member_distance"] <= 0.05
+    # a dissolved curve joins only a clump member within the bound: at most twice it from the centroid
+    dissolved = extract_clumps(groom)
+    assert dissolved.stats["max_member_distance"] <= 0.1
+    assert np.bincount(dissolved.clumpid).min() >= 1
+
+
+def test_bad_parameters_raise_groom_error():
+    groom = synthetic.head_hair(50).groom
+    for bad in ({"threshold": -1.0}, {"neighbours": 0}, {"samples": 1}, {"sample_start": 1.0},
+                {"min_length_ratio": 2.0}, {"mode": "pick"}, {"slab_fraction": 0.0}, {"bogus": 1}):
+        with pytest.raises(GroomError, match=next(iter(bad))):
+            extract_clumps(groom, **bad)

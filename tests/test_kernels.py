@@ -1,0 +1,117 @@
+"""Kernels against brute-force numpy oracles."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from oracles import relative_distance, resample_exact
+from warp_clumps import Groom
+from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
+from warp_clumps.device_groom import upload_groom
+from warp_clumps.labels import connected_components, dense_labels
+from warp_clumps.params import ClumpParams
+
+
+def random_groom(rng, curves=60, offset=(0.0, 0.0, 0.0)):
+    counts = rng.integers(1, 12, curves)
+    steps = rng.normal(0, 1, (counts.sum(), 3)) * rng.uniform(0.01, 0.3, (counts.sum(), 1))
+    roots = rng.uniform(-1, 1, (curves, 3)) + np.asarray(offset)
+    curve = np.repeat(np.arange(curves), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    steps[starts] = 0
+    pts = roots[curve] + np.cumsum(steps, axis=0) - np.cumsum(steps, axis=0)[starts][curve]
+    return Groom(pts.astype(np.float32), counts)
+
+
+def test_resample_matches_exact_interpolation(device):
+    rng = np.random.default_rng(1)
+    groom = random_groom(rng)
+    dg = upload_groom(groom, device)
+    got = resample(dg, 9)
+    want, length = resample_exact(groom.points.astype(np.float64) - dg.origin, groom.curve_vertex_counts, 9)
+    np.testing.assert_allclose(got.samples.numpy(), want, atol=2e-5)
+    np.testing.assert_allclose(got.length.numpy(), length, rtol=1e-5, atol=1e-6)
+    chord = np.linalg.norm(want[:, -1] - want[:, 0], axis=1)
+    straight = np.where(length > 0, chord / np.where(length > 0, length, 1), 1.0)
+    np.testing.assert_allclose(got.straightness.numpy(), np.minimum(straight, 1), atol=1e-5)
+
+
+def test_resample_at_spacing_repeats_tip_and_counts_valid(device):
+    groom = Groom(np.array([[0, 0, 0], [0, 0, 1], [0, 0, 2]], np.float32), [3])
+    dg = upload_groom(groom, device)
+    got = resample(dg, 6, wp.array([0.5], dtype=wp.float32, device=device))
+    np.testing.assert_allclose(got.samples.numpy()[0, :, 2], [0, 0.5, 1.0, 1.5, 2.0, 2.0], atol=1e-6)
+    assert got.valid.numpy()[0] == 5
+
+
+@pytest.mark.parametrize("offset", [(0, 0, 0), (-5000.0, -3000.0, -200.0), (1e4, -2e4, 3e4)])
+def test_nearest_roots_match_brute_force(device, offset):
+    rng = np.random.default_rng(2)
+    roots = rng.normal(0, 1, (500, 3)) * [3, 1, 0.2] + offset
+    pts = np.repeat(roots, 2, axis=0)
+    pts[1::2] += [0, 0, 0.1]
+    groom = Groom(pts.astype(np.float32), np.full(500, 2))
+    dg = upload_groom(groom, device)
+    index, _ = nearest_roots(dg, 12)
+    local = dg.roots_host.astype(np.float64)
+    d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    want_d = np.sort(d2, axis=1)[:, :12]
+    got = index.numpy()
+    got_d = np.take_along_axis(d2, got, axis=1)
+    # same distances (ties may pick different equal points), sorted ascending
+    np.testing.assert_allclose(got_d, want_d, rtol=1e-4, atol=1e-9)
+    assert (np.diff(got_d, axis=1) >= -1e-9).all()
+
+
+def test_nearest_roots_with_fewer_curves_than_k(device):
+    groom = Groom(np.array([[0, 0, 0], [1, 0, 0], [5, 0, 0]], np.float32), [1, 1, 1])
+    index, _ = nearest_roots(upload_groom(groom, device), 4)
+    np.testing.assert_array_equal(index.numpy(), [[1, 2, -1, -1], [0, 2, -1, -1], [1, 0, -1, -1]])
+
+
+def test_pair_distances_match_numpy(device):
+    rng = np.random.default_rng(3)
+    groom = random_groom(rng, curves=40)
+    params = ClumpParams(neighbours=6, samples=7, sample_start=0.3)
+    dg = upload_groom(groom, device)
+    resampled, index, dist = neighbour_distances(dg, params)
+    s = resampled.samples.numpy().astype(np.float64)
+    length = resampled.length.numpy()
+    got, idx = dist.numpy(), index.numpy()
+    first = params.first_compared_sample
+    for c in range(0, 40, 3):
+        for k in range(6):
+            n = idx[c, k]
+            want = relative_distance(s[c], s[n], length[c], length[n], first)
+            assert got[c, k] == pytest.approx(want, rel=1e-4, abs=1e-6)
+
+
+def components_from_edges(device, count, edges, k=3):
+    index = np.full((count, k), -1, np.int32)
+    dist = np.full((count, k), 1.0, np.float32)
+    fill = np.zeros(count, int)
+    for a, b in edges:
+        index[a, fill[a]] = b
+        dist[a, fill[a]] = 0.0
+        fill[a] += 1
+    labels = connected_components(wp.array(index, device=device), wp.array(dist, device=device), 0.5)
+    return labels.numpy()
+
+
+def test_union_find_on_hand_made_edges(device):
+    # chain 9-8-...-4 given in reverse and a triangle 0-1-2, 3 alone, 10 joined from one side only
+    edges = [(9, 8), (8, 7), (7, 6), (6, 5), (5, 4), (2, 0), (1, 2), (10, 3)]
+    got = components_from_edges(device, 11, edges)
+    np.testing.assert_array_equal(got, [0, 0, 0, 3, 4, 4, 4, 4, 4, 4, 3])
+    dense, count = dense_labels(wp.array(got, dtype=wp.int32, device=device))
+    assert count == 3
+    np.testing.assert_array_equal(dense.numpy(), [0, 0, 0, 1, 2, 2, 2, 2, 2, 2, 1])
+
+
+def test_union_find_long_random_chain(device):
+    rng = np.random.default_rng(4)
+    order = rng.permutation(300)
+    edges = [(int(order[i]), int(order[i + 1])) for i in range(299)]
+    got = components_from_edges(device, 300, edges)
+    assert (got == 0).all()
