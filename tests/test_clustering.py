@@ -72,9 +72,12 @@ def test_small_clump_joins_nearest_larger_clump():
     groom = Groom(pts.astype(np.float32), counts)
     kept = extract_clumps(groom, min_clump_size=1, neighbours=8)
     assert kept.clump_count == 3
-    result = extract_clumps(groom, min_clump_size=5, neighbours=8)
+    result = extract_clumps(groom, min_clump_size=5, neighbours=8, max_member_distance=0.0)
     assert result.clump_count == 2
     assert (result.clumpid[40:] == result.clumpid[0]).all()
+    # with the chaining guard on, a clump 0.3 lengths away is out of reach: the pair stays apart
+    guarded = extract_clumps(groom, min_clump_size=5, neighbours=8)
+    assert guarded.clump_count == 3
 
 
 def test_small_clumps_with_no_larger_clump_in_reach_stay():
