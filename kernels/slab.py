@@ -52,7 +52,8 @@ def accumulate_slabs(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
 ):
-    """Each clump point adds its distance to every point of its clump's guide whose slab holds it.
+    """Each clump point adds its distance to every point of its clump's guide whose slab holds it,
+    measured perpendicular to the guide's tangent there.
     The guide curve itself (``skip_curve``, selection mode) is left out."""
     i = wp.tid()
     c = point_curve[i]
@@ -62,8 +63,10 @@ def accumulate_slabs(
     p = points[i]
     for g in range(guide_offsets[k], guide_offsets[k + 1]):
         d = p - guide_points[g]
-        if wp.abs(wp.dot(d, tangent[g])) <= half_thickness[g]:
-            r = wp.length(d)
+        along = wp.dot(d, tangent[g])
+        if wp.abs(along) <= half_thickness[g]:
+            # measured in the slab's plane, so the slab's own thickness does not widen the clump
+            r = wp.length(d - along * tangent[g])
             wp.atomic_add(distance_sum, g, to_fixed(r, inv_quantum))
             wp.atomic_add(distance_sq_sum, g, to_fixed(r * r, inv_quantum_sq))
             wp.atomic_add(hit_count, g, 1)

@@ -123,8 +123,9 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int, point_cur
                    params: ClumpParams) -> tuple[wp.array, wp.array]:
     """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
 
-    Width at a guide point: the mean distance to that point of the clump's
-    points inside the slab through it, perpendicular to the local tangent and
+    Width at a guide point: the mean distance to that point, measured in the
+    slab's plane (perpendicular to the tangent), of the clump's points inside
+    the slab through it, perpendicular to the local tangent and
     ``slab_fraction`` x the guide's arc length thick; 0 where the slab holds
     none. Radius: sqrt(2) x the slab's RMS distance (the radius of a uniformly
     filled tube with that spread), averaged over the guide points whose slab
