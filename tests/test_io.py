@@ -1,0 +1,164 @@
+"""Readers, writers and the command line."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warp_clumps import Groom, GroomFileError, extract_clumps, read_groom, synthetic, write_npz, write_usd
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+EXPECTED = {
+    "ct2hair_samples/Bangs_100.hair": (100, 1165), "ct2hair_samples/Bangs_100.data": (100, 1165),
+    "ct2hair_samples/Bangs_100.bin": (100, 1165), "ct2hair_samples/Bangs_100_ascii.ply": (100, 1165),
+    "ct2hair_samples/Bangs_100_binary.ply": (100, 1165), "ct2hair_samples/Curly_100.ply": (100, 2528),
+    "tressfx/ponytail_back.tfx": (517, 8272), "tressfx/ponytail_front_top.tfx": (969, 15504),
+    "tressfx/ponytail_side.tfx": (3066, 49056), "tressfx/ponytail_tail.tfx": (474, 7584),
+    "tressfx/sintel_hair.tfx": (228, 7296),
+}
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared/data not beside the checkout")
+
+
+@needs_data
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_real_files_read_to_listed_counts(name):
+    groom = read_groom(DATA / name)
+    assert (groom.curve_count, groom.point_count) == EXPECTED[name]
+
+
+@needs_data
+def test_the_five_bangs_files_give_identical_strands():
+    grooms = [read_groom(DATA / n) for n in EXPECTED if "Bangs" in n]
+    for g in grooms[1:]:
+        np.testing.assert_array_equal(g.curve_vertex_counts, grooms[0].curve_vertex_counts)
+        np.testing.assert_allclose(g.points, grooms[0].points, atol=1e-5)
+
+
+def small_result(tmp_path, mode="select"):
+    sg = synthetic.head_hair(600, seed=1)
+    groom = Groom(sg.groom.points, sg.groom.curve_vertex_counts,
+                  {"width": np.full(sg.groom.point_count, 0.01, np.float32)},
+                  {"density": np.linspace(0, 1, sg.groom.curve_count).astype(np.float32)}, sg.groom.metadata)
+    return groom, extract_clumps(groom, mode=mode)
+
+
+def test_usd_round_trip_keeps_points_counts_attributes_and_results(tmp_path):
+    groom, result = small_result(tmp_path)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    back = read_groom(out, prim="/groom/curves")
+    np.testing.assert_array_equal(back.curve_vertex_counts, groom.curve_vertex_counts)
+    np.testing.assert_allclose(back.points, groom.points, atol=1e-6)
+    np.testing.assert_allclose(back.point_attributes["width"], 0.01)
+    np.testing.assert_allclose(back.curve_attributes["density"], groom.curve_attributes["density"])
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(out))
+    curves = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/groom/curves"))
+    np.testing.assert_array_equal(np.asarray(curves.GetPrimvar("clumpid").Get()), result.clumpid)
+    np.testing.assert_array_equal(np.asarray(curves.GetPrimvar("guideid").Get()), result.guideid)
+    np.testing.assert_array_equal(np.asarray(curves.GetPrimvar("guide").Get()), result.is_guide.astype(int))
+    assert curves.GetPrimvar("clumpid").GetInterpolation() == "uniform"
+    guides = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/groom/guides"))
+    np.testing.assert_allclose(np.asarray(guides.GetPrimvar("clumpwidth").Get()), result.clump_width)
+    assert guides.GetPrimvar("clumpwidth").GetInterpolation() == "vertex"
+    assert UsdGeom.GetStageUpAxis(stage) == "Z"
+
+
+def test_usd_input_keeps_prim_paths_and_passes_validators(tmp_path):
+    groom, result = small_result(tmp_path)
+    first = tmp_path / "first.usda"
+    write_usd(first, groom, result)
+    again = read_groom(first, prim="/groom/curves")
+    before = first.read_bytes()
+    second = tmp_path / "second.usda"
+    write_usd(second, again, extract_clumps(again))
+    assert first.read_bytes() == before  # the input is never touched
+    from pxr import Usd, UsdValidation
+
+    stage = Usd.Stage.Open(str(second))
+    assert stage.GetPrimAtPath("/groom/curves") and stage.GetPrimAtPath("/groom/guides1")
+    registry = UsdValidation.ValidationRegistry()
+    context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    errors = [e for e in context.Validate(stage) if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    assert not errors, [e.GetMessage() for e in errors]
+
+
+def test_npz_round_trip(tmp_path):
+    groom, result = small_result(tmp_path)
+    out = tmp_path / "g.npz"
+    write_npz(out, groom, result)
+    back = read_groom(out)
+    np.testing.assert_array_equal(back.points, groom.points)
+    np.testing.assert_array_equal(back.curve_attributes["clumpid"], result.clumpid)
+
+
+@pytest.mark.parametrize("payload, match", [
+    (b"HAIX" + bytes(124), "magic"),
+    (b"HAIR" + (100).to_bytes(4, "little") + (10**9).to_bytes(4, "little") + (2).to_bytes(4, "little") + bytes(112), "need"),
+    (b"HAIR" + bytes(20), "128-byte header"),
+])
+def test_bad_hair_files_raise_groom_file_error(tmp_path, payload, match):
+    path = tmp_path / "bad.hair"
+    path.write_bytes(payload)
+    with pytest.raises(GroomFileError, match=match):
+        read_groom(path)
+
+
+def test_bad_data_and_tfx_files(tmp_path):
+    bad = tmp_path / "bad.data"
+    bad.write_bytes((2**30).to_bytes(4, "little") + bytes(8))
+    with pytest.raises(GroomFileError, match="cannot fit"):
+        read_groom(bad)
+    trailing = tmp_path / "t.data"
+    trailing.write_bytes((1).to_bytes(4, "little") + (1).to_bytes(4, "little") + bytes(12) + b"xx")
+    with pytest.raises(GroomFileError, match="trailing"):
+        read_groom(trailing)
+    tfx = tmp_path / "bad.tfx"
+    tfx.write_bytes(np.array([5.0], np.float32).tobytes() + bytes(300))
+    with pytest.raises(GroomFileError, match="version"):
+        read_groom(tfx)
+    with pytest.raises(GroomFileError, match="unknown groom format"):
+        (tmp_path / "x.obj").write_bytes(b"")
+        read_groom(tmp_path / "x.obj")
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "warp_clumps", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_cli_extract_on_usd_and_hair_and_bad_input(tmp_path):
+    groom, result = small_result(tmp_path)
+    src = tmp_path / "in.usda"
+    write_usd(src, groom, result)
+    out = tmp_path / "out.usd"
+    done = run_cli("extract", str(src), "-o", str(out), "--mode", "generate", "--report", str(tmp_path / "r.json"),
+                   "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert out.exists() and (tmp_path / "r.json").exists()
+    if DATA.is_dir():
+        hair_out = tmp_path / "bangs.usda"
+        done = run_cli("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(hair_out), "-q", cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        assert hair_out.exists()
+    bad = tmp_path / "bad.hair"
+    bad.write_bytes(b"nothair" * 30)
+    target = tmp_path / "never.usda"
+    done = run_cli("extract", str(bad), "-o", str(target), cwd=tmp_path)
+    assert done.returncode != 0
+    assert len(done.stderr.strip().splitlines()) == 1 and "magic" in done.stderr
+    assert not target.exists()
+    assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+    done = run_cli("extract", str(src), "-o", str(target), "--threshold", "-1", cwd=tmp_path)
+    assert done.returncode != 0 and "threshold" in done.stderr and not target.exists()
+
+
+def test_cli_demo_writes_usd_and_preview(tmp_path):
+    done = run_cli("demo", "-o", str(tmp_path / "demo"), "--curves", "1500", "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "demo" / "demo.usda").stat().st_size > 0
+    assert (tmp_path / "demo" / "demo.png").read_bytes()[:4] == b"\x89PNG"
