@@ -126,7 +126,8 @@ def test_chaining_guard_bounds_member_distance():
     assert plain.stats["max_member_distance"] > 0.15
     # before dissolution every member lies within the guard's bound of its clump's centroid
     assert guarded.stats["max_member_distance"] <= 0.05
-    # a dissolved curve joins only a clump member within the bound: at most twice it from the centroid
+    # a dissolved curve joins only a clump whose centroid lies within the bound; centroids move as
+    # curves join, so the figure held to after dissolution is twice the bound
     dissolved = extract_clumps(groom)
     assert dissolved.stats["max_member_distance"] <= 0.1
     assert np.bincount(dissolved.clumpid).min() >= 1

@@ -10,11 +10,12 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import centroid as ck
+from .kernels import merge as mk
 from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import seeds as sk
 from .kernels import trajectory as tk
-from .labels import connected_components, dense_labels, dissolve_small_clumps, smallest_members
+from .labels import clump_sizes, connected_components, dense_labels, smallest_members
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -28,6 +29,10 @@ _GRID_DIM = 128
 _MAX_SEED_ROUNDS = 64
 # how many times an over-spread clump may be split again, at half the link radius each time
 _MAX_SPLIT_ROUNDS = 8
+# rounds of mutual-best centroid merging after a split
+_MAX_MERGE_ROUNDS = 32
+# passes of small-clump dissolution
+_MAX_DISSOLVE_PASSES = 8
 
 
 @dataclass
@@ -245,6 +250,66 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
     return resampled, neighbour_index, pair_distance
 
 
+def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
+                       pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
+                       progress: ProgressCallback) -> tuple[wp.array, int]:
+    """Merge linked clumps by centroid linkage while the spread bound provably holds (rounds of
+    mutual cheapest proposals), so the pieces of a split chain grow back to clumps as large as the
+    bound allows."""
+    device = dg.device
+    merges = wp.zeros(1, dtype=wp.int32, device=device)
+    for merge_round in range(_MAX_MERGE_ROUNDS):
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        size = clump_sizes(label, clump_count)
+        best = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
+        wp.launch(mk.propose_merges, dim=neighbour_index.shape,
+                  inputs=[label, neighbour_index, pair_distance, float(params.threshold), slices.centroid,
+                          slices.clump_length, clump_spread, size, params.first_compared_sample,
+                          float(params.max_member_distance)], outputs=[best], device=device)
+        merge_into = wp.empty(clump_count, dtype=wp.int32, device=device)
+        merges.zero_()
+        wp.launch(mk.accept_mutual_merges, dim=clump_count, inputs=[best], outputs=[merge_into, merges], device=device)
+        if int(merges.numpy()[0]) == 0:
+            break
+        merged = wp.empty_like(label)
+        wp.launch(mk.apply_merges, dim=dg.curve_count, inputs=[label, merge_into, merged], device=device)
+        label, clump_count = dense_labels(merged)
+        report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
+    return label, clump_count
+
+
+def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
+                           resampled: Resampled, params: ClumpParams) -> tuple[wp.array, int]:
+    """Move the curves of clumps under ``min_clump_size`` into the nearest larger clump.
+
+    Each such curve looks at the clumps of its K neighbours that hold at least
+    ``min_clump_size`` curves and joins the one whose centroid trajectory it
+    lies nearest to; with the guard on, only if that distance is within
+    ``max_member_distance``. Passes repeat while curves move, so a chain of
+    small clumps drains into a large one. A curve with no such clump among its
+    neighbours stays, and its clump is kept even though it is small.
+    """
+    if params.min_clump_size <= 1:
+        return label, clump_count
+    device = dg.device
+    bound = params.max_member_distance if params.max_member_distance > 0.0 else 3.4e38
+    changed = wp.zeros(1, dtype=wp.int32, device=device)
+    for _ in range(_MAX_DISSOLVE_PASSES):
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        size = clump_sizes(label, clump_count)
+        changed.zero_()
+        moved = wp.empty_like(label)
+        wp.launch(mk.absorb_small_clumps, dim=dg.curve_count,
+                  inputs=[label, size, neighbour_index, resampled.samples, slices.centroid, slices.clump_length,
+                          params.first_compared_sample, int(params.min_clump_size), float(bound)],
+                  outputs=[moved, changed], device=device)
+        if int(changed.numpy()[0]) == 0:
+            break
+        label, clump_count = dense_labels(moved)
+    return label, clump_count
+
+
 def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
     """Cluster curves by trajectory, following the spec's Clustering section.
 
@@ -254,12 +319,14 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
        under ``params.threshold``; union-find gives the components.
     4. Chaining guard (``params.max_member_distance > 0``): a component whose
        members stray further than that from its centroid trajectory is split
-       around seed curves, each member joining its nearest linked seed;
-       repeated at half the link radius while any clump is still too spread.
+       around seed curves (each member joining its nearest linked seed;
+       repeated at half the link radius while any piece is still too spread),
+       then linked pieces merge back by centroid linkage for as long as the
+       merged clump provably keeps every member within the bound.
     5. Clumps under ``params.min_clump_size`` are dissolved: each curve joins
-       the clump of its nearest neighbour (trajectory distance) in a larger
-       clump; with the guard on, only a neighbour closer than
-       ``max_member_distance``. A curve with no such neighbour keeps its clump.
+       the larger clump among its neighbours' whose centroid trajectory it
+       lies nearest to (with the guard on, only within ``max_member_distance``).
+       A curve with no such clump keeps its own.
     """
     resampled, neighbour_index, pair_distance = neighbour_distances(dg, params, progress)
     label, clump_count = dense_labels(connected_components(neighbour_index, pair_distance, params.threshold))
@@ -267,10 +334,9 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     if params.max_member_distance > 0.0:
         label, clump_count = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
                                                   resampled, params, progress)
+        label, clump_count = _merge_under_bound(dg, label, clump_count, neighbour_index, pair_distance,
+                                                resampled, params, progress)
     report(progress, "guard", 1.0)
-    # with the guard on, a dissolved curve only joins a clump it lies close to
-    reach = params.max_member_distance if params.max_member_distance > 0.0 else float("inf")
-    label, clump_count = dissolve_small_clumps(label, clump_count, neighbour_index, pair_distance,
-                                               params.min_clump_size, reach)
+    label, clump_count = _dissolve_small_clumps(dg, label, clump_count, neighbour_index, resampled, params)
     report(progress, "dissolve", 1.0)
     return Clustering(label, clump_count, resampled, neighbour_index, pair_distance)

@@ -7,7 +7,7 @@ import warp as wp
 
 from .kernels import unionfind as uf
 
-__all__ = ["connected_components", "dense_labels", "smallest_members", "dissolve_small_clumps"]
+__all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes"]
 
 
 def connected_components(
@@ -70,42 +70,3 @@ def clump_sizes(label: wp.array, clump_count: int) -> wp.array:
     size = wp.zeros(clump_count, dtype=wp.int32, device=label.device)
     wp.launch(uf.count_members, dim=label.shape[0], inputs=[label, size], device=label.device)
     return size
-
-
-def dissolve_small_clumps(
-    label: wp.array,
-    clump_count: int,
-    neighbour_index: wp.array,
-    pair_distance: wp.array,
-    min_size: int,
-    reach: float = float("inf"),
-    max_passes: int = 8,
-) -> tuple[wp.array, int]:
-    """Move the curves of clumps under ``min_size`` into the nearest larger clump.
-
-    Each curve of a small clump joins the clump of its nearest neighbour by
-    trajectory distance that lies in a clump of at least ``min_size`` curves,
-    if that distance is under ``reach``.
-    Passes repeat while curves move, so a chain of small clumps drains into a
-    large one. A curve with no such neighbour among its K stays, and its clump
-    is kept even though it is small.
-
-    Returns:
-        Dense labels and the new clump count.
-    """
-    if min_size <= 1:
-        return label, clump_count
-    device = label.device
-    changed = wp.zeros(1, dtype=wp.int32, device=device)
-    curve_count = label.shape[0]
-    for _ in range(max_passes):
-        size = clump_sizes(label, clump_count)
-        changed.zero_()
-        moved = wp.empty_like(label)
-        wp.launch(uf.absorb_small_clumps, dim=curve_count,
-                  inputs=[label, size, neighbour_index, pair_distance, int(min_size), min(float(reach), 3.4e38)],
-                  outputs=[moved, changed], device=device)
-        label = moved
-        if int(changed.numpy()[0]) == 0:
-            break
-    return dense_labels(label)

@@ -1,0 +1,155 @@
+"""Chaining guard, second half: centroid-linkage merging of clumps under a spread bound, and the
+dissolution of small clumps into the nearest larger clump by distance to its centroid trajectory.
+
+Decisions are made on integers (quantised distances packed with clump ids) or by exact float
+comparisons, so they do not depend on thread order.
+"""
+
+import warp as wp
+
+from .centroid import distance_to_centroid
+
+wp.set_module_options({"enable_backward": False})
+
+NO_PROPOSAL = wp.constant(wp.int64(9223372036854775807))
+# distances are quantised to this many steps per unit of the spread bound before packing
+QUANTA_PER_BOUND = wp.constant(16777216.0)
+
+
+@wp.func
+def centroid_distance(centroid: wp.array2d(dtype=wp.vec3), a: int, b: int, first_slice: int) -> float:
+    """Mean distance from clump ``a``'s centroid slices (from ``first_slice``) to clump ``b``'s
+    centroid polyline."""
+    slices = centroid.shape[1]
+    total = float(0.0)
+    for j in range(first_slice, slices):
+        total += distance_to_centroid(centroid[a, j], centroid, b)
+    return total / float(slices - first_slice)
+
+
+@wp.func
+def relative_centroid_distance(
+    centroid: wp.array2d(dtype=wp.vec3), clump_length: wp.array(dtype=wp.float32), a: int, b: int, first_slice: int
+) -> float:
+    d = wp.min(centroid_distance(centroid, a, b, first_slice), centroid_distance(centroid, b, a, first_slice))
+    denom = wp.max(clump_length[a], clump_length[b])
+    if denom > 0.0:
+        return d / denom
+    return wp.where(d == 0.0, 0.0, 3.0e38)
+
+
+@wp.kernel
+def propose_merges(
+    label: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    pair_distance: wp.array2d(dtype=wp.float32),
+    threshold: float,
+    centroid: wp.array2d(dtype=wp.vec3),
+    clump_length: wp.array(dtype=wp.float32),
+    clump_spread: wp.array(dtype=wp.float32),
+    clump_size: wp.array(dtype=wp.int32),
+    first_slice: int,
+    bound: float,
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Every link between two clumps proposes merging them, if the merged clump provably keeps its
+    members within ``bound`` of the merged centroid: a member moves at most by the shift of its
+    centroid, ``other size / merged size x centroid distance``. Each clump keeps its cheapest
+    proposal, packed as (quantised centroid distance, other clump)."""
+    c, k = wp.tid()
+    n = neighbour_index[c, k]
+    if n < 0 or not (pair_distance[c, k] < threshold):
+        return
+    a = label[c]
+    b = label[n]
+    if a == b:
+        return
+    d = relative_centroid_distance(centroid, clump_length, a, b, first_slice)
+    size_a = float(clump_size[a])
+    size_b = float(clump_size[b])
+    total = size_a + size_b
+    if clump_spread[a] + size_b / total * d > bound or clump_spread[b] + size_a / total * d > bound:
+        return
+    q = wp.int64(wp.min(d / bound, 64.0) * QUANTA_PER_BOUND)
+    wp.atomic_min(best, a, q * wp.int64(4294967296) + wp.int64(b))
+
+
+@wp.kernel
+def accept_mutual_merges(
+    best: wp.array(dtype=wp.int64),
+    # outputs
+    merge_into: wp.array(dtype=wp.int32),
+    merges: wp.array(dtype=wp.int32),
+):
+    """Clumps that are each other's cheapest proposal merge, into the smaller id."""
+    a = wp.tid()
+    merge_into[a] = a
+    if best[a] == NO_PROPOSAL:
+        return
+    b = int(best[a] % wp.int64(4294967296))
+    if best[b] == NO_PROPOSAL:
+        return
+    if int(best[b] % wp.int64(4294967296)) != a:
+        return
+    if b < a:
+        merge_into[a] = b
+        wp.atomic_add(merges, 0, 1)
+
+
+@wp.kernel
+def apply_merges(label: wp.array(dtype=wp.int32), merge_into: wp.array(dtype=wp.int32), new_label: wp.array(dtype=wp.int32)):
+    c = wp.tid()
+    new_label[c] = merge_into[label[c]]
+
+
+@wp.kernel
+def absorb_small_clumps(
+    label: wp.array(dtype=wp.int32),
+    clump_size: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    samples: wp.array2d(dtype=wp.vec3),
+    centroid: wp.array2d(dtype=wp.vec3),
+    clump_length: wp.array(dtype=wp.float32),
+    first_sample: int,
+    min_size: int,
+    bound: float,
+    # outputs
+    new_label: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+):
+    """A curve of a clump under ``min_size`` joins the nearest larger clump among its neighbours'
+    clumps, nearest by the mean distance of its samples to that clump's centroid trajectory
+    (relative to the clump's longest curve), if that distance is within ``bound``; ties go to the
+    lower clump id. With none, it stays."""
+    c = wp.tid()
+    own = label[c]
+    new_label[c] = own
+    if clump_size[own] >= min_size:
+        return
+    best = float(3.4e38)
+    best_clump = int(-1)
+    sample_count = samples.shape[1]
+    for k in range(neighbour_index.shape[1]):
+        n = neighbour_index[c, k]
+        if n < 0:
+            continue
+        m = label[n]
+        if clump_size[m] < min_size:
+            continue
+        if m == best_clump:
+            continue
+        total = float(0.0)
+        for j in range(first_sample, sample_count):
+            total += distance_to_centroid(samples[c, j], centroid, m)
+        d = float(0.0)
+        if clump_length[m] > 0.0:
+            d = total / (float(sample_count - first_sample) * clump_length[m])
+        if not (d <= bound):
+            continue
+        if d < best or (d == best and m < best_clump):
+            best = d
+            best_clump = m
+    if best_clump >= 0:
+        new_label[c] = best_clump
+        changed[0] = 1
