@@ -74,33 +74,53 @@ def finish_centroids(
 
 
 @wp.func
-def distance_to_centroid(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int) -> float:
-    best = wp.length_sq(p - centroid[k, 0])
-    for s in range(centroid.shape[1] - 1):
+def distance_to_centroid_window(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int, lo: int, hi: int) -> float:
+    """Distance from ``p`` to segments ``lo..hi`` of clump ``k``'s centroid polyline."""
+    best = wp.length_sq(p - centroid[k, lo])
+    for s in range(lo, hi + 1):
         best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
     return wp.sqrt(best)
+
+
+@wp.func
+def distance_to_centroid(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int) -> float:
+    """Distance from ``p`` to clump ``k``'s whole centroid polyline."""
+    return distance_to_centroid_window(p, centroid, k, 0, centroid.shape[1] - 2)
 
 
 @wp.kernel
 def member_spread(
     label: wp.array(dtype=wp.int32),
     samples: wp.array2d(dtype=wp.vec3),
+    curve_length: wp.array(dtype=wp.float32),
     centroid: wp.array2d(dtype=wp.vec3),
     clump_length: wp.array(dtype=wp.float32),
     first_sample: int,
+    window: int,
     # outputs
     spread: wp.array(dtype=wp.float32),
     clump_spread: wp.array(dtype=wp.float32),
 ):
     """Mean distance from a member's samples (from ``first_sample`` on) to its clump's centroid
     polyline, relative to the clump's longest curve: the pair distance's measure, taken against the
-    centroid. The clump keeps the largest of its members'."""
+    centroid. ``window`` > 0 searches only the centroid segments within ``window`` of the slice at
+    the sample's arc length (0: all). The clump keeps the largest of its members'."""
     c = wp.tid()
     k = label[c]
     sample_count = samples.shape[1]
+    last_segment = sample_count - 2
+    ratio = float(1.0)
+    if clump_length[k] > 0.0:
+        ratio = curve_length[c] / clump_length[k]
     total = float(0.0)
     for j in range(first_sample, sample_count):
-        total += distance_to_centroid(samples[c, j], centroid, k)
+        lo = int(0)
+        hi = last_segment
+        if window > 0:
+            centre = int(wp.min(float(j) * ratio, float(last_segment)))
+            lo = wp.max(0, centre - window)
+            hi = wp.min(last_segment, centre + window)
+        total += distance_to_centroid_window(samples[c, j], centroid, k, lo, hi)
     value = float(0.0)
     if clump_length[k] > 0.0:
         value = total / (float(sample_count - first_sample) * clump_length[k])

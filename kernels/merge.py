@@ -75,24 +75,91 @@ def propose_merges(
     wp.atomic_min(best, a, q * wp.int64(4294967296) + wp.int64(b))
 
 
+@wp.func
+def proposal_target(key: wp.int64) -> int:
+    return int(key % wp.int64(4294967296))
+
+
+@wp.func
+def proposal_distance(key: wp.int64, bound: float) -> float:
+    return float(key / wp.int64(4294967296)) / QUANTA_PER_BOUND * bound
+
+
+@wp.func
+def gives_to(a: int, b: int, clump_size: wp.array(dtype=wp.int32)) -> bool:
+    """The smaller clump (by size, then id) is the one that moves."""
+    return clump_size[a] < clump_size[b] or (clump_size[a] == clump_size[b] and a > b)
+
+
 @wp.kernel
-def accept_mutual_merges(
+def mark_receivers(
     best: wp.array(dtype=wp.int64),
+    clump_size: wp.array(dtype=wp.int32),
+    # outputs
+    receives: wp.array(dtype=wp.int32),
+):
+    a = wp.tid()
+    if best[a] == NO_PROPOSAL:
+        return
+    b = proposal_target(best[a])
+    if gives_to(a, b, clump_size):
+        receives[b] = 1
+
+
+@wp.kernel
+def gather_givers(
+    best: wp.array(dtype=wp.int64),
+    clump_size: wp.array(dtype=wp.int32),
+    receives: wp.array(dtype=wp.int32),
+    bound: float,
+    inv_quantum: float,
+    # outputs
+    inflow: wp.array(dtype=wp.int64),
+    best_giver: wp.array(dtype=wp.int64),
+):
+    """A clump that receives nobody gives itself to its cheapest target, if it is the smaller one.
+    The target sums size x centroid distance over its givers (fixed point, order-independent)."""
+    a = wp.tid()
+    if best[a] == NO_PROPOSAL or receives[a] != 0:
+        return
+    b = proposal_target(best[a])
+    if not gives_to(a, b, clump_size):
+        return
+    d = proposal_distance(best[a], bound)
+    wp.atomic_add(inflow, b, wp.int64(wp.round(float(clump_size[a]) * d * inv_quantum)))
+    wp.atomic_min(best_giver, b, (best[a] / wp.int64(4294967296)) * wp.int64(4294967296) + wp.int64(a))
+
+
+@wp.kernel
+def accept_givers(
+    best: wp.array(dtype=wp.int64),
+    clump_size: wp.array(dtype=wp.int32),
+    clump_spread: wp.array(dtype=wp.float32),
+    receives: wp.array(dtype=wp.int32),
+    inflow: wp.array(dtype=wp.int64),
+    best_giver: wp.array(dtype=wp.int64),
+    bound: float,
+    inv_quantum: float,
     # outputs
     merge_into: wp.array(dtype=wp.int32),
     merges: wp.array(dtype=wp.int32),
 ):
-    """Clumps that are each other's cheapest proposal merge, into the smaller id."""
+    """Every giver joins its target when the target's centroid, moved by at most
+    ``sum(size x distance) / target size`` over all its givers, keeps both clumps' members within
+    ``bound``; otherwise only the target's cheapest giver joins (that pair alone was checked
+    when it was proposed)."""
     a = wp.tid()
     merge_into[a] = a
-    if best[a] == NO_PROPOSAL:
+    if best[a] == NO_PROPOSAL or receives[a] != 0:
         return
-    b = int(best[a] % wp.int64(4294967296))
-    if best[b] == NO_PROPOSAL:
+    b = proposal_target(best[a])
+    if not gives_to(a, b, clump_size):
         return
-    if int(best[b] % wp.int64(4294967296)) != a:
-        return
-    if b < a:
+    d = proposal_distance(best[a], bound)
+    shift = float(inflow[b]) / inv_quantum / float(clump_size[b])
+    together = clump_spread[b] + shift <= bound and clump_spread[a] + d + shift <= bound
+    cheapest = proposal_target(best_giver[b]) == a
+    if together or cheapest:
         merge_into[a] = b
         wp.atomic_add(merges, 0, 1)
 

@@ -19,27 +19,35 @@ def point_segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3) -> float:
 
 @wp.func
 def mean_distance_to_polyline(
-    samples: wp.array2d(dtype=wp.vec3), from_curve: int, to_curve: int, first_sample: int, window: int
+    samples: wp.array2d(dtype=wp.vec3),
+    curve_length: wp.array(dtype=wp.float32),
+    from_curve: int,
+    to_curve: int,
+    first_sample: int,
+    window: int,
 ) -> float:
     """Mean over ``from_curve``'s samples ``first_sample..S-1`` of the distance to ``to_curve``'s sampled polyline.
 
-    ``window`` > 0 limits the search to segments within ``window`` of the
-    sample's own index (both curves are sampled at the same arc fractions);
-    0 searches every segment.
+    ``window`` > 0 searches only the segments within ``window`` of the index
+    where ``to_curve`` reaches the same arc length from the root (curves that
+    travel together are nearest there); 0 searches every segment.
     """
     sample_count = samples.shape[1]
+    last_segment = sample_count - 2
+    ratio = float(1.0)
+    if curve_length[to_curve] > 0.0:
+        ratio = curve_length[from_curve] / curve_length[to_curve]
     total = float(0.0)
     for j in range(first_sample, sample_count):
         p = samples[from_curve, j]
         lo = int(0)
-        hi = sample_count - 1
+        hi = last_segment
         if window > 0:
-            lo = wp.max(0, j - window)
-            hi = wp.min(sample_count - 1, j + window)
+            centre = int(wp.min(float(j) * ratio, float(last_segment)))
+            lo = wp.max(0, centre - window)
+            hi = wp.min(last_segment, centre + window)
         best = float(INFINITE_DISTANCE)
-        if lo == hi:
-            best = wp.length_sq(p - samples[to_curve, lo])
-        for s in range(lo, hi):
+        for s in range(lo, hi + 1):
             best = wp.min(best, point_segment_dist2(p, samples[to_curve, s], samples[to_curve, s + 1]))
         total += wp.sqrt(best)
     return total / float(sample_count - first_sample)
@@ -60,8 +68,8 @@ def relative_trajectory_distance(
     of its samples lie near the long curves even though their tips do not lie
     near it. Dividing by the longer length makes the measure scale-free.
     """
-    d_ab = mean_distance_to_polyline(samples, a, b, first_sample, window)
-    d_ba = mean_distance_to_polyline(samples, b, a, first_sample, window)
+    d_ab = mean_distance_to_polyline(samples, curve_length, a, b, first_sample, window)
+    d_ba = mean_distance_to_polyline(samples, curve_length, b, a, first_sample, window)
     d = wp.min(d_ab, d_ba)
     denom = wp.max(curve_length[a], curve_length[b])
     if denom > 0.0:
@@ -69,6 +77,14 @@ def relative_trajectory_distance(
     if d == 0.0:
         return 0.0
     return INFINITE_DISTANCE
+
+
+@wp.func
+def position_in_row(neighbour_index: wp.array2d(dtype=wp.int32), row: int, value: int) -> int:
+    for k in range(neighbour_index.shape[1]):
+        if neighbour_index[row, k] == value:
+            return k
+    return -1
 
 
 @wp.kernel
@@ -81,10 +97,31 @@ def pair_distances(
     # outputs
     pair_distance: wp.array2d(dtype=wp.float32),
 ):
-    """Relative trajectory distance for every (curve, neighbour) pair; infinite for padding."""
+    """Relative trajectory distance for every (curve, neighbour) pair; infinite for padding.
+
+    The measure is symmetric, so a pair listed both ways is computed once, by the lower curve
+    index; :func:`copy_mirrored_distances` fills in the other side.
+    """
     c, k = wp.tid()
     n = neighbour_index[c, k]
     if n < 0:
         pair_distance[c, k] = INFINITE_DISTANCE
         return
+    if n < c and position_in_row(neighbour_index, n, c) >= 0:
+        return
     pair_distance[c, k] = relative_trajectory_distance(samples, curve_length, c, n, first_sample, window)
+
+
+@wp.kernel
+def copy_mirrored_distances(
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    # outputs
+    pair_distance: wp.array2d(dtype=wp.float32),
+):
+    c, k = wp.tid()
+    n = neighbour_index[c, k]
+    if n < 0 or n > c:
+        return
+    mirror = position_in_row(neighbour_index, n, c)
+    if mirror >= 0:
+        pair_distance[c, k] = pair_distance[n, mirror]

@@ -73,7 +73,7 @@ def test_nearest_roots_with_fewer_curves_than_k(device):
 def test_pair_distances_match_numpy(device):
     rng = np.random.default_rng(3)
     groom = random_groom(rng, curves=40)
-    params = ClumpParams(neighbours=6, samples=7, sample_start=0.3)
+    params = ClumpParams(neighbours=6, samples=7, sample_start=0.3, search_window=0)
     dg = upload_groom(groom, device)
     resampled, index, dist = neighbour_distances(dg, params)
     s = resampled.samples.numpy().astype(np.float64)
@@ -115,3 +115,14 @@ def test_union_find_long_random_chain(device):
     edges = [(int(order[i]), int(order[i + 1])) for i in range(299)]
     got = components_from_edges(device, 300, edges)
     assert (got == 0).all()
+
+
+def test_windowed_search_never_underestimates_and_keeps_links(device):
+    from warp_clumps import synthetic
+
+    dg = upload_groom(synthetic.curly_hair(1500, seed=4).groom, device)
+    exact = neighbour_distances(dg, ClumpParams(search_window=0))[2].numpy()
+    windowed = neighbour_distances(dg, ClumpParams(search_window=3))[2].numpy()
+    assert (windowed >= exact - 1e-7).all()
+    threshold = ClumpParams().threshold
+    assert ((windowed < threshold) != (exact < threshold)).mean() < 1e-3

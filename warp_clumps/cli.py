@@ -27,6 +27,7 @@ _HELP = {
     "min_clump_size": "clumps with fewer curves are dissolved into the nearest larger clump",
     "max_member_distance": "chaining guard: split clumps whose members stray further than this from "
                            "the centroid trajectory (fraction of length); 0 = plain union-find",
+    "search_window": "pair distance: segments searched either side of the same arc length; 0 = all (exact)",
     "straightness_bias": "selection: weight preferring straighter guides",
     "length_bias": "selection: weight preferring longer guides",
     "min_length_ratio": "selection: members shorter than this fraction of the clump's longest are not eligible",

@@ -75,7 +75,7 @@ def _initial_radius(roots: np.ndarray, k: int) -> float:
     within it get a wider radius afterwards, so the estimate only sets speed.
     """
     count = roots.shape[0]
-    take = min(count, 2048)
+    take = min(count, 512)
     subset = roots[:: max(1, count // take)][:take].astype(np.float64)
     if subset.shape[0] <= k:
         return 0.0
@@ -158,14 +158,15 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
 
 
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
-                  resampled: Resampled, first_sample: int) -> tuple[wp.array, wp.array]:
+                  resampled: Resampled, first_sample: int, window: int = 0) -> tuple[wp.array, wp.array]:
     """Per curve, the mean distance of its samples to its clump's centroid trajectory relative
     to the clump's longest curve; per clump, the largest of its members'."""
     device = dg.device
     spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
     clump_spread = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(ck.member_spread, dim=dg.curve_count,
-              inputs=[label, resampled.samples, slices.centroid, slices.clump_length, first_sample],
+              inputs=[label, resampled.samples, resampled.length, slices.centroid, slices.clump_length, first_sample,
+                      window],
               outputs=[spread, clump_spread], device=device)
     return spread, clump_spread
 
@@ -182,7 +183,8 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
     flag = wp.zeros(1, dtype=wp.int32, device=device)
     for split_round in range(_MAX_SPLIT_ROUNDS):
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
-        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
+                                        params.search_window)
         flag.zero_()
         wp.launch(sk.prepare_split, dim=c,
                   inputs=[label, clump_spread, float(params.max_member_distance), neighbour_index, pair_distance,
@@ -244,7 +246,10 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
     report(progress, "neighbours", 1.0)
     pair_distance = wp.empty(neighbour_index.shape, dtype=wp.float32, device=device)
     wp.launch(tk.pair_distances, dim=neighbour_index.shape,
-              inputs=[resampled.samples, resampled.length, neighbour_index, params.first_compared_sample, 0],
+              inputs=[resampled.samples, resampled.length, neighbour_index, params.first_compared_sample,
+                      params.search_window],
+              outputs=[pair_distance], device=device)
+    wp.launch(tk.copy_mirrored_distances, dim=neighbour_index.shape, inputs=[neighbour_index],
               outputs=[pair_distance], device=device)
     report(progress, "distances", 1.0)
     return resampled, neighbour_index, pair_distance
@@ -253,23 +258,37 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
 def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                        pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
                        progress: ProgressCallback) -> tuple[wp.array, int]:
-    """Merge linked clumps by centroid linkage while the spread bound provably holds (rounds of
-    mutual cheapest proposals), so the pieces of a split chain grow back to clumps as large as the
-    bound allows."""
+    """Merge linked clumps by centroid linkage while a conservative estimate says the spread bound
+    holds, so the pieces of a split chain grow back to clumps as large as the bound allows.
+
+    Each round, every clump proposes its cheapest feasible linked clump; the smaller of a pair
+    moves, a clump that receives does not move, and a target takes all its givers when the sum of
+    their pulls on its centroid keeps the bound (else only its cheapest giver)."""
     device = dg.device
     merges = wp.zeros(1, dtype=wp.int32, device=device)
     for merge_round in range(_MAX_MERGE_ROUNDS):
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
-        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
+                                        params.search_window)
         size = clump_sizes(label, clump_count)
         best = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
         wp.launch(mk.propose_merges, dim=neighbour_index.shape,
                   inputs=[label, neighbour_index, pair_distance, float(params.threshold), slices.centroid,
                           slices.clump_length, clump_spread, size, params.first_compared_sample,
                           float(params.max_member_distance)], outputs=[best], device=device)
+        bound = float(params.max_member_distance)
+        receives = wp.zeros(clump_count, dtype=wp.int32, device=device)
+        wp.launch(mk.mark_receivers, dim=clump_count, inputs=[best, size], outputs=[receives], device=device)
+        inflow = wp.zeros(clump_count, dtype=wp.int64, device=device)
+        best_giver = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
+        inv_quantum = float(2.0**40 / max(bound, 1e-30) / max(dg.curve_count, 1))
+        wp.launch(mk.gather_givers, dim=clump_count, inputs=[best, size, receives, bound, inv_quantum],
+                  outputs=[inflow, best_giver], device=device)
         merge_into = wp.empty(clump_count, dtype=wp.int32, device=device)
         merges.zero_()
-        wp.launch(mk.accept_mutual_merges, dim=clump_count, inputs=[best], outputs=[merge_into, merges], device=device)
+        wp.launch(mk.accept_givers, dim=clump_count,
+                  inputs=[best, size, clump_spread, receives, inflow, best_giver, bound, inv_quantum],
+                  outputs=[merge_into, merges], device=device)
         if int(merges.numpy()[0]) == 0:
             break
         merged = wp.empty_like(label)

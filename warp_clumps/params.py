@@ -39,6 +39,10 @@ class ClumpParams:
             clump's centroid trajectory (relative to the clump's longest curve)
             is split around seed curves. 0 turns the guard off and gives the
             spec's plain union-find.
+        search_window: Pair distance: each sample is compared with the other
+            curve's segments within this many of the one at the same arc
+            length from the root; 0 compares with every segment (exact,
+            ``S`` times the work).
         mode: ``"select"`` picks an existing curve per clump as its guide;
             ``"generate"`` builds a centroid curve per clump.
         straightness_bias: Selection: weight of ``1 - straightness`` in the
@@ -62,6 +66,7 @@ class ClumpParams:
     threshold: float = 0.03
     min_clump_size: int = 5
     max_member_distance: float = 0.05
+    search_window: int = 3
     mode: str = "select"
     straightness_bias: float = 0.5
     length_bias: float = 0.5
@@ -96,6 +101,7 @@ class ClumpParams:
         real("threshold", 0.0)
         integer("min_clump_size", 1)
         real("max_member_distance", 0.0)
+        integer("search_window", 0, 1024)
         if self.mode not in MODES:
             raise GroomError(f"parameter mode={self.mode!r} must be one of {', '.join(MODES)}")
         real("straightness_bias", 0.0)

@@ -98,7 +98,8 @@ def _assign_members(curves: int, clumps: int, stray_fraction: float, rng: np.ran
     return truth[rng.permutation(curves)]
 
 
-def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) -> SyntheticGroom:
+def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0,
+              points_per_curve: tuple[int, int] = (8, 24)) -> SyntheticGroom:
     """Long head hair on a scalp cap of radius 10 cm, hair about 25 cm long.
 
     Args:
@@ -107,6 +108,7 @@ def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) 
             20k curves, then the same 286 clumps on the scalp as curves grow
             (denser clumps, as a denser groom of the same style has).
         seed: Random seed.
+        points_per_curve: Inclusive range of vertex counts per curve.
 
     Returns:
         A ``SyntheticGroom``.
@@ -133,7 +135,7 @@ def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) 
     truth = _assign_members(curves, clumps, 0.01, rng)
     stray = truth < 0
     k = np.where(stray, rng.integers(0, clumps, curves), truth)
-    counts = rng.integers(8, 25, curves)
+    counts = rng.integers(points_per_curve[0], points_per_curve[1] + 1, curves)
     cut = np.where(rng.random(curves) < 0.3, rng.uniform(0.55, 1.0, curves), 1.0)
     radial = np.sqrt(rng.random(curves)) * spread[k]
     angle = rng.uniform(0, 2 * np.pi, curves)
