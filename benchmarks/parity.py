@@ -1,0 +1,76 @@
+"""CPU/CUDA parity: run the job on a fixed set of grooms on one device and save the decisions
+(clump ids, selected guides, generated guide points); compare a saved run with another device.
+
+The GPU machine's Warp has no CPU compiler, so the two halves run on two machines:
+
+    python benchmarks/parity.py --device cuda:0 --save OUT      # on the GPU machine
+    python benchmarks/parity.py --device cpu --compare OUT      # here
+
+Exit status 0 only when every clump id and every guide choice is identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from common import DATA, device_name, quiet_warp
+
+
+def grooms():
+    from warp_clumps import read_groom, synthetic
+
+    out = [(f"{kind}_3000", synthetic.make_groom(kind, 3000, seed=7).groom) for kind in synthetic.KINDS]
+    out.append(("head_hair_50000", synthetic.head_hair(50000, seed=3).groom))
+    for name in ("tressfx/ponytail_side.tfx", "ct2hair_samples/Curly_100.ply"):
+        if (DATA / name).exists():
+            out.append((name.split("/")[-1], read_groom(DATA / name)))
+    return out
+
+
+def decisions(groom, device):
+    from warp_clumps import extract_clumps
+
+    selected = extract_clumps(groom, device=device)
+    generated = extract_clumps(groom, device=device, mode="generate")
+    return {"clumpid": selected.clumpid, "guideid": selected.guideid, "clump_radius": selected.clump_radius,
+            "generated_clumpid": generated.clumpid, "generated_points": generated.guides.points,
+            "clump_width": selected.clump_width}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--save", metavar="DIR")
+    group.add_argument("--compare", metavar="DIR")
+    args = parser.parse_args()
+    quiet_warp()
+    print(f"device: {device_name(args.device)}")
+    failures = 0
+    for name, groom in grooms():
+        got = decisions(groom, args.device)
+        if args.save:
+            os.makedirs(args.save, exist_ok=True)
+            np.savez(os.path.join(args.save, f"{name}.npz"), **got)
+            print(f"{name}: {groom.curve_count} curves, {len(np.unique(got['clumpid']))} clumps saved")
+            continue
+        other = np.load(os.path.join(args.compare, f"{name}.npz"))
+        same_ids = np.array_equal(got["clumpid"], other["clumpid"])
+        same_guides = np.array_equal(got["guideid"], other["guideid"])
+        same_generated = np.array_equal(got["generated_clumpid"], other["generated_clumpid"])
+        point_gap = float(np.abs(got["generated_points"] - other["generated_points"]).max()) if same_generated else float("nan")
+        width_gap = float(np.abs(got["clump_width"] - other["clump_width"]).max()) if same_guides else float("nan")
+        ok = same_ids and same_guides and same_generated
+        failures += not ok
+        print(f"{name}: clump ids {'identical' if same_ids else 'DIFFER'}, selected guides "
+              f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids {'identical' if same_generated else 'DIFFER'}; "
+              f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
