@@ -75,23 +75,39 @@ def run_ours(groom, device, repeats):
     from warp_clumps import extract_clumps
 
     clock = StageClock(wp, device)
-    extract_clumps(groom, device=device, progress=clock)  # compile and warm up
-    best, best_stages, result = None, None, None
-    before_rss = _rss_bytes("VmRSS")
-    reset_peak_rss()
     if device.startswith("cuda"):
         base = wp.get_mempool_used_mem_current(device)
+    extract_clumps(groom, device=device, progress=clock)  # compile and warm up
+    if device.startswith("cuda"):
+        peak = wp.get_mempool_used_mem_high(device) - base
+    best, best_stages, result = None, None, None
     for _ in range(repeats):
         clock.begin()
         result = extract_clumps(groom, device=device, progress=clock)
         elapsed = time.perf_counter() - clock.start
         if best is None or elapsed < best:
             best, best_stages = elapsed, clock.stages()
-    if device.startswith("cuda"):
-        peak = wp.get_mempool_used_mem_high(device) - base
-    else:
-        peak = _rss_bytes("VmHWM") - before_rss
+    if not device.startswith("cuda"):
+        peak = cpu_peak_memory(groom)
     return best, best_stages, peak, result
+
+
+def cpu_peak_memory(groom) -> int:
+    """Peak resident memory the job adds on the CPU, measured in a fresh process: the high-water
+    mark of one call minus the resident size just before it (groom already in memory)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "groom.npz")
+        np.savez(path, points=groom.points, counts=groom.curve_vertex_counts)
+        code = ("import sys; sys.path.insert(0, %r); import numpy as np, speed, common; wp = common.quiet_warp(); "
+                "import warp_clumps as wc; d = np.load(%r); g = wc.Groom(d['points'], d['counts']); "
+                "wc.extract_clumps(wc.synthetic.head_hair(200).groom); before = speed._rss_bytes('VmRSS'); "
+                "speed.reset_peak_rss(); wc.extract_clumps(g); print(speed._rss_bytes('VmHWM') - before)"
+                % (HERE, path))
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=3600)
+        try:
+            return int(out.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            return -1
 
 
 def cold_start(device: str, cache_dir: str) -> float:

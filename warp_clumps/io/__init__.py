@@ -70,7 +70,12 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
         raise GroomFileError(f"{path}: {size} bytes is larger than the {_MAX_FILE_BYTES}-byte limit")
     with open(path, "rb") as f:
         data = f.read()
-    groom = READERS[ext](data, path)
+    try:
+        groom = READERS[ext](data, path)
+    except GroomFileError:
+        raise
+    except GroomError as exc:  # the file parsed but holds impossible curves (NaN points, bad counts)
+        raise GroomFileError(f"{path}: {exc}") from None
     groom.metadata.update({"source": path, "source_format": ext[1:]})
     return groom
 
@@ -78,6 +83,9 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
 def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
     """Write a groom (and a result's clump ids, guide ids and colours) as ``.npz``, atomically."""
     path = os.fspath(path)
+    if result is not None and result.clumpid.shape[0] != groom.curve_count:
+        raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
+                         f"{groom.curve_count} curves: it belongs to another groom")
     arrays = {"points": groom.points, "curve_vertex_counts": groom.curve_vertex_counts}
     arrays.update({f"point:{k}": v for k, v in groom.point_attributes.items()})
     arrays.update({f"curve:{k}": v for k, v in groom.curve_attributes.items()})

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GroomFileError
+from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 
 __all__ = ["read_usd", "write_usd"]
@@ -19,6 +19,46 @@ def _pxr():
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # imported lazily: usd-core is heavy to import
 
     return Gf, Sdf, Usd, UsdGeom, Vt
+
+
+def _read_prim(UsdGeom, cache, code, p):
+    """Points in world space, counts and primvars of one BasisCurves prim (None if it is empty)."""
+    constants: dict[str, Any] = {}
+    curves = UsdGeom.BasisCurves(p)
+    pts = curves.GetPointsAttr().Get(code)
+    counts = curves.GetCurveVertexCountsAttr().Get(code)
+    if pts is None or counts is None or len(counts) == 0:
+        return None
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(counts, dtype=np.int64)
+    if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
+        raise GroomFileError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
+                             f"but it has {pts.shape[0]} points")
+    matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
+    world = pts @ matrix[:3, :3] + matrix[3, :3]
+    pa: dict[str, np.ndarray] = {}
+    ca: dict[str, np.ndarray] = {}
+    widths = curves.GetWidthsAttr().Get(code)
+    if widths is not None and len(widths) == pts.shape[0]:
+        pa["width"] = np.asarray(widths, dtype=np.float32)
+    for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
+        name = pv.GetPrimvarName()
+        if name in _RESULT_PRIMVARS:
+            continue
+        value = pv.ComputeFlattened(code)
+        if value is None:
+            continue
+        array = np.asarray(value)
+        if array.dtype == object:
+            array = np.asarray([str(v) for v in value])
+        interp = pv.GetInterpolation()
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
+            pa[name] = array
+        elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
+            ca[name] = array
+        elif interp == UsdGeom.Tokens.constant:
+            constants[name] = array.tolist() if array.ndim else array.item()
+    return world, counts, pa, ca, constants
 
 
 def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -> Groom:
@@ -61,48 +101,24 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
     constants: dict[str, Any] = {}
     curve_start = point_start = 0
     for p in prims:
-        curves = UsdGeom.BasisCurves(p)
-        pts = curves.GetPointsAttr().Get(code)
-        counts = curves.GetCurveVertexCountsAttr().Get(code)
-        if pts is None or counts is None or len(counts) == 0:
+        try:
+            prim_data = _read_prim(UsdGeom, cache, code, p)
+        except GroomFileError as exc:
+            raise GroomFileError(f"{path}: {exc}") from None
+        except Exception as exc:  # a prim whose attributes have unexpected types or shapes
+            raise GroomFileError(f"{path}: prim {p.GetPath()}: unreadable curves: {exc}") from None
+        if prim_data is None:
             continue
-        pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
-        counts = np.asarray(counts, dtype=np.int64)
-        if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
-            raise GroomFileError(f"{path}: prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
-                                 f"but it has {pts.shape[0]} points")
-        matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
-        world = pts @ matrix[:3, :3] + matrix[3, :3]
-        pa: dict[str, np.ndarray] = {}
-        ca: dict[str, np.ndarray] = {}
-        widths = curves.GetWidthsAttr().Get(code)
-        if widths is not None and len(widths) == pts.shape[0]:
-            pa["width"] = np.asarray(widths, dtype=np.float32)
-        for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
-            name = pv.GetPrimvarName()
-            if name in _RESULT_PRIMVARS:
-                continue
-            value = pv.ComputeFlattened(code)
-            if value is None:
-                continue
-            array = np.asarray(value)
-            if array.dtype == object:
-                array = np.asarray([str(v) for v in value])
-            interp = pv.GetInterpolation()
-            if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
-                pa[name] = array
-            elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
-                ca[name] = array
-            elif interp == UsdGeom.Tokens.constant:
-                constants[name] = array.tolist() if array.ndim else array.item()
+        world, counts, pa, ca, prim_constants = prim_data
+        constants.update(prim_constants)
         all_points.append(world)
         all_counts.append(counts)
         point_attrs.append(pa)
         curve_attrs.append(ca)
         sources.append({"path": str(p.GetPath()), "curve_start": curve_start, "curve_count": int(counts.size),
-                        "point_start": point_start, "point_count": int(pts.shape[0])})
+                        "point_start": point_start, "point_count": int(world.shape[0])})
         curve_start += int(counts.size)
-        point_start += int(pts.shape[0])
+        point_start += int(world.shape[0])
     if not all_points:
         raise GroomFileError(f"{path}: the stage's BasisCurves prims hold no curves")
 
@@ -124,8 +140,13 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         "meters_per_unit": float(UsdGeom.GetStageMetersPerUnit(stage)),
         "constants": constants,
     }
-    return Groom(np.concatenate(all_points).astype(np.float32), np.concatenate(all_counts),
-                 merged(point_attrs), merged(curve_attrs), metadata)
+    try:
+        return Groom(np.concatenate(all_points).astype(np.float32), np.concatenate(all_counts),
+                     merged(point_attrs), merged(curve_attrs), metadata)
+    except GroomFileError:
+        raise
+    except GroomError as exc:
+        raise GroomFileError(f"{path}: {exc}") from None
 
 
 def _vt_array(values: np.ndarray):
@@ -215,10 +236,14 @@ def write_usd(path: str, groom: Groom, result) -> None:
     so a failure leaves no partial file and the input is never touched.
 
     Raises:
+        GroomError: The result does not belong to the groom.
         GroomFileError: The output cannot be written.
     """
     Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     path = os.fspath(path)
+    if result.clumpid.shape[0] != groom.curve_count:
+        raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
+                         f"{groom.curve_count} curves: it belongs to another groom")
     directory, base = os.path.split(os.path.abspath(path))
     stem, ext = os.path.splitext(base)
     if ext.lower() not in (".usd", ".usda", ".usdc"):
