@@ -97,6 +97,7 @@ def member_spread(
     clump_length: wp.array(dtype=wp.float32),
     first_sample: int,
     window: int,
+    dirty: wp.array(dtype=wp.int32),
     # outputs
     spread: wp.array(dtype=wp.float32),
     clump_spread: wp.array(dtype=wp.float32),
@@ -104,9 +105,13 @@ def member_spread(
     """Mean distance from a member's samples (from ``first_sample`` on) to its clump's centroid
     polyline, relative to the clump's longest curve: the pair distance's measure, taken against the
     centroid. ``window`` > 0 searches only the centroid segments within ``window`` of the slice at
-    the sample's arc length (0: all). The clump keeps the largest of its members'."""
+    the sample's arc length (0: all). The clump keeps the largest of its members'. A curve with
+    ``dirty[c] == 0`` (its clump unchanged) keeps the spread already in ``spread``."""
     c = wp.tid()
     k = label[c]
+    if dirty[c] == 0:
+        wp.atomic_max(clump_spread, k, spread[c])
+        return
     sample_count = samples.shape[1]
     last_segment = sample_count - 2
     ratio = float(1.0)

@@ -7,7 +7,7 @@ comparisons, so they do not depend on thread order.
 
 import warp as wp
 
-from .centroid import distance_to_centroid
+from .centroid import distance_to_centroid_window
 
 wp.set_module_options({"enable_backward": False})
 
@@ -17,21 +17,37 @@ QUANTA_PER_BOUND = wp.constant(16777216.0)
 
 
 @wp.func
-def centroid_distance(centroid: wp.array2d(dtype=wp.vec3), a: int, b: int, first_slice: int) -> float:
+def centroid_distance(
+    centroid: wp.array2d(dtype=wp.vec3), clump_length: wp.array(dtype=wp.float32), a: int, b: int, first_slice: int,
+    window: int,
+) -> float:
     """Mean distance from clump ``a``'s centroid slices (from ``first_slice``) to clump ``b``'s
-    centroid polyline."""
+    centroid polyline; ``window`` > 0 searches only the segments of ``b`` within ``window`` of the
+    slice at the same arc length."""
     slices = centroid.shape[1]
+    last_segment = slices - 2
+    ratio = float(1.0)
+    if clump_length[b] > 0.0:
+        ratio = clump_length[a] / clump_length[b]
     total = float(0.0)
     for j in range(first_slice, slices):
-        total += distance_to_centroid(centroid[a, j], centroid, b)
+        lo = int(0)
+        hi = last_segment
+        if window > 0:
+            centre = int(wp.min(float(j) * ratio, float(last_segment)))
+            lo = wp.max(0, centre - window)
+            hi = wp.min(last_segment, centre + window)
+        total += distance_to_centroid_window(centroid[a, j], centroid, b, lo, hi)
     return total / float(slices - first_slice)
 
 
 @wp.func
 def relative_centroid_distance(
-    centroid: wp.array2d(dtype=wp.vec3), clump_length: wp.array(dtype=wp.float32), a: int, b: int, first_slice: int
+    centroid: wp.array2d(dtype=wp.vec3), clump_length: wp.array(dtype=wp.float32), a: int, b: int, first_slice: int,
+    window: int,
 ) -> float:
-    d = wp.min(centroid_distance(centroid, a, b, first_slice), centroid_distance(centroid, b, a, first_slice))
+    d = wp.min(centroid_distance(centroid, clump_length, a, b, first_slice, window),
+               centroid_distance(centroid, clump_length, b, a, first_slice, window))
     denom = wp.max(clump_length[a], clump_length[b])
     if denom > 0.0:
         return d / denom
@@ -49,6 +65,7 @@ def propose_merges(
     clump_spread: wp.array(dtype=wp.float32),
     clump_size: wp.array(dtype=wp.int32),
     first_slice: int,
+    window: int,
     bound: float,
     # outputs
     best: wp.array(dtype=wp.int64),
@@ -65,7 +82,7 @@ def propose_merges(
     b = label[n]
     if a == b:
         return
-    d = relative_centroid_distance(centroid, clump_length, a, b, first_slice)
+    d = relative_centroid_distance(centroid, clump_length, a, b, first_slice, window)
     size_a = float(clump_size[a])
     size_b = float(clump_size[b])
     total = size_a + size_b
@@ -143,6 +160,7 @@ def accept_givers(
     # outputs
     merge_into: wp.array(dtype=wp.int32),
     merges: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
 ):
     """Every giver joins its target when the target's centroid, moved by at most
     ``sum(size x distance) / target size`` over all its givers, keeps both clumps' members within
@@ -162,12 +180,23 @@ def accept_givers(
     if together or cheapest:
         merge_into[a] = b
         wp.atomic_add(merges, 0, 1)
+        changed[a] = 1
+        changed[b] = 1
 
 
 @wp.kernel
-def apply_merges(label: wp.array(dtype=wp.int32), merge_into: wp.array(dtype=wp.int32), new_label: wp.array(dtype=wp.int32)):
+def apply_merges(
+    label: wp.array(dtype=wp.int32),
+    merge_into: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    # outputs
+    new_label: wp.array(dtype=wp.int32),
+    dirty: wp.array(dtype=wp.int32),
+):
+    """Relabel merged curves; a curve is dirty when its clump gave or received members."""
     c = wp.tid()
     new_label[c] = merge_into[label[c]]
+    dirty[c] = changed[label[c]]
 
 
 @wp.kernel
@@ -176,9 +205,11 @@ def absorb_small_clumps(
     clump_size: wp.array(dtype=wp.int32),
     neighbour_index: wp.array2d(dtype=wp.int32),
     samples: wp.array2d(dtype=wp.vec3),
+    curve_length: wp.array(dtype=wp.float32),
     centroid: wp.array2d(dtype=wp.vec3),
     clump_length: wp.array(dtype=wp.float32),
     first_sample: int,
+    window: int,
     min_size: int,
     bound: float,
     # outputs
@@ -187,8 +218,8 @@ def absorb_small_clumps(
 ):
     """A curve of a clump under ``min_size`` joins the nearest larger clump among its neighbours'
     clumps, nearest by the mean distance of its samples to that clump's centroid trajectory
-    (relative to the clump's longest curve), if that distance is within ``bound``; ties go to the
-    lower clump id. With none, it stays."""
+    (relative to the clump's longest curve; ``window`` as in the pair distance), if that distance
+    is within ``bound``; ties go to the lower clump id. With none, it stays."""
     c = wp.tid()
     own = label[c]
     new_label[c] = own
@@ -206,9 +237,18 @@ def absorb_small_clumps(
             continue
         if m == best_clump:
             continue
+        ratio = float(1.0)
+        if clump_length[m] > 0.0:
+            ratio = curve_length[c] / clump_length[m]
         total = float(0.0)
         for j in range(first_sample, sample_count):
-            total += distance_to_centroid(samples[c, j], centroid, m)
+            lo = int(0)
+            hi = sample_count - 2
+            if window > 0:
+                centre = int(wp.min(float(j) * ratio, float(sample_count - 2)))
+                lo = wp.max(0, centre - window)
+                hi = wp.min(sample_count - 2, centre + window)
+            total += distance_to_centroid_window(samples[c, j], centroid, m, lo, hi)
         d = float(0.0)
         if clump_length[m] > 0.0:
             d = total / (float(sample_count - first_sample) * clump_length[m])

@@ -11,6 +11,8 @@ def resample_curves(
     curve_offsets: wp.array(dtype=wp.int32),
     spacing: wp.array(dtype=wp.float32),
     use_fractions: int,
+    previous_spacing: wp.array(dtype=wp.float32),
+    reuse: int,
     # outputs
     samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
@@ -21,9 +23,12 @@ def resample_curves(
 
     With ``use_fractions`` the step is ``length / (S - 1)`` (regular arc
     fractions, every sample valid); otherwise it is ``spacing[c]`` and samples
-    past the tip repeat the tip, ``valid_samples[c]`` counting those that do not.
+    past the tip repeat the tip, ``valid_samples[c]`` counting those that do not. With ``reuse``,
+    a curve whose spacing equals ``previous_spacing[c]`` keeps the outputs already in the buffers.
     """
     c = wp.tid()
+    if reuse != 0 and use_fractions == 0 and spacing[c] == previous_spacing[c]:
+        return
     start = curve_offsets[c]
     end = curve_offsets[c + 1]
     sample_count = samples.shape[1]

@@ -46,23 +46,32 @@ class Resampled:
     straightness: wp.array
 
 
-def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None) -> Resampled:
+def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None,
+             previous: tuple[Resampled, wp.array] | None = None) -> Resampled:
     """Sample every curve at ``sample_count`` regular arc fractions, or at ``j * spacing[c]``.
 
-    One launch over all curves.
+    One launch over all curves. ``previous`` (an earlier result and its
+    spacing) is updated in place, recomputing only the curves whose spacing
+    changed.
     """
     device = dg.device
     c = dg.curve_count
-    out = Resampled(
-        samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
-        valid=wp.empty(c, dtype=wp.int32, device=device),
-        length=wp.empty(c, dtype=wp.float32, device=device),
-        straightness=wp.empty(c, dtype=wp.float32, device=device),
-    )
+    if previous is not None:
+        out, previous_spacing = previous
+    else:
+        out = Resampled(
+            samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
+            valid=wp.empty(c, dtype=wp.int32, device=device),
+            length=wp.empty(c, dtype=wp.float32, device=device),
+            straightness=wp.empty(c, dtype=wp.float32, device=device),
+        )
     use_fractions = 1 if spacing is None else 0
     if spacing is None:
         spacing = wp.zeros(c, dtype=wp.float32, device=device)
-    wp.launch(rk.resample_curves, dim=c, inputs=[dg.points, dg.curve_offsets, spacing, use_fractions],
+    if previous is None:
+        previous_spacing = spacing
+    wp.launch(rk.resample_curves, dim=c,
+              inputs=[dg.points, dg.curve_offsets, spacing, use_fractions, previous_spacing, int(previous is not None)],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
 
@@ -127,25 +136,29 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
 @dataclass
 class ClumpSlices:
     """Per clump: longest member length and centroid trajectory at ``S`` arc slices; per member:
-    its positions at those slices (the tip past its end) and how many slices it reaches."""
+    its positions at those slices (the tip past its end), how many slices it reaches, and the
+    slice spacing they were taken at."""
 
     clump_length: wp.array
     slice_samples: wp.array
     valid: wp.array
     centroid: wp.array
+    sliced: Resampled
+    spacing: wp.array
 
 
 def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
-                 slice_count: int) -> ClumpSlices:
+                 slice_count: int, previous: ClumpSlices | None = None) -> ClumpSlices:
     """Centroid trajectories of all clumps: members resampled at their clump's arc slices and
-    averaged per slice in order-independent fixed point."""
+    averaged per slice in order-independent fixed point. With ``previous`` (same curves, fewer
+    or equal changes), members whose clump kept its longest length are not resampled again."""
     device = dg.device
     c = dg.curve_count
     clump_length = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(ck.clump_longest_length, dim=c, inputs=[label, curve_length, clump_length], device=device)
     spacing = wp.empty(c, dtype=wp.float32, device=device)
     wp.launch(ck.slice_spacing, dim=c, inputs=[label, clump_length, slice_count], outputs=[spacing], device=device)
-    sliced = resample(dg, slice_count, spacing)
+    sliced = resample(dg, slice_count, spacing, None if previous is None else (previous.sliced, previous.spacing))
     slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
     slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
     wp.launch(ck.accumulate_slices, dim=(c, slice_count),
@@ -154,19 +167,25 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
     centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
     wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum],
               outputs=[centroid], device=device)
-    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid)
+    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid, sliced, spacing)
 
 
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
-                  resampled: Resampled, first_sample: int, window: int = 0) -> tuple[wp.array, wp.array]:
+                  resampled: Resampled, first_sample: int, window: int = 0,
+                  previous: tuple[wp.array, wp.array] | None = None) -> tuple[wp.array, wp.array]:
     """Per curve, the mean distance of its samples to its clump's centroid trajectory relative
-    to the clump's longest curve; per clump, the largest of its members'."""
+    to the clump's longest curve; per clump, the largest of its members'. ``previous`` (the
+    per-curve spreads of the last call and a dirty flag per curve) recomputes only dirty curves."""
     device = dg.device
-    spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
+    if previous is None:
+        spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
+        dirty = wp.full(dg.curve_count, 1, dtype=wp.int32, device=device)
+    else:
+        spread, dirty = previous
     clump_spread = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(ck.member_spread, dim=dg.curve_count,
               inputs=[label, resampled.samples, resampled.length, slices.centroid, slices.clump_length, first_sample,
-                      window],
+                      window, dirty],
               outputs=[spread, clump_spread], device=device)
     return spread, clump_spread
 
@@ -266,17 +285,21 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
     their pulls on its centroid keeps the bound (else only its cheapest giver)."""
     device = dg.device
     merges = wp.zeros(1, dtype=wp.int32, device=device)
+    bound = float(params.max_member_distance)
+    slices = None
+    spread_state = None
     for merge_round in range(_MAX_MERGE_ROUNDS):
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
-        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
-                                        params.search_window)
+        # clumps untouched by the last round keep their slices and spreads: only merged ones are redone
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
+        spread, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
+                                             params.search_window, spread_state)
         size = clump_sizes(label, clump_count)
         best = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
         wp.launch(mk.propose_merges, dim=neighbour_index.shape,
                   inputs=[label, neighbour_index, pair_distance, float(params.threshold), slices.centroid,
                           slices.clump_length, clump_spread, size, params.first_compared_sample,
-                          float(params.max_member_distance)], outputs=[best], device=device)
-        bound = float(params.max_member_distance)
+                          params.search_window, bound],
+                  outputs=[best], device=device)
         receives = wp.zeros(clump_count, dtype=wp.int32, device=device)
         wp.launch(mk.mark_receivers, dim=clump_count, inputs=[best, size], outputs=[receives], device=device)
         inflow = wp.zeros(clump_count, dtype=wp.int64, device=device)
@@ -285,14 +308,18 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
         wp.launch(mk.gather_givers, dim=clump_count, inputs=[best, size, receives, bound, inv_quantum],
                   outputs=[inflow, best_giver], device=device)
         merge_into = wp.empty(clump_count, dtype=wp.int32, device=device)
+        changed = wp.zeros(clump_count, dtype=wp.int32, device=device)
         merges.zero_()
         wp.launch(mk.accept_givers, dim=clump_count,
                   inputs=[best, size, clump_spread, receives, inflow, best_giver, bound, inv_quantum],
-                  outputs=[merge_into, merges], device=device)
+                  outputs=[merge_into, merges, changed], device=device)
         if int(merges.numpy()[0]) == 0:
             break
         merged = wp.empty_like(label)
-        wp.launch(mk.apply_merges, dim=dg.curve_count, inputs=[label, merge_into, merged], device=device)
+        dirty = wp.empty_like(label)
+        wp.launch(mk.apply_merges, dim=dg.curve_count, inputs=[label, merge_into, changed], outputs=[merged, dirty],
+                  device=device)
+        spread_state = (spread, dirty)
         label, clump_count = dense_labels(merged)
         report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
     return label, clump_count
@@ -314,14 +341,16 @@ def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, n
     device = dg.device
     bound = params.max_member_distance if params.max_member_distance > 0.0 else 3.4e38
     changed = wp.zeros(1, dtype=wp.int32, device=device)
+    slices = None
     for _ in range(_MAX_DISSOLVE_PASSES):
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
         size = clump_sizes(label, clump_count)
         changed.zero_()
         moved = wp.empty_like(label)
         wp.launch(mk.absorb_small_clumps, dim=dg.curve_count,
-                  inputs=[label, size, neighbour_index, resampled.samples, slices.centroid, slices.clump_length,
-                          params.first_compared_sample, int(params.min_clump_size), float(bound)],
+                  inputs=[label, size, neighbour_index, resampled.samples, resampled.length, slices.centroid,
+                          slices.clump_length, params.first_compared_sample, params.search_window,
+                          int(params.min_clump_size), float(bound)],
                   outputs=[moved, changed], device=device)
         if int(changed.numpy()[0]) == 0:
             break
