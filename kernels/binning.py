@@ -3,6 +3,7 @@
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
+from .resample import local_point
 
 wp.set_module_options({"enable_backward": False})
 
@@ -28,6 +29,7 @@ def clump_axes(
 @wp.kernel
 def project_points(
     points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
     point_curve: wp.array(dtype=wp.int32),
     label: wp.array(dtype=wp.int32),
     axis_origin: wp.array(dtype=wp.vec3),
@@ -38,7 +40,7 @@ def project_points(
 ):
     i = wp.tid()
     k = label[point_curve[i]]
-    t = wp.max(wp.dot(points[i] - axis_origin[k], axis_direction[k]), 0.0)
+    t = wp.max(wp.dot(local_point(points, i, origin) - axis_origin[k], axis_direction[k]), 0.0)
     projection[i] = t
     wp.atomic_max(clump_extent, k, t)
 
@@ -46,6 +48,7 @@ def project_points(
 @wp.kernel
 def accumulate_bins(
     points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
     point_curve: wp.array(dtype=wp.int32),
     label: wp.array(dtype=wp.int32),
     projection: wp.array(dtype=wp.float32),
@@ -66,7 +69,7 @@ def accumulate_bins(
     b = int(0)
     if clump_extent[k] > 0.0:
         b = wp.clamp(int(projection[i] / clump_extent[k] * float(bins)), 0, bins - 1)
-    p = points[i]
+    p = local_point(points, i, origin)
     wp.atomic_add(bin_sum, k, b, 0, to_fixed(p[0], inv_quantum))
     wp.atomic_add(bin_sum, k, b, 1, to_fixed(p[1], inv_quantum))
     wp.atomic_add(bin_sum, k, b, 2, to_fixed(p[2], inv_quantum))

@@ -5,9 +5,17 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.func
+def local_point(points: wp.array(dtype=wp.vec3), i: int, origin: wp.vec3) -> wp.vec3:
+    """A point in the groom's local frame (translated by ``origin``), computed on read so the
+    groom's own buffer needs no translated copy."""
+    return points[i] - origin
+
+
 @wp.kernel
 def resample_curves(
     points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
     curve_offsets: wp.array(dtype=wp.int32),
     spacing: wp.array(dtype=wp.float32),
     use_fractions: int,
@@ -34,8 +42,8 @@ def resample_curves(
     sample_count = samples.shape[1]
     total = float(0.0)
     for i in range(start + 1, end):
-        total += wp.length(points[i] - points[i - 1])
-    chord = wp.length(points[end - 1] - points[start])
+        total += wp.length(local_point(points, i, origin) - local_point(points, i - 1, origin))
+    chord = wp.length(local_point(points, end - 1, origin) - local_point(points, start, origin))
     curve_length[c] = total
     if total > 0.0:
         straightness[c] = wp.min(chord / total, 1.0)
@@ -52,25 +60,33 @@ def resample_curves(
     for j in range(sample_count):
         target = step * float(j)
         if j == 0:
-            samples[c, j] = points[start]
+            samples[c, j] = local_point(points, start, origin)
             valid = 1
             continue
         if target >= total or end - start < 2:
-            samples[c, j] = points[end - 1]
+            samples[c, j] = local_point(points, end - 1, origin)
             # within float noise of the tip still counts as reaching it
             if target <= total * 1.000001 and total > 0.0:
                 valid = j + 1
             continue
-        seg_len = wp.length(points[seg + 1] - points[seg])
+        seg_len = wp.length(local_point(points, seg + 1, origin) - local_point(points, seg, origin))
         while seg + 2 < end and seg_start_arc + seg_len < target:
             seg_start_arc += seg_len
             seg += 1
-            seg_len = wp.length(points[seg + 1] - points[seg])
+            seg_len = wp.length(local_point(points, seg + 1, origin) - local_point(points, seg, origin))
         u = float(0.0)
         if seg_len > 0.0:
             u = wp.clamp((target - seg_start_arc) / seg_len, 0.0, 1.0)
-        samples[c, j] = wp.lerp(points[seg], points[seg + 1], u)
+        samples[c, j] = wp.lerp(local_point(points, seg, origin), local_point(points, seg + 1, origin), u)
         valid = j + 1
     if use_fractions != 0:
         valid = sample_count
     valid_samples[c] = valid
+
+
+@wp.kernel
+def label_points(curve_offsets: wp.array(dtype=wp.int32), point_curve: wp.array(dtype=wp.int32)):
+    """The curve each point belongs to."""
+    c = wp.tid()
+    for i in range(curve_offsets[c], curve_offsets[c + 1]):
+        point_curve[i] = c

@@ -3,6 +3,7 @@
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
+from .resample import local_point
 
 wp.set_module_options({"enable_backward": False})
 
@@ -38,6 +39,7 @@ def guide_tangents(
 @wp.kernel
 def accumulate_slabs(
     points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
     point_curve: wp.array(dtype=wp.int32),
     label: wp.array(dtype=wp.int32),
     skip_curve: wp.array(dtype=wp.int32),
@@ -60,7 +62,7 @@ def accumulate_slabs(
     k = label[c]
     if skip_curve[k] == c:
         return
-    p = points[i]
+    p = local_point(points, i, origin)
     for g in range(guide_offsets[k], guide_offsets[k + 1]):
         d = p - guide_points[g]
         along = wp.dot(d, tangent[g])

@@ -25,12 +25,15 @@ def mean_distance_to_polyline(
     to_curve: int,
     first_sample: int,
     window: int,
+    limit: float,
 ) -> float:
     """Mean over ``from_curve``'s samples ``first_sample..S-1`` of the distance to ``to_curve``'s sampled polyline.
 
     ``window`` > 0 searches only the segments within ``window`` of the index
     where ``to_curve`` reaches the same arc length from the root (curves that
-    travel together are nearest there); 0 searches every segment.
+    travel together are nearest there); 0 searches every segment. The walk
+    stops once the mean can no longer fall under ``limit`` (an absolute
+    distance), returning a value at or above it.
     """
     sample_count = samples.shape[1]
     last_segment = sample_count - 2
@@ -38,7 +41,10 @@ def mean_distance_to_polyline(
     if curve_length[to_curve] > 0.0:
         ratio = curve_length[from_curve] / curve_length[to_curve]
     total = float(0.0)
+    budget = limit * float(sample_count - first_sample)
     for j in range(first_sample, sample_count):
+        if total >= budget:
+            break
         p = samples[from_curve, j]
         lo = int(0)
         hi = last_segment
@@ -61,17 +67,23 @@ def relative_trajectory_distance(
     b: int,
     first_sample: int,
     window: int,
+    cutoff: float,
 ) -> float:
     """Symmetric distance: the smaller of the two directed means, over the longer curve's length.
 
     Taking the smaller direction lets a member cut short join its clump: all
     of its samples lie near the long curves even though their tips do not lie
     near it. Dividing by the longer length makes the measure scale-free.
+    Distances at or above ``cutoff`` are only known to be there: the
+    search stops early, and a value at or above ``cutoff`` is returned.
     """
-    d_ab = mean_distance_to_polyline(samples, curve_length, a, b, first_sample, window)
-    d_ba = mean_distance_to_polyline(samples, curve_length, b, a, first_sample, window)
-    d = wp.min(d_ab, d_ba)
     denom = wp.max(curve_length[a], curve_length[b])
+    limit = float(INFINITE_DISTANCE)
+    if cutoff < 1.0e30 and denom > 0.0:
+        limit = cutoff * denom
+    d_ab = mean_distance_to_polyline(samples, curve_length, a, b, first_sample, window, limit)
+    d_ba = mean_distance_to_polyline(samples, curve_length, b, a, first_sample, window, wp.min(limit, d_ab))
+    d = wp.min(d_ab, d_ba)
     if denom > 0.0:
         return d / denom
     if d == 0.0:
@@ -94,10 +106,12 @@ def pair_distances(
     neighbour_index: wp.array2d(dtype=wp.int32),
     first_sample: int,
     window: int,
+    cutoff: float,
     # outputs
     pair_distance: wp.array2d(dtype=wp.float32),
 ):
-    """Relative trajectory distance for every (curve, neighbour) pair; infinite for padding.
+    """Relative trajectory distance for every (curve, neighbour) pair; infinite for padding;
+    exact under ``cutoff``, a value at or above it otherwise.
 
     The measure is symmetric, so a pair listed both ways is computed once, by the lower curve
     index; :func:`copy_mirrored_distances` fills in the other side.
@@ -109,7 +123,7 @@ def pair_distances(
         return
     if n < c and position_in_row(neighbour_index, n, c) >= 0:
         return
-    pair_distance[c, k] = relative_trajectory_distance(samples, curve_length, c, n, first_sample, window)
+    pair_distance[c, k] = relative_trajectory_distance(samples, curve_length, c, n, first_sample, window, cutoff)
 
 
 @wp.kernel

@@ -75,7 +75,7 @@ def test_pair_distances_match_numpy(device):
     groom = random_groom(rng, curves=40)
     params = ClumpParams(neighbours=6, samples=7, sample_start=0.3, search_window=0)
     dg = upload_groom(groom, device)
-    resampled, index, dist = neighbour_distances(dg, params)
+    resampled, index, dist = neighbour_distances(dg, params, exact=True)
     s = resampled.samples.numpy().astype(np.float64)
     length = resampled.length.numpy()
     got, idx = dist.numpy(), index.numpy()
@@ -121,8 +121,20 @@ def test_windowed_search_never_underestimates_and_keeps_links(device):
     from warp_clumps import synthetic
 
     dg = upload_groom(synthetic.curly_hair(1500, seed=4).groom, device)
-    exact = neighbour_distances(dg, ClumpParams(search_window=0))[2].numpy()
-    windowed = neighbour_distances(dg, ClumpParams(search_window=3))[2].numpy()
+    exact = neighbour_distances(dg, ClumpParams(search_window=0), exact=True)[2].numpy()
+    windowed = neighbour_distances(dg, ClumpParams(search_window=3), exact=True)[2].numpy()
     assert (windowed >= exact - 1e-7).all()
     threshold = ClumpParams().threshold
     assert ((windowed < threshold) != (exact < threshold)).mean() < 1e-3
+
+
+def test_early_stop_is_exact_under_the_threshold_and_bounded_above_it(device):
+    from warp_clumps import synthetic
+
+    dg = upload_groom(synthetic.head_hair(1500, seed=2).groom, device)
+    params = ClumpParams()
+    exact = neighbour_distances(dg, params, exact=True)[2].numpy()
+    fast = neighbour_distances(dg, params)[2].numpy()
+    under = exact < params.threshold
+    np.testing.assert_array_equal(fast[under], exact[under])
+    assert (fast[~under] >= params.threshold).all()

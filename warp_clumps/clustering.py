@@ -71,7 +71,7 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
     if previous is None:
         previous_spacing = spacing
     wp.launch(rk.resample_curves, dim=c,
-              inputs=[dg.points, dg.curve_offsets, spacing, use_fractions, previous_spacing, int(previous is not None)],
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, spacing, use_fractions, previous_spacing, int(previous is not None)],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
 
@@ -200,8 +200,9 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
     state_next = wp.empty(c, dtype=wp.int32, device=device)
     priority = wp.empty(c, dtype=wp.int64, device=device)
     flag = wp.zeros(1, dtype=wp.int32, device=device)
+    slices = None
     for split_round in range(_MAX_SPLIT_ROUNDS):
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
         _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
                                         params.search_window)
         flag.zero_()
@@ -256,8 +257,14 @@ class Clustering:
     pair_distance: wp.array
 
 
-def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None):
-    """Resample, find the K nearest roots and their relative trajectory distances."""
+def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None,
+                        exact: bool = False):
+    """Resample, find the K nearest roots and their relative trajectory distances.
+
+    Only distances under ``params.threshold`` decide anything (links, seeds, merges), so the
+    search of a pair stops once its distance cannot fall under it, and such pairs get a value at
+    or above the threshold; ``exact=True`` computes every distance in full.
+    """
     device = dg.device
     resampled = resample(dg, params.samples)
     report(progress, "resample", 1.0)
@@ -266,7 +273,7 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
     pair_distance = wp.empty(neighbour_index.shape, dtype=wp.float32, device=device)
     wp.launch(tk.pair_distances, dim=neighbour_index.shape,
               inputs=[resampled.samples, resampled.length, neighbour_index, params.first_compared_sample,
-                      params.search_window],
+                      params.search_window, 3.4e38 if exact else float(params.threshold)],
               outputs=[pair_distance], device=device)
     wp.launch(tk.copy_mirrored_distances, dim=neighbour_index.shape, inputs=[neighbour_index],
               outputs=[pair_distance], device=device)

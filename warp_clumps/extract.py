@@ -160,7 +160,7 @@ def extract_clumps(
         else:
             clustering = cluster(dg, params, progress)
             label, clump_count, resampled = clustering.label, clustering.clump_count, clustering.resampled
-        point_curve = wp.array(groom.curve_index_per_point, dtype=wp.int32, device=dev)
+        point_curve = dg.point_curve
         label_host = label.numpy()
         if params.mode == "select":
             guide_curve = select_guides(dg, label, clump_count, resampled, params)

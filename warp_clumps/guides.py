@@ -70,7 +70,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count:
     wp.launch(bk.clump_axes, dim=clump_count, inputs=[slices.centroid], outputs=[origin, direction], device=device)
     projection = wp.empty(dg.point_count, dtype=wp.float32, device=device)
     extent = wp.zeros(clump_count, dtype=wp.float32, device=device)
-    wp.launch(bk.project_points, dim=dg.point_count, inputs=[dg.points, point_curve, label, origin, direction],
+    wp.launch(bk.project_points, dim=dg.point_count, inputs=[dg.points, dg.origin_vec, point_curve, label, origin, direction],
               outputs=[projection, extent], device=device)
 
     point_columns, point_layout = float_columns(groom.point_attributes, groom.point_count)
@@ -81,7 +81,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count:
     bin_attr = wp.zeros((clump_count, bins, max(width, 1)), dtype=wp.int64, device=device)
     bin_count = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)
     wp.launch(bk.accumulate_bins, dim=dg.point_count,
-              inputs=[dg.points, point_curve, label, projection, extent, attr, attr_q, dg.inv_quantum],
+              inputs=[dg.points, dg.origin_vec, point_curve, label, projection, extent, attr, attr_q, dg.inv_quantum],
               outputs=[bin_sum, bin_attr, bin_count], device=device)
     guide_points = wp.empty((clump_count, bins), dtype=wp.vec3, device=device)
     guide_attr = wp.empty((clump_count, bins, width), dtype=wp.float32, device=device)
@@ -147,7 +147,7 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int, point_cur
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(sk.accumulate_slabs, dim=dg.point_count,
-              inputs=[dg.points, point_curve, label, skip_curve, guide_points, guide_offsets, tangent, half,
+              inputs=[dg.points, dg.origin_vec, point_curve, label, skip_curve, guide_points, guide_offsets, tangent, half,
                       inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
