@@ -3,7 +3,7 @@
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
-from .trajectory import point_segment_dist2
+from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 wp.set_module_options({"enable_backward": False})
 
@@ -73,21 +73,6 @@ def finish_centroids(
         centroid[k, j] = previous
 
 
-@wp.func
-def distance_to_centroid_window(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int, lo: int, hi: int) -> float:
-    """Distance from ``p`` to segments ``lo..hi`` of clump ``k``'s centroid polyline."""
-    best = wp.length_sq(p - centroid[k, lo])
-    for s in range(lo, hi + 1):
-        best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
-    return wp.sqrt(best)
-
-
-@wp.func
-def distance_to_centroid(p: wp.vec3, centroid: wp.array2d(dtype=wp.vec3), k: int) -> float:
-    """Distance from ``p`` to clump ``k``'s whole centroid polyline."""
-    return distance_to_centroid_window(p, centroid, k, 0, centroid.shape[1] - 2)
-
-
 @wp.kernel
 def member_spread(
     label: wp.array(dtype=wp.int32),
@@ -112,23 +97,11 @@ def member_spread(
     if dirty[c] == 0:
         wp.atomic_max(clump_spread, k, spread[c])
         return
-    sample_count = samples.shape[1]
-    last_segment = sample_count - 2
-    ratio = float(1.0)
-    if clump_length[k] > 0.0:
-        ratio = curve_length[c] / clump_length[k]
-    total = float(0.0)
-    for j in range(first_sample, sample_count):
-        lo = int(0)
-        hi = last_segment
-        if window > 0:
-            centre = int(wp.min(float(j) * ratio, float(last_segment)))
-            lo = wp.max(0, centre - window)
-            hi = wp.min(last_segment, centre + window)
-        total += distance_to_centroid_window(samples[c, j], centroid, k, lo, hi)
+    ratio = length_ratio(curve_length[c], clump_length[k])
+    mean = mean_distance_to_polyline(samples, c, centroid, k, ratio, first_sample, window, INFINITE_DISTANCE)
     value = float(0.0)
     if clump_length[k] > 0.0:
-        value = total / (float(sample_count - first_sample) * clump_length[k])
+        value = mean / clump_length[k]
     spread[c] = value
     wp.atomic_max(clump_spread, k, value)
 

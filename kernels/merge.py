@@ -7,7 +7,7 @@ comparisons, so they do not depend on thread order.
 
 import warp as wp
 
-from .centroid import distance_to_centroid_window
+from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 wp.set_module_options({"enable_backward": False})
 
@@ -22,23 +22,9 @@ def centroid_distance(
     window: int,
 ) -> float:
     """Mean distance from clump ``a``'s centroid slices (from ``first_slice``) to clump ``b``'s
-    centroid polyline; ``window`` > 0 searches only the segments of ``b`` within ``window`` of the
-    slice at the same arc length."""
-    slices = centroid.shape[1]
-    last_segment = slices - 2
-    ratio = float(1.0)
-    if clump_length[b] > 0.0:
-        ratio = clump_length[a] / clump_length[b]
-    total = float(0.0)
-    for j in range(first_slice, slices):
-        lo = int(0)
-        hi = last_segment
-        if window > 0:
-            centre = int(wp.min(float(j) * ratio, float(last_segment)))
-            lo = wp.max(0, centre - window)
-            hi = wp.min(last_segment, centre + window)
-        total += distance_to_centroid_window(centroid[a, j], centroid, b, lo, hi)
-    return total / float(slices - first_slice)
+    centroid polyline (``window`` as in the pair distance)."""
+    ratio = length_ratio(clump_length[a], clump_length[b])
+    return mean_distance_to_polyline(centroid, a, centroid, b, ratio, first_slice, window, INFINITE_DISTANCE)
 
 
 @wp.func
@@ -108,6 +94,19 @@ def gives_to(a: int, b: int, clump_size: wp.array(dtype=wp.int32)) -> bool:
     return clump_size[a] < clump_size[b] or (clump_size[a] == clump_size[b] and a > b)
 
 
+@wp.func
+def giver_target(a: int, best: wp.array(dtype=wp.int64), clump_size: wp.array(dtype=wp.int32),
+                 receives: wp.array(dtype=wp.int32)) -> int:
+    """The clump ``a`` gives itself to this round, or -1: it must have a proposal, be the smaller
+    of the pair, and receive nobody."""
+    if best[a] == NO_PROPOSAL or receives[a] != 0:
+        return -1
+    b = proposal_target(best[a])
+    if not gives_to(a, b, clump_size):
+        return -1
+    return b
+
+
 @wp.kernel
 def mark_receivers(
     best: wp.array(dtype=wp.int64),
@@ -137,10 +136,8 @@ def gather_givers(
     """A clump that receives nobody gives itself to its cheapest target, if it is the smaller one.
     The target sums size x centroid distance over its givers (fixed point, order-independent)."""
     a = wp.tid()
-    if best[a] == NO_PROPOSAL or receives[a] != 0:
-        return
-    b = proposal_target(best[a])
-    if not gives_to(a, b, clump_size):
+    b = giver_target(a, best, clump_size, receives)
+    if b < 0:
         return
     d = proposal_distance(best[a], bound)
     wp.atomic_add(inflow, b, wp.int64(wp.round(float(clump_size[a]) * d * inv_quantum)))
@@ -168,10 +165,8 @@ def accept_givers(
     when it was proposed)."""
     a = wp.tid()
     merge_into[a] = a
-    if best[a] == NO_PROPOSAL or receives[a] != 0:
-        return
-    b = proposal_target(best[a])
-    if not gives_to(a, b, clump_size):
+    b = giver_target(a, best, clump_size, receives)
+    if b < 0:
         return
     d = proposal_distance(best[a], bound)
     shift = float(inflow[b]) / inv_quantum / float(clump_size[b])
@@ -227,7 +222,6 @@ def absorb_small_clumps(
         return
     best = float(3.4e38)
     best_clump = int(-1)
-    sample_count = samples.shape[1]
     for k in range(neighbour_index.shape[1]):
         n = neighbour_index[c, k]
         if n < 0:
@@ -237,21 +231,11 @@ def absorb_small_clumps(
             continue
         if m == best_clump:
             continue
-        ratio = float(1.0)
-        if clump_length[m] > 0.0:
-            ratio = curve_length[c] / clump_length[m]
-        total = float(0.0)
-        for j in range(first_sample, sample_count):
-            lo = int(0)
-            hi = sample_count - 2
-            if window > 0:
-                centre = int(wp.min(float(j) * ratio, float(sample_count - 2)))
-                lo = wp.max(0, centre - window)
-                hi = wp.min(sample_count - 2, centre + window)
-            total += distance_to_centroid_window(samples[c, j], centroid, m, lo, hi)
+        mean = mean_distance_to_polyline(samples, c, centroid, m, length_ratio(curve_length[c], clump_length[m]),
+                                         first_sample, window, INFINITE_DISTANCE)
         d = float(0.0)
         if clump_length[m] > 0.0:
-            d = total / (float(sample_count - first_sample) * clump_length[m])
+            d = mean / clump_length[m]
         if not (d <= bound):
             continue
         if d < best or (d == best and m < best_clump):

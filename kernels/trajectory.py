@@ -18,43 +18,56 @@ def point_segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3) -> float:
 
 
 @wp.func
+def window_bounds(j: int, ratio: float, window: int, last_segment: int):
+    """Segments ``lo..hi`` to search for sample ``j``: with ``window`` > 0, those within ``window``
+    of the segment at the same arc length from the root (``j * ratio``, ``ratio`` being this
+    curve's length over the other's); with 0, all."""
+    lo = int(0)
+    hi = last_segment
+    if window > 0:
+        centre = int(wp.min(float(j) * ratio, float(last_segment)))
+        lo = wp.max(0, centre - window)
+        hi = wp.min(last_segment, centre + window)
+    return lo, hi
+
+
+@wp.func
+def length_ratio(length_a: float, length_b: float) -> float:
+    if length_b > 0.0:
+        return length_a / length_b
+    return 1.0
+
+
+@wp.func
 def mean_distance_to_polyline(
-    samples: wp.array2d(dtype=wp.vec3),
-    curve_length: wp.array(dtype=wp.float32),
-    from_curve: int,
-    to_curve: int,
+    points: wp.array2d(dtype=wp.vec3),
+    row: int,
+    polylines: wp.array2d(dtype=wp.vec3),
+    k: int,
+    ratio: float,
     first_sample: int,
     window: int,
     limit: float,
 ) -> float:
-    """Mean over ``from_curve``'s samples ``first_sample..S-1`` of the distance to ``to_curve``'s sampled polyline.
+    """Mean over ``points[row, first_sample:]`` of the distance to the polyline ``polylines[k]``.
 
-    ``window`` > 0 searches only the segments within ``window`` of the index
-    where ``to_curve`` reaches the same arc length from the root (curves that
-    travel together are nearest there); 0 searches every segment. The walk
-    stops once the mean can no longer fall under ``limit`` (an absolute
-    distance), returning a value at or above it.
+    ``window`` and ``ratio`` as in :func:`window_bounds` (curves that travel
+    together are nearest at the same arc length). The walk stops once the
+    mean can no longer fall under ``limit`` (an absolute distance), returning
+    a value at or above it.
     """
-    sample_count = samples.shape[1]
-    last_segment = sample_count - 2
-    ratio = float(1.0)
-    if curve_length[to_curve] > 0.0:
-        ratio = curve_length[from_curve] / curve_length[to_curve]
+    sample_count = points.shape[1]
+    last_segment = polylines.shape[1] - 2
     total = float(0.0)
     budget = limit * float(sample_count - first_sample)
     for j in range(first_sample, sample_count):
         if total >= budget:
             break
-        p = samples[from_curve, j]
-        lo = int(0)
-        hi = last_segment
-        if window > 0:
-            centre = int(wp.min(float(j) * ratio, float(last_segment)))
-            lo = wp.max(0, centre - window)
-            hi = wp.min(last_segment, centre + window)
+        p = points[row, j]
+        lo, hi = window_bounds(j, ratio, window, last_segment)
         best = float(INFINITE_DISTANCE)
         for s in range(lo, hi + 1):
-            best = wp.min(best, point_segment_dist2(p, samples[to_curve, s], samples[to_curve, s + 1]))
+            best = wp.min(best, point_segment_dist2(p, polylines[k, s], polylines[k, s + 1]))
         total += wp.sqrt(best)
     return total / float(sample_count - first_sample)
 
@@ -81,8 +94,10 @@ def relative_trajectory_distance(
     limit = float(INFINITE_DISTANCE)
     if cutoff < 1.0e30 and denom > 0.0:
         limit = cutoff * denom
-    d_ab = mean_distance_to_polyline(samples, curve_length, a, b, first_sample, window, limit)
-    d_ba = mean_distance_to_polyline(samples, curve_length, b, a, first_sample, window, wp.min(limit, d_ab))
+    ratio = length_ratio(curve_length[a], curve_length[b])
+    d_ab = mean_distance_to_polyline(samples, a, samples, b, ratio, first_sample, window, limit)
+    d_ba = mean_distance_to_polyline(samples, b, samples, a, length_ratio(curve_length[b], curve_length[a]),
+                                     first_sample, window, wp.min(limit, d_ab))
     d = wp.min(d_ab, d_ba)
     if denom > 0.0:
         return d / denom

@@ -23,7 +23,7 @@ __all__ = ["Resampled", "ClumpSlices", "Clustering", "resample", "nearest_roots"
 
 _log = logging.getLogger(__name__)
 
-# grid resolution of the root hash grid; cells hash into it, so it only bounds memory
+# largest resolution of the root hash grid per axis; cells hash into it, so it only bounds memory
 _GRID_DIM = 128
 # how many rounds of the parallel seed cover run before the rest are made seeds at once
 _MAX_SEED_ROUNDS = 64
@@ -117,7 +117,9 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     if radius <= 0.0:
         radius = full_radius
     found = wp.zeros(count, dtype=wp.int32, device=device)
-    grid = wp.HashGrid(_GRID_DIM, _GRID_DIM, _GRID_DIM, device=device)
+    # about as many hash cells as roots: more only costs memory (two int32 per cell)
+    dim = int(min(_GRID_DIM, max(8, round(count ** (1.0 / 3.0) * 1.5))))
+    grid = wp.HashGrid(dim, dim, dim, device=device)
     pending = np.arange(count, dtype=np.int32)
     while True:
         grid.build(dg.roots, radius)
