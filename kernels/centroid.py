@@ -35,15 +35,19 @@ def accumulate_slices(
     slice_samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
     inv_quantum: float,
+    dirty_clump: wp.array(dtype=wp.int32),
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
 ):
-    """Adds each member's position at every slice it reaches to its clump's slice sum."""
+    """Adds each member's position at every slice it reaches to its clump's slice sum (only for
+    clumps flagged in ``dirty_clump``; the others keep their sums)."""
     c, j = wp.tid()
     if j >= valid_samples[c]:
         return
     k = label[c]
+    if dirty_clump[k] == 0:
+        return
     p = slice_samples[c, j]
     wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
     wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
@@ -52,15 +56,35 @@ def accumulate_slices(
 
 
 @wp.kernel
+def clear_dirty_sums(
+    dirty_clump: wp.array(dtype=wp.int32),
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_count: wp.array2d(dtype=wp.int32),
+):
+    k, j = wp.tid()
+    if dirty_clump[k] == 0:
+        return
+    slice_sum[k, j, 0] = wp.int64(0)
+    slice_sum[k, j, 1] = wp.int64(0)
+    slice_sum[k, j, 2] = wp.int64(0)
+    slice_count[k, j] = 0
+
+
+@wp.kernel
 def finish_centroids(
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
     inv_quantum: float,
+    dirty_clump: wp.array(dtype=wp.int32),
     # outputs
     centroid: wp.array2d(dtype=wp.vec3),
 ):
-    """Mean position per (clump, slice); a slice no member reaches repeats the previous one."""
+    """Mean position per (clump, slice); a slice no member reaches repeats the previous one.
+    Clumps not flagged in ``dirty_clump`` keep their centroid."""
     k = wp.tid()
+    if dirty_clump[k] == 0:
+        return
     previous = wp.vec3(0.0, 0.0, 0.0)
     for j in range(centroid.shape[1]):
         n = slice_count[k, j]

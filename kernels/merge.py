@@ -41,11 +41,35 @@ def relative_centroid_distance(
 
 
 @wp.kernel
-def propose_merges(
+def collect_cross_links(
     label: wp.array(dtype=wp.int32),
     neighbour_index: wp.array2d(dtype=wp.int32),
     pair_distance: wp.array2d(dtype=wp.float32),
     threshold: float,
+    # outputs
+    link_from: wp.array(dtype=wp.int32),
+    link_to: wp.array(dtype=wp.int32),
+    link_count: wp.array(dtype=wp.int32),
+):
+    """Links (pairs under ``threshold``) between two different clumps. Clumps only ever merge, so
+    a link inside a clump stays inside one: later rounds look at these links alone. Their order
+    in the list does not matter, as every use of them is an order-independent minimum."""
+    c, k = wp.tid()
+    n = neighbour_index[c, k]
+    if n < 0 or not (pair_distance[c, k] < threshold):
+        return
+    if label[c] == label[n]:
+        return
+    slot = wp.atomic_add(link_count, 0, 1)
+    link_from[slot] = c
+    link_to[slot] = n
+
+
+@wp.kernel
+def propose_merges(
+    label: wp.array(dtype=wp.int32),
+    link_from: wp.array(dtype=wp.int32),
+    link_to: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
     clump_length: wp.array(dtype=wp.float32),
     clump_spread: wp.array(dtype=wp.float32),
@@ -60,12 +84,9 @@ def propose_merges(
     members within ``bound`` of the merged centroid: a member moves at most by the shift of its
     centroid, ``other size / merged size x centroid distance``. Each clump keeps its cheapest
     proposal, packed as (quantised centroid distance, other clump)."""
-    c, k = wp.tid()
-    n = neighbour_index[c, k]
-    if n < 0 or not (pair_distance[c, k] < threshold):
-        return
-    a = label[c]
-    b = label[n]
+    i = wp.tid()
+    a = label[link_from[i]]
+    b = label[link_to[i]]
     if a == b:
         return
     d = relative_centroid_distance(centroid, clump_length, a, b, first_slice, window)

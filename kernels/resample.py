@@ -17,6 +17,7 @@ def resample_curves(
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
     curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
     spacing: wp.array(dtype=wp.float32),
     use_fractions: int,
     previous_spacing: wp.array(dtype=wp.float32),
@@ -33,12 +34,15 @@ def resample_curves(
     fractions, every sample valid); otherwise it is ``spacing[c]`` and samples
     past the tip repeat the tip, ``valid_samples[c]`` counting those that do not. With ``reuse``,
     a curve whose spacing equals ``previous_spacing[c]`` keeps the outputs already in the buffers.
+    Row ``c`` holds curve ``curve_order[c]`` of the groom (curves in root order, see
+    ``order_by_root``).
     """
     c = wp.tid()
     if reuse != 0 and use_fractions == 0 and spacing[c] == previous_spacing[c]:
         return
-    start = curve_offsets[c]
-    end = curve_offsets[c + 1]
+    source = curve_order[c]
+    start = curve_offsets[source]
+    end = curve_offsets[source + 1]
     sample_count = samples.shape[1]
     total = float(0.0)
     for i in range(start + 1, end):
@@ -85,8 +89,56 @@ def resample_curves(
 
 
 @wp.kernel
-def label_points(curve_offsets: wp.array(dtype=wp.int32), point_curve: wp.array(dtype=wp.int32)):
-    """The curve each point belongs to."""
+def label_points(
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_rank: wp.array(dtype=wp.int32),
+    # outputs
+    point_curve: wp.array(dtype=wp.int32),
+):
+    """For each point, the root-order row of its curve."""
     c = wp.tid()
+    row = curve_rank[c]
     for i in range(curve_offsets[c], curve_offsets[c + 1]):
-        point_curve[i] = c
+        point_curve[i] = row
+
+
+@wp.func
+def spread_bits(x: int) -> int:
+    """Put the 10 low bits of ``x`` three apart (one axis of a Morton code)."""
+    x = x & 0x3FF
+    x = (x | (x << 16)) & 0x30000FF
+    x = (x | (x << 8)) & 0x300F00F
+    x = (x | (x << 4)) & 0x30C30C3
+    x = (x | (x << 2)) & 0x9249249
+    return x
+
+
+@wp.kernel
+def morton_codes(
+    roots: wp.array(dtype=wp.vec3),
+    cells_per_unit: float,
+    # outputs
+    codes: wp.array(dtype=wp.int32),
+    curve: wp.array(dtype=wp.int32),
+):
+    """30-bit Morton code of each root on a 1024^3 grid over the roots' bounding box."""
+    c = wp.tid()
+    p = roots[c] * cells_per_unit
+    x = wp.clamp(int(p[0]), 0, 1023)
+    y = wp.clamp(int(p[1]), 0, 1023)
+    z = wp.clamp(int(p[2]), 0, 1023)
+    codes[c] = spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+    curve[c] = c
+
+
+@wp.kernel
+def invert_order(curve_order: wp.array(dtype=wp.int32), curve_rank: wp.array(dtype=wp.int32)):
+    t = wp.tid()
+    curve_rank[curve_order[t]] = t
+
+
+@wp.kernel
+def gather_roots(roots: wp.array(dtype=wp.vec3), curve_order: wp.array(dtype=wp.int32),
+                 sorted_roots: wp.array(dtype=wp.vec3)):
+    t = wp.tid()
+    sorted_roots[t] = roots[curve_order[t]]

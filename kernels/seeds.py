@@ -133,3 +133,10 @@ def join_nearest_seed(
                     best = d
                     best_seed = n
     new_label[c] = best_seed
+
+
+@wp.kernel
+def mark_touched(state: wp.array(dtype=wp.int32), dirty: wp.array(dtype=wp.int32)):
+    """Curves whose clump was split this round (the others keep their clump and its spread)."""
+    c = wp.tid()
+    dirty[c] = wp.where(state[c] != UNTOUCHED, 1, 0)

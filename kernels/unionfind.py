@@ -73,3 +73,9 @@ def apply_dense_labels(
 def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32)):
     i = wp.tid()
     wp.atomic_add(size, label[i], 1)
+
+
+@wp.kernel
+def gather_int(source: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    out[i] = source[index[i]]

@@ -29,6 +29,10 @@ def test_resample_matches_exact_interpolation(device):
     dg = upload_groom(groom, device)
     got = resample(dg, 9)
     want, length = resample_exact(groom.points.astype(np.float64) - dg.origin, groom.curve_vertex_counts, 9)
+    # device rows hold the curves in root order
+    order = dg.curve_order_host
+    assert sorted(order.tolist()) == list(range(groom.curve_count))
+    want, length = want[order], length[order]
     np.testing.assert_allclose(got.samples.numpy(), want, atol=2e-5)
     np.testing.assert_allclose(got.length.numpy(), length, rtol=1e-5, atol=1e-6)
     chord = np.linalg.norm(want[:, -1] - want[:, 0], axis=1)
@@ -66,8 +70,25 @@ def test_nearest_roots_match_brute_force(device, offset):
 
 def test_nearest_roots_with_fewer_curves_than_k(device):
     groom = Groom(np.array([[0, 0, 0], [1, 0, 0], [5, 0, 0]], np.float32), [1, 1, 1])
-    index, _ = nearest_roots(upload_groom(groom, device), 4)
-    np.testing.assert_array_equal(index.numpy(), [[1, 2, -1, -1], [0, 2, -1, -1], [1, 0, -1, -1]])
+    dg = upload_groom(groom, device)
+    index, _ = nearest_roots(dg, 4)
+    rows = dg.curve_order_host
+    as_curves = np.where(index.numpy() >= 0, rows[np.maximum(index.numpy(), 0)], -1)
+    want = {0: [1, 2, -1, -1], 1: [0, 2, -1, -1], 2: [1, 0, -1, -1]}
+    for row, curve in enumerate(rows):
+        np.testing.assert_array_equal(as_curves[row], want[curve])
+
+
+def test_rows_follow_root_morton_order(device):
+    rng = np.random.default_rng(9)
+    roots = rng.uniform(-50, 50, (400, 3)).astype(np.float32)
+    dg = upload_groom(Groom(roots, np.ones(400, int)), device)
+    order = dg.curve_order_host
+    np.testing.assert_array_equal(np.sort(order), np.arange(400))
+    np.testing.assert_array_equal(dg.curve_rank.numpy()[order], np.arange(400))
+    # consecutive rows are much closer than random pairs of roots
+    step = np.linalg.norm(np.diff(roots[order], axis=0), axis=1).mean()
+    assert step < 0.5 * np.linalg.norm(np.diff(roots, axis=0), axis=1).mean()
 
 
 def test_pair_distances_match_numpy(device):

@@ -71,7 +71,7 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
     if previous is None:
         previous_spacing = spacing
     wp.launch(rk.resample_curves, dim=c,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, spacing, use_fractions, previous_spacing, int(previous is not None)],
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, spacing, use_fractions, previous_spacing, int(previous is not None)],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
 
@@ -147,13 +147,20 @@ class ClumpSlices:
     centroid: wp.array
     sliced: Resampled
     spacing: wp.array
+    slice_sum: wp.array
+    slice_hits: wp.array
 
 
 def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
-                 slice_count: int, previous: ClumpSlices | None = None) -> ClumpSlices:
+                 slice_count: int, previous: ClumpSlices | None = None,
+                 dirty_clump: wp.array | None = None) -> ClumpSlices:
     """Centroid trajectories of all clumps: members resampled at their clump's arc slices and
-    averaged per slice in order-independent fixed point. With ``previous`` (same curves, fewer
-    or equal changes), members whose clump kept its longest length are not resampled again."""
+    averaged per slice in order-independent fixed point.
+
+    With ``previous`` (same curves), members whose clump kept its longest length are not
+    resampled again. With ``dirty_clump`` as well (same clump ids as ``previous``), only the
+    flagged clumps' sums and centroids are rebuilt; the rest are kept bit for bit.
+    """
     device = dg.device
     c = dg.curve_count
     clump_length = wp.zeros(clump_count, dtype=wp.float32, device=device)
@@ -161,15 +168,21 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
     spacing = wp.empty(c, dtype=wp.float32, device=device)
     wp.launch(ck.slice_spacing, dim=c, inputs=[label, clump_length, slice_count], outputs=[spacing], device=device)
     sliced = resample(dg, slice_count, spacing, None if previous is None else (previous.sliced, previous.spacing))
-    slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
-    slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
+    if dirty_clump is not None and previous is not None:
+        slice_sum, slice_hits, centroid = previous.slice_sum, previous.slice_hits, previous.centroid
+        wp.launch(ck.clear_dirty_sums, dim=(clump_count, slice_count), inputs=[dirty_clump],
+                  outputs=[slice_sum, slice_hits], device=device)
+    else:
+        dirty_clump = wp.full(clump_count, 1, dtype=wp.int32, device=device)
+        slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
+        slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
+        centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
     wp.launch(ck.accumulate_slices, dim=(c, slice_count),
-              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum], outputs=[slice_sum, slice_hits],
-              device=device)
-    centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
-    wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum],
+              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum, dirty_clump],
+              outputs=[slice_sum, slice_hits], device=device)
+    wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum, dirty_clump],
               outputs=[centroid], device=device)
-    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid, sliced, spacing)
+    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid, sliced, spacing, slice_sum, slice_hits)
 
 
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
@@ -203,10 +216,11 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
     priority = wp.empty(c, dtype=wp.int64, device=device)
     flag = wp.zeros(1, dtype=wp.int32, device=device)
     slices = None
+    spread_state = None
     for split_round in range(_MAX_SPLIT_ROUNDS):
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
-        _, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
-                                        params.search_window)
+        spread, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
+                                             params.search_window, spread_state)
         flag.zero_()
         wp.launch(sk.prepare_split, dim=c,
                   inputs=[label, clump_spread, float(params.max_member_distance), neighbour_index, pair_distance,
@@ -234,6 +248,9 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
                   inputs=[label, representative, neighbour_index, pair_distance, radius, state], outputs=[seeded],
                   device=device)
         label, clump_count = dense_labels(seeded)
+        dirty = wp.empty(c, dtype=wp.int32, device=device)
+        wp.launch(sk.mark_touched, dim=c, inputs=[state, dirty], device=device)
+        spread_state = (spread, dirty)
         radius *= 0.5
         report(progress, "guard", (split_round + 1) / _MAX_SPLIT_ROUNDS)
     return label, clump_count
@@ -295,31 +312,48 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
     device = dg.device
     merges = wp.zeros(1, dtype=wp.int32, device=device)
     bound = float(params.max_member_distance)
+    inv_quantum = float(2.0**40 / max(bound, 1e-30) / max(dg.curve_count, 1))
+    # clump ids stay those of the first round (a merged clump takes its target's id), so the
+    # sums and spreads of clumps no merge touched carry over; ids are made dense at the end
+    count = clump_count
+    dirty_clump = None
     slices = None
     spread_state = None
+    best = wp.empty(count, dtype=wp.int64, device=device)
+    receives = wp.empty(count, dtype=wp.int32, device=device)
+    inflow = wp.empty(count, dtype=wp.int64, device=device)
+    best_giver = wp.empty(count, dtype=wp.int64, device=device)
+    merge_into = wp.empty(count, dtype=wp.int32, device=device)
+    changed = wp.empty(count, dtype=wp.int32, device=device)
+    link_total = neighbour_index.shape[0] * neighbour_index.shape[1]
+    link_from = wp.empty(link_total, dtype=wp.int32, device=device)
+    link_to = wp.empty(link_total, dtype=wp.int32, device=device)
+    link_count = wp.zeros(1, dtype=wp.int32, device=device)
+    wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
+              inputs=[label, neighbour_index, pair_distance, float(params.threshold)],
+              outputs=[link_from, link_to, link_count], device=device)
+    links = int(link_count.numpy()[0])
     for merge_round in range(_MAX_MERGE_ROUNDS):
-        # clumps untouched by the last round keep their slices and spreads: only merged ones are redone
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
-        spread, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
+        if links == 0:
+            break
+        slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
+        spread, clump_spread = member_spread(dg, label, count, slices, resampled, params.first_compared_sample,
                                              params.search_window, spread_state)
-        size = clump_sizes(label, clump_count)
-        best = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
-        wp.launch(mk.propose_merges, dim=neighbour_index.shape,
-                  inputs=[label, neighbour_index, pair_distance, float(params.threshold), slices.centroid,
-                          slices.clump_length, clump_spread, size, params.first_compared_sample,
-                          params.search_window, bound],
+        size = clump_sizes(label, count)
+        best.fill_(9223372036854775807)
+        wp.launch(mk.propose_merges, dim=links,
+                  inputs=[label, link_from, link_to, slices.centroid, slices.clump_length, clump_spread, size,
+                          params.first_compared_sample, params.search_window, bound],
                   outputs=[best], device=device)
-        receives = wp.zeros(clump_count, dtype=wp.int32, device=device)
-        wp.launch(mk.mark_receivers, dim=clump_count, inputs=[best, size], outputs=[receives], device=device)
-        inflow = wp.zeros(clump_count, dtype=wp.int64, device=device)
-        best_giver = wp.full(clump_count, 9223372036854775807, dtype=wp.int64, device=device)
-        inv_quantum = float(2.0**40 / max(bound, 1e-30) / max(dg.curve_count, 1))
-        wp.launch(mk.gather_givers, dim=clump_count, inputs=[best, size, receives, bound, inv_quantum],
+        receives.zero_()
+        wp.launch(mk.mark_receivers, dim=count, inputs=[best, size], outputs=[receives], device=device)
+        inflow.zero_()
+        best_giver.fill_(9223372036854775807)
+        wp.launch(mk.gather_givers, dim=count, inputs=[best, size, receives, bound, inv_quantum],
                   outputs=[inflow, best_giver], device=device)
-        merge_into = wp.empty(clump_count, dtype=wp.int32, device=device)
-        changed = wp.zeros(clump_count, dtype=wp.int32, device=device)
+        changed.zero_()
         merges.zero_()
-        wp.launch(mk.accept_givers, dim=clump_count,
+        wp.launch(mk.accept_givers, dim=count,
                   inputs=[best, size, clump_spread, receives, inflow, best_giver, bound, inv_quantum],
                   outputs=[merge_into, merges, changed], device=device)
         if int(merges.numpy()[0]) == 0:
@@ -328,10 +362,11 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
         dirty = wp.empty_like(label)
         wp.launch(mk.apply_merges, dim=dg.curve_count, inputs=[label, merge_into, changed], outputs=[merged, dirty],
                   device=device)
+        label = merged
         spread_state = (spread, dirty)
-        label, clump_count = dense_labels(merged)
+        dirty_clump = wp.clone(changed)
         report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
-    return label, clump_count
+    return dense_labels(label)
 
 
 def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,

@@ -26,8 +26,15 @@ class DeviceGroom:
         points: ``[P]`` wp.vec3, scene coordinates; kernels read them in local
             coordinates (``points[i] - origin_vec``).
         origin_vec: The translation as a wp.vec3.
-        curve_offsets: ``[C + 1]`` int32.
-        point_curve: ``[P]`` int32, the curve of each point.
+        curve_offsets: ``[C + 1]`` int32, in the groom's curve order.
+        curve_order: ``[C]`` int32: row ``t`` of every per-curve device array
+            holds the groom's curve ``curve_order[t]``. Rows follow the roots'
+            Morton order, so neighbouring curves sit close in memory.
+        curve_rank: ``[C]`` int32, the inverse: the row of each groom curve.
+        curve_order_host: ``curve_order`` on the host.
+        curve_rank_host: ``curve_rank`` on the host.
+        roots: ``[C]`` wp.vec3, local coordinates, in row order.
+        point_curve: ``[P]`` int32, the row of each point's curve.
         roots: ``[C]`` wp.vec3, local coordinates.
         origin: float64 ``[3]``, the translation (scene = local + origin).
         inv_quantum: Scale for order-independent fixed-point sums of positions.
@@ -38,6 +45,10 @@ class DeviceGroom:
     device: wp.context.Device
     points: wp.array
     curve_offsets: wp.array
+    curve_order: wp.array
+    curve_rank: wp.array
+    curve_order_host: np.ndarray
+    curve_rank_host: np.ndarray
     roots: wp.array
     point_curve: wp.array
     origin_vec: wp.vec3
@@ -60,18 +71,37 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
                         np.abs(groom.points.min(axis=0) - origin32).max()))
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
+    count = groom.curve_count
     curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
+    unsorted_roots = wp.array(roots_local, dtype=wp.vec3, device=dev)
+    # Morton order of the roots, ties by curve index (the radix sort is stable)
+    extent = float(roots_local.max()) if count else 0.0
+    codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
+    order = wp.empty(2 * count, dtype=wp.int32, device=dev)
+    wp.launch(rk.morton_codes, dim=count, inputs=[unsorted_roots, 1023.0 / extent if extent > 0.0 else 0.0],
+              outputs=[codes, order], device=dev)
+    wp.utils.radix_sort_pairs(codes, order, count)
+    curve_order = wp.clone(order[:count])
+    curve_rank = wp.empty(count, dtype=wp.int32, device=dev)
+    wp.launch(rk.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
+    roots = wp.empty(count, dtype=wp.vec3, device=dev)
+    wp.launch(rk.gather_roots, dim=count, inputs=[unsorted_roots, curve_order, roots], device=dev)
     point_curve = wp.empty(groom.point_count, dtype=wp.int32, device=dev)
-    wp.launch(rk.label_points, dim=groom.curve_count, inputs=[curve_offsets, point_curve], device=dev)
+    wp.launch(rk.label_points, dim=count, inputs=[curve_offsets, curve_rank], outputs=[point_curve], device=dev)
+    curve_order_host = curve_order.numpy()
     return DeviceGroom(
         device=dev,
         point_curve=point_curve,
+        curve_order=curve_order,
+        curve_rank=curve_rank,
+        curve_order_host=curve_order_host,
+        curve_rank_host=curve_rank.numpy(),
         # on the CPU the device array shares the groom's buffer instead of copying it
         points=wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu),
         origin_vec=wp.vec3(*origin32.tolist()),
         curve_offsets=curve_offsets,
-        roots=wp.array(roots_local, dtype=wp.vec3, device=dev),
-        roots_host=roots_local,
+        roots=roots,
+        roots_host=roots_local[curve_order_host],
         origin=origin,
         inv_quantum=inv_quantum,
         curve_count=groom.curve_count,

@@ -14,7 +14,7 @@ from .device_groom import upload_groom
 from .errors import GroomError
 from .groom import Groom
 from .guides import clump_colors, generate_guides, measure_widths, select_guides
-from .labels import dense_labels
+from .labels import dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -152,27 +152,30 @@ def extract_clumps(
         raise GroomError(f"device {device!r} is not available: {exc}") from None
     with wp.ScopedDevice(dev):
         dg = upload_groom(groom, dev)
+        # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
         if clump_ids is not None:
-            label, clump_count = dense_labels(wp.array(external_clump_labels(groom, clump_ids, params.clump_attribute),
-                                                       dtype=wp.int32, device=dev))
+            ids = wp.array(external_clump_labels(groom, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
+            label_groom, clump_count = dense_labels(ids)
             resampled = resample(dg, params.samples)
             report(progress, "external ids", 1.0)
         else:
             clustering = cluster(dg, params, progress)
-            label, clump_count, resampled = clustering.label, clustering.clump_count, clustering.resampled
+            label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank))
+            resampled = clustering.resampled
+        label = gather(label_groom, dg.curve_order)
         point_curve = dg.point_curve
-        label_host = label.numpy()
+        label_host = label_groom.numpy()
         if params.mode == "select":
-            guide_curve = select_guides(dg, label, clump_count, resampled, params)
-            guide_host = guide_curve.numpy()
+            guide_row = select_guides(dg, label, clump_count, resampled, params)
+            guide_host = dg.curve_order_host[guide_row.numpy()]
             guides = groom.subset(guide_host)
             guideid = guide_host[label_host]
             is_guide = np.zeros(groom.curve_count, dtype=bool)
             is_guide[guide_host] = True
             guide_local = wp.array(guides.points.astype(np.float64) - dg.origin, dtype=wp.vec3, device=dev)
-            skip = guide_curve
+            skip = guide_row
         else:
-            generated = generate_guides(dg, groom, label, clump_count, resampled, point_curve, params)
+            generated = generate_guides(dg, groom, label, label_host, clump_count, resampled, point_curve, params)
             local = generated.points.numpy().reshape(-1, 3)
             guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
                            np.full(clump_count, params.guide_points, np.int32),
@@ -191,7 +194,7 @@ def extract_clumps(
     guides.point_attributes["clumpwidth"] = width_host
     guides.curve_attributes["clumpradius"] = radius_host
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
-    spread_host = spread.numpy()
+    spread_host = spread.numpy()[dg.curve_rank_host]
     sizes = np.bincount(label_host, minlength=clump_count)
     stats = {
         "clump_count": clump_count,

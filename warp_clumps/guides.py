@@ -50,8 +50,8 @@ class GeneratedGuides:
     curve_attributes: dict[str, np.ndarray]
 
 
-def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count: int, resampled: Resampled,
-                    point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
+def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom: np.ndarray, clump_count: int,
+                    resampled: Resampled, point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
     """A centroid curve through every clump (spec: Guide Generation).
 
     The clump is cut by planes perpendicular to its direction (root centroid
@@ -61,6 +61,9 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count:
     attributes take the most common value (per bin for point attributes, per
     clump for curve attributes; ties to the smallest value). Laplacian
     smoothing then removes noise, the first and last points held.
+
+    ``label`` holds the clump of each device row, ``label_groom`` (host) of
+    each curve in the groom's order.
     """
     device = dg.device
     bins = params.guide_points
@@ -91,7 +94,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count:
               outputs=[guide_points, guide_attr], device=device)
     point_attributes = split_columns(guide_attr.numpy().reshape(clump_count * bins, width), point_layout)
 
-    label_host = label.numpy()
+    label_host = label_groom
     other_point = {k: v for k, v in groom.point_attributes.items() if v.dtype.kind != "f"}
     if other_point:
         bin_of_point = np.minimum((projection.numpy() / np.maximum(extent.numpy()[label_host[groom.curve_index_per_point]], 1e-30) * bins).astype(np.int64), bins - 1)
@@ -105,8 +108,9 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, clump_count:
         cq = wp.array(column_inv_quantum(curve_columns), dtype=wp.float32, device=device)
         csum = wp.zeros((clump_count, curve_columns.shape[1]), dtype=wp.int64, device=device)
         ccount = wp.zeros(clump_count, dtype=wp.int32, device=device)
+        rows = wp.array(curve_columns[dg.curve_order_host], dtype=wp.float32, device=device)
         wp.launch(bk.accumulate_curve_attributes, dim=groom.curve_count,
-                  inputs=[label, wp.array(curve_columns, dtype=wp.float32, device=device), cq],
+                  inputs=[label, rows, cq],
                   outputs=[csum, ccount], device=device)
         cmean = wp.empty((clump_count, curve_columns.shape[1]), dtype=wp.float32, device=device)
         wp.launch(bk.finish_curve_attributes, dim=cmean.shape, inputs=[csum, ccount, cq], outputs=[cmean],

@@ -7,7 +7,7 @@ import warp as wp
 
 from .kernels import unionfind as uf
 
-__all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes"]
+__all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes", "gather"]
 
 
 def connected_components(
@@ -70,3 +70,10 @@ def clump_sizes(label: wp.array, clump_count: int) -> wp.array:
     size = wp.zeros(clump_count, dtype=wp.int32, device=label.device)
     wp.launch(uf.count_members, dim=label.shape[0], inputs=[label, size], device=label.device)
     return size
+
+
+def gather(source: wp.array, index: wp.array) -> wp.array:
+    """int32 ``out[i] = source[index[i]]``, on the device."""
+    out = wp.empty(index.shape[0], dtype=wp.int32, device=index.device)
+    wp.launch(uf.gather_int, dim=index.shape[0], inputs=[source, index, out], device=index.device)
+    return out
