@@ -52,7 +52,10 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
         ax.set_title(f"{title} view")
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps, guides ({result.mode}) in black")
+    sizes = np.bincount(result.clumpid, minlength=result.clump_count)
+    small = int((sizes < result.params.min_clump_size).sum())
+    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps ({small} under the minimum size, "
+                 f"no larger clump in reach), guides ({result.mode}) in black")
     fig.tight_layout()
     temp = f"{path}.{os.getpid()}.partial.png"
     try:
