@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+DATA = Path(os.environ.get("WARP_CLUMPS_DATA", ROOT.parent / "shared" / "data"))
 REAL_GROOMS = [
     "ct2hair_samples/Bangs_100.hair",
     "ct2hair_samples/Curly_100.ply",
@@ -41,6 +41,8 @@ def device_name(device: str) -> str:
 
 
 def commit() -> str:
+    if os.environ.get("WARP_CLUMPS_COMMIT"):
+        return os.environ["WARP_CLUMPS_COMMIT"]
     try:
         return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True).strip()
     except Exception:

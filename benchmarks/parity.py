@@ -20,11 +20,13 @@ import numpy as np
 from common import DATA, device_name, quiet_warp
 
 
-def grooms():
+def grooms(large: bool = False):
     from warp_clumps import read_groom, synthetic
 
     out = [(f"{kind}_3000", synthetic.make_groom(kind, 3000, seed=7).groom) for kind in synthetic.KINDS]
     out.append(("head_hair_50000", synthetic.head_hair(50000, seed=3).groom))
+    if large:
+        out.append(("head_hair_1000000", synthetic.head_hair(1000000, seed=0, points_per_curve=(32, 32)).groom))
     for name in ("tressfx/ponytail_side.tfx", "ct2hair_samples/Curly_100.ply"):
         if (DATA / name).exists():
             out.append((name.split("/")[-1], read_groom(DATA / name)))
@@ -44,6 +46,7 @@ def decisions(groom, device):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--large", action="store_true", help="add a 1M-curve groom")
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--save", metavar="DIR")
     group.add_argument("--compare", metavar="DIR")
@@ -51,14 +54,19 @@ def main() -> int:
     quiet_warp()
     print(f"device: {device_name(args.device)}")
     failures = 0
-    for name, groom in grooms():
+    saved = {}
+    reference = np.load(os.path.join(args.compare, "decisions.npz")) if args.compare else None
+    for name, groom in grooms(args.large):
         got = decisions(groom, args.device)
         if args.save:
-            os.makedirs(args.save, exist_ok=True)
-            np.savez(os.path.join(args.save, f"{name}.npz"), **got)
-            print(f"{name}: {groom.curve_count} curves, {len(np.unique(got['clumpid']))} clumps saved")
+            saved.update({f"{name}/{key}": value for key, value in got.items()})
+            print(f"{name}: {groom.curve_count} curves, {len(np.unique(got['clumpid']))} clumps")
             continue
-        other = np.load(os.path.join(args.compare, f"{name}.npz"))
+        if f"{name}/clumpid" not in reference:
+            print(f"{name}: not in the saved run")
+            failures += 1
+            continue
+        other = {key: reference[f"{name}/{key}"] for key in got}
         same_ids = np.array_equal(got["clumpid"], other["clumpid"])
         same_guides = np.array_equal(got["guideid"], other["guideid"])
         same_generated = np.array_equal(got["generated_clumpid"], other["generated_clumpid"])
@@ -69,6 +77,9 @@ def main() -> int:
         print(f"{name}: clump ids {'identical' if same_ids else 'DIFFER'}, selected guides "
               f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids {'identical' if same_generated else 'DIFFER'}; "
               f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}")
+    if args.save:
+        os.makedirs(args.save, exist_ok=True)
+        np.savez(os.path.join(args.save, "decisions.npz"), **saved)
     return 1 if failures else 0
 
 

@@ -5,7 +5,8 @@ import warp as wp
 from .fixedpoint import from_fixed, to_fixed
 from .resample import local_point
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 
 @wp.kernel

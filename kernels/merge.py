@@ -9,7 +9,8 @@ import warp as wp
 
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 NO_PROPOSAL = wp.constant(wp.int64(9223372036854775807))
 # distances are quantised to this many steps per unit of the spread bound before packing

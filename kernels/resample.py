@@ -2,7 +2,8 @@
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 
 @wp.func
@@ -142,3 +143,12 @@ def gather_roots(roots: wp.array(dtype=wp.vec3), curve_order: wp.array(dtype=wp.
                  sorted_roots: wp.array(dtype=wp.vec3)):
     t = wp.tid()
     sorted_roots[t] = roots[curve_order[t]]
+
+
+@wp.kernel
+def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, largest: wp.array(dtype=wp.float32)):
+    """Largest coordinate magnitude of the points in local coordinates (a float max is
+    order-independent)."""
+    i = wp.tid()
+    p = local_point(points, i, origin)
+    wp.atomic_max(largest, 0, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))

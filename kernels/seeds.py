@@ -8,7 +8,8 @@ is the same on every device and in every thread order.
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 UNDECIDED = wp.constant(0)
 SEED = wp.constant(1)

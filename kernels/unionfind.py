@@ -6,7 +6,8 @@ Every decision here is made on integers or by exact float comparisons
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 
 @wp.func

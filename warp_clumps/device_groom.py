@@ -62,13 +62,18 @@ class DeviceGroom:
 def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
     """Copy a groom's geometry to ``device`` in local coordinates."""
     dev = wp.get_device(device)
-    origin32 = groom.roots.min(axis=0)
+    roots_scene = groom.roots
+    origin32 = roots_scene.min(axis=0)
     # kernels subtract the origin as they read a point: it is itself a float32 value, so the
     # float32 difference is the correctly rounded exact difference, as it would be in float64
-    roots_local = groom.roots - origin32
+    roots_local = roots_scene - origin32
     origin = origin32.astype(np.float64)
-    max_abs = float(max(np.abs(groom.points.max(axis=0) - origin32).max(),
-                        np.abs(groom.points.min(axis=0) - origin32).max()))
+    origin_vec = wp.vec3(*origin32.tolist())
+    # on the CPU the device array shares the groom's buffer instead of copying it
+    points = wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
+    largest = wp.zeros(1, dtype=wp.float32, device=dev)
+    wp.launch(rk.largest_offset, dim=groom.point_count, inputs=[points, origin_vec, largest], device=dev)
+    max_abs = float(largest.numpy()[0])
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
     count = groom.curve_count
@@ -96,9 +101,8 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
         curve_rank=curve_rank,
         curve_order_host=curve_order_host,
         curve_rank_host=curve_rank.numpy(),
-        # on the CPU the device array shares the groom's buffer instead of copying it
-        points=wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu),
-        origin_vec=wp.vec3(*origin32.tolist()),
+        points=points,
+        origin_vec=origin_vec,
         curve_offsets=curve_offsets,
         roots=roots,
         roots_host=roots_local[curve_order_host],
