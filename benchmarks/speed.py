@@ -126,7 +126,8 @@ def resampled_curves(groom, samples=16):
     from warp_clumps.device_groom import upload_groom
 
     dg = upload_groom(groom, "cpu")
-    return resample(dg, samples).samples.numpy().astype(np.float32)
+    rows = resample(dg, samples).samples.numpy().astype(np.float32)
+    return rows[dg.curve_rank_host]  # device rows are in root order; the peers get the groom's order
 
 
 def run_peers(groom, truth, ari):

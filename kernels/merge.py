@@ -81,9 +81,9 @@ def propose_merges(
     # outputs
     best: wp.array(dtype=wp.int64),
 ):
-    """Every link between two clumps proposes merging them, if the merged clump provably keeps its
-    members within ``bound`` of the merged centroid: a member moves at most by the shift of its
-    centroid, ``other size / merged size x centroid distance``. Each clump keeps its cheapest
+    """Every link between two clumps proposes merging them, if the merged clump is estimated to
+    keep its members within ``bound`` of the merged centroid: a member is taken to move by the
+    shift of its centroid, ``other size / merged size x centroid distance``. Each clump keeps its cheapest
     proposal, packed as (quantised centroid distance, other clump)."""
     i = wp.tid()
     a = label[link_from[i]]

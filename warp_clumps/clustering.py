@@ -29,7 +29,7 @@ _GRID_DIM = 128
 _MAX_SEED_ROUNDS = 64
 # how many times an over-spread clump may be split again, at half the link radius each time
 _MAX_SPLIT_ROUNDS = 8
-# rounds of mutual-best centroid merging after a split
+# rounds of centroid-linkage merging after a split
 _MAX_MERGE_ROUNDS = 32
 # passes of small-clump dissolution
 _MAX_DISSOLVE_PASSES = 8
@@ -414,7 +414,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
        around seed curves (each member joining its nearest linked seed;
        repeated at half the link radius while any piece is still too spread),
        then linked pieces merge back by centroid linkage for as long as the
-       merged clump provably keeps every member within the bound.
+       merged clump is estimated (conservatively) to keep every member within the bound.
     5. Clumps under ``params.min_clump_size`` are dissolved: each curve joins
        the larger clump among its neighbours' whose centroid trajectory it
        lies nearest to (with the guard on, only within ``max_member_distance``).
