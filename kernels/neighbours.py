@@ -55,3 +55,20 @@ def nearest_roots(
         neighbour_index[c, m] = -1
         neighbour_dist2[c, m] = 3.0e38
     found[c] = n
+
+
+@wp.kernel
+def collect_short(
+    query_curves: wp.array(dtype=wp.int32),
+    found: wp.array(dtype=wp.int32),
+    wanted: int,
+    # outputs
+    short_curves: wp.array(dtype=wp.int32),
+    short_count: wp.array(dtype=wp.int32),
+):
+    """Curves of this query that found fewer than ``wanted`` roots; the list's order does not
+    matter, as each curve's answer depends on its own query alone."""
+    t = wp.tid()
+    c = query_curves[t]
+    if found[c] < wanted:
+        short_curves[wp.atomic_add(short_count, 0, 1)] = c

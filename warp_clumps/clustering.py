@@ -110,8 +110,8 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     wanted = min(k, count - 1)
     if wanted <= 0:
         return index, dist2
-    lo, hi = dg.roots_host.min(axis=0), dg.roots_host.max(axis=0)
-    diagonal = float(np.linalg.norm((hi - lo).astype(np.float64)))
+    # local roots start at the origin of their bounding box
+    diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
     full_radius = diagonal * 1.001 + 1e-30
     radius = min(max(_initial_radius(dg.roots_host, wanted), diagonal * 1e-6), full_radius)
     if radius <= 0.0:
@@ -120,18 +120,25 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     # about as many hash cells as roots: more only costs memory (two int32 per cell)
     dim = int(min(_GRID_DIM, max(8, round(count ** (1.0 / 3.0) * 1.5))))
     grid = wp.HashGrid(dim, dim, dim, device=device)
-    pending = np.arange(count, dtype=np.int32)
+    query = wp.array(np.arange(count, dtype=np.int32), device=device)
+    short = wp.empty(count, dtype=wp.int32, device=device)
+    short_count = wp.zeros(1, dtype=wp.int32, device=device)
+    pending = count
     while True:
         grid.build(dg.roots, radius)
-        query = wp.array(pending, dtype=wp.int32, device=device)
-        wp.launch(nk.nearest_roots, dim=pending.size, inputs=[grid.id, dg.roots, query, float(radius)],
+        wp.launch(nk.nearest_roots, dim=pending, inputs=[grid.id, dg.roots, query, float(radius)],
                   outputs=[index, dist2, found], device=device)
-        short = found.numpy()[pending] < wanted
-        if not short.any() or radius >= full_radius:
+        if radius >= full_radius:
             break
-        pending = pending[short]
+        short_count.zero_()
+        wp.launch(nk.collect_short, dim=pending, inputs=[query, found, wanted], outputs=[short, short_count],
+                  device=device)
+        pending = int(short_count.numpy()[0])
+        if pending == 0:
+            break
+        query, short = short, query
         radius = min(radius * 2.0, full_radius)
-        _log.debug("widening root radius to %g for %d curves", radius, pending.size)
+        _log.debug("widening root radius to %g for %d curves", radius, pending)
     return index, dist2
 
 

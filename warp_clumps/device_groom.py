@@ -33,6 +33,8 @@ class DeviceGroom:
         curve_rank: ``[C]`` int32, the inverse: the row of each groom curve.
         curve_order_host: ``curve_order`` on the host.
         curve_rank_host: ``curve_rank`` on the host.
+        roots_host: the local roots on the host, in row order.
+        roots_extent: float32 ``[3]``, size of the roots' bounding box.
         roots: ``[C]`` wp.vec3, local coordinates, in row order.
         point_curve: ``[P]`` int32, the row of each point's curve.
         roots: ``[C]`` wp.vec3, local coordinates.
@@ -53,6 +55,7 @@ class DeviceGroom:
     point_curve: wp.array
     origin_vec: wp.vec3
     roots_host: np.ndarray
+    roots_extent: np.ndarray
     origin: np.ndarray
     inv_quantum: float
     curve_count: int
@@ -106,6 +109,7 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
         curve_offsets=curve_offsets,
         roots=roots,
         roots_host=roots_local[curve_order_host],
+        roots_extent=roots_local.max(axis=0),
         origin=origin,
         inv_quantum=inv_quantum,
         curve_count=groom.curve_count,
