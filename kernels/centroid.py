@@ -98,6 +98,26 @@ def finish_centroids(
         centroid[k, j] = previous
 
 
+@wp.func
+def relative_distance_to_clump(
+    samples: wp.array2d(dtype=wp.vec3),
+    c: int,
+    curve_length: wp.array(dtype=wp.float32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    clump_length: wp.array(dtype=wp.float32),
+    k: int,
+    first_sample: int,
+    window: int,
+) -> float:
+    """Mean distance from curve ``c``'s samples (from ``first_sample`` on) to clump ``k``'s
+    centroid polyline, relative to the clump's longest curve (0 for a clump of zero length)."""
+    ratio = length_ratio(curve_length[c], clump_length[k])
+    mean = mean_distance_to_polyline(samples, c, centroid, k, ratio, first_sample, window, INFINITE_DISTANCE)
+    if clump_length[k] > 0.0:
+        return mean / clump_length[k]
+    return 0.0
+
+
 @wp.kernel
 def member_spread(
     label: wp.array(dtype=wp.int32),
@@ -122,11 +142,7 @@ def member_spread(
     if dirty[c] == 0:
         wp.atomic_max(clump_spread, k, spread[c])
         return
-    ratio = length_ratio(curve_length[c], clump_length[k])
-    mean = mean_distance_to_polyline(samples, c, centroid, k, ratio, first_sample, window, INFINITE_DISTANCE)
-    value = float(0.0)
-    if clump_length[k] > 0.0:
-        value = mean / clump_length[k]
+    value = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, k, first_sample, window)
     spread[c] = value
     wp.atomic_max(clump_spread, k, value)
 

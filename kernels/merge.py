@@ -7,6 +7,7 @@ comparisons, so they do not depend on thread order.
 
 import warp as wp
 
+from .centroid import relative_distance_to_clump
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -253,11 +254,7 @@ def absorb_small_clumps(
             continue
         if m == best_clump:
             continue
-        mean = mean_distance_to_polyline(samples, c, centroid, m, length_ratio(curve_length[c], clump_length[m]),
-                                         first_sample, window, INFINITE_DISTANCE)
-        d = float(0.0)
-        if clump_length[m] > 0.0:
-            d = mean / clump_length[m]
+        d = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, m, first_sample, window)
         if not (d <= bound):
             continue
         if d < best or (d == best and m < best_clump):
