@@ -162,3 +162,28 @@ def test_cli_demo_writes_usd_and_preview(tmp_path):
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "demo" / "demo.usda").stat().st_size > 0
     assert (tmp_path / "demo" / "demo.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_guides_land_in_world_space_under_a_transformed_default_prim(tmp_path):
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    src = tmp_path / "moved.usda"
+    stage = Usd.Stage.CreateNew(str(src))
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    root = UsdGeom.Xform.Define(stage, "/char")
+    root.AddTranslateOp().Set(Gf.Vec3d(100.0, 0.0, 0.0))
+    stage.SetDefaultPrim(root.GetPrim())
+    sg = synthetic.head_hair(300, seed=2)
+    curves = UsdGeom.BasisCurves.Define(stage, "/char/hair")
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(sg.groom.points))
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(sg.groom.curve_vertex_counts))
+    stage.GetRootLayer().Save()
+    groom = read_groom(src)
+    np.testing.assert_allclose(groom.points, sg.groom.points + [100.0, 0, 0], atol=1e-4)  # world space
+    result = extract_clumps(groom)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    # the guides read back in world space sit on the selected curves
+    back = read_groom(out, prim="/char/guides")
+    np.testing.assert_allclose(back.points, result.guides.points, atol=1e-3)

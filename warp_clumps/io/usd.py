@@ -185,14 +185,18 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
     pv.Set(value)
 
 
-def _define_curves(stage, path: str, groom: Groom, origin_offset: np.ndarray | None = None):
+def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None):
+    """A linear BasisCurves prim with the groom's curves and primvars; ``world_to_local`` (a
+    row-vector 4x4, as USD's) brings world-space points into the prim's parent space."""
     _, _, _, UsdGeom, _ = _pxr()
     from pxr import Vt
 
     curves = UsdGeom.BasisCurves.Define(stage, path)
     curves.CreateTypeAttr(UsdGeom.Tokens.linear)
     curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts.astype(np.int32)))
-    points = groom.points if origin_offset is None else groom.points - origin_offset
+    points = groom.points
+    if world_to_local is not None:
+        points = (points.astype(np.float64) @ world_to_local[:3, :3] + world_to_local[3, :3]).astype(np.float32)
     curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, dtype=np.float32)))
     lo, hi = points.min(axis=0), points.max(axis=0)
     curves.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
@@ -280,7 +284,12 @@ def write_usd(path: str, groom: Groom, result) -> None:
         while stage.GetPrimAtPath(guides_path):
             guides_path = f"{parent}/guides{n}"
             n += 1
-        guide_prim = _define_curves(stage, guides_path, result.guides)
+        # guides are in world space, as the groom was read; their parent may carry a transform
+        world_to_local = None
+        if parent:
+            matrix = UsdGeom.XformCache().GetLocalToWorldTransform(stage.GetPrimAtPath(parent))
+            world_to_local = np.asarray(matrix.GetInverse(), dtype=np.float64)
+        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local)
         _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
         stage.GetRootLayer().Save()
         del stage
