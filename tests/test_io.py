@@ -187,3 +187,25 @@ def test_guides_land_in_world_space_under_a_transformed_default_prim(tmp_path):
     # the guides read back in world space sit on the selected curves
     back = read_groom(out, prim="/char/guides")
     np.testing.assert_allclose(back.points, result.guides.points, atol=1e-3)
+
+
+def test_usd_time_code_and_missing_prim(tmp_path):
+    from pxr import Usd, UsdGeom, Vt
+
+    path = tmp_path / "animated.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    pts = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1]], np.float32)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray([2, 2]))
+    for frame, shift in ((1.0, 0.0), (2.0, 5.0)):
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts + shift), frame)
+    stage.GetRootLayer().Save()
+    np.testing.assert_allclose(read_groom(path, time=2.0).points, pts + 5.0)
+    np.testing.assert_allclose(read_groom(path, time=1.0).points, pts)
+    with pytest.raises(GroomFileError, match="no BasisCurves prim at /nothing"):
+        read_groom(path, prim="/nothing")
+    empty = tmp_path / "empty.usda"
+    empty_stage = Usd.Stage.CreateNew(str(empty))
+    empty_stage.GetRootLayer().Save()
+    with pytest.raises(GroomFileError, match="no BasisCurves prim"):
+        read_groom(empty)
