@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 from ..errors import GroomFileError
@@ -12,30 +14,49 @@ __all__ = ["read_hair", "read_data", "read_ct2hair_bin", "read_tfx", "read_ply"]
 
 
 def _counted_strands(r: ByteReader, floats_per_vertex: int) -> Groom:
-    """``int32 strand count``, then per strand ``int32 n`` and ``n * floats_per_vertex`` float32."""
+    """``int32 strand count``, then per strand ``int32 n`` and ``n * floats_per_vertex`` float32.
+
+    The layout interleaves counts and data, so the counts are walked first (integers only, each
+    checked against the bytes left), then every vertex is gathered in one numpy operation.
+    """
+    data = r.data
     strands = r.scalar("<i4", "strand count")
     if strands < 0:
         raise r.fail(f"strand count {strands} is negative", 0)
     # every strand needs at least its 4-byte count: a larger claimed count cannot fit
     if strands * 4 > r.remaining:
         raise r.fail(f"strand count {strands} cannot fit in the {r.remaining} bytes that follow", 0)
+    stride = 4 * floats_per_vertex
     counts = np.empty(strands, dtype=np.int64)
-    blocks = []
-    for s in range(strands):  # the layout interleaves counts and data, so it is read strand by strand
-        at = r.offset
-        n = r.scalar("<i4", f"vertex count of strand {s}")
+    starts = np.empty(strands, dtype=np.int64)
+    unpack = struct.Struct("<i").unpack_from
+    position = r.offset
+    size = len(data)
+    for s in range(strands):  # integers only: the layout interleaves counts and vertex data
+        if position + 4 > size:
+            raise r.fail(f"vertex count of strand {s} needs 4 bytes but only {size - position} remain", position)
+        n = unpack(data, position)[0]
         if n < 0:
-            raise r.fail(f"strand {s} has a negative vertex count {n}", at)
-        r.require(n * 4 * floats_per_vertex, f"strand {s} ({n} vertices)")
-        blocks.append(r.array("<f4", n * floats_per_vertex, f"strand {s}").reshape(n, floats_per_vertex)[:, :3])
+            raise r.fail(f"strand {s} has a negative vertex count {n}", position)
+        if n * stride > size - position - 4:
+            raise r.fail(f"strand {s} ({n} vertices) needs {n * stride} bytes but only {size - position - 4} remain",
+                         position)
         counts[s] = n
+        starts[s] = position + 4
+        position += 4 + n * stride
+    r.offset = position
     r.expect_end()
     keep = counts > 0
-    points = np.concatenate(blocks) if blocks else np.zeros((0, 3), np.float32)
     if not keep.any():
         raise GroomFileError(f"{r.name}: no strand has a vertex")
+    words = np.frombuffer(data, dtype="<f4", count=(size - 4) // 4, offset=4)
+    per_strand = counts * floats_per_vertex
+    first_word = (starts - 4) // 4
+    word_index = np.repeat(first_word - np.concatenate([[0], np.cumsum(per_strand)[:-1]]), per_strand) \
+        + np.arange(int(per_strand.sum()))
+    points = words[word_index].reshape(-1, floats_per_vertex)[:, :3]
     # strands with no vertex carry nothing; single-vertex strands (a root with no hair) are kept
-    return Groom(points, counts[keep])
+    return Groom(np.ascontiguousarray(points), counts[keep])
 
 
 def read_data(data: bytes, name: str) -> Groom:
