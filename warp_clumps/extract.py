@@ -165,8 +165,10 @@ def extract_clumps(
         label = gather(label_groom, dg.curve_order)
         point_curve = dg.point_curve
         label_host = label_groom.numpy()
+        # centroid trajectories of the final clumps serve the guides and the member distances
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
         if params.mode == "select":
-            guide_row = select_guides(dg, label, clump_count, resampled, params)
+            guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_host = dg.curve_order_host[guide_row.numpy()]
             guides = groom.subset(guide_host)
             guideid = guide_host[label_host]
@@ -175,7 +177,7 @@ def extract_clumps(
             guide_local = wp.array(guides.points.astype(np.float64) - dg.origin, dtype=wp.vec3, device=dev)
             skip = guide_row
         else:
-            generated = generate_guides(dg, groom, label, label_host, clump_count, resampled, point_curve, params)
+            generated = generate_guides(dg, groom, label, label_host, clump_count, slices, point_curve, params)
             local = generated.points.numpy().reshape(-1, 3)
             guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
                            np.full(clump_count, params.guide_points, np.int32),
@@ -188,7 +190,6 @@ def extract_clumps(
         guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
         width, radius = measure_widths(dg, label, clump_count, point_curve, guide_local, guide_offsets, skip, params)
         report(progress, "width", 1.0)
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
         width_host, radius_host = width.numpy(), radius.numpy()
     guides.point_attributes["clumpwidth"] = width_host

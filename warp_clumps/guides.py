@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 from .attributes import column_inv_quantum, float_columns, mode_per_group, split_columns
-from .clustering import Resampled, clump_slices
+from .clustering import ClumpSlices, Resampled
 from .device_groom import DeviceGroom
 from .groom import Groom
 from .kernels import binning as bk
@@ -20,14 +20,13 @@ __all__ = ["select_guides", "generate_guides", "measure_widths", "clump_colors",
 
 
 def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled: Resampled,
-                  params: ClumpParams) -> wp.array:
+                  slices: ClumpSlices, params: ClumpParams) -> wp.array:
     """The most representative member of every clump (spec: Guide Selection).
 
     Returns:
         int32 ``[clump_count]``: the selected curve index per clump.
     """
     device = dg.device
-    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
     score = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
     best = wp.full(clump_count, 3.4e38, dtype=wp.float32, device=device)
     wp.launch(ck.score_members, dim=dg.curve_count,
@@ -51,7 +50,7 @@ class GeneratedGuides:
 
 
 def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom: np.ndarray, clump_count: int,
-                    resampled: Resampled, point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
+                    slices: ClumpSlices, point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
     """A centroid curve through every clump (spec: Guide Generation).
 
     The clump is cut by planes perpendicular to its direction (root centroid
@@ -63,11 +62,11 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     smoothing then removes noise, the first and last points held.
 
     ``label`` holds the clump of each device row, ``label_groom`` (host) of
-    each curve in the groom's order.
+    each curve in the groom's order; ``slices`` are the clumps' centroid
+    trajectories (for the clump direction).
     """
     device = dg.device
     bins = params.guide_points
-    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
     origin = wp.empty(clump_count, dtype=wp.vec3, device=device)
     direction = wp.empty(clump_count, dtype=wp.vec3, device=device)
     wp.launch(bk.clump_axes, dim=clump_count, inputs=[slices.centroid], outputs=[origin, direction], device=device)
