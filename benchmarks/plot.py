@@ -27,7 +27,7 @@ def main() -> int:
             run = json.load(f)
         rows = [r for r in run["rows"] if r["groom"].startswith("head_hair")]
         curves = [r["curves"] for r in rows]
-        label = "warp-clumps, " + ("CUDA " if "CPU" not in run["device"] else "CPU ") + run["device"].split(",")[0]
+        label = "warp-clumps, " + run["device"].split(",")[0] + ("" if "CPU" in run["device"] else " (CUDA)")
         ax.plot(curves, [r["seconds"] for r in rows], "o-", label=label)
         for peer, marker in (("quickbundles", "s--"), ("dbscan", "^--")):
             points = [(r["curves"], r["peers"][peer]["seconds"]) for r in rows if r.get("peers", {}).get(peer)]
