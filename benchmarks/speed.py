@@ -121,7 +121,7 @@ def cold_start(device: str, cache_dir: str) -> float:
 
 
 def resampled_curves(groom, samples=16):
-    wp = quiet_warp()
+    quiet_warp()
     from warp_clumps.clustering import resample
     from warp_clumps.device_groom import upload_groom
 
@@ -187,7 +187,7 @@ def main() -> int:
     parser.add_argument("--cold", action="store_true", help="measure cold start in subprocesses")
     parser.add_argument("--json", help="write the figures here")
     args = parser.parse_args()
-    wp = quiet_warp()
+    quiet_warp()
     from warp_clumps import read_groom, synthetic
     from warp_clumps.metrics import adjusted_rand_index
 

@@ -1,6 +1,6 @@
 import time, sys
 sys.path.insert(0, 'benchmarks')
-import numpy as np, common
+import common
 wp = common.quiet_warp()
 import warp_clumps as wc
 from warp_clumps.device_groom import upload_groom
