@@ -61,15 +61,18 @@ def accumulate_bins(
     bin_sum: wp.array3d(dtype=wp.int64),
     bin_attribute_sum: wp.array3d(dtype=wp.int64),
     bin_count: wp.array2d(dtype=wp.int32),
+    point_bin: wp.array(dtype=wp.int32),
 ):
     """Each member point adds its position and its float attributes to the bin its projection on
-    the clump direction falls in (bins split ``[0, extent]`` evenly)."""
+    the clump direction falls in (bins split ``[0, extent]`` evenly); ``point_bin`` records the
+    bin, so the host can take per-bin modes of the attributes that have no mean."""
     i = wp.tid()
     k = label[point_curve[i]]
     bins = bin_count.shape[1]
     b = int(0)
     if clump_extent[k] > 0.0:
         b = wp.clamp(int(projection[i] / clump_extent[k] * float(bins)), 0, bins - 1)
+    point_bin[i] = b
     p = local_point(points, i, origin)
     wp.atomic_add(bin_sum, k, b, 0, to_fixed(p[0], inv_quantum))
     wp.atomic_add(bin_sum, k, b, 1, to_fixed(p[1], inv_quantum))

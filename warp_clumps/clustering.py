@@ -149,13 +149,15 @@ class ClumpSlices:
     slice spacing they were taken at."""
 
     clump_length: wp.array
-    slice_samples: wp.array
-    valid: wp.array
     centroid: wp.array
     sliced: Resampled
     spacing: wp.array
     slice_sum: wp.array
     slice_hits: wp.array
+
+    @property
+    def slice_samples(self) -> wp.array:
+        return self.sliced.samples
 
 
 def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
@@ -189,7 +191,7 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
               outputs=[slice_sum, slice_hits], device=device)
     wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum, dirty_clump],
               outputs=[centroid], device=device)
-    return ClumpSlices(clump_length, sliced.samples, sliced.valid, centroid, sliced, spacing, slice_sum, slice_hits)
+    return ClumpSlices(clump_length, centroid, sliced, spacing, slice_sum, slice_hits)
 
 
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,

@@ -83,7 +83,8 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
     curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
     unsorted_roots = wp.array(roots_local, dtype=wp.vec3, device=dev)
     # Morton order of the roots, ties by curve index (the radix sort is stable)
-    extent = float(roots_local.max()) if count else 0.0
+    roots_extent = roots_local.max(axis=0)
+    extent = float(roots_extent.max())
     codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
     order = wp.empty(2 * count, dtype=wp.int32, device=dev)
     wp.launch(rk.morton_codes, dim=count, inputs=[unsorted_roots, 1023.0 / extent if extent > 0.0 else 0.0],
@@ -109,7 +110,7 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
         curve_offsets=curve_offsets,
         roots=roots,
         roots_host=roots_local[curve_order_host],
-        roots_extent=roots_local.max(axis=0),
+        roots_extent=roots_extent,
         origin=origin,
         inv_quantum=inv_quantum,
         curve_count=groom.curve_count,

@@ -82,9 +82,10 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     bin_sum = wp.zeros((clump_count, bins, 3), dtype=wp.int64, device=device)
     bin_attr = wp.zeros((clump_count, bins, max(width, 1)), dtype=wp.int64, device=device)
     bin_count = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)
+    point_bin = wp.empty(dg.point_count, dtype=wp.int32, device=device)
     wp.launch(bk.accumulate_bins, dim=dg.point_count,
               inputs=[dg.points, dg.origin_vec, point_curve, label, projection, extent, attr, attr_q, dg.inv_quantum],
-              outputs=[bin_sum, bin_attr, bin_count], device=device)
+              outputs=[bin_sum, bin_attr, bin_count, point_bin], device=device)
     guide_points = wp.empty((clump_count, bins), dtype=wp.vec3, device=device)
     guide_attr = wp.empty((clump_count, bins, width), dtype=wp.float32, device=device)
     wp.launch(bk.finish_bins, dim=clump_count,
@@ -96,8 +97,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     label_host = label_groom
     other_point = {k: v for k, v in groom.point_attributes.items() if v.dtype.kind != "f"}
     if other_point:
-        bin_of_point = np.minimum((projection.numpy() / np.maximum(extent.numpy()[label_host[groom.curve_index_per_point]], 1e-30) * bins).astype(np.int64), bins - 1)
-        group = label_host[groom.curve_index_per_point].astype(np.int64) * bins + np.maximum(bin_of_point, 0)
+        group = label_host[groom.curve_index_per_point].astype(np.int64) * bins + point_bin.numpy()
         for name, values in other_point.items():
             point_attributes[name] = mode_per_group(group, values, clump_count * bins)
 
