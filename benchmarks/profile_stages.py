@@ -1,0 +1,92 @@
+"""Where the time of one warm call goes: host profile, device activity, and the upload's parts.
+
+Prints three tables for a synthetic head-hair groom: the host functions that took the most wall
+time in one warm ``extract_clumps`` call (cProfile; on CUDA, time spent waiting for the device
+shows up in the function that read a result back), the device activity of one call summed by
+kernel or copy (Warp's activity timing, CUDA only), and the upload on its own.
+
+Usage: python benchmarks/profile_stages.py [--device cuda:0] [--curves 1000000] [--top 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import sys
+import time
+from collections import defaultdict
+
+from common import commit, device_name, quiet_warp, stamp
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--curves", type=int, default=100000)
+    parser.add_argument("--points", type=int, default=32)
+    parser.add_argument("--top", type=int, default=30)
+    args = parser.parse_args()
+    wp = quiet_warp()
+    import warp_clumps as wc
+    from warp_clumps.device_groom import upload_groom
+
+    device = args.device
+    groom = wc.synthetic.head_hair(args.curves, seed=0, points_per_curve=(args.points, args.points)).groom
+    print(f"# profile, {stamp()}, commit {commit()}, device: {device_name(device)}, "
+          f"{groom.curve_count} curves x {args.points} points")
+    wc.extract_clumps(groom, device=device)
+    wp.synchronize_device(device)
+
+    start = time.perf_counter()
+    wc.extract_clumps(groom, device=device)
+    wp.synchronize_device(device)
+    print(f"warm call: {time.perf_counter() - start:.4f} s")
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    wc.extract_clumps(groom, device=device)
+    wp.synchronize_device(device)
+    profiler.disable()
+    text = io.StringIO()
+    pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(args.top)
+    print("## host functions by own time (one warm call, profiled)")
+    print("\n".join(line for line in text.getvalue().splitlines() if line.strip())[:20000])
+
+    if wp.get_device(device).is_cuda:
+        wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+        wc.extract_clumps(groom, device=device)
+        results = wp.timing_end()
+        totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
+        for r in results:
+            totals[r.name][0] += r.elapsed
+            totals[r.name][1] += 1
+        device_ms = sum(v[0] for v in totals.values())
+        print(f"## device activity (one warm call): {device_ms:.2f} ms in {len(results)} activities")
+        for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
+            print(f"{ms:9.3f} ms {n:6d}x  {name}")
+
+        print("## upload")
+        for _ in range(3):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            wp.array(groom.points, dtype=wp.vec3, device=device)
+            wp.synchronize_device(device)
+            t1 = time.perf_counter()
+            upload_groom(groom, device)
+            wp.synchronize_device(device)
+            t2 = time.perf_counter()
+            print(f"copy points (pageable) {t1 - t0:.4f} s, upload_groom {t2 - t1:.4f} s")
+        pinned = wp.array(groom.points, dtype=wp.vec3, device="cpu", pinned=True)
+        for _ in range(3):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            wp.clone(pinned, device=device)
+            wp.synchronize_device(device)
+            print(f"copy points (pinned) {time.perf_counter() - t0:.4f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
