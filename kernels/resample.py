@@ -146,9 +146,16 @@ def gather_roots(roots: wp.array(dtype=wp.vec3), curve_order: wp.array(dtype=wp.
 
 
 @wp.kernel
-def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, largest: wp.array(dtype=wp.float32)):
-    """Largest coordinate magnitude of the points in local coordinates (a float max is
-    order-independent)."""
-    i = wp.tid()
-    p = local_point(points, i, origin)
-    wp.atomic_max(largest, 0, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
+def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, partial: wp.array(dtype=wp.float32)):
+    """Largest coordinate magnitude of the points in local coordinates, one partial maximum per
+    thread over a grid stride (coalesced reads, and no single-address atomics that thousands of
+    threads would queue on); the host takes the maximum of the partials."""
+    t = wp.tid()
+    stride = partial.shape[0]
+    largest = float(0.0)
+    i = t
+    while i < points.shape[0]:
+        p = local_point(points, i, origin)
+        largest = wp.max(largest, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
+        i += stride
+    partial[t] = largest

@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+import warp as wp
+
+import warp_clumps as wc
 
 from warp_clumps import Groom, GroomError, extract_clumps, synthetic
 from warp_clumps.metrics import adjusted_rand_index
@@ -139,3 +142,25 @@ def test_bad_parameters_raise_groom_error():
                 {"min_length_ratio": 2.0}, {"mode": "pick"}, {"slab_fraction": 0.0}, {"bogus": 1}):
         with pytest.raises(GroomError, match=next(iter(bad))):
             extract_clumps(groom, **bad)
+
+
+def test_uploaded_groom_reused_gives_same_result_as_host_groom(device):
+    groom = synthetic.head_hair(1500, seed=3).groom
+    resident = wc.upload_groom(groom, device)
+    first = wc.extract_clumps(groom, device=device)
+    for threshold in (0.03, 0.03, 0.05):
+        again = wc.extract_clumps(resident, threshold=threshold)
+        want = first if threshold == 0.03 else wc.extract_clumps(groom, device=device, threshold=threshold)
+        np.testing.assert_array_equal(again.clumpid, want.clumpid)
+        np.testing.assert_array_equal(again.guideid, want.guideid)
+        np.testing.assert_array_equal(again.clump_width, want.clump_width)
+    assert again.device == str(wp.get_device(device))
+
+
+def test_uploaded_groom_on_another_device_is_refused():
+    resident = wc.upload_groom(synthetic.head_hair(50, seed=1).groom, "cpu")
+    other = "cuda:0" if wp.get_cuda_device_count() > 0 else "cuda:7"
+    with pytest.raises(wc.GroomError, match="lives on cpu" if other == "cuda:0" else "not available"):
+        wc.extract_clumps(resident, device=other)
+    with pytest.raises(wc.GroomError, match="expects a warp_clumps.Groom"):
+        wc.upload_groom(np.zeros((4, 3)))

@@ -159,3 +159,15 @@ def test_early_stop_is_exact_under_the_threshold_and_bounded_above_it(device):
     under = exact < params.threshold
     np.testing.assert_array_equal(fast[under], exact[under])
     assert (fast[~under] >= params.threshold).all()
+
+
+@pytest.mark.parametrize("offset", [(0, 0, 0), (-5000.0, 250.0, 1e4)])
+def test_fixed_point_scale_bounds_every_local_coordinate(device, offset):
+    # more points than the reduction has threads, so each thread folds several strided points
+    rng = np.random.default_rng(7)
+    counts = rng.integers(1, 9, 20000)
+    pts = rng.normal(0, 1, (counts.sum(), 3)) * [2, 0.5, 7] + offset
+    groom = Groom(pts.astype(np.float32), counts)
+    dg = upload_groom(groom, device)
+    local = groom.points - groom.roots.min(axis=0)  # float32, as the kernel computes it
+    assert dg.inv_quantum == pytest.approx(2.0**31 / float(np.abs(local).max()), rel=1e-12)

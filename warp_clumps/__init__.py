@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from . import synthetic
+from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError, GroomFileError
 from .extract import ClumpResult, extract_clumps
 from .groom import Groom
 from .io import read_groom, write_npz, write_usd
 from .params import ClumpParams
 
-__all__ = ["Groom", "GroomError", "GroomFileError", "ClumpParams", "ClumpResult", "extract_clumps", "synthetic", "read_groom", "write_usd", "write_npz"]
+__all__ = ["Groom", "DeviceGroom", "upload_groom", "GroomError", "GroomFileError", "ClumpParams", "ClumpResult", "extract_clumps", "synthetic", "read_groom", "write_usd", "write_npz"]
 __version__ = "0.1.0"

@@ -7,10 +7,14 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .errors import GroomError
 from .groom import Groom
 from .kernels import resample as rk
 
 __all__ = ["DeviceGroom", "upload_groom"]
+
+# threads of the bounding reduction over all points; each keeps one partial maximum
+_PARTIAL_MAXIMA = 32768
 
 
 @dataclass
@@ -21,7 +25,12 @@ class DeviceGroom:
     float32 keeps its precision for grooms far from the scene origin, and the
     hash grid only ever sees non-negative coordinates.
 
+    Make one with :func:`upload_groom` and pass it to
+    :func:`warp_clumps.extract_clumps` in place of the groom to run several
+    parameter sets on one upload.
+
     Attributes:
+        groom: The host groom it was made from (attributes and outputs stay on the host).
         device: The Warp device.
         points: ``[P]`` wp.vec3, scene coordinates; kernels read them in local
             coordinates (``points[i] - origin_vec``).
@@ -37,13 +46,13 @@ class DeviceGroom:
         roots_extent: float32 ``[3]``, size of the roots' bounding box.
         roots: ``[C]`` wp.vec3, local coordinates, in row order.
         point_curve: ``[P]`` int32, the row of each point's curve.
-        roots: ``[C]`` wp.vec3, local coordinates.
         origin: float64 ``[3]``, the translation (scene = local + origin).
         inv_quantum: Scale for order-independent fixed-point sums of positions.
         curve_count: C.
         point_count: P.
     """
 
+    groom: Groom
     device: wp.context.Device
     points: wp.array
     curve_offsets: wp.array
@@ -62,9 +71,27 @@ class DeviceGroom:
     point_count: int
 
 
-def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
-    """Copy a groom's geometry to ``device`` in local coordinates."""
-    dev = wp.get_device(device)
+def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> DeviceGroom:
+    """Copy a groom's geometry to ``device`` in local coordinates, curves in root order.
+
+    Args:
+        groom: The groom.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``. On the CPU the points
+            are not copied: the device array shares the groom's buffer.
+
+    Returns:
+        A :class:`DeviceGroom`, which ``extract_clumps`` accepts in place of
+        the groom (the upload is then skipped).
+
+    Raises:
+        GroomError: If ``groom`` is not a Groom or the device is not available.
+    """
+    if not isinstance(groom, Groom):
+        raise GroomError(f"upload_groom expects a warp_clumps.Groom, got {type(groom).__name__}")
+    try:
+        dev = wp.get_device(device)
+    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
+        raise GroomError(f"device {device!r} is not available: {exc}") from None
     roots_scene = groom.roots
     origin32 = roots_scene.min(axis=0)
     # kernels subtract the origin as they read a point: it is itself a float32 value, so the
@@ -74,9 +101,9 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
     origin_vec = wp.vec3(*origin32.tolist())
     # on the CPU the device array shares the groom's buffer instead of copying it
     points = wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
-    largest = wp.zeros(1, dtype=wp.float32, device=dev)
-    wp.launch(rk.largest_offset, dim=groom.point_count, inputs=[points, origin_vec, largest], device=dev)
-    max_abs = float(largest.numpy()[0])
+    partial = wp.empty(min(groom.point_count, _PARTIAL_MAXIMA), dtype=wp.float32, device=dev)
+    wp.launch(rk.largest_offset, dim=partial.shape[0], inputs=[points, origin_vec, partial], device=dev)
+    max_abs = float(partial.numpy().max())
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
     count = groom.curve_count
@@ -99,6 +126,7 @@ def upload_groom(groom: Groom, device: str | wp.context.Device) -> DeviceGroom:
     wp.launch(rk.label_points, dim=count, inputs=[curve_offsets, curve_rank], outputs=[point_curve], device=dev)
     curve_order_host = curve_order.numpy()
     return DeviceGroom(
+        groom=groom,
         device=dev,
         point_curve=point_curve,
         curve_order=curve_order,

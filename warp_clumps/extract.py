@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from .clustering import cluster, clump_slices, member_spread, resample
-from .device_groom import upload_groom
+from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
 from .groom import Groom
 from .guides import clump_colors, generate_guides, measure_widths, select_guides
@@ -112,9 +112,9 @@ def external_clump_labels(groom: Groom, clump_ids: Any, attribute: str) -> np.nd
 
 
 def extract_clumps(
-    groom: Groom,
+    groom: Groom | DeviceGroom,
     *,
-    device: str = "cpu",
+    device: str | None = None,
     params: ClumpParams | None = None,
     clump_ids: Any = None,
     progress: ProgressCallback = None,
@@ -123,8 +123,10 @@ def extract_clumps(
     """Cluster a groom into clumps and pick or make one guide per clump.
 
     Args:
-        groom: The curves.
-        device: Warp device, ``"cpu"`` or ``"cuda:0"``.
+        groom: The curves: a :class:`Groom`, or a :class:`DeviceGroom` from
+            :func:`upload_groom` to reuse a groom already on the device.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``; default ``"cpu"``, or
+            the device a ``DeviceGroom`` lives on.
         params: A ``ClumpParams``; keyword ``parameters`` override its fields
             (``neighbours``, ``samples``, ``sample_start``, ``threshold``,
             ``min_clump_size``, ``max_member_distance``, ``mode``,
@@ -143,15 +145,23 @@ def extract_clumps(
     Raises:
         GroomError: Bad groom, parameters or clump ids.
     """
+    resident = groom if isinstance(groom, DeviceGroom) else None
+    if resident is not None:
+        groom = resident.groom
     if not isinstance(groom, Groom):
-        raise GroomError(f"extract_clumps expects a warp_clumps.Groom, got {type(groom).__name__}")
+        raise GroomError(f"extract_clumps expects a warp_clumps.Groom or DeviceGroom, got {type(groom).__name__}")
     params = (params or ClumpParams()).replace(**parameters) if parameters else (params or ClumpParams())
+    if device is None:
+        device = resident.device if resident is not None else "cpu"
     try:
         dev = wp.get_device(device)
     except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
         raise GroomError(f"device {device!r} is not available: {exc}") from None
+    if resident is not None and resident.device != dev:
+        raise GroomError(f"the DeviceGroom lives on {resident.device}, but device {device!r} was asked for; "
+                         f"upload the groom to that device with upload_groom")
     with wp.ScopedDevice(dev):
-        dg = upload_groom(groom, dev)
+        dg = resident if resident is not None else upload_groom(groom, dev)
         # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
         if clump_ids is not None:
             ids = wp.array(external_clump_labels(groom, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
