@@ -159,3 +159,22 @@ def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, partial: wp
         largest = wp.max(largest, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
         i += stride
     partial[t] = largest
+
+
+@wp.kernel
+def gather_curves(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    source_curve: wp.array(dtype=wp.int32),
+    out_offsets: wp.array(dtype=wp.int32),
+    # outputs
+    out_points: wp.array(dtype=wp.vec3),
+):
+    """Copies groom curve ``source_curve[k]`` to ``out_points[out_offsets[k]:]``, in local coordinates."""
+    k = wp.tid()
+    source = source_curve[k]
+    start = curve_offsets[source]
+    first = out_offsets[k]
+    for i in range(curve_offsets[source + 1] - start):
+        out_points[first + i] = local_point(points, start + i, origin)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warp_clumps import Groom, GroomFileError, extract_clumps, read_groom, synthetic, write_npz, write_usd
+from warp_clumps import Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_npz, write_usd
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 EXPECTED = {
@@ -209,3 +209,25 @@ def test_usd_time_code_and_missing_prim(tmp_path):
     empty_stage.GetRootLayer().Save()
     with pytest.raises(GroomFileError, match="no BasisCurves prim"):
         read_groom(empty)
+
+
+def test_subset_keeps_curves_and_attributes_in_the_given_order():
+    rng = np.random.default_rng(5)
+    counts = rng.integers(1, 6, 30)
+    points = rng.normal(size=(counts.sum(), 3)).astype(np.float32)
+    groom = Groom(points, counts, {"width": rng.uniform(size=counts.sum())}, {"clumpid": np.arange(30) * 7})
+    pick = np.array([29, 3, 3, 0, 17])
+    sub = groom.subset(pick)
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    want = np.concatenate([points[offsets[c]:offsets[c + 1]] for c in pick])
+    np.testing.assert_array_equal(sub.points, want)
+    np.testing.assert_array_equal(sub.curve_vertex_counts, counts[pick])
+    np.testing.assert_array_equal(sub.curve_offsets, np.concatenate([[0], np.cumsum(counts[pick])]))
+    np.testing.assert_array_equal(sub.point_attributes["width"],
+                                  np.concatenate([groom.point_attributes["width"][offsets[c]:offsets[c + 1]] for c in pick]))
+    np.testing.assert_array_equal(sub.curve_attributes["clumpid"], pick * 7)
+    np.testing.assert_array_equal(groom.subset(np.arange(30) == 4).points, points[offsets[4]:offsets[5]])
+    with pytest.raises(GroomError, match="curve 30 is out of range"):
+        groom.subset([1, 30])
+    with pytest.raises(GroomError, match="at least one curve"):
+        groom.subset(np.zeros(30, bool))

@@ -88,8 +88,12 @@ def _initial_radius(roots: np.ndarray, k: int) -> float:
     subset = roots[:: max(1, count // take)][:take].astype(np.float64)
     if subset.shape[0] <= k:
         return 0.0
-    d2 = ((subset[:, None, :] - subset[None, :, :]) ** 2).sum(-1)
-    kth = np.sqrt(np.partition(d2, k, axis=1)[:, k])
+    # in blocks of rows: the whole [take, take, 3] difference would be the largest buffer of a small job
+    kth = np.empty(subset.shape[0])
+    for first in range(0, subset.shape[0], 64):
+        block = subset[first:first + 64]
+        d2 = np.einsum("ijk,ijk->ij", block[:, None, :] - subset[None, :, :], block[:, None, :] - subset[None, :, :])
+        kth[first:first + 64] = np.sqrt(np.partition(d2, k, axis=1)[:, k])
     return float(np.median(kth) * np.sqrt(subset.shape[0] / count) * 1.5)
 
 

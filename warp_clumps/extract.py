@@ -9,11 +9,12 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .clustering import cluster, clump_slices, member_spread, resample
+from .clustering import clump_slices, cluster, member_spread, resample
 from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
 from .groom import Groom
 from .guides import clump_colors, generate_guides, measure_widths, select_guides
+from .kernels import resample as rk
 from .labels import dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
@@ -179,25 +180,30 @@ def extract_clumps(
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
         if params.mode == "select":
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
-            guide_host = dg.curve_order_host[guide_row.numpy()]
+            guide_curve = gather(dg.curve_order, guide_row)
+            guide_host = guide_curve.numpy()
             guides = groom.subset(guide_host)
             guideid = guide_host[label_host]
             is_guide = np.zeros(groom.curve_count, dtype=bool)
             is_guide[guide_host] = True
-            guide_local = wp.array(guides.points.astype(np.float64) - dg.origin, dtype=wp.vec3, device=dev)
+            guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
+            guide_local = wp.empty(guides.point_count, dtype=wp.vec3, device=dev)
+            wp.launch(rk.gather_curves, dim=clump_count,
+                      inputs=[dg.points, dg.origin_vec, dg.curve_offsets, guide_curve, guide_offsets],
+                      outputs=[guide_local], device=dev)
             skip = guide_row
         else:
             generated = generate_guides(dg, groom, label, label_host, clump_count, slices, point_curve, params)
-            local = generated.points.numpy().reshape(-1, 3)
+            guide_local = generated.points.flatten()
+            local = guide_local.numpy()
             guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
                            np.full(clump_count, params.guide_points, np.int32),
                            generated.point_attributes, generated.curve_attributes)
             guideid = label_host.astype(np.int32)
             is_guide = np.zeros(groom.curve_count, dtype=bool)
-            guide_local = wp.array(local, dtype=wp.vec3, device=dev)
+            guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
         report(progress, "guides", 1.0)
-        guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
         width, radius = measure_widths(dg, label, clump_count, point_curve, guide_local, guide_offsets, skip, params)
         report(progress, "width", 1.0)
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)

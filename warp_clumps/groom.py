@@ -153,16 +153,24 @@ class Groom:
         if idx.dtype == bool:
             idx = np.flatnonzero(idx)
         idx = idx.astype(np.int64)
+        if idx.size == 0:
+            raise GroomError("a subset needs at least one curve")
+        if idx.min() < -self.curve_count or idx.max() >= self.curve_count:
+            bad = int(idx[(idx < -self.curve_count) | (idx >= self.curve_count)][0])
+            raise GroomError(f"curve {bad} is out of range for a groom of {self.curve_count} curves")
         counts = self._counts[idx]
         starts = self._offsets[idx]
-        point_idx = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(int(counts.sum()))
-        return Groom(
-            self._points[point_idx],
-            counts,
-            {k: v[point_idx] for k, v in self.point_attributes.items()},
-            {k: v[idx] for k, v in self.curve_attributes.items()},
-            self.metadata,
-        )
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        point_idx = np.repeat(starts - offsets[:-1], counts) + np.arange(int(offsets[-1]))
+        # the curves were checked when this groom was made: the subset skips the checks
+        out = Groom.__new__(Groom)
+        out._points = self._points[point_idx]
+        out._counts = counts
+        out._offsets = offsets
+        out.point_attributes = {k: v[point_idx] for k, v in self.point_attributes.items()}
+        out.curve_attributes = {k: v[idx] for k, v in self.curve_attributes.items()}
+        out.metadata = dict(self.metadata)
+        return out
 
     def __repr__(self) -> str:
         return (
