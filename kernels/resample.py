@@ -116,7 +116,9 @@ def spread_bits(x: int) -> int:
 
 @wp.kernel
 def morton_codes(
-    roots: wp.array(dtype=wp.vec3),
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
     cells_per_unit: float,
     # outputs
     codes: wp.array(dtype=wp.int32),
@@ -124,7 +126,7 @@ def morton_codes(
 ):
     """30-bit Morton code of each root on a 1024^3 grid over the roots' bounding box."""
     c = wp.tid()
-    p = roots[c] * cells_per_unit
+    p = local_point(points, curve_offsets[c], origin) * cells_per_unit
     x = wp.clamp(int(p[0]), 0, 1023)
     y = wp.clamp(int(p[1]), 0, 1023)
     z = wp.clamp(int(p[2]), 0, 1023)
@@ -139,10 +141,46 @@ def invert_order(curve_order: wp.array(dtype=wp.int32), curve_rank: wp.array(dty
 
 
 @wp.kernel
-def gather_roots(roots: wp.array(dtype=wp.vec3), curve_order: wp.array(dtype=wp.int32),
-                 sorted_roots: wp.array(dtype=wp.vec3)):
+def gather_roots(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
+    # outputs
+    sorted_roots: wp.array(dtype=wp.vec3),
+):
+    """Local root of curve ``curve_order[t]`` into row ``t``."""
     t = wp.tid()
-    sorted_roots[t] = roots[curve_order[t]]
+    sorted_roots[t] = local_point(points, curve_offsets[curve_order[t]], origin)
+
+
+@wp.kernel
+def gather_vec3(source: wp.array(dtype=wp.vec3), index: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    out[i] = source[index[i]]
+
+
+@wp.kernel
+def root_bounds(
+    points: wp.array(dtype=wp.vec3),
+    curve_offsets: wp.array(dtype=wp.int32),
+    # outputs
+    partial_low: wp.array(dtype=wp.vec3),
+    partial_high: wp.array(dtype=wp.vec3),
+):
+    """Bounding box of the roots (scene coordinates), one partial box per thread over a grid
+    stride of the curves; the host merges the partials (min and max are exact in any order)."""
+    t = wp.tid()
+    stride = partial_low.shape[0]
+    low = points[curve_offsets[t]]
+    high = low
+    c = t + stride
+    while c < curve_offsets.shape[0] - 1:
+        low = wp.min(low, points[curve_offsets[c]])
+        high = wp.max(high, points[curve_offsets[c]])
+        c += stride
+    partial_low[t] = low
+    partial_high[t] = high
 
 
 @wp.kernel

@@ -80,3 +80,10 @@ def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32
 def gather_int(source: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
     i = wp.tid()
     out[i] = source[index[i]]
+
+
+@wp.kernel
+def gather_float(source: wp.array(dtype=wp.float32), index: wp.array(dtype=wp.int32),
+                 out: wp.array(dtype=wp.float32)):
+    i = wp.tid()
+    out[i] = source[index[i]]

@@ -76,24 +76,27 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
     return out
 
 
-def _initial_radius(roots: np.ndarray, k: int) -> float:
+def _initial_radius(dg: DeviceGroom, k: int) -> float:
     """Root-density estimate of the radius holding ``k`` neighbours, from a strided subset.
 
     Roots lie on a skin, a surface, so the k-th neighbour distance scales with
     the square root of the subset fraction. Curves that find fewer than ``k``
     within it get a wider radius afterwards, so the estimate only sets speed.
     """
-    count = roots.shape[0]
+    count = dg.curve_count
     take = min(count, 512)
-    subset = roots[:: max(1, count // take)][:take].astype(np.float64)
+    rows = np.arange(0, count, max(1, count // take), dtype=np.int32)[:take]
+    picked = wp.empty(rows.shape[0], dtype=wp.vec3, device=dg.device)
+    wp.launch(rk.gather_vec3, dim=rows.shape[0], inputs=[dg.roots, wp.array(rows, device=dg.device), picked],
+              device=dg.device)
+    subset = picked.numpy().astype(np.float64)
     if subset.shape[0] <= k:
         return 0.0
     # in blocks of rows: the whole [take, take, 3] difference would be the largest buffer of a small job
     kth = np.empty(subset.shape[0])
     for first in range(0, subset.shape[0], 64):
-        block = subset[first:first + 64]
-        d2 = np.einsum("ijk,ijk->ij", block[:, None, :] - subset[None, :, :], block[:, None, :] - subset[None, :, :])
-        kth[first:first + 64] = np.sqrt(np.partition(d2, k, axis=1)[:, k])
+        block = subset[first:first + 64, None, :] - subset[None, :, :]
+        kth[first:first + 64] = np.sqrt(np.partition(np.einsum("ijk,ijk->ij", block, block), k, axis=1)[:, k])
     return float(np.median(kth) * np.sqrt(subset.shape[0] / count) * 1.5)
 
 
@@ -117,7 +120,7 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     # local roots start at the origin of their bounding box
     diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
     full_radius = diagonal * 1.001 + 1e-30
-    radius = min(max(_initial_radius(dg.roots_host, wanted), diagonal * 1e-6), full_radius)
+    radius = min(max(_initial_radius(dg, wanted), diagonal * 1e-6), full_radius)
     if radius <= 0.0:
         radius = full_radius
     found = wp.zeros(count, dtype=wp.int32, device=device)

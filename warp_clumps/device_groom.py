@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,9 +41,9 @@ class DeviceGroom:
             holds the groom's curve ``curve_order[t]``. Rows follow the roots'
             Morton order, so neighbouring curves sit close in memory.
         curve_rank: ``[C]`` int32, the inverse: the row of each groom curve.
-        curve_order_host: ``curve_order`` on the host.
-        curve_rank_host: ``curve_rank`` on the host.
-        roots_host: the local roots on the host, in row order.
+        curve_order_host: ``curve_order`` on the host (read back on first use).
+        curve_rank_host: ``curve_rank`` on the host (read back on first use).
+        roots_host: the local roots on the host, in row order (read back on first use).
         roots_extent: float32 ``[3]``, size of the roots' bounding box.
         roots: ``[C]`` wp.vec3, local coordinates, in row order.
         point_curve: ``[P]`` int32, the row of each point's curve.
@@ -58,17 +59,26 @@ class DeviceGroom:
     curve_offsets: wp.array
     curve_order: wp.array
     curve_rank: wp.array
-    curve_order_host: np.ndarray
-    curve_rank_host: np.ndarray
     roots: wp.array
     point_curve: wp.array
     origin_vec: wp.vec3
-    roots_host: np.ndarray
     roots_extent: np.ndarray
     origin: np.ndarray
     inv_quantum: float
     curve_count: int
     point_count: int
+
+    @functools.cached_property
+    def curve_order_host(self) -> np.ndarray:
+        return self.curve_order.numpy()
+
+    @functools.cached_property
+    def curve_rank_host(self) -> np.ndarray:
+        return self.curve_rank.numpy()
+
+    @functools.cached_property
+    def roots_host(self) -> np.ndarray:
+        return self.roots.numpy()
 
 
 def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> DeviceGroom:
@@ -92,52 +102,51 @@ def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> Devic
         dev = wp.get_device(device)
     except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
         raise GroomError(f"device {device!r} is not available: {exc}") from None
-    roots_scene = groom.roots
-    origin32 = roots_scene.min(axis=0)
-    # kernels subtract the origin as they read a point: it is itself a float32 value, so the
-    # float32 difference is the correctly rounded exact difference, as it would be in float64
-    roots_local = roots_scene - origin32
-    origin = origin32.astype(np.float64)
-    origin_vec = wp.vec3(*origin32.tolist())
+    count = groom.curve_count
     # on the CPU the device array shares the groom's buffer instead of copying it
     points = wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
+    curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
+    partials = min(count, _PARTIAL_MAXIMA)
+    low = wp.empty(partials, dtype=wp.vec3, device=dev)
+    high = wp.empty(partials, dtype=wp.vec3, device=dev)
+    wp.launch(rk.root_bounds, dim=partials, inputs=[points, curve_offsets], outputs=[low, high], device=dev)
+    origin32 = low.numpy().min(axis=0)
+    # kernels subtract the origin as they read a point: it is itself a float32 value, so the
+    # float32 difference is the correctly rounded exact difference, as it would be in float64
+    roots_extent = high.numpy().max(axis=0) - origin32
+    origin = origin32.astype(np.float64)
+    origin_vec = wp.vec3(*origin32.tolist())
     partial = wp.empty(min(groom.point_count, _PARTIAL_MAXIMA), dtype=wp.float32, device=dev)
     wp.launch(rk.largest_offset, dim=partial.shape[0], inputs=[points, origin_vec, partial], device=dev)
     max_abs = float(partial.numpy().max())
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
-    count = groom.curve_count
-    curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
-    unsorted_roots = wp.array(roots_local, dtype=wp.vec3, device=dev)
     # Morton order of the roots, ties by curve index (the radix sort is stable)
-    roots_extent = roots_local.max(axis=0)
     extent = float(roots_extent.max())
     codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
     order = wp.empty(2 * count, dtype=wp.int32, device=dev)
-    wp.launch(rk.morton_codes, dim=count, inputs=[unsorted_roots, 1023.0 / extent if extent > 0.0 else 0.0],
+    wp.launch(rk.morton_codes, dim=count,
+              inputs=[points, origin_vec, curve_offsets, 1023.0 / extent if extent > 0.0 else 0.0],
               outputs=[codes, order], device=dev)
     wp.utils.radix_sort_pairs(codes, order, count)
     curve_order = wp.clone(order[:count])
     curve_rank = wp.empty(count, dtype=wp.int32, device=dev)
     wp.launch(rk.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
     roots = wp.empty(count, dtype=wp.vec3, device=dev)
-    wp.launch(rk.gather_roots, dim=count, inputs=[unsorted_roots, curve_order, roots], device=dev)
+    wp.launch(rk.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order], outputs=[roots],
+              device=dev)
     point_curve = wp.empty(groom.point_count, dtype=wp.int32, device=dev)
     wp.launch(rk.label_points, dim=count, inputs=[curve_offsets, curve_rank], outputs=[point_curve], device=dev)
-    curve_order_host = curve_order.numpy()
     return DeviceGroom(
         groom=groom,
         device=dev,
         point_curve=point_curve,
         curve_order=curve_order,
         curve_rank=curve_rank,
-        curve_order_host=curve_order_host,
-        curve_rank_host=curve_rank.numpy(),
         points=points,
         origin_vec=origin_vec,
         curve_offsets=curve_offsets,
         roots=roots,
-        roots_host=roots_local[curve_order_host],
         roots_extent=roots_extent,
         origin=origin,
         inv_quantum=inv_quantum,

@@ -208,10 +208,10 @@ def extract_clumps(
         report(progress, "width", 1.0)
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
         width_host, radius_host = width.numpy(), radius.numpy()
+        spread_host = gather(spread, dg.curve_rank).numpy()
     guides.point_attributes["clumpwidth"] = width_host
     guides.curve_attributes["clumpradius"] = radius_host
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
-    spread_host = spread.numpy()[dg.curve_rank_host]
     sizes = np.bincount(label_host, minlength=clump_count)
     stats = {
         "clump_count": clump_count,
