@@ -184,18 +184,24 @@ def root_bounds(
 
 
 @wp.kernel
-def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, partial: wp.array(dtype=wp.float32)):
+def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, contiguous: int,
+                   partial: wp.array(dtype=wp.float32)):
     """Largest coordinate magnitude of the points in local coordinates, one partial maximum per
-    thread over a grid stride (coalesced reads, and no single-address atomics that thousands of
-    threads would queue on); the host takes the maximum of the partials."""
+    thread (no single-address atomics that thousands of threads would queue on); the host takes
+    the maximum of the partials. Each thread reads a contiguous run of points with
+    ``contiguous`` (cache lines on the CPU), else a grid stride (coalesced reads on a GPU)."""
     t = wp.tid()
-    stride = partial.shape[0]
+    threads = partial.shape[0]
+    count = points.shape[0]
+    run = (count + threads - 1) / threads
     largest = float(0.0)
-    i = t
-    while i < points.shape[0]:
-        p = local_point(points, i, origin)
-        largest = wp.max(largest, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
-        i += stride
+    for j in range(run):
+        i = t + j * threads
+        if contiguous != 0:
+            i = t * run + j
+        if i < count:
+            p = local_point(points, i, origin)
+            largest = wp.max(largest, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
     partial[t] = largest
 
 

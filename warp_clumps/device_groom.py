@@ -117,7 +117,8 @@ def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> Devic
     origin = origin32.astype(np.float64)
     origin_vec = wp.vec3(*origin32.tolist())
     partial = wp.empty(min(groom.point_count, _PARTIAL_MAXIMA), dtype=wp.float32, device=dev)
-    wp.launch(rk.largest_offset, dim=partial.shape[0], inputs=[points, origin_vec, partial], device=dev)
+    wp.launch(rk.largest_offset, dim=partial.shape[0], inputs=[points, origin_vec, int(dev.is_cpu), partial],
+              device=dev)
     max_abs = float(partial.numpy().max())
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
