@@ -87,3 +87,9 @@ def gather_float(source: wp.array(dtype=wp.float32), index: wp.array(dtype=wp.in
                  out: wp.array(dtype=wp.float32)):
     i = wp.tid()
     out[i] = source[index[i]]
+
+
+@wp.kernel
+def iota(out: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    out[i] = i

@@ -122,3 +122,22 @@ def test_guide_invariants_on_synthetic(mode):
     assert (result.clump_width > 0).mean() > 0.9
     assert np.isfinite(result.clump_radius).all() and (result.clump_radius > 0).all()
     assert result.clump_color.shape == (k, 3) and (result.clump_color >= 0).all() and (result.clump_color <= 1).all()
+
+
+def test_selected_guides_are_the_groom_curves_with_their_attributes(device):
+    sg = synthetic.head_hair(800, seed=6)
+    g = sg.groom
+    rng = np.random.default_rng(0)
+    groom = Groom(g.points + np.float32(1234.5), g.curve_vertex_counts,
+                  {"width": rng.uniform(size=g.point_count).astype(np.float32)},
+                  {"strand": np.arange(g.curve_count) * 3})
+    result = extract_clumps(groom, device=device)
+    chosen = np.flatnonzero(result.is_guide)
+    # one guide per clump, in clump order: guide k is the guide of clump k
+    order = np.argsort(result.clumpid[chosen], kind="stable")
+    want = groom.subset(chosen[order])
+    np.testing.assert_array_equal(result.guides.points, want.points)
+    np.testing.assert_array_equal(result.guides.curve_vertex_counts, want.curve_vertex_counts)
+    np.testing.assert_array_equal(result.guides.point_attributes["width"], want.point_attributes["width"])
+    np.testing.assert_array_equal(result.guides.curve_attributes["strand"], want.curve_attributes["strand"])
+    np.testing.assert_array_equal(result.guideid, chosen[order][result.clumpid])

@@ -15,7 +15,7 @@ from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import seeds as sk
 from .kernels import trajectory as tk
-from .labels import clump_sizes, connected_components, dense_labels, smallest_members
+from .labels import clump_sizes, connected_components, dense_labels, iota, smallest_members
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -127,7 +127,7 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     # about as many hash cells as roots: more only costs memory (two int32 per cell)
     dim = int(min(_GRID_DIM, max(8, round(count ** (1.0 / 3.0) * 1.5))))
     grid = wp.HashGrid(dim, dim, dim, device=device)
-    query = wp.array(np.arange(count, dtype=np.int32), device=device)
+    query = iota(count, device)
     short = wp.empty(count, dtype=wp.int32, device=device)
     short_count = wp.zeros(1, dtype=wp.int32, device=device)
     pending = count

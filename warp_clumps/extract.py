@@ -15,7 +15,7 @@ from .errors import GroomError
 from .groom import Groom
 from .guides import clump_colors, generate_guides, measure_widths, select_guides
 from .kernels import resample as rk
-from .labels import dense_labels, gather
+from .labels import clump_sizes, dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -112,6 +112,23 @@ def external_clump_labels(groom: Groom, clump_ids: Any, attribute: str) -> np.nd
     return label.astype(np.int32)
 
 
+def _selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> tuple[Groom, np.ndarray, wp.array, wp.array]:
+    """The selected guide curves as a groom (points copied on the device, so bit for bit the
+    groom's), their curve indices, and on the device their local points and curve offsets."""
+    groom = dg.groom
+    source = guide_curve.numpy()
+    offsets = np.concatenate([[0], np.cumsum(groom.curve_vertex_counts[source])]).astype(np.int32)
+    guide_offsets = wp.array(offsets, dtype=wp.int32, device=dg.device)
+    local = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
+    scene = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
+    for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):
+        wp.launch(rk.gather_curves, dim=guide_curve.shape[0],
+                  inputs=[dg.points, origin, dg.curve_offsets, guide_curve, guide_offsets], outputs=[out],
+                  device=dg.device)
+    guides = groom._subset(source, offsets, scene.numpy().reshape(-1, 3), None)
+    return guides, source, local, guide_offsets
+
+
 def extract_clumps(
     groom: Groom | DeviceGroom,
     *,
@@ -181,16 +198,10 @@ def extract_clumps(
         if params.mode == "select":
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
-            guide_host = guide_curve.numpy()
-            guides = groom.subset(guide_host)
-            guideid = guide_host[label_host]
+            guides, guide_host, guide_local, guide_offsets = _selected_guides(dg, guide_curve)
+            guideid = gather(guide_curve, label_groom).numpy()
             is_guide = np.zeros(groom.curve_count, dtype=bool)
             is_guide[guide_host] = True
-            guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
-            guide_local = wp.empty(guides.point_count, dtype=wp.vec3, device=dev)
-            wp.launch(rk.gather_curves, dim=clump_count,
-                      inputs=[dg.points, dg.origin_vec, dg.curve_offsets, guide_curve, guide_offsets],
-                      outputs=[guide_local], device=dev)
             skip = guide_row
         else:
             generated = generate_guides(dg, groom, label, label_host, clump_count, slices, point_curve, params)
@@ -209,10 +220,10 @@ def extract_clumps(
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
         width_host, radius_host = width.numpy(), radius.numpy()
         spread_host = gather(spread, dg.curve_rank).numpy()
+        sizes = clump_sizes(label_groom, clump_count).numpy()
     guides.point_attributes["clumpwidth"] = width_host
     guides.curve_attributes["clumpradius"] = radius_host
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
-    sizes = np.bincount(label_host, minlength=clump_count)
     stats = {
         "clump_count": clump_count,
         "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
@@ -221,9 +232,9 @@ def extract_clumps(
         "max_member_distance": float(spread_host.max()),
     }
     return ClumpResult(
-        clumpid=label_host.astype(np.int32),
+        clumpid=label_host,
         clump_count=clump_count,
-        guideid=guideid.astype(np.int32),
+        guideid=guideid.astype(np.int32, copy=False),
         is_guide=is_guide,
         guides=guides,
         clump_width=width_host,

@@ -159,14 +159,25 @@ class Groom:
             bad = int(idx[(idx < -self.curve_count) | (idx >= self.curve_count)][0])
             raise GroomError(f"curve {bad} is out of range for a groom of {self.curve_count} curves")
         counts = self._counts[idx]
-        starts = self._offsets[idx]
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        point_idx = np.repeat(starts - offsets[:-1], counts) + np.arange(int(offsets[-1]))
-        # the curves were checked when this groom was made: the subset skips the checks
+        point_idx = self._subset_point_index(idx, offsets)
+        return self._subset(idx, offsets, self._points[point_idx], point_idx)
+
+    def _subset_point_index(self, idx: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Point indices of curves ``idx`` laid end to end (``offsets`` being their prefix sum)."""
+        return np.repeat(self._offsets[idx] - offsets[:-1], self._counts[idx]) + np.arange(int(offsets[-1]))
+
+    def _subset(self, idx: np.ndarray, offsets: np.ndarray, points: np.ndarray,
+                point_idx: np.ndarray | None) -> "Groom":
+        """The subset of curves ``idx`` whose points (already gathered) are ``points``; the curves
+        were checked when this groom was made, so the checks are skipped. ``point_idx`` is needed
+        only when the groom has point attributes."""
         out = Groom.__new__(Groom)
-        out._points = self._points[point_idx]
-        out._counts = counts
+        out._points = points
+        out._counts = self._counts[idx]
         out._offsets = offsets
+        if self.point_attributes and point_idx is None:
+            point_idx = self._subset_point_index(idx, offsets)
         out.point_attributes = {k: v[point_idx] for k, v in self.point_attributes.items()}
         out.curve_attributes = {k: v[idx] for k, v in self.curve_attributes.items()}
         out.metadata = dict(self.metadata)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
 from .kernels import unionfind as uf
 
-__all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes", "gather"]
+__all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes", "gather", "iota"]
 
 
 def connected_components(
@@ -24,7 +23,7 @@ def connected_components(
     """
     device = neighbour_index.device
     curve_count, k = neighbour_index.shape
-    parent = wp.array(np.arange(curve_count, dtype=np.int32), device=device)
+    parent = iota(curve_count, device)
     changed = wp.zeros(1, dtype=wp.int32, device=device)
     # each pass at least halves the depth of every chain of roots: this bound is never met
     for _ in range(64 + curve_count.bit_length() * 4):
@@ -77,4 +76,11 @@ def gather(source: wp.array, index: wp.array) -> wp.array:
     kernel = uf.gather_float if source.dtype == wp.float32 else uf.gather_int
     out = wp.empty(index.shape[0], dtype=source.dtype, device=index.device)
     wp.launch(kernel, dim=index.shape[0], inputs=[source, index, out], device=index.device)
+    return out
+
+
+def iota(count: int, device) -> wp.array:
+    """int32 ``[0, 1, ..., count - 1]``, made on the device."""
+    out = wp.empty(count, dtype=wp.int32, device=device)
+    wp.launch(uf.iota, dim=count, inputs=[out], device=device)
     return out
