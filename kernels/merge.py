@@ -48,6 +48,7 @@ def collect_cross_links(
     neighbour_index: wp.array2d(dtype=wp.int32),
     pair_distance: wp.array2d(dtype=wp.float32),
     threshold: float,
+    store: int,
     # outputs
     link_from: wp.array(dtype=wp.int32),
     link_to: wp.array(dtype=wp.int32),
@@ -55,7 +56,8 @@ def collect_cross_links(
 ):
     """Links (pairs under ``threshold``) between two different clumps. Clumps only ever merge, so
     a link inside a clump stays inside one: later rounds look at these links alone. Their order
-    in the list does not matter, as every use of them is an order-independent minimum."""
+    in the list does not matter, as every use of them is an order-independent minimum. Without
+    ``store`` the links are only counted (so the lists can be allocated to size)."""
     c, k = wp.tid()
     n = neighbour_index[c, k]
     if n < 0 or not (pair_distance[c, k] < threshold):
@@ -63,8 +65,9 @@ def collect_cross_links(
     if label[c] == label[n]:
         return
     slot = wp.atomic_add(link_count, 0, 1)
-    link_from[slot] = c
-    link_to[slot] = n
+    if store != 0:
+        link_from[slot] = c
+        link_to[slot] = n
 
 
 @wp.kernel

@@ -341,14 +341,19 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
     best_giver = wp.empty(count, dtype=wp.int64, device=device)
     merge_into = wp.empty(count, dtype=wp.int32, device=device)
     changed = wp.empty(count, dtype=wp.int32, device=device)
-    link_total = neighbour_index.shape[0] * neighbour_index.shape[1]
-    link_from = wp.empty(link_total, dtype=wp.int32, device=device)
-    link_to = wp.empty(link_total, dtype=wp.int32, device=device)
     link_count = wp.zeros(1, dtype=wp.int32, device=device)
+    link_from = link_to = wp.empty(0, dtype=wp.int32, device=device)
     wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
-              inputs=[label, neighbour_index, pair_distance, float(params.threshold)],
+              inputs=[label, neighbour_index, pair_distance, float(params.threshold), 0],
               outputs=[link_from, link_to, link_count], device=device)
     links = int(link_count.numpy()[0])
+    if links:
+        link_from = wp.empty(links, dtype=wp.int32, device=device)
+        link_to = wp.empty(links, dtype=wp.int32, device=device)
+        link_count.zero_()
+        wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
+                  inputs=[label, neighbour_index, pair_distance, float(params.threshold), 1],
+                  outputs=[link_from, link_to, link_count], device=device)
     for merge_round in range(_MAX_MERGE_ROUNDS):
         if links == 0:
             break

@@ -46,7 +46,8 @@ class DeviceGroom:
         roots_host: the local roots on the host, in row order (read back on first use).
         roots_extent: float32 ``[3]``, size of the roots' bounding box.
         roots: ``[C]`` wp.vec3, local coordinates, in row order.
-        point_curve: ``[P]`` int32, the row of each point's curve.
+        point_curve: ``[P]`` int32, the row of each point's curve (made on first use:
+            only guide generation needs it).
         origin: float64 ``[3]``, the translation (scene = local + origin).
         inv_quantum: Scale for order-independent fixed-point sums of positions.
         curve_count: C.
@@ -60,7 +61,6 @@ class DeviceGroom:
     curve_order: wp.array
     curve_rank: wp.array
     roots: wp.array
-    point_curve: wp.array
     origin_vec: wp.vec3
     roots_extent: np.ndarray
     origin: np.ndarray
@@ -75,6 +75,13 @@ class DeviceGroom:
     @functools.cached_property
     def curve_rank_host(self) -> np.ndarray:
         return self.curve_rank.numpy()
+
+    @functools.cached_property
+    def point_curve(self) -> wp.array:
+        out = wp.empty(self.point_count, dtype=wp.int32, device=self.device)
+        wp.launch(rk.label_points, dim=self.curve_count, inputs=[self.curve_offsets, self.curve_rank],
+                  outputs=[out], device=self.device)
+        return out
 
     @functools.cached_property
     def roots_host(self) -> np.ndarray:
@@ -136,12 +143,9 @@ def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> Devic
     roots = wp.empty(count, dtype=wp.vec3, device=dev)
     wp.launch(rk.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order], outputs=[roots],
               device=dev)
-    point_curve = wp.empty(groom.point_count, dtype=wp.int32, device=dev)
-    wp.launch(rk.label_points, dim=count, inputs=[curve_offsets, curve_rank], outputs=[point_curve], device=dev)
     return DeviceGroom(
         groom=groom,
         device=dev,
-        point_curve=point_curve,
         curve_order=curve_order,
         curve_rank=curve_rank,
         points=points,

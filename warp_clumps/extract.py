@@ -191,7 +191,6 @@ def extract_clumps(
             label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank))
             resampled = clustering.resampled
         label = gather(label_groom, dg.curve_order)
-        point_curve = dg.point_curve
         label_host = label_groom.numpy()
         # centroid trajectories of the final clumps serve the guides and the member distances
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
@@ -204,7 +203,7 @@ def extract_clumps(
             is_guide[guide_host] = True
             skip = guide_row
         else:
-            generated = generate_guides(dg, groom, label, label_host, clump_count, slices, point_curve, params)
+            generated = generate_guides(dg, groom, label, label_host, clump_count, slices, dg.point_curve, params)
             guide_local = generated.points.flatten()
             local = guide_local.numpy()
             guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
@@ -215,7 +214,7 @@ def extract_clumps(
             guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
         report(progress, "guides", 1.0)
-        width, radius = measure_widths(dg, label, clump_count, point_curve, guide_local, guide_offsets, skip, params)
+        width, radius = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
         report(progress, "width", 1.0)
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
         width_host, radius_host = width.numpy(), radius.numpy()

@@ -121,7 +121,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     return GeneratedGuides(guide_points, point_attributes, curve_attributes)
 
 
-def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int, point_curve: wp.array,
+def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
                    guide_points: wp.array, guide_offsets: wp.array, skip_curve: wp.array,
                    params: ClumpParams) -> tuple[wp.array, wp.array]:
     """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
@@ -149,8 +149,8 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int, point_cur
     dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
-    wp.launch(sk.accumulate_slabs, dim=dg.point_count,
-              inputs=[dg.points, dg.origin_vec, point_curve, label, skip_curve, guide_points, guide_offsets, tangent, half,
+    wp.launch(sk.accumulate_slabs, dim=dg.curve_count,
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, skip_curve, guide_points, guide_offsets, tangent, half,
                       inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
