@@ -161,48 +161,44 @@ def gather_vec3(source: wp.array(dtype=wp.vec3), index: wp.array(dtype=wp.int32)
 
 
 @wp.kernel
-def root_bounds(
+def groom_bounds(
     points: wp.array(dtype=wp.vec3),
     curve_offsets: wp.array(dtype=wp.int32),
+    contiguous: int,
     # outputs
-    partial_low: wp.array(dtype=wp.vec3),
-    partial_high: wp.array(dtype=wp.vec3),
+    partial: wp.array2d(dtype=wp.vec3),
 ):
-    """Bounding box of the roots (scene coordinates), one partial box per thread over a grid
-    stride of the curves; the host merges the partials (min and max are exact in any order)."""
-    t = wp.tid()
-    stride = partial_low.shape[0]
-    low = points[curve_offsets[t]]
-    high = low
-    c = t + stride
-    while c < curve_offsets.shape[0] - 1:
-        low = wp.min(low, points[curve_offsets[c]])
-        high = wp.max(high, points[curve_offsets[c]])
-        c += stride
-    partial_low[t] = low
-    partial_high[t] = high
-
-
-@wp.kernel
-def largest_offset(points: wp.array(dtype=wp.vec3), origin: wp.vec3, contiguous: int,
-                   partial: wp.array(dtype=wp.float32)):
-    """Largest coordinate magnitude of the points in local coordinates, one partial maximum per
-    thread (no single-address atomics that thousands of threads would queue on); the host takes
-    the maximum of the partials. Each thread reads a contiguous run of points with
-    ``contiguous`` (cache lines on the CPU), else a grid stride (coalesced reads on a GPU)."""
+    """Bounding boxes of the roots and of all points (scene coordinates), one partial box of each
+    per thread, ``partial[t] = (root low, root high, point low, point high)``; the host merges the
+    partials (min and max are exact in any order, and no single-address atomics queue thousands
+    of threads). Each thread reads a contiguous run of points with ``contiguous`` (cache lines on
+    the CPU), else a grid stride (coalesced reads on a GPU); roots always by a grid stride."""
     t = wp.tid()
     threads = partial.shape[0]
+    curves = curve_offsets.shape[0] - 1
+    root_low = points[curve_offsets[t]]
+    root_high = root_low
+    c = t + threads
+    while c < curves:
+        root = points[curve_offsets[c]]
+        root_low = wp.min(root_low, root)
+        root_high = wp.max(root_high, root)
+        c += threads
     count = points.shape[0]
     run = (count + threads - 1) / threads
-    largest = float(0.0)
+    low = root_low
+    high = root_high
     for j in range(run):
         i = t + j * threads
         if contiguous != 0:
             i = t * run + j
         if i < count:
-            p = local_point(points, i, origin)
-            largest = wp.max(largest, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
-    partial[t] = largest
+            low = wp.min(low, points[i])
+            high = wp.max(high, points[i])
+    partial[t, 0] = root_low
+    partial[t, 1] = root_high
+    partial[t, 2] = low
+    partial[t, 3] = high
 
 
 @wp.kernel

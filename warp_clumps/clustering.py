@@ -27,6 +27,8 @@ _log = logging.getLogger(__name__)
 _GRID_DIM = 128
 # how many rounds of the parallel seed cover run before the rest are made seeds at once
 _MAX_SEED_ROUNDS = 64
+# seed rounds launched between two reads of the "still undecided" flag
+_SEED_ROUNDS_PER_READ = 4
 # how many times an over-spread clump may be split again, at half the link radius each time
 _MAX_SPLIT_ROUNDS = 8
 # rounds of centroid-linkage merging after a split
@@ -245,15 +247,24 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
         if to_split == 0:
             break
         _log.debug("guard round %d: splitting clumps holding %d curves (link radius %g)", split_round, to_split, radius)
-        for seed_round in range(_MAX_SEED_ROUNDS + 1):
+        # rounds go in batches between reads of the flag: a round after the cover is complete
+        # changes nothing, so the batch gives the same states as stopping at once
+        converged = False
+        for seed_round in range(_MAX_SEED_ROUNDS):
             flag.zero_()
-            force = 1 if seed_round == _MAX_SEED_ROUNDS else 0
             wp.launch(sk.seed_round, dim=c,
-                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, force],
+                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, 0],
                       outputs=[state_next, flag], device=device)
             state, state_next = state_next, state
-            if int(flag.numpy()[0]) == 0:
+            if seed_round % _SEED_ROUNDS_PER_READ == _SEED_ROUNDS_PER_READ - 1 and int(flag.numpy()[0]) == 0:
+                converged = True
                 break
+        if not converged:
+            # the rest are made seeds at once
+            wp.launch(sk.seed_round, dim=c,
+                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, 1],
+                      outputs=[state_next, flag], device=device)
+            state, state_next = state_next, state
         # one more pass so curves next to the last seeds are covered rather than left undecided
         wp.launch(sk.seed_round, dim=c, inputs=[label, neighbour_index, pair_distance, radius, priority, state, 1],
                   outputs=[state_next, flag], device=device)

@@ -14,8 +14,8 @@ from .kernels import resample as rk
 
 __all__ = ["DeviceGroom", "upload_groom"]
 
-# threads of the bounding reduction over all points; each keeps one partial maximum
-_PARTIAL_MAXIMA = 32768
+# threads of the bounding reduction over all points; each keeps one partial box
+_PARTIAL_BOXES = 32768
 
 
 @dataclass
@@ -113,20 +113,19 @@ def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> Devic
     # on the CPU the device array shares the groom's buffer instead of copying it
     points = wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
     curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
-    partials = min(count, _PARTIAL_MAXIMA)
-    low = wp.empty(partials, dtype=wp.vec3, device=dev)
-    high = wp.empty(partials, dtype=wp.vec3, device=dev)
-    wp.launch(rk.root_bounds, dim=partials, inputs=[points, curve_offsets], outputs=[low, high], device=dev)
-    origin32 = low.numpy().min(axis=0)
+    # one read back for the origin, the roots' extent and the fixed-point scale
+    partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
+    wp.launch(rk.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
+              outputs=[partial], device=dev)
+    boxes = partial.numpy()
+    origin32 = boxes[:, 0].min(axis=0)
     # kernels subtract the origin as they read a point: it is itself a float32 value, so the
-    # float32 difference is the correctly rounded exact difference, as it would be in float64
-    roots_extent = high.numpy().max(axis=0) - origin32
+    # float32 difference is the correctly rounded exact difference, as it would be in float64;
+    # rounding is monotonic, so the extremes of the differences are the differences of the extremes
+    roots_extent = boxes[:, 1].max(axis=0) - origin32
+    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(), np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
     origin = origin32.astype(np.float64)
     origin_vec = wp.vec3(*origin32.tolist())
-    partial = wp.empty(min(groom.point_count, _PARTIAL_MAXIMA), dtype=wp.float32, device=dev)
-    wp.launch(rk.largest_offset, dim=partial.shape[0], inputs=[points, origin_vec, int(dev.is_cpu), partial],
-              device=dev)
-    max_abs = float(partial.numpy().max())
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
     inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
     # Morton order of the roots, ties by curve index (the radix sort is stable)
