@@ -1,7 +1,8 @@
 """Speed, scaling and memory of the whole job and of each stage, with the peers on the CPU.
 
 For each groom size (synthetic head hair, 32 points a curve, and one real groom) it reports the
-warm time of the whole job (clustering, guide selection, width) and of each stage, the peak
+warm time of the whole job (clustering, guide selection, width) and of each stage, from a groom
+in host memory and from one already on the device (``upload_groom`` once, then the job), the peak
 memory against the input size, and clump quality (ARI against the known clumps). Cold start
 (first call in a fresh process, with and without Warp's kernel cache) is measured in
 subprocesses. On the CPU it also runs DIPY QuickBundles and scikit-learn DBSCAN on the same
@@ -72,7 +73,7 @@ class StageClock:
 
 def run_ours(groom, device, repeats):
     wp = quiet_warp()
-    from warp_clumps import extract_clumps
+    from warp_clumps import extract_clumps, upload_groom
 
     clock = StageClock(wp, device)
     if device.startswith("cuda"):
@@ -87,9 +88,21 @@ def run_ours(groom, device, repeats):
         elapsed = time.perf_counter() - clock.start
         if best is None or elapsed < best:
             best, best_stages = elapsed, clock.stages()
+    # the groom already on the device (uploaded once, as a pipeline running several parameter
+    # sets would): the same job without the copy from host memory
+    resident = upload_groom(groom, device)
+    best_resident, resident_stages = None, None
+    for _ in range(repeats):
+        clock.begin()
+        same = extract_clumps(resident, progress=clock)
+        elapsed = time.perf_counter() - clock.start
+        if best_resident is None or elapsed < best_resident:
+            best_resident, resident_stages = elapsed, clock.stages()
+    assert np.array_equal(same.clumpid, result.clumpid)
+    del resident
     if not device.startswith("cuda"):
         peak = cpu_peak_memory(groom)
-    return best, best_stages, peak, result
+    return best, best_stages, best_resident, resident_stages, peak, result
 
 
 def cpu_peak_memory(groom) -> int:
@@ -207,19 +220,21 @@ def main() -> int:
     real = DATA / "tressfx/ponytail_side.tfx"
     if real.exists():
         grooms.append(("ponytail_side.tfx", read_groom(real), None))
-    header = f"{'groom':<22} {'curves':>8} {'points':>9} {'warm s':>8} {'us/curve':>8} {'peak/in':>7} {'ARI':>6}  stages (s)"
+    header = (f"{'groom':<22} {'curves':>8} {'points':>9} {'warm s':>8} {'us/curve':>8} {'resident s':>10} "
+              f"{'peak/in':>7} {'ARI':>6}  stages (s), then stages with the groom resident (s)")
     print(header)
     for name, groom, truth in grooms:
-        seconds, stages, peak, result = run_ours(groom, device, args.repeats)
+        seconds, stages, resident, resident_stages, peak, result = run_ours(groom, device, args.repeats)
         input_bytes = groom.points.nbytes + groom.curve_vertex_counts.nbytes
         ari = adjusted_rand_index(truth, result.clumpid) if truth is not None else None
         row = {"groom": name, "curves": groom.curve_count, "points": groom.point_count, "seconds": seconds,
-               "stages": stages, "peak_bytes": peak, "input_bytes": input_bytes, "ari": ari,
-               "clumps": result.clump_count}
+               "stages": stages, "resident_seconds": resident, "resident_stages": resident_stages,
+               "peak_bytes": peak, "input_bytes": input_bytes, "ari": ari, "clumps": result.clump_count}
         stage_text = " ".join(f"{k}={v:.4f}" for k, v in stages.items())
+        resident_text = " ".join(f"{k}={v:.4f}" for k, v in resident_stages.items())
         print(f"{name:<22} {groom.curve_count:>8} {groom.point_count:>9} {seconds:>8.4f} "
-              f"{seconds / groom.curve_count * 1e6:>8.2f} {peak / input_bytes:>7.2f} "
-              f"{'' if ari is None else f'{ari:.3f}':>6}  {stage_text}", flush=True)
+              f"{seconds / groom.curve_count * 1e6:>8.2f} {resident:>10.4f} {peak / input_bytes:>7.2f} "
+              f"{'' if ari is None else f'{ari:.3f}':>6}  {stage_text}\n{'':>22}   resident: {resident_text}", flush=True)
         if args.peers and truth is not None and groom.curve_count <= 100000:
             peers = run_peers(groom, truth, adjusted_rand_index)
             row["peers"] = peers
