@@ -27,8 +27,11 @@ def main() -> int:
             run = json.load(f)
         rows = [r for r in run["rows"] if r["groom"].startswith("head_hair")]
         curves = [r["curves"] for r in rows]
-        label = "warp-clumps, " + run["device"].split(",")[0] + ("" if "CPU" in run["device"] else " (CUDA)")
+        label = ("warp-clumps, " + run["device"].split(",")[0] + ("" if "CPU" in run["device"] else " (CUDA)")
+                 + f", commit {run['commit']}")
         ax.plot(curves, [r["seconds"] for r in rows], "o-", label=label)
+        if "CPU" not in run["device"] and all(r.get("resident_seconds") for r in rows):
+            ax.plot(curves, [r["resident_seconds"] for r in rows], "o:", label=label + ", groom resident on the GPU")
         for peer, marker in (("quickbundles", "s--"), ("dbscan", "^--")):
             points = [(r["curves"], r["peers"][peer]["seconds"]) for r in rows if r.get("peers", {}).get(peer)]
             if points:
