@@ -155,6 +155,10 @@ def test_uploaded_groom_reused_gives_same_result_as_host_groom(device):
         np.testing.assert_array_equal(again.guideid, want.guideid)
         np.testing.assert_array_equal(again.clump_width, want.clump_width)
     assert again.device == str(wp.get_device(device))
+    generated = wc.extract_clumps(resident, mode="generate")
+    want = wc.extract_clumps(groom, device=device, mode="generate")
+    np.testing.assert_array_equal(generated.guides.points, want.guides.points)
+    np.testing.assert_array_equal(generated.clump_width, want.clump_width)
 
 
 def test_uploaded_groom_on_another_device_is_refused():
