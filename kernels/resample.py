@@ -23,6 +23,7 @@ def resample_curves(
     use_fractions: int,
     previous_spacing: wp.array(dtype=wp.float32),
     reuse: int,
+    known_length: wp.array(dtype=wp.float32),
     # outputs
     samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
@@ -36,7 +37,8 @@ def resample_curves(
     past the tip repeat the tip, ``valid_samples[c]`` counting those that do not. With ``reuse``,
     a curve whose spacing equals ``previous_spacing[c]`` keeps the outputs already in the buffers.
     Row ``c`` holds curve ``curve_order[c]`` of the groom (curves in root order, see
-    ``order_by_root``).
+    ``order_by_root``). A non-empty ``known_length`` (lengths from an earlier call, computed by
+    this same loop) saves the length pass; length and straightness are then not written.
     """
     c = wp.tid()
     if reuse != 0 and use_fractions == 0 and spacing[c] == previous_spacing[c]:
@@ -46,14 +48,17 @@ def resample_curves(
     end = curve_offsets[source + 1]
     sample_count = samples.shape[1]
     total = float(0.0)
-    for i in range(start + 1, end):
-        total += wp.length(local_point(points, i, origin) - local_point(points, i - 1, origin))
-    chord = wp.length(local_point(points, end - 1, origin) - local_point(points, start, origin))
-    curve_length[c] = total
-    if total > 0.0:
-        straightness[c] = wp.min(chord / total, 1.0)
+    if known_length.shape[0] > 0:
+        total = known_length[c]
     else:
-        straightness[c] = 1.0
+        for i in range(start + 1, end):
+            total += wp.length(local_point(points, i, origin) - local_point(points, i - 1, origin))
+        chord = wp.length(local_point(points, end - 1, origin) - local_point(points, start, origin))
+        curve_length[c] = total
+        if total > 0.0:
+            straightness[c] = wp.min(chord / total, 1.0)
+        else:
+            straightness[c] = 1.0
     step = float(0.0)
     if use_fractions != 0:
         step = total / float(sample_count - 1)

@@ -171,3 +171,15 @@ def test_fixed_point_scale_bounds_every_local_coordinate(device, offset):
     dg = upload_groom(groom, device)
     local = groom.points - groom.roots.min(axis=0)  # float32, as the kernel computes it
     assert dg.inv_quantum == pytest.approx(2.0**31 / float(np.abs(local).max()), rel=1e-12)
+
+
+def test_resample_with_known_lengths_matches_measuring_them(device):
+    groom = random_groom(np.random.default_rng(11), curves=200)
+    dg = upload_groom(groom, device)
+    first = resample(dg, 8)
+    spacing = wp.array(first.length.numpy() / 5.0, dtype=wp.float32, device=device)
+    measured = resample(dg, 8, spacing)
+    known = resample(dg, 8, spacing, known_length=first.length)
+    np.testing.assert_array_equal(known.samples.numpy(), measured.samples.numpy())
+    np.testing.assert_array_equal(known.valid.numpy(), measured.valid.numpy())
+    assert np.all(measured.valid.numpy()[first.length.numpy() > 0] == 6)

@@ -49,23 +49,27 @@ class Resampled:
 
 
 def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None,
-             previous: tuple[Resampled, wp.array] | None = None) -> Resampled:
+             previous: tuple[Resampled, wp.array] | None = None,
+             known_length: wp.array | None = None) -> Resampled:
     """Sample every curve at ``sample_count`` regular arc fractions, or at ``j * spacing[c]``.
 
     One launch over all curves. ``previous`` (an earlier result and its
     spacing) is updated in place, recomputing only the curves whose spacing
-    changed.
+    changed. ``known_length`` (the ``length`` of an earlier result) skips the
+    pass that measures the curves; the result then carries that array as its
+    length and no straightness.
     """
     device = dg.device
     c = dg.curve_count
+    none = wp.empty(0, dtype=wp.float32, device=device)
     if previous is not None:
         out, previous_spacing = previous
     else:
         out = Resampled(
             samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
             valid=wp.empty(c, dtype=wp.int32, device=device),
-            length=wp.empty(c, dtype=wp.float32, device=device),
-            straightness=wp.empty(c, dtype=wp.float32, device=device),
+            length=known_length if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
+            straightness=none if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
         )
     use_fractions = 1 if spacing is None else 0
     if spacing is None:
@@ -73,7 +77,9 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
     if previous is None:
         previous_spacing = spacing
     wp.launch(rk.resample_curves, dim=c,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, spacing, use_fractions, previous_spacing, int(previous is not None)],
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, spacing, use_fractions,
+                      previous_spacing, int(previous is not None),
+                      known_length if known_length is not None else none],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
 
@@ -185,7 +191,8 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
     wp.launch(ck.clump_longest_length, dim=c, inputs=[label, curve_length, clump_length], device=device)
     spacing = wp.empty(c, dtype=wp.float32, device=device)
     wp.launch(ck.slice_spacing, dim=c, inputs=[label, clump_length, slice_count], outputs=[spacing], device=device)
-    sliced = resample(dg, slice_count, spacing, None if previous is None else (previous.sliced, previous.spacing))
+    sliced = resample(dg, slice_count, spacing, None if previous is None else (previous.sliced, previous.spacing),
+                      known_length=curve_length)
     if dirty_clump is not None and previous is not None:
         slice_sum, slice_hits, centroid = previous.slice_sum, previous.slice_hits, previous.centroid
         wp.launch(ck.clear_dirty_sums, dim=(clump_count, slice_count), inputs=[dirty_clump],
