@@ -183,3 +183,23 @@ def test_resample_with_known_lengths_matches_measuring_them(device):
     np.testing.assert_array_equal(known.samples.numpy(), measured.samples.numpy())
     np.testing.assert_array_equal(known.valid.numpy(), measured.valid.numpy())
     assert np.all(measured.valid.numpy()[first.length.numpy() > 0] == 6)
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "flat_fur"])
+def test_centroids_carried_through_clustering_equal_recomputed_ones(device, kind):
+    from warp_clumps import synthetic
+    from warp_clumps.clustering import cluster, clump_slices, renumber_slices
+    from warp_clumps.labels import gather
+
+    dg = upload_groom(synthetic.make_groom(kind, 1500, seed=5).groom, device)
+    params = ClumpParams()
+    result = cluster(dg, params)
+    assert result.slices is not None
+    # renumbered as extract_clumps does: clumps in the order of their smallest groom curve index
+    label_groom, count = dense_labels(gather(result.label, dg.curve_rank))
+    label = gather(label_groom, dg.curve_order)
+    carried = renumber_slices(result.slices, result.label, label, count)
+    fresh = clump_slices(dg, label, count, result.resampled.length, params.samples)
+    for name in ("clump_length", "centroid", "slice_sum", "slice_hits"):
+        np.testing.assert_array_equal(getattr(carried, name).numpy(), getattr(fresh, name).numpy(), err_msg=name)
+    np.testing.assert_array_equal(carried.slice_samples.numpy(), fresh.slice_samples.numpy())

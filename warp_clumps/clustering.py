@@ -210,6 +210,28 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
     return ClumpSlices(clump_length, centroid, sliced, spacing, slice_sum, slice_hits)
 
 
+def renumber_slices(slices: ClumpSlices, old_label: wp.array, new_label: wp.array, new_count: int) -> ClumpSlices:
+    """The same centroid trajectories under new clump ids (``new_label`` renumbers ``old_label``
+    clump for clump), without recomputing them: bit for bit what :func:`clump_slices` would give."""
+    device = old_label.device
+    old_count = slices.clump_length.shape[0]
+    slice_count = slices.centroid.shape[1]
+    new_id = wp.full(old_count, -1, dtype=wp.int32, device=device)
+    wp.launch(ck.map_clump_ids, dim=old_label.shape[0], inputs=[old_label, new_label, new_id], device=device)
+    out = ClumpSlices(
+        clump_length=wp.empty(new_count, dtype=wp.float32, device=device),
+        centroid=wp.empty((new_count, slice_count), dtype=wp.vec3, device=device),
+        sliced=slices.sliced,
+        spacing=slices.spacing,
+        slice_sum=wp.empty((new_count, slice_count, 3), dtype=wp.int64, device=device),
+        slice_hits=wp.empty((new_count, slice_count), dtype=wp.int32, device=device),
+    )
+    wp.launch(ck.renumber_clumps, dim=old_count,
+              inputs=[new_id, slices.clump_length, slices.centroid, slices.slice_sum, slices.slice_hits],
+              outputs=[out.clump_length, out.centroid, out.slice_sum, out.slice_hits], device=device)
+    return out
+
+
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
                   resampled: Resampled, first_sample: int, window: int = 0,
                   previous: tuple[wp.array, wp.array] | None = None) -> tuple[wp.array, wp.array]:
@@ -232,7 +254,10 @@ def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: Cl
 
 def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                          pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
-                         progress: ProgressCallback) -> tuple[wp.array, int]:
+                         progress: ProgressCallback):
+    """Split over-spread clumps around seeds (see :func:`cluster`). Returns the labels, their
+    count, and the centroid trajectories and spreads of those labels (None when the last round
+    still split: they would be of the labels before it)."""
     device = dg.device
     c = dg.curve_count
     radius = float(params.threshold)
@@ -252,7 +277,7 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
                           radius], outputs=[state, priority, flag], device=device)
         to_split = int(flag.numpy()[0])
         if to_split == 0:
-            break
+            return label, clump_count, (slices, spread, clump_spread)
         _log.debug("guard round %d: splitting clumps holding %d curves (link radius %g)", split_round, to_split, radius)
         # rounds go in batches between reads of the flag: a round after the cover is complete
         # changes nothing, so the batch gives the same states as stopping at once
@@ -287,7 +312,7 @@ def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, nei
         spread_state = (spread, dirty)
         radius *= 0.5
         report(progress, "guard", (split_round + 1) / _MAX_SPLIT_ROUNDS)
-    return label, clump_count
+    return label, clump_count, None
 
 
 @dataclass
@@ -301,6 +326,7 @@ class Clustering:
         resampled: The curves at regular arc fractions.
         neighbour_index: int32 ``[C, neighbours]``, -1 padded.
         pair_distance: float32 ``[C, neighbours]`` relative trajectory distance.
+        slices: The clumps' centroid trajectories, when the last stage left them valid, else None.
     """
 
     label: wp.array
@@ -308,6 +334,7 @@ class Clustering:
     resampled: Resampled
     neighbour_index: wp.array
     pair_distance: wp.array
+    slices: ClumpSlices | None = None
 
 
 def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None,
@@ -336,13 +363,17 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
 
 def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                        pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
-                       progress: ProgressCallback) -> tuple[wp.array, int]:
+                       progress: ProgressCallback, known=None):
     """Merge linked clumps by centroid linkage while a conservative estimate says the spread bound
     holds, so the pieces of a split chain grow back to clumps as large as the bound allows.
 
     Each round, every clump proposes its cheapest feasible linked clump; the smaller of a pair
     moves, a clump that receives does not move, and a target takes all its givers when the sum of
-    their pulls on its centroid keeps the bound (else only its cheapest giver)."""
+    their pulls on its centroid keeps the bound (else only its cheapest giver).
+
+    ``known`` (centroid trajectories and spreads of ``label``) spares the first round computing
+    them. Returns dense labels, their count, and their centroid trajectories (None when the last
+    round still merged)."""
     device = dg.device
     merges = wp.zeros(1, dtype=wp.int32, device=device)
     bound = float(params.max_member_distance)
@@ -372,12 +403,16 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
         wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
                   inputs=[label, neighbour_index, pair_distance, float(params.threshold), 1],
                   outputs=[link_from, link_to, link_count], device=device)
+    settled = links == 0
     for merge_round in range(_MAX_MERGE_ROUNDS):
         if links == 0:
             break
-        slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
-        spread, clump_spread = member_spread(dg, label, count, slices, resampled, params.first_compared_sample,
-                                             params.search_window, spread_state)
+        if merge_round == 0 and known is not None:
+            slices, spread, clump_spread = known
+        else:
+            slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
+            spread, clump_spread = member_spread(dg, label, count, slices, resampled,
+                                                 params.first_compared_sample, params.search_window, spread_state)
         size = clump_sizes(label, count)
         best.fill_(9223372036854775807)
         wp.launch(mk.propose_merges, dim=links,
@@ -396,6 +431,7 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
                   inputs=[best, size, clump_spread, receives, inflow, best_giver, bound, inv_quantum],
                   outputs=[merge_into, merges, changed], device=device)
         if int(merges.numpy()[0]) == 0:
+            settled = True
             break
         merged = wp.empty_like(label)
         dirty = wp.empty_like(label)
@@ -405,11 +441,16 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
         spread_state = (spread, dirty)
         dirty_clump = wp.clone(changed)
         report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
-    return dense_labels(label)
+    dense, dense_count = dense_labels(label)
+    if settled and slices is None and known is not None:
+        slices = known[0]
+    if not settled or slices is None:
+        return dense, dense_count, None
+    return dense, dense_count, renumber_slices(slices, label, dense, dense_count)
 
 
 def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
-                           resampled: Resampled, params: ClumpParams) -> tuple[wp.array, int]:
+                           resampled: Resampled, params: ClumpParams, known: ClumpSlices | None = None):
     """Move the curves of clumps under ``min_clump_size`` into the nearest larger clump.
 
     Each such curve looks at the clumps of its K neighbours that hold at least
@@ -418,15 +459,22 @@ def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, n
     ``max_member_distance``. Passes repeat while curves move, so a chain of
     small clumps drains into a large one. A curve with no such clump among its
     neighbours stays, and its clump is kept even though it is small.
+
+    ``known`` (the centroid trajectories of ``label``) spares the first pass computing them.
+    Returns the labels, their count and their centroid trajectories (None when the last pass
+    still moved curves).
     """
     if params.min_clump_size <= 1:
-        return label, clump_count
+        return label, clump_count, known
     device = dg.device
     bound = params.max_member_distance if params.max_member_distance > 0.0 else 3.4e38
     changed = wp.zeros(1, dtype=wp.int32, device=device)
     slices = None
-    for _ in range(_MAX_DISSOLVE_PASSES):
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
+    for dissolve_pass in range(_MAX_DISSOLVE_PASSES):
+        if dissolve_pass == 0 and known is not None:
+            slices = known
+        else:
+            slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
         size = clump_sizes(label, clump_count)
         changed.zero_()
         moved = wp.empty_like(label)
@@ -436,9 +484,9 @@ def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, n
                           int(params.min_clump_size), float(bound)],
                   outputs=[moved, changed], device=device)
         if int(changed.numpy()[0]) == 0:
-            break
+            return label, clump_count, slices
         label, clump_count = dense_labels(moved)
-    return label, clump_count
+    return label, clump_count, None
 
 
 def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
@@ -462,12 +510,14 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     resampled, neighbour_index, pair_distance = neighbour_distances(dg, params, progress)
     label, clump_count = dense_labels(connected_components(neighbour_index, pair_distance, params.threshold))
     report(progress, "union-find", 1.0)
+    slices = None
     if params.max_member_distance > 0.0:
-        label, clump_count = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
-                                                  resampled, params, progress)
-        label, clump_count = _merge_under_bound(dg, label, clump_count, neighbour_index, pair_distance,
-                                                resampled, params, progress)
+        label, clump_count, known = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
+                                                         resampled, params, progress)
+        label, clump_count, slices = _merge_under_bound(dg, label, clump_count, neighbour_index, pair_distance,
+                                                        resampled, params, progress, known)
     report(progress, "guard", 1.0)
-    label, clump_count = _dissolve_small_clumps(dg, label, clump_count, neighbour_index, resampled, params)
+    label, clump_count, slices = _dissolve_small_clumps(dg, label, clump_count, neighbour_index, resampled, params,
+                                                        slices)
     report(progress, "dissolve", 1.0)
-    return Clustering(label, clump_count, resampled, neighbour_index, pair_distance)
+    return Clustering(label, clump_count, resampled, neighbour_index, pair_distance, slices)
