@@ -233,6 +233,7 @@ def absorb_small_clumps(
     window: int,
     min_size: int,
     bound: float,
+    clump_rank: wp.array(dtype=wp.int32),
     # outputs
     new_label: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
@@ -240,7 +241,8 @@ def absorb_small_clumps(
     """A curve of a clump under ``min_size`` joins the nearest larger clump among its neighbours'
     clumps, nearest by the mean distance of its samples to that clump's centroid trajectory
     (relative to the clump's longest curve; ``window`` as in the pair distance), if that distance
-    is within ``bound``; ties go to the lower clump id. With none, it stays."""
+    is within ``bound``; ties go to the clump whose smallest member (``clump_rank``) comes first,
+    which is the lower id once ids are made dense. With none, it stays."""
     c = wp.tid()
     own = label[c]
     new_label[c] = own
@@ -260,9 +262,19 @@ def absorb_small_clumps(
         d = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, m, first_sample, window)
         if not (d <= bound):
             continue
-        if d < best or (d == best and m < best_clump):
+        if d < best or (d == best and best_clump >= 0 and clump_rank[m] < clump_rank[best_clump]):
             best = d
             best_clump = m
     if best_clump >= 0:
         new_label[c] = best_clump
         changed[0] = 1
+
+
+@wp.kernel
+def mark_moved(old_label: wp.array(dtype=wp.int32), new_label: wp.array(dtype=wp.int32),
+               dirty_clump: wp.array(dtype=wp.int32)):
+    """Flags the clumps a curve left and joined (every writer stores the same 1)."""
+    c = wp.tid()
+    if old_label[c] != new_label[c]:
+        dirty_clump[old_label[c]] = 1
+        dirty_clump[new_label[c]] = 1

@@ -469,24 +469,34 @@ def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, n
     device = dg.device
     bound = params.max_member_distance if params.max_member_distance > 0.0 else 3.4e38
     changed = wp.zeros(1, dtype=wp.int32, device=device)
-    slices = None
+    # clump ids stay those of the first pass, so the centroids of clumps no curve left or joined
+    # carry over; ids are made dense at the end
+    count = clump_count
+    slices = known
+    dirty_clump = None
+    settled = False
     for dissolve_pass in range(_MAX_DISSOLVE_PASSES):
-        if dissolve_pass == 0 and known is not None:
-            slices = known
-        else:
-            slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
-        size = clump_sizes(label, clump_count)
+        if dissolve_pass > 0 or slices is None:
+            slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
+        size = clump_sizes(label, count)
+        rank = smallest_members(label, count)
         changed.zero_()
         moved = wp.empty_like(label)
         wp.launch(mk.absorb_small_clumps, dim=dg.curve_count,
                   inputs=[label, size, neighbour_index, resampled.samples, resampled.length, slices.centroid,
                           slices.clump_length, params.first_compared_sample, params.search_window,
-                          int(params.min_clump_size), float(bound)],
+                          int(params.min_clump_size), float(bound), rank],
                   outputs=[moved, changed], device=device)
         if int(changed.numpy()[0]) == 0:
-            return label, clump_count, slices
-        label, clump_count = dense_labels(moved)
-    return label, clump_count, None
+            settled = True
+            break
+        dirty_clump = wp.zeros(count, dtype=wp.int32, device=device)
+        wp.launch(mk.mark_moved, dim=dg.curve_count, inputs=[label, moved, dirty_clump], device=device)
+        label = moved
+    dense, dense_count = dense_labels(label)
+    if not settled:
+        return dense, dense_count, None
+    return dense, dense_count, renumber_slices(slices, label, dense, dense_count)
 
 
 def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
