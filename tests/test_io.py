@@ -160,6 +160,11 @@ def test_cli_extract_on_usd_and_hair_and_bad_input(tmp_path):
 def test_cli_demo_writes_usd_and_preview(tmp_path):
     done = run_cli("demo", "-o", str(tmp_path / "demo"), "--curves", "1500", "-q", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+    assert "clumps in" not in done.stderr
+    # not on a terminal: no progress bar, but the summary lines still reach a log
+    done = run_cli("demo", "-o", str(tmp_path / "demo"), "--curves", "1500", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "1500 curves" in done.stderr and "clumps in" in done.stderr and "[" not in done.stderr
     assert (tmp_path / "demo" / "demo.usda").stat().st_size > 0
     assert (tmp_path / "demo" / "demo.png").read_bytes()[:4] == b"\x89PNG"
 

@@ -39,9 +39,11 @@ _HELP = {
 
 
 class _Bar:
-    """A one-line progress display on stderr, one stage at a time."""
+    """A one-line progress display on stderr, one stage at a time (on a terminal, or with
+    WARP_CLUMPS_PROGRESS=1); summary lines go to stderr unless ``--quiet``."""
 
     def __init__(self, quiet: bool) -> None:
+        self.silent = quiet
         self.quiet = quiet or not sys.stderr.isatty() and os.environ.get("WARP_CLUMPS_PROGRESS") != "1"
         self.start = time.perf_counter()
 
@@ -55,7 +57,7 @@ class _Bar:
         sys.stderr.flush()
 
     def say(self, message: str) -> None:
-        if not self.quiet:
+        if not self.silent:
             sys.stderr.write(message + "\n")
 
 
