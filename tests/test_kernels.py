@@ -203,3 +203,24 @@ def test_centroids_carried_through_clustering_equal_recomputed_ones(device, kind
     for name in ("clump_length", "centroid", "slice_sum", "slice_hits"):
         np.testing.assert_array_equal(getattr(carried, name).numpy(), getattr(fresh, name).numpy(), err_msg=name)
     np.testing.assert_array_equal(carried.slice_samples.numpy(), fresh.slice_samples.numpy())
+
+
+@pytest.mark.parametrize("contiguous", [0, 1])
+def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
+    # both read orders (grid stride, as on CUDA, and contiguous runs, as on the CPU) on every device
+    from warp_clumps.kernels import resample as rk
+
+    rng = np.random.default_rng(3)
+    counts = rng.integers(1, 7, 5000)
+    pts = (rng.normal(0, 1, (counts.sum(), 3)) * [3, 1, 0.5] + [100.0, -40.0, 7.0]).astype(np.float32)
+    groom = Groom(pts, counts)
+    points = wp.array(groom.points, dtype=wp.vec3, device=device)
+    offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=device)
+    for threads in (1, 7, 4096, 5000):
+        partial = wp.empty((threads, 4), dtype=wp.vec3, device=device)
+        wp.launch(rk.groom_bounds, dim=threads, inputs=[points, offsets, contiguous], outputs=[partial], device=device)
+        boxes = partial.numpy()
+        np.testing.assert_array_equal(boxes[:, 0].min(0), groom.roots.min(0))
+        np.testing.assert_array_equal(boxes[:, 1].max(0), groom.roots.max(0))
+        np.testing.assert_array_equal(boxes[:, 2].min(0), pts.min(0))
+        np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
