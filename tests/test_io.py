@@ -236,3 +236,31 @@ def test_subset_keeps_curves_and_attributes_in_the_given_order():
         groom.subset([1, 30])
     with pytest.raises(GroomError, match="at least one curve"):
         groom.subset(np.zeros(30, bool))
+
+
+@pytest.mark.parametrize("fault", ["nan point", "nan transform", "huge scale", "past float32"])
+def test_usd_with_non_finite_geometry_names_the_prim(tmp_path, fault):
+    import warnings
+
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    path = tmp_path / "bad.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    xform = UsdGeom.Xform.Define(stage, "/groom")
+    curves = UsdGeom.BasisCurves.Define(stage, "/groom/hair")
+    pts = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1]], np.float32)
+    if fault == "nan point":
+        pts[2, 1] = np.nan
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray([2, 2]))
+    if fault == "nan transform":
+        xform.AddTranslateOp().Set(Gf.Vec3d(float("nan"), 0, 0))
+    if fault in ("huge scale", "past float32"):
+        scale = 1e300 if fault == "huge scale" else 1e10
+        xform.AddScaleOp().Set(Gf.Vec3d(scale, scale, scale))
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts + 1e30))
+    stage.GetRootLayer().Save()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no floating-point warning on the way to the error
+        with pytest.raises(GroomFileError, match="/groom/hair"):
+            read_groom(path)

@@ -34,8 +34,19 @@ def _read_prim(UsdGeom, cache, code, p):
     if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
         raise GroomFileError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
                              f"but it has {pts.shape[0]} points")
+    if not np.isfinite(pts).all():
+        bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
+        raise GroomFileError(f"prim {p.GetPath()}: point {bad} is not finite ({pts[bad].tolist()})")
     matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
-    world = pts @ matrix[:3, :3] + matrix[3, :3]
+    if not np.isfinite(matrix).all():
+        raise GroomFileError(f"prim {p.GetPath()}: its local-to-world transform is not finite")
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            world = pts @ matrix[:3, :3] + matrix[3, :3]
+        except FloatingPointError:
+            world = None
+    if world is None or np.abs(world).max() > np.finfo(np.float32).max:
+        raise GroomFileError(f"prim {p.GetPath()}: its points overflow float32 once transformed to world space")
     pa: dict[str, np.ndarray] = {}
     ca: dict[str, np.ndarray] = {}
     widths = curves.GetWidthsAttr().Get(code)
