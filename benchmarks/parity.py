@@ -6,6 +6,9 @@ The GPU machine's Warp has no CPU compiler, so the two halves run on two machine
     python benchmarks/parity.py --device cuda:0 --save OUT      # on the GPU machine
     python benchmarks/parity.py --device cpu --compare OUT      # here
 
+The same pair of commands, run at two commits on one machine, checks that a change left every
+decision as it was; ``--random N`` adds N seeded random small grooms with random parameters.
+
 Exit status 0 only when every clump id and every guide choice is identical.
 """
 
@@ -20,33 +23,47 @@ import numpy as np
 from common import DATA, device_name, quiet_warp
 
 
-def grooms(large: bool = False):
+def grooms(large: bool = False, random_cases: int = 0):
+    """(name, groom, parameters) of every case: fixed grooms with defaults, then seeded random
+    small grooms with random parameters (the same list on every machine)."""
     from warp_clumps import read_groom, synthetic
 
-    out = [(f"{kind}_3000", synthetic.make_groom(kind, 3000, seed=7).groom) for kind in synthetic.KINDS]
-    out.append(("head_hair_50000", synthetic.head_hair(50000, seed=3).groom))
+    out = [(f"{kind}_3000", synthetic.make_groom(kind, 3000, seed=7).groom, {}) for kind in synthetic.KINDS]
+    out.append(("head_hair_50000", synthetic.head_hair(50000, seed=3).groom, {}))
     if large:
-        out.append(("head_hair_1000000", synthetic.head_hair(1000000, seed=0, points_per_curve=(32, 32)).groom))
+        out.append(("head_hair_1000000", synthetic.head_hair(1000000, seed=0, points_per_curve=(32, 32)).groom, {}))
     for name in ("tressfx/ponytail_side.tfx", "ct2hair_samples/Curly_100.ply"):
         if (DATA / name).exists():
-            out.append((name.split("/")[-1], read_groom(DATA / name)))
+            out.append((name.split("/")[-1], read_groom(DATA / name), {}))
+    rng = np.random.default_rng(7)
+    kinds = sorted(synthetic.KINDS)
+    for case in range(random_cases):
+        kind, count = kinds[case % len(kinds)], int(rng.integers(40, 1500))
+        groom = synthetic.make_groom(kind, count, seed=int(rng.integers(1 << 30))).groom
+        params = {"threshold": float(rng.choice([0.01, 0.03, 0.06, 0.1, 0.2])),
+                  "min_clump_size": int(rng.choice([1, 2, 5, 12, 40])),
+                  "max_member_distance": float(rng.choice([0.0, 0.02, 0.05, 0.1])),
+                  "neighbours": int(rng.choice([4, 8, 16, 24]))}
+        out.append((f"random_{case}_{kind}_{count}", groom, params))
     return out
 
 
-def decisions(groom, device):
+def decisions(groom, device, params):
     from warp_clumps import extract_clumps
 
-    selected = extract_clumps(groom, device=device)
-    generated = extract_clumps(groom, device=device, mode="generate")
+    selected = extract_clumps(groom, device=device, **params)
+    generated = extract_clumps(groom, device=device, mode="generate", **params)
     return {"clumpid": selected.clumpid, "guideid": selected.guideid, "clump_radius": selected.clump_radius,
             "generated_clumpid": generated.clumpid, "generated_points": generated.guides.points,
-            "clump_width": selected.clump_width}
+            "clump_width": selected.clump_width, "member_distance": selected.member_distance}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--large", action="store_true", help="add a 1M-curve groom")
+    parser.add_argument("--random", type=int, default=0, metavar="N",
+                        help="add N seeded random small grooms with random parameters")
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--save", metavar="DIR")
     group.add_argument("--compare", metavar="DIR")
@@ -56,8 +73,8 @@ def main() -> int:
     failures = 0
     saved = {}
     reference = np.load(os.path.join(args.compare, "decisions.npz")) if args.compare else None
-    for name, groom in grooms(args.large):
-        got = decisions(groom, args.device)
+    for name, groom, params in grooms(args.large, args.random):
+        got = decisions(groom, args.device, params)
         if args.save:
             saved.update({f"{name}/{key}": value for key, value in got.items()})
             print(f"{name}: {groom.curve_count} curves, {len(np.unique(got['clumpid']))} clumps")
@@ -66,17 +83,21 @@ def main() -> int:
             print(f"{name}: not in the saved run")
             failures += 1
             continue
-        other = {key: reference[f"{name}/{key}"] for key in got}
+        other = {key: reference[f"{name}/{key}"] for key in got if f"{name}/{key}" in reference}
         same_ids = np.array_equal(got["clumpid"], other["clumpid"])
         same_guides = np.array_equal(got["guideid"], other["guideid"])
         same_generated = np.array_equal(got["generated_clumpid"], other["generated_clumpid"])
         point_gap = float(np.abs(got["generated_points"] - other["generated_points"]).max()) if same_generated else float("nan")
         width_gap = float(np.abs(got["clump_width"] - other["clump_width"]).max()) if same_guides else float("nan")
+        radius_gap = float(np.abs(got["clump_radius"] - other["clump_radius"]).max()) if same_guides else float("nan")
+        spread_gap = (float(np.abs(got["member_distance"] - other["member_distance"]).max())
+                      if same_ids and "member_distance" in other else float("nan"))
         ok = same_ids and same_guides and same_generated
         failures += not ok
         print(f"{name}: clump ids {'identical' if same_ids else 'DIFFER'}, selected guides "
               f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids {'identical' if same_generated else 'DIFFER'}; "
-              f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}")
+              f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}, radius max gap "
+              f"{radius_gap:.2e}, member distance max gap {spread_gap:.2e}")
     if args.save:
         os.makedirs(args.save, exist_ok=True)
         np.savez(os.path.join(args.save, "decisions.npz"), **saved)
