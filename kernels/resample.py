@@ -160,12 +160,6 @@ def gather_roots(
 
 
 @wp.kernel
-def gather_vec3(source: wp.array(dtype=wp.vec3), index: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    out[i] = source[index[i]]
-
-
-@wp.kernel
 def groom_bounds(
     points: wp.array(dtype=wp.vec3),
     curve_offsets: wp.array(dtype=wp.int32),

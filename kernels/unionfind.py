@@ -4,6 +4,8 @@ Every decision here is made on integers or by exact float comparisons
 (``min``), so the result does not depend on thread order.
 """
 
+from typing import Any
+
 import warp as wp
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -77,14 +79,8 @@ def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32
 
 
 @wp.kernel
-def gather_int(source: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
-    i = wp.tid()
-    out[i] = source[index[i]]
-
-
-@wp.kernel
-def gather_float(source: wp.array(dtype=wp.float32), index: wp.array(dtype=wp.int32),
-                 out: wp.array(dtype=wp.float32)):
+def gather(source: wp.array(dtype=Any), index: wp.array(dtype=wp.int32), out: wp.array(dtype=Any)):
+    """``out[i] = source[index[i]]`` for any element type (one overload per type)."""
     i = wp.tid()
     out[i] = source[index[i]]
 

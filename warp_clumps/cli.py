@@ -43,12 +43,12 @@ class _Bar:
     WARP_CLUMPS_PROGRESS=1); summary lines go to stderr unless ``--quiet``."""
 
     def __init__(self, quiet: bool) -> None:
-        self.silent = quiet
-        self.quiet = quiet or not sys.stderr.isatty() and os.environ.get("WARP_CLUMPS_PROGRESS") != "1"
+        self.show_lines = not quiet
+        self.show_bar = not quiet and (sys.stderr.isatty() or os.environ.get("WARP_CLUMPS_PROGRESS") == "1")
         self.start = time.perf_counter()
 
     def __call__(self, stage: str, fraction: float) -> None:
-        if self.quiet:
+        if not self.show_bar:
             return
         filled = int(fraction * 20)
         sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {time.perf_counter() - self.start:6.1f}s")
@@ -57,7 +57,7 @@ class _Bar:
         sys.stderr.flush()
 
     def say(self, message: str) -> None:
-        if not self.silent:
+        if self.show_lines:
             sys.stderr.write(message + "\n")
 
 

@@ -15,7 +15,7 @@ from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import seeds as sk
 from .kernels import trajectory as tk
-from .labels import clump_sizes, connected_components, dense_labels, iota, smallest_members
+from .labels import clump_sizes, connected_components, dense_labels, gather, iota, smallest_members
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -94,10 +94,7 @@ def _initial_radius(dg: DeviceGroom, k: int) -> float:
     count = dg.curve_count
     take = min(count, 512)
     rows = np.arange(0, count, max(1, count // take), dtype=np.int32)[:take]
-    picked = wp.empty(rows.shape[0], dtype=wp.vec3, device=dg.device)
-    wp.launch(rk.gather_vec3, dim=rows.shape[0], inputs=[dg.roots, wp.array(rows, device=dg.device), picked],
-              device=dg.device)
-    subset = picked.numpy().astype(np.float64)
+    subset = gather(dg.roots, wp.array(rows, device=dg.device)).numpy().astype(np.float64)
     if subset.shape[0] <= k:
         return 0.0
     # in blocks of rows: the whole [take, take, 3] difference would be the largest buffer of a small job

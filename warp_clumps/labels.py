@@ -72,10 +72,9 @@ def clump_sizes(label: wp.array, clump_count: int) -> wp.array:
 
 
 def gather(source: wp.array, index: wp.array) -> wp.array:
-    """``out[i] = source[index[i]]`` on the device, for int32 or float32 ``source``."""
-    kernel = uf.gather_float if source.dtype == wp.float32 else uf.gather_int
+    """``out[i] = source[index[i]]`` on the device, for a 1-D ``source`` of any element type."""
     out = wp.empty(index.shape[0], dtype=source.dtype, device=index.device)
-    wp.launch(kernel, dim=index.shape[0], inputs=[source, index, out], device=index.device)
+    wp.launch(uf.gather, dim=index.shape[0], inputs=[source, index, out], device=index.device)
     return out
 
 
