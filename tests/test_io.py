@@ -232,6 +232,8 @@ def test_subset_keeps_curves_and_attributes_in_the_given_order():
                                   np.concatenate([groom.point_attributes["width"][offsets[c]:offsets[c + 1]] for c in pick]))
     np.testing.assert_array_equal(sub.curve_attributes["clumpid"], pick * 7)
     np.testing.assert_array_equal(groom.subset(np.arange(30) == 4).points, points[offsets[4]:offsets[5]])
+    np.testing.assert_array_equal(groom.subset([-1, -30]).points, groom.subset([29, 0]).points)
+    np.testing.assert_array_equal(groom.subset([-1]).curve_attributes["clumpid"], [29 * 7])
     with pytest.raises(GroomError, match="curve 30 is out of range"):
         groom.subset([1, 30])
     with pytest.raises(GroomError, match="at least one curve"):

@@ -158,6 +158,9 @@ class Groom:
         if idx.min() < -self.curve_count or idx.max() >= self.curve_count:
             bad = int(idx[(idx < -self.curve_count) | (idx >= self.curve_count)][0])
             raise GroomError(f"curve {bad} is out of range for a groom of {self.curve_count} curves")
+        # negative indices count from the end, as in numpy; the offsets array is one longer than
+        # the curve count, so they must be made positive before indexing it
+        idx = np.where(idx < 0, idx + self.curve_count, idx)
         counts = self._counts[idx]
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         point_idx = self._subset_point_index(idx, offsets)
