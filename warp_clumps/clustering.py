@@ -97,12 +97,18 @@ def _initial_radius(dg: DeviceGroom, k: int) -> float:
     subset = gather(dg.roots, wp.array(rows, device=dg.device)).numpy().astype(np.float64)
     if subset.shape[0] <= k:
         return 0.0
-    # in blocks of rows: the whole [take, take, 3] difference would be the largest buffer of a small job
+    # in blocks of rows, one axis at a time: a [take, take, 3] difference would be the largest
+    # buffer of a small job, and a broadcast einsum over it took 10 ms (this is a fixed cost)
     kth = np.empty(subset.shape[0])
-    for first in range(0, subset.shape[0], 64):
-        block = subset[first:first + 64, None, :] - subset[None, :, :]
-        kth[first:first + 64] = np.sqrt(np.partition(np.einsum("ijk,ijk->ij", block, block), k, axis=1)[:, k])
-    return float(np.median(kth) * np.sqrt(subset.shape[0] / count) * 1.5)
+    for first in range(0, subset.shape[0], 128):
+        rows = subset[first:first + 128]
+        dist2 = np.zeros((rows.shape[0], subset.shape[0]))
+        for axis in range(3):
+            diff = np.subtract.outer(rows[:, axis], subset[:, axis])
+            diff *= diff
+            dist2 += diff
+        kth[first:first + 128] = np.partition(dist2, k, axis=1)[:, k]
+    return float(np.median(np.sqrt(kth)) * np.sqrt(subset.shape[0] / count) * 1.5)
 
 
 def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
