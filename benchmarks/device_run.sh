@@ -8,7 +8,7 @@ export PYTHONPATH=$HOME/site PYTHONUNBUFFERED=1
 cd benchmarks
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu.txt" 2>&1
 timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
-timeout 120 python3 parity.py --device cuda:0 --large --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
+timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 for curves in ${PROFILE_SIZES:-1000000 100000}; do
   timeout 60 python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 > "$OUT/profile_$curves.txt" 2>&1
 done

@@ -55,15 +55,24 @@ def main() -> int:
     print("\n".join(line for line in text.getvalue().splitlines() if line.strip())[:20000])
 
     if wp.get_device(device).is_cuda:
+        # a resident groom, so the table shows the job's own kernels and how much of the call's
+        # wall time the device was busy (the rest is launch overhead and waiting on host reads)
+        resident = upload_groom(groom, device)
+        wc.extract_clumps(resident)
+        wp.synchronize_device(device)
+        start = time.perf_counter()
+        wc.extract_clumps(resident)
+        wp.synchronize_device(device)
+        print(f"warm call, resident groom: {time.perf_counter() - start:.4f} s")
         wp.timing_begin(cuda_filter=wp.TIMING_ALL)
-        wc.extract_clumps(groom, device=device)
+        wc.extract_clumps(resident)
         results = wp.timing_end()
         totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
         for r in results:
             totals[r.name][0] += r.elapsed
             totals[r.name][1] += 1
         device_ms = sum(v[0] for v in totals.values())
-        print(f"## device activity (one warm call): {device_ms:.2f} ms in {len(results)} activities")
+        print(f"## device activity (one warm call, resident groom): {device_ms:.2f} ms in {len(results)} activities")
         for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
             print(f"{ms:9.3f} ms {n:6d}x  {name}")
 
