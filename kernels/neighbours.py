@@ -72,3 +72,35 @@ def collect_short(
     c = query_curves[t]
     if found[c] < wanted:
         short_curves[wp.atomic_add(short_count, 0, 1)] = c
+
+
+@wp.kernel
+def subset_kth_distance(
+    roots: wp.array(dtype=wp.vec3),
+    rows: wp.array(dtype=wp.int32),
+    k: int,
+    # outputs
+    nearest_dist2: wp.array2d(dtype=wp.float32),
+    kth_dist2: wp.array(dtype=wp.float32),
+):
+    """Squared distance from each root of a subset to its ``k``-th nearest other subset root
+    (brute force; ``nearest_dist2`` is ``[subset, k]`` scratch, kept sorted)."""
+    t = wp.tid()
+    p = roots[rows[t]]
+    n = int(0)
+    for other in range(rows.shape[0]):
+        if other == t:
+            continue
+        d2 = wp.length_sq(roots[rows[other]] - p)
+        pos = n
+        if n < k:
+            n += 1
+        else:
+            if not (d2 < nearest_dist2[t, k - 1]):
+                continue
+            pos = k - 1
+        while pos > 0 and d2 < nearest_dist2[t, pos - 1]:
+            nearest_dist2[t, pos] = nearest_dist2[t, pos - 1]
+            pos -= 1
+        nearest_dist2[t, pos] = d2
+    kth_dist2[t] = nearest_dist2[t, k - 1]

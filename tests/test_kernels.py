@@ -8,6 +8,7 @@ from oracles import relative_distance, resample_exact
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
+from warp_clumps.kernels import neighbours as nk
 from warp_clumps.labels import connected_components, dense_labels
 from warp_clumps.params import ClumpParams
 
@@ -66,6 +67,23 @@ def test_nearest_roots_match_brute_force(device, offset):
     # same distances (ties may pick different equal points), sorted ascending
     np.testing.assert_allclose(got_d, want_d, rtol=1e-4, atol=1e-9)
     assert (np.diff(got_d, axis=1) >= -1e-9).all()
+
+
+@pytest.mark.parametrize("k", [1, 7, 16])
+def test_subset_kth_distance_matches_brute_force(device, k):
+    rng = np.random.default_rng(k)
+    roots = rng.normal(0, 1, (300, 3)).astype(np.float32)
+    roots[6] = roots[9]  # coincident roots count as neighbours at distance 0
+    rows = np.arange(0, 300, 3, dtype=np.int32)
+    scratch = wp.empty((rows.size, k), dtype=wp.float32, device=device)
+    kth = wp.empty(rows.size, dtype=wp.float32, device=device)
+    wp.launch(nk.subset_kth_distance, dim=rows.size,
+              inputs=[wp.array(roots, dtype=wp.vec3, device=device), wp.array(rows, device=device), k],
+              outputs=[scratch, kth], device=device)
+    subset = roots[rows].astype(np.float64)
+    d2 = ((subset[:, None] - subset[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    np.testing.assert_allclose(kth.numpy(), np.sort(d2, axis=1)[:, k - 1], rtol=1e-5)
 
 
 def test_nearest_roots_with_fewer_curves_than_k(device):

@@ -15,7 +15,7 @@ from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import seeds as sk
 from .kernels import trajectory as tk
-from .labels import clump_sizes, connected_components, dense_labels, gather, iota, smallest_members
+from .labels import clump_sizes, connected_components, dense_labels, iota, smallest_members
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -93,22 +93,16 @@ def _initial_radius(dg: DeviceGroom, k: int) -> float:
     """
     count = dg.curve_count
     take = min(count, 512)
-    rows = np.arange(0, count, max(1, count // take), dtype=np.int32)[:take]
-    subset = gather(dg.roots, wp.array(rows, device=dg.device)).numpy().astype(np.float64)
-    if subset.shape[0] <= k:
+    if take <= k:
         return 0.0
-    # in blocks of rows, one axis at a time: a [take, take, 3] difference would be the largest
-    # buffer of a small job, and a broadcast einsum over it took 10 ms (this is a fixed cost)
-    kth = np.empty(subset.shape[0])
-    for first in range(0, subset.shape[0], 128):
-        rows = subset[first:first + 128]
-        dist2 = np.zeros((rows.shape[0], subset.shape[0]))
-        for axis in range(3):
-            diff = np.subtract.outer(rows[:, axis], subset[:, axis])
-            diff *= diff
-            dist2 += diff
-        kth[first:first + 128] = np.partition(dist2, k, axis=1)[:, k]
-    return float(np.median(np.sqrt(kth)) * np.sqrt(subset.shape[0] / count) * 1.5)
+    rows = wp.array(np.arange(0, count, max(1, count // take), dtype=np.int32)[:take], device=dg.device)
+    # brute force over the subset on the device: one small launch and one read of [take] floats
+    # (the same in numpy on the host was a fixed 4-12 ms per call)
+    scratch = wp.empty((take, k), dtype=wp.float32, device=dg.device)
+    kth = wp.empty(take, dtype=wp.float32, device=dg.device)
+    wp.launch(nk.subset_kth_distance, dim=take, inputs=[dg.roots, rows, k], outputs=[scratch, kth], device=dg.device)
+    kth = kth.numpy().astype(np.float64)
+    return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
 
 
 def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
