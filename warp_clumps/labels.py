@@ -6,9 +6,6 @@ import warp as wp
 
 from .kernels import unionfind as uf
 
-# union-find passes launched between two reads of the "something hooked" flag
-_ROUNDS_PER_READ = 2
-
 __all__ = ["connected_components", "dense_labels", "smallest_members", "clump_sizes", "gather", "iota"]
 
 
@@ -28,17 +25,14 @@ def connected_components(
     curve_count, k = neighbour_index.shape
     parent = iota(curve_count, device)
     changed = wp.zeros(1, dtype=wp.int32, device=device)
-    # each pass at least halves the depth of every chain of roots: this bound is never met.
-    # The flag is read every _ROUNDS_PER_READ passes: a pass after one that hooked nothing
-    # changes nothing (the roots are already compressed), so the result is the same
-    for round_index in range(64 + curve_count.bit_length() * 4):
-        if round_index % _ROUNDS_PER_READ == 0:
-            changed.zero_()
+    # each pass at least halves the depth of every chain of roots: this bound is never met
+    for _ in range(64 + curve_count.bit_length() * 4):
+        changed.zero_()
         if k:
             wp.launch(uf.hook_edges, dim=(curve_count, k), inputs=[neighbour_index, pair_distance, float(threshold)],
                       outputs=[parent, changed], device=device)
         wp.launch(uf.compress_paths, dim=curve_count, inputs=[parent], device=device)
-        if round_index % _ROUNDS_PER_READ == _ROUNDS_PER_READ - 1 and int(changed.numpy()[0]) == 0:
+        if int(changed.numpy()[0]) == 0:
             break
     return parent
 
