@@ -12,6 +12,35 @@ def precedes(d2_a: float, index_a: int, d2_b: float, index_b: int) -> bool:
     return d2_a < d2_b or (d2_a == d2_b and index_a < index_b)
 
 
+@wp.func
+def insert_nearest(
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    neighbour_dist2: wp.array2d(dtype=wp.float32),
+    row: int,
+    held: int,
+    d2: float,
+    j: int,
+) -> int:
+    """Inserts ``(d2, j)`` into the first ``held`` entries of ``row``, kept sorted by
+    (distance, index) and at most as many as the row is wide; returns how many it holds now."""
+    k = neighbour_index.shape[1]
+    pos = held
+    count = held
+    if held < k:
+        count = held + 1
+    else:
+        if not precedes(d2, j, neighbour_dist2[row, k - 1], neighbour_index[row, k - 1]):
+            return count
+        pos = k - 1
+    while pos > 0 and precedes(d2, j, neighbour_dist2[row, pos - 1], neighbour_index[row, pos - 1]):
+        neighbour_dist2[row, pos] = neighbour_dist2[row, pos - 1]
+        neighbour_index[row, pos] = neighbour_index[row, pos - 1]
+        pos -= 1
+    neighbour_dist2[row, pos] = d2
+    neighbour_index[row, pos] = j
+    return count
+
+
 @wp.kernel
 def nearest_roots(
     grid: wp.uint64,
@@ -38,19 +67,7 @@ def nearest_roots(
         d2 = wp.length_sq(roots[j] - p)
         if d2 > r2:
             continue
-        pos = n
-        if n < k:
-            n += 1
-        else:
-            if not precedes(d2, j, neighbour_dist2[c, k - 1], neighbour_index[c, k - 1]):
-                continue
-            pos = k - 1
-        while pos > 0 and precedes(d2, j, neighbour_dist2[c, pos - 1], neighbour_index[c, pos - 1]):
-            neighbour_dist2[c, pos] = neighbour_dist2[c, pos - 1]
-            neighbour_index[c, pos] = neighbour_index[c, pos - 1]
-            pos -= 1
-        neighbour_dist2[c, pos] = d2
-        neighbour_index[c, pos] = j
+        n = insert_nearest(neighbour_index, neighbour_dist2, c, n, d2, j)
     for m in range(n, k):
         neighbour_index[c, m] = -1
         neighbour_dist2[c, m] = 3.0e38
@@ -78,29 +95,17 @@ def collect_short(
 def subset_kth_distance(
     roots: wp.array(dtype=wp.vec3),
     rows: wp.array(dtype=wp.int32),
-    k: int,
     # outputs
+    nearest_index: wp.array2d(dtype=wp.int32),
     nearest_dist2: wp.array2d(dtype=wp.float32),
     kth_dist2: wp.array(dtype=wp.float32),
 ):
-    """Squared distance from each root of a subset to its ``k``-th nearest other subset root
-    (brute force; ``nearest_dist2`` is ``[subset, k]`` scratch, kept sorted)."""
+    """Squared distance from each root of a subset to its k-th nearest other subset root, k
+    being the width of the ``[subset, k]`` scratch arrays (brute force)."""
     t = wp.tid()
     p = roots[rows[t]]
     n = int(0)
     for other in range(rows.shape[0]):
-        if other == t:
-            continue
-        d2 = wp.length_sq(roots[rows[other]] - p)
-        pos = n
-        if n < k:
-            n += 1
-        else:
-            if not (d2 < nearest_dist2[t, k - 1]):
-                continue
-            pos = k - 1
-        while pos > 0 and d2 < nearest_dist2[t, pos - 1]:
-            nearest_dist2[t, pos] = nearest_dist2[t, pos - 1]
-            pos -= 1
-        nearest_dist2[t, pos] = d2
-    kth_dist2[t] = nearest_dist2[t, k - 1]
+        if other != t:
+            n = insert_nearest(nearest_index, nearest_dist2, t, n, wp.length_sq(roots[rows[other]] - p), other)
+    kth_dist2[t] = nearest_dist2[t, nearest_dist2.shape[1] - 1]

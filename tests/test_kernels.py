@@ -75,11 +75,11 @@ def test_subset_kth_distance_matches_brute_force(device, k):
     roots = rng.normal(0, 1, (300, 3)).astype(np.float32)
     roots[6] = roots[9]  # coincident roots count as neighbours at distance 0
     rows = np.arange(0, 300, 3, dtype=np.int32)
-    scratch = wp.empty((rows.size, k), dtype=wp.float32, device=device)
     kth = wp.empty(rows.size, dtype=wp.float32, device=device)
     wp.launch(nk.subset_kth_distance, dim=rows.size,
-              inputs=[wp.array(roots, dtype=wp.vec3, device=device), wp.array(rows, device=device), k],
-              outputs=[scratch, kth], device=device)
+              inputs=[wp.array(roots, dtype=wp.vec3, device=device), wp.array(rows, device=device)],
+              outputs=[wp.empty((rows.size, k), dtype=wp.int32, device=device),
+                       wp.empty((rows.size, k), dtype=wp.float32, device=device), kth], device=device)
     subset = roots[rows].astype(np.float64)
     d2 = ((subset[:, None] - subset[None]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)

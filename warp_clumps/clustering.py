@@ -98,9 +98,11 @@ def _initial_radius(dg: DeviceGroom, k: int) -> float:
     rows = wp.array(np.arange(0, count, max(1, count // take), dtype=np.int32)[:take], device=dg.device)
     # brute force over the subset on the device: one small launch and one read of [take] floats
     # (the same in numpy on the host was a fixed 4-12 ms per call)
-    scratch = wp.empty((take, k), dtype=wp.float32, device=dg.device)
+    nearest_index = wp.empty((take, k), dtype=wp.int32, device=dg.device)
+    nearest_dist2 = wp.empty((take, k), dtype=wp.float32, device=dg.device)
     kth = wp.empty(take, dtype=wp.float32, device=dg.device)
-    wp.launch(nk.subset_kth_distance, dim=take, inputs=[dg.roots, rows, k], outputs=[scratch, kth], device=dg.device)
+    wp.launch(nk.subset_kth_distance, dim=take, inputs=[dg.roots, rows], outputs=[nearest_index, nearest_dist2, kth],
+              device=dg.device)
     kth = kth.numpy().astype(np.float64)
     return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
 
