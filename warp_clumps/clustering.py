@@ -381,7 +381,7 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
     # sums and spreads of clumps no merge touched carry over; ids are made dense at the end
     count = clump_count
     dirty_clump = None
-    slices = None
+    slices = None if known is None else known[0]
     spread_state = None
     best = wp.empty(count, dtype=wp.int64, device=device)
     receives = wp.empty(count, dtype=wp.int32, device=device)
@@ -441,8 +441,6 @@ def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neigh
         dirty_clump = wp.clone(changed)
         report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
     dense, dense_count = dense_labels(label)
-    if settled and slices is None and known is not None:
-        slices = known[0]
     if not settled or slices is None:
         return dense, dense_count, None
     return dense, dense_count, renumber_slices(slices, label, dense, dense_count)
