@@ -41,54 +41,166 @@ def insert_nearest(
     return count
 
 
+# ``found`` of a curve whose query met more candidates than its budget: it is asked again smaller
+DENSE = wp.constant(-1)
+# squared distance of an empty neighbour slot
+FAR = wp.constant(3.0e38)
+
+
 @wp.kernel
-def nearest_roots(
+def sort_keys_by_axis(
+    roots: wp.array(dtype=wp.vec3),
+    order: wp.array(dtype=wp.int32),
+    axis: int,
+    # outputs
+    keys: wp.array(dtype=wp.float32),
+):
+    """Key of each entry of ``order`` for a stable sort on one coordinate (``+ 0.0`` folds -0 into +0)."""
+    t = wp.tid()
+    keys[t] = roots[order[t]][axis] + 0.0
+
+
+@wp.kernel
+def mark_position_starts(
+    roots: wp.array(dtype=wp.vec3),
+    order: wp.array(dtype=wp.int32),
+    # outputs
+    starts: wp.array(dtype=wp.int32),
+):
+    """1 where a root (in position order) differs from the one before it: the first of a group
+    of coincident roots."""
+    t = wp.tid()
+    starts[t] = 1
+    if t > 0:
+        a = roots[order[t]]
+        b = roots[order[t - 1]]
+        if a[0] == b[0] and a[1] == b[1] and a[2] == b[2]:
+            starts[t] = 0
+
+
+@wp.kernel
+def write_position_groups(
+    roots: wp.array(dtype=wp.vec3),
+    order: wp.array(dtype=wp.int32),
+    starts: wp.array(dtype=wp.int32),
+    group_number: wp.array(dtype=wp.int32),
+    # outputs
+    group_of_row: wp.array(dtype=wp.int32),
+    group_start: wp.array(dtype=wp.int32),
+    group_position: wp.array(dtype=wp.vec3),
+):
+    """Groups of coincident roots: each row's group, each group's first entry in ``order`` (and
+    ``group_start[G] = C``), each group's position. ``group_number`` is the inclusive scan of
+    ``starts``."""
+    t = wp.tid()
+    g = group_number[t] - 1
+    group_of_row[order[t]] = g
+    if starts[t] == 1:
+        group_start[g] = t
+        group_position[g] = roots[order[t]]
+    if t == order.shape[0] - 1:
+        group_start[g + 1] = t + 1
+
+
+@wp.kernel
+def nearest_grouped_roots(
     grid: wp.uint64,
+    group_position: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=wp.int32),
+    members: wp.array(dtype=wp.int32),
+    group_of_row: wp.array(dtype=wp.int32),
     roots: wp.array(dtype=wp.vec3),
     query_curves: wp.array(dtype=wp.int32),
     radius: float,
+    budget: int,
     # outputs
     neighbour_index: wp.array2d(dtype=wp.int32),
     neighbour_dist2: wp.array2d(dtype=wp.float32),
     found: wp.array(dtype=wp.int32),
 ):
-    """Keeps the K nearest other roots within ``radius``, sorted by (distance, index)."""
+    """Keeps the K nearest other roots within ``radius``, sorted by (distance, index).
+
+    The grid holds one point per group of coincident roots, and a group's members are listed in
+    index order, so a group adds at most the members that enter the list (then the first that
+    does not): a root shared by a million curves costs K, not a million. A query that meets more
+    than ``budget`` groups stops and reports ``DENSE`` (asked again at a smaller radius)."""
     t = wp.tid()
     c = query_curves[t]
     k = neighbour_index.shape[1]
     p = roots[c]
-    r2 = radius * radius
+    own = group_of_row[c]
     n = int(0)
+    # the curve's own group first: distance 0, lower indices first
+    for m in range(group_start[own], group_start[own + 1]):
+        j = members[m]
+        if j != c:
+            if n == k:
+                break
+            n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
+    r2 = radius * radius
+    met = int(0)
     query = wp.hash_grid_query(grid, p, radius)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        if j == c:
+    g = int(0)
+    while wp.hash_grid_query_next(query, g):
+        if g == own:
             continue
-        d2 = wp.length_sq(roots[j] - p)
+        met += 1
+        if met > budget:
+            found[c] = DENSE
+            return
+        d2 = wp.length_sq(group_position[g] - p)
         if d2 > r2:
             continue
-        n = insert_nearest(neighbour_index, neighbour_dist2, c, n, d2, j)
+        for m in range(group_start[g], group_start[g + 1]):
+            j = members[m]
+            if n == k:
+                if not precedes(d2, j, neighbour_dist2[c, k - 1], neighbour_index[c, k - 1]):
+                    break  # the group's later members have larger indices: none enters
+            n = insert_nearest(neighbour_index, neighbour_dist2, c, n, d2, j)
     for m in range(n, k):
         neighbour_index[c, m] = -1
-        neighbour_dist2[c, m] = 3.0e38
+        neighbour_dist2[c, m] = FAR
     found[c] = n
 
 
 @wp.kernel
-def collect_short(
+def route_queries(
     query_curves: wp.array(dtype=wp.int32),
     found: wp.array(dtype=wp.int32),
     wanted: int,
+    level: int,
+    lowest_level: int,
+    top: int,
     # outputs
-    short_curves: wp.array(dtype=wp.int32),
-    short_count: wp.array(dtype=wp.int32),
+    short_at: wp.array(dtype=wp.int32),
+    dense_at: wp.array(dtype=wp.int32),
+    next_curves: wp.array2d(dtype=wp.int32),
+    next_count: wp.array(dtype=wp.int32),
 ):
-    """Curves of this query that found fewer than ``wanted`` roots; the list's order does not
-    matter, as each curve's answer depends on its own query alone."""
+    """Where each curve of a query goes next, in row ``r`` of ``next_curves``: 0, one level wider
+    (it found fewer than ``wanted``); 1, one level wider without a budget (that level is known
+    to be dense); 2, some levels narrower (``DENSE``);
+    3, this level again without a budget (``DENSE``, but short one level down, or at the lowest
+    level). A curve that found ``wanted`` is done. Levels only rise one at a time and fall only
+    from levels never found short, so every curve ends. Each curve's answer depends on its own
+    query alone, so the lists' order does not matter."""
     t = wp.tid()
     c = query_curves[t]
-    if found[c] < wanted:
-        short_curves[wp.atomic_add(short_count, 0, 1)] = c
+    f = found[c]
+    route = int(-1)
+    if f == DENSE:
+        dense_at[c] = level
+        if level == lowest_level or short_at[c] == level - 1:
+            route = 3
+        else:
+            route = 2
+    elif f < wanted and top == 0:
+        short_at[c] = level
+        route = 0
+        if dense_at[c] == level + 1:
+            route = 1
+    if route >= 0:
+        next_curves[route, wp.atomic_add(next_count, route, 1)] = c
 
 
 @wp.kernel

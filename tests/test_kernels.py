@@ -242,3 +242,32 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
         np.testing.assert_array_equal(boxes[:, 1].max(0), groom.roots.max(0))
         np.testing.assert_array_equal(boxes[:, 2].min(0), pts.min(0))
         np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
+
+
+@pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
+def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout):
+    """Roots on an integer lattice (exact squared distances, many ties), all at one point, every
+    root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly."""
+    rng = np.random.default_rng(5)
+    n, k = 600, 9
+    if layout == "lattice":
+        roots = rng.integers(0, 6, (n, 3)).astype(np.float64)
+    elif layout == "one_point":
+        roots = np.full((n, 3), 2.0)
+    elif layout == "duplicated":
+        roots = np.repeat(rng.integers(0, 40, (n // 2, 3)), 2, axis=0).astype(np.float64)
+    else:  # a dense patch of distinct roots (1/1024 units apart) in a sparse lattice
+        roots = np.concatenate([rng.integers(0, 64, (n // 2, 3)).astype(np.float64),
+                                rng.integers(0, 8, (n - n // 2, 3)) / 1024.0 + 30.0])
+    pts = np.repeat(roots, 2, axis=0)
+    pts[1::2] += [0, 0, 1]
+    dg = upload_groom(Groom(pts.astype(np.float32), np.full(n, 2)), device)
+    index, dist2 = nearest_roots(dg, k)
+    local = dg.roots_host.astype(np.float64)
+    d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    rows = np.arange(n)
+    want = np.array([np.lexsort((rows, d2[r]))[:k] for r in range(n)])
+    np.testing.assert_array_equal(index.numpy(), want)
+    # float32 squared distances (exact on the lattices, rounded in the dense patch)
+    np.testing.assert_allclose(dist2.numpy(), np.take_along_axis(d2, want, axis=1), rtol=1e-6)

@@ -11,11 +11,11 @@ import warp as wp
 from .device_groom import DeviceGroom
 from .kernels import centroid as ck
 from .kernels import merge as mk
-from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import seeds as sk
 from .kernels import trajectory as tk
 from .labels import clump_sizes, connected_components, dense_labels, iota, smallest_members
+from .neighbours import nearest_roots
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -82,78 +82,6 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
                       known_length if known_length is not None else none],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
-
-
-def _initial_radius(dg: DeviceGroom, k: int) -> float:
-    """Root-density estimate of the radius holding ``k`` neighbours, from a strided subset.
-
-    Roots lie on a skin, a surface, so the k-th neighbour distance scales with
-    the square root of the subset fraction. Curves that find fewer than ``k``
-    within it get a wider radius afterwards, so the estimate only sets speed.
-    """
-    count = dg.curve_count
-    take = min(count, 512)
-    if take <= k:
-        return 0.0
-    rows = wp.array(np.arange(0, count, max(1, count // take), dtype=np.int32)[:take], device=dg.device)
-    # brute force over the subset on the device: one small launch and one read of [take] floats
-    # (the same in numpy on the host was a fixed 4-12 ms per call)
-    nearest_index = wp.empty((take, k), dtype=wp.int32, device=dg.device)
-    nearest_dist2 = wp.empty((take, k), dtype=wp.float32, device=dg.device)
-    kth = wp.empty(take, dtype=wp.float32, device=dg.device)
-    wp.launch(nk.subset_kth_distance, dim=take, inputs=[dg.roots, rows], outputs=[nearest_index, nearest_dist2, kth],
-              device=dg.device)
-    kth = kth.numpy().astype(np.float64)
-    return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
-
-
-def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
-    """The ``k`` nearest other roots of every curve, sorted by distance (ties by index).
-
-    Uses a ``wp.HashGrid`` built with the query radius; curves that found fewer
-    than ``k`` are queried again with twice the radius, until the radius covers
-    every root. Rows are padded with -1 when the groom has ``k`` curves or fewer.
-
-    Returns:
-        ``neighbour_index`` int32 ``[C, k]`` and ``neighbour_dist2`` float32 ``[C, k]``.
-    """
-    device = dg.device
-    count = dg.curve_count
-    index = wp.full((count, k), -1, dtype=wp.int32, device=device)
-    dist2 = wp.full((count, k), 3.0e38, dtype=wp.float32, device=device)
-    wanted = min(k, count - 1)
-    if wanted <= 0:
-        return index, dist2
-    # local roots start at the origin of their bounding box
-    diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
-    full_radius = diagonal * 1.001 + 1e-30
-    radius = min(max(_initial_radius(dg, wanted), diagonal * 1e-6), full_radius)
-    if radius <= 0.0:
-        radius = full_radius
-    found = wp.zeros(count, dtype=wp.int32, device=device)
-    # about as many hash cells as roots: more only costs memory (two int32 per cell)
-    dim = int(min(_GRID_DIM, max(8, round(count ** (1.0 / 3.0) * 1.5))))
-    grid = wp.HashGrid(dim, dim, dim, device=device)
-    query = iota(count, device)
-    short = wp.empty(count, dtype=wp.int32, device=device)
-    short_count = wp.zeros(1, dtype=wp.int32, device=device)
-    pending = count
-    while True:
-        grid.build(dg.roots, radius)
-        wp.launch(nk.nearest_roots, dim=pending, inputs=[grid.id, dg.roots, query, float(radius)],
-                  outputs=[index, dist2, found], device=device)
-        if radius >= full_radius:
-            break
-        short_count.zero_()
-        wp.launch(nk.collect_short, dim=pending, inputs=[query, found, wanted], outputs=[short, short_count],
-                  device=device)
-        pending = int(short_count.numpy()[0])
-        if pending == 0:
-            break
-        query, short = short, query
-        radius = min(radius * 2.0, full_radius)
-        _log.debug("widening root radius to %g for %d curves", radius, pending)
-    return index, dist2
 
 
 @dataclass

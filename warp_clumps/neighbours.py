@@ -1,0 +1,180 @@
+"""K nearest roots of every curve: a hash grid over groups of coincident roots, radius per curve."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import warp as wp
+
+from .device_groom import DeviceGroom
+from .kernels import neighbours as nk
+from .labels import iota
+
+__all__ = ["nearest_roots", "RootGroups", "group_roots"]
+
+_log = logging.getLogger(__name__)
+
+# largest resolution of the root hash grid per axis; cells hash into it, so it only bounds memory
+_GRID_DIM = 128
+# strided subset of root positions whose K-th neighbour distances estimate the density
+_DENSITY_SUBSET = 512
+# a query that meets more than this many groups per neighbour wanted (and _BUDGET_FLOOR) is
+# asked again at half the radius: the work per curve stays O(K) whatever the root distribution
+_BUDGET_PER_NEIGHBOUR = 32
+_BUDGET_FLOOR = 256
+# levels a dense query falls at once (each level halves the radius)
+_DENSE_JUMP = 5
+# smallest radius as a fraction of the roots' diagonal (a dense query there runs without a
+# budget); finer cells than the coordinates' float32 resolution only merge, which is still exact
+_SMALLEST_RADIUS = 2.0**-60
+# no budget at all
+_UNBOUNDED = 2**31 - 1
+
+
+class RootGroups:
+    """Roots grouped by exact position: ``members`` lists the rows in (position, row) order,
+    group ``g`` owning ``members[group_start[g]:group_start[g + 1]]`` (rows ascending) at
+    ``position[g]``; ``group_of_row`` is each row's group."""
+
+    def __init__(self, dg: DeviceGroom) -> None:
+        device = dg.device
+        count = dg.curve_count
+        keys = wp.empty(2 * count, dtype=wp.float32, device=device)
+        order = wp.empty(2 * count, dtype=wp.int32, device=device)
+        wp.copy(order, iota(count, device), count=count)
+        # three stable sorts, least significant axis first: (x, y, z) order, ties by row
+        for axis in (2, 1, 0):
+            wp.launch(nk.sort_keys_by_axis, dim=count, inputs=[dg.roots, order, axis], outputs=[keys], device=device)
+            wp.utils.radix_sort_pairs(keys, order, count)
+        members = wp.clone(order[:count])
+        starts = wp.empty(count, dtype=wp.int32, device=device)
+        wp.launch(nk.mark_position_starts, dim=count, inputs=[dg.roots, members], outputs=[starts], device=device)
+        number = wp.empty(count, dtype=wp.int32, device=device)
+        wp.utils.array_scan(starts, number, inclusive=True)
+        self.group_count = int(number[count - 1:].numpy()[0])
+        self.group_of_row = wp.empty(count, dtype=wp.int32, device=device)
+        self.group_start = wp.empty(self.group_count + 1, dtype=wp.int32, device=device)
+        self.position = wp.empty(self.group_count, dtype=wp.vec3, device=device)
+        wp.launch(nk.write_position_groups, dim=count, inputs=[dg.roots, members, starts, number],
+                  outputs=[self.group_of_row, self.group_start, self.position], device=device)
+        self.members = members
+
+
+def group_roots(dg: DeviceGroom) -> RootGroups:
+    """Group a device groom's roots by exact position (see :class:`RootGroups`)."""
+    return RootGroups(dg)
+
+
+def _initial_radius(positions: wp.array, k: int) -> float:
+    """Density estimate of the radius holding ``k`` neighbours, from a strided subset of distinct
+    root positions.
+
+    Roots lie on a skin, a surface, so the k-th neighbour distance scales with the square root
+    of the subset fraction. The median of the subset's k-th distances decides it, so a few
+    outlying roots do not move it. Curves that find fewer than ``k`` within it get a wider
+    radius afterwards, those that meet too many a narrower one, so the estimate only sets speed.
+    Returns 0 when the subset is too small to say.
+    """
+    count = positions.shape[0]
+    take = min(count, _DENSITY_SUBSET)
+    if take <= k:
+        return 0.0
+    rows = wp.array(np.arange(0, count, max(1, count // take), dtype=np.int32)[:take], device=positions.device)
+    # brute force over the subset on the device: one small launch and one read of [take] floats
+    nearest_index = wp.empty((take, k), dtype=wp.int32, device=positions.device)
+    nearest_dist2 = wp.empty((take, k), dtype=wp.float32, device=positions.device)
+    kth = wp.empty(take, dtype=wp.float32, device=positions.device)
+    wp.launch(nk.subset_kth_distance, dim=take, inputs=[positions, rows], outputs=[nearest_index, nearest_dist2, kth],
+              device=positions.device)
+    kth = kth.numpy().astype(np.float64)
+    return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
+
+
+def _concatenate(parts: list[wp.array], device) -> wp.array:
+    out = wp.empty(sum(p.shape[0] for p in parts), dtype=wp.int32, device=device)
+    at = 0
+    for part in parts:
+        wp.copy(out, part, dest_offset=at, count=part.shape[0])
+        at += part.shape[0]
+    return out
+
+
+def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
+    """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index).
+
+    Coincident roots are grouped first, and a ``wp.HashGrid`` holds one point per group, so
+    the work per curve stays O(k) when many curves share a root (curves duplicated on export,
+    all roots at the origin). Each curve starts at the radius that the root density suggests;
+    a curve that found fewer than ``k`` is asked again at twice its radius (up to one that
+    covers every root), and one whose query met more than a fixed budget of groups (a dense
+    patch) at half its radius; a curve that is dense at one radius and short at half of it is
+    answered at the larger radius without a budget. Every answer is exact. Rows are padded
+    with -1 (and a squared distance of 3e38) when the groom has ``k`` curves or fewer.
+
+    Args:
+        dg: The device groom; rows and indices are its row order.
+        k: Neighbours per curve.
+
+    Returns:
+        ``neighbour_index`` int32 ``[C, k]`` and ``neighbour_dist2`` float32 ``[C, k]``.
+    """
+    device = dg.device
+    count = dg.curve_count
+    index = wp.full((count, k), -1, dtype=wp.int32, device=device)
+    dist2 = wp.full((count, k), 3.0e38, dtype=wp.float32, device=device)
+    wanted = min(k, count - 1)
+    if wanted <= 0:
+        return index, dist2
+    groups = RootGroups(dg)
+    # the radius that covers every root: local roots start at the origin of their bounding box
+    diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
+    full_radius = diagonal * 1.001 + 1e-30
+    start = _initial_radius(groups.position, min(k, groups.group_count - 1)) if groups.group_count > 1 else 0.0
+    if not start > 0.0 or start >= full_radius:
+        start = full_radius
+    start = max(start, full_radius * _SMALLEST_RADIUS)
+    top_level = max(0, math.ceil(math.log2(full_radius / start)))
+    # levels (halvings) below the estimate a dense query may go before it runs without a budget
+    lowest_level = min(0, math.ceil(math.log2(full_radius * _SMALLEST_RADIUS / start)))
+    budget = max(_BUDGET_FLOOR, _BUDGET_PER_NEIGHBOUR * k)
+    found = wp.zeros(count, dtype=wp.int32, device=device)
+    short_at = wp.full(count, lowest_level - 2, dtype=wp.int32, device=device)
+    dense_at = wp.full(count, top_level + 2, dtype=wp.int32, device=device)
+    # about as many hash cells as groups: more only costs memory (two int32 per cell)
+    dim = int(min(_GRID_DIM, max(8, round(groups.group_count ** (1.0 / 3.0) * 1.5))))
+    grid = wp.HashGrid(dim, dim, dim, device=device)
+    next_curves = wp.empty((4, count), dtype=wp.int32, device=device)
+    next_count = wp.zeros(4, dtype=wp.int32, device=device)
+    # work still to do, by (level, unbounded): lists of curves; a level's radius is start * 2**level.
+    # Each round asks every pending list once, the lists of one level in one launch.
+    pending: dict[tuple[int, bool], list[wp.array]] = {(0, False): [iota(count, device)]}
+    built = None
+    while pending:
+        arriving: dict[tuple[int, bool], list[wp.array]] = {}
+        for (level, unbounded), parts in sorted(pending.items()):
+            query = parts[0] if len(parts) == 1 else _concatenate(parts, device)
+            radius = min(start * 2.0**level, full_radius)
+            if built != radius:
+                grid.build(groups.position, radius)
+                built = radius
+            wp.launch(nk.nearest_grouped_roots, dim=query.shape[0],
+                      inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
+                              dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget],
+                      outputs=[index, dist2, found], device=device)
+            next_count.zero_()
+            wp.launch(nk.route_queries, dim=query.shape[0],
+                      inputs=[query, found, wanted, level, lowest_level, int(level >= top_level)],
+                      outputs=[short_at, dense_at, next_curves, next_count], device=device)
+            routed = next_count.numpy()
+            destinations = ((level + 1, False), (level + 1, True), (max(level - _DENSE_JUMP, lowest_level), False),
+                            (level, True))
+            for route, destination in enumerate(destinations):
+                if routed[route]:
+                    arriving.setdefault(destination, []).append(wp.clone(next_curves[route, :int(routed[route])]))
+            if routed.any():
+                _log.debug("root radius %g: of %d curves, %s go wider, wider without a budget, narrower, "
+                           "again without a budget", radius, query.shape[0], routed.tolist())
+        pending = arriving
+    return index, dist2
