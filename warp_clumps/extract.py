@@ -101,9 +101,15 @@ def external_clump_labels(groom: Groom, clump_ids: Any, attribute: str) -> np.nd
         if not np.all(np.isfinite(ids)) or not np.all(ids == np.round(ids)):
             bad = int(np.flatnonzero(~np.isfinite(ids) | (ids != np.round(ids)))[0])
             raise GroomError(f"{source} holds a non-integer id {ids[bad]!r} at curve {bad}")
+        if ids.size and np.abs(ids).max() >= 2.0**63:
+            bad = int(np.argmax(np.abs(ids)))
+            raise GroomError(f"{source} holds id {ids[bad]!r} at curve {bad}, outside the int64 range")
         ids = ids.astype(np.int64)
     if ids.dtype.kind not in "iu":
         raise GroomError(f"{source} has dtype {ids.dtype}; expected integers")
+    if ids.dtype.kind == "u" and ids.size and ids.max() > np.iinfo(np.int64).max:
+        bad = int(np.argmax(ids))
+        raise GroomError(f"{source} holds id {ids[bad]} at curve {bad}, outside the int64 range")
     ids = ids.astype(np.int64)
     _, first_index, inverse = np.unique(ids, return_index=True, return_inverse=True)
     label = first_index[inverse].astype(np.int64)
@@ -168,6 +174,8 @@ def extract_clumps(
         groom = resident.groom
     if not isinstance(groom, Groom):
         raise GroomError(f"extract_clumps expects a warp_clumps.Groom or DeviceGroom, got {type(groom).__name__}")
+    if params is not None and not isinstance(params, ClumpParams):
+        raise GroomError(f"params must be a warp_clumps.ClumpParams, got {type(params).__name__}: pass fields as keywords")
     params = (params or ClumpParams()).replace(**parameters) if parameters else (params or ClumpParams())
     if device is None:
         device = resident.device if resident is not None else "cpu"

@@ -8,11 +8,36 @@ import numpy as np
 
 from .errors import GroomError
 
-__all__ = ["Groom"]
+__all__ = ["Groom", "MIN_EXTENT", "MAX_EXTENT"]
+
+# the groom's bounding box (largest side, in scene units) must lie in this range, or be 0 (all
+# points coincident): squared distances of local coordinates must neither overflow float32 nor
+# vanish in its denormals. Measured: a synthetic head gives the same clumps from 1e-20 to 1e19
+MIN_EXTENT = 1e-15
+MAX_EXTENT = 1e15
+
+
+def _as_array(value: Any, what: str) -> np.ndarray:
+    """``np.asarray`` that turns ragged or unconvertible input into a GroomError naming ``what``."""
+    try:
+        array = np.asarray(value)
+    except (ValueError, TypeError) as exc:
+        raise GroomError(f"{what} cannot be read as an array (ragged rows or mixed types?): {exc}") from None
+    if array.dtype == object:
+        raise GroomError(f"{what} holds Python objects (ragged rows or mixed types?); expected numbers")
+    return array
+
+
+def _as_mapping(value: Any, what: str) -> Mapping[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise GroomError(f"{what} must be a mapping {{name: array}}, got {type(value).__name__}")
+    return value
 
 
 def _as_attribute(name: str, value: Any, expected_len: int, kind: str) -> np.ndarray:
-    array = np.asarray(value)
+    array = _as_array(value, f"{kind} attribute '{name}'")
     if array.ndim == 0:
         raise GroomError(f"{kind} attribute '{name}' is a scalar; expected an array of length {expected_len}")
     if array.shape[0] != expected_len:
@@ -50,7 +75,9 @@ class Groom:
     Raises:
         GroomError: If any array has the wrong shape, dtype or length, a count
             is below 1, the counts do not add up to the point count, or a
-            point is NaN or infinite. The message names the curve or attribute.
+            point is NaN or infinite, or the points span more than ``MAX_EXTENT``
+            or less than ``MIN_EXTENT`` scene units (float32 distances would
+            overflow or vanish). The message names the curve or attribute.
     """
 
     def __init__(
@@ -61,26 +88,30 @@ class Groom:
         curve_attributes: Mapping[str, Any] | None = None,
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
-        pts = np.asarray(points)
+        pts = _as_array(points, "points")
         if pts.dtype.kind not in "fiu":
             raise GroomError(f"points have dtype {pts.dtype}; expected float32 numbers")
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise GroomError(f"points have shape {pts.shape}; expected [P, 3]")
         pts = np.ascontiguousarray(pts, dtype=np.float32)
-        counts = np.asarray(curve_vertex_counts)
+        counts = _as_array(curve_vertex_counts, "curve_vertex_counts")
         if counts.ndim != 1:
             raise GroomError(f"curve_vertex_counts has shape {counts.shape}; expected [C]")
         if counts.size and counts.dtype.kind not in "iu":
-            if counts.dtype.kind == "f" and np.all(np.isfinite(counts)) and np.all(counts == np.round(counts)):
-                counts = counts.astype(np.int64)
-            else:
+            if counts.dtype.kind != "f" or not np.all(np.isfinite(counts)) or not np.all(counts == np.round(counts)):
                 raise GroomError(f"curve_vertex_counts has dtype {counts.dtype}; expected integers")
-        counts = counts.astype(np.int64)
         if counts.size == 0:
             raise GroomError("the groom has no curves (curve_vertex_counts is empty)")
+        # compared in their own dtype before any cast, so no count wraps or overflows a sum:
+        # each is then in [1, P], and C of them add up to at most C * P < 2**62
         low = np.flatnonzero(counts < 1)
         if low.size:
-            raise GroomError(f"curve {int(low[0])} has {int(counts[low[0]])} vertices; every curve needs at least 1")
+            raise GroomError(f"curve {int(low[0])} has {counts[low[0]]} vertices; every curve needs at least 1")
+        high = np.flatnonzero(counts > pts.shape[0])
+        if high.size:
+            raise GroomError(f"curve {int(high[0])} has {counts[high[0]]} vertices, more than the "
+                             f"{pts.shape[0]} points given")
+        counts = counts.astype(np.int64)
         total = int(counts.sum())
         if total != pts.shape[0]:
             raise GroomError(
@@ -94,16 +125,23 @@ class Groom:
             offsets = np.concatenate([[0], np.cumsum(counts)])
             bad_curve = int(np.searchsorted(offsets, bad_point, side="right") - 1)
             raise GroomError(f"curve {bad_curve} has a non-finite point (point {bad_point}: {pts[bad_point].tolist()})")
+        if total:
+            extent = float((pts.max(axis=0).astype(np.float64) - pts.min(axis=0)).max())
+            if extent > MAX_EXTENT or 0.0 < extent < MIN_EXTENT:
+                raise GroomError(f"the points span {extent:.3g} scene units; supported is {MIN_EXTENT:g} to "
+                                 f"{MAX_EXTENT:g} (or all points at one place): rescale the groom")
         self._points = pts
         self._counts = counts.astype(np.int32)
         self._offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         self.point_attributes: dict[str, np.ndarray] = {
-            str(k): _as_attribute(str(k), v, total, "point") for k, v in (point_attributes or {}).items()
+            str(k): _as_attribute(str(k), v, total, "point")
+            for k, v in _as_mapping(point_attributes, "point_attributes").items()
         }
         self.curve_attributes: dict[str, np.ndarray] = {
-            str(k): _as_attribute(str(k), v, counts.size, "curve") for k, v in (curve_attributes or {}).items()
+            str(k): _as_attribute(str(k), v, counts.size, "curve")
+            for k, v in _as_mapping(curve_attributes, "curve_attributes").items()
         }
-        self.metadata: dict[str, Any] = dict(metadata or {})
+        self.metadata: dict[str, Any] = dict(_as_mapping(metadata, "metadata"))
 
     @property
     def points(self) -> np.ndarray:

@@ -17,6 +17,8 @@ from .errors import GroomError
 __all__ = ["ClumpParams", "MODES"]
 
 MODES = ("select", "generate")
+# largest straightness_bias and length_bias
+MAX_SCORE_WEIGHT = 1e6
 
 
 @dataclass(frozen=True)
@@ -46,9 +48,9 @@ class ClumpParams:
         mode: ``"select"`` picks an existing curve per clump as its guide;
             ``"generate"`` builds a centroid curve per clump.
         straightness_bias: Selection: weight of ``1 - straightness`` in the
-            score (higher prefers straighter curves).
+            score (higher prefers straighter curves), in [0, 1e6].
         length_bias: Selection: weight of ``1 - length / longest`` in the score
-            (higher prefers longer curves).
+            (higher prefers longer curves), in [0, 1e6].
         min_length_ratio: Selection: members shorter than this fraction of the
             clump's longest curve are not eligible as guide.
         guide_points: Generation: points (bins) per generated guide.
@@ -104,8 +106,10 @@ class ClumpParams:
         integer("search_window", 0, 1024)
         if self.mode not in MODES:
             raise GroomError(f"parameter mode={self.mode!r} must be one of {', '.join(MODES)}")
-        real("straightness_bias", 0.0)
-        real("length_bias", 0.0)
+        # score weights are bounded so a score (a relative distance plus weighted penalties in [0, 1])
+        # stays finite in float32: an infinite or NaN score would leave a clump without a guide
+        real("straightness_bias", 0.0, MAX_SCORE_WEIGHT)
+        real("length_bias", 0.0, MAX_SCORE_WEIGHT)
         real("min_length_ratio", 0.0, 1.0)
         integer("guide_points", 2, 4096)
         integer("smoothing_iterations", 0, 1000)
