@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
 import os
+import re
 import sys
 import time
 from typing import Sequence
@@ -105,6 +107,55 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _remove_stale_partials(path: str) -> None:
+    """Remove partial files of ours beside ``path`` left by a process that no longer runs
+    (``.NAME.PID.partial.EXT`` and ``NAME.PID.partial.EXT``)."""
+    directory, base = os.path.split(path)
+    stem = os.path.splitext(base)[0]
+    pattern = re.compile(rf"^(?:\.{re.escape(stem)}|\.?{re.escape(base)})\.(\d+)\.partial(?:\.\w+)?$")
+    try:
+        names = os.listdir(directory or ".")
+    except OSError:
+        return
+    for name in names:
+        match = pattern.match(name)
+        if not match or int(match.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(match.group(1)), 0)
+            continue  # that process still runs: its file is not stale
+        except ProcessLookupError:
+            pass
+        except (PermissionError, OverflowError, OSError):
+            continue
+        with contextlib.suppress(OSError):
+            os.remove(os.path.join(directory, name))
+
+
+def _check_outputs(outputs: dict[str, str], inputs: list[str], make_folder: str | None = None) -> None:
+    """Every output resolved and checked before the job: not an input, not another output, its
+    folder existing (or ``make_folder``, made later) and writable."""
+    seen: dict[str, str] = {}
+    resolved_inputs = [os.path.realpath(i) for i in inputs]
+    for label, path in outputs.items():
+        real = os.path.realpath(path)
+        if real in resolved_inputs or any(os.path.exists(i) and os.path.exists(real) and os.path.samefile(i, real)
+                                          for i in inputs):
+            raise GroomError(f"{path}: the {label} would overwrite the input")
+        if real in seen:
+            raise GroomError(f"{path}: the {label} and the {seen[real]} are the same file")
+        seen[real] = label
+        if os.path.isdir(real):
+            raise GroomError(f"{path}: the {label} is a folder")
+        folder = os.path.dirname(real)
+        if make_folder is not None and folder == os.path.realpath(make_folder) and not os.path.exists(folder):
+            folder = os.path.dirname(folder)
+        if not os.path.isdir(folder):
+            raise GroomError(f"{path}: the folder of the {label} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise GroomError(f"{path}: the folder of the {label} is not writable")
+
+
 def _run(args: argparse.Namespace, bar: _Bar) -> int:
     import warp as wp
 
@@ -118,35 +169,68 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     clump_attribute = getattr(args, "clump_attribute", None)
     args.clump_attribute = clump_attribute or "clumpid"
     params = _params(args)
+    make_folder = None
     if args.command == "demo":
-        os.makedirs(args.output_dir, exist_ok=True)
-        groom = make_groom(args.kind, args.curves).groom
+        if args.curves < 1:
+            raise GroomError(f"--curves {args.curves}: the demo needs at least one curve")
+        make_folder = args.output_dir
         output = os.path.join(args.output_dir, "demo.usda")
         preview = args.preview or os.path.join(args.output_dir, "demo.png")
+        inputs: list[str] = []
     else:
         output = args.output
         if not output.lower().endswith((".usd", ".usda", ".usdc", ".npz")):
             raise GroomError(f"{output}: the output must end in .usd, .usda, .usdc or .npz")
-        if os.path.abspath(output) == os.path.abspath(args.input):
-            raise GroomError(f"{output}: the output would overwrite the input")
-        groom = read_groom(args.input, prim=args.prim, time=args.time)
+        if not args.input.lower().endswith((".usd", ".usda", ".usdc")) and (args.prim is not None or args.time is not None):
+            raise GroomError(f"{args.input}: --prim and --time apply to USD input only")
         preview = args.preview
+        inputs = [args.input]
+    outputs = {"output": output}
+    if preview:
+        outputs["preview"] = preview
+    if args.report:
+        outputs["report"] = args.report
+    _check_outputs(outputs, inputs, make_folder)
+    if args.command == "demo":
+        groom = make_groom(args.kind, args.curves).groom
+    else:
+        groom = read_groom(args.input, prim=args.prim, time=args.time)
     bar.say(f"{groom.curve_count} curves, {groom.point_count} points on {args.device}")
     started = time.perf_counter()
     result = extract_clumps(groom, device=args.device, params=params,
                             clump_ids=True if clump_attribute else None, progress=bar)
     elapsed = time.perf_counter() - started
-    if output.lower().endswith(".npz"):
-        write_npz(output, groom, result)
-    else:
-        write_usd(output, groom, result)
-    if preview:
-        write_preview(preview, groom, result)
-    if args.report:
-        report = dict(result.stats, seconds=elapsed, device=result.device, curves=groom.curve_count,
-                      params=dataclasses.asdict(params))
-        with open(args.report, "w") as f:
-            json.dump(report, f, indent=2)
+    if make_folder is not None:
+        os.makedirs(make_folder, exist_ok=True)
+    for path in outputs.values():
+        _remove_stale_partials(path)
+    # every file is written beside its target under a partial name, and renamed over the targets
+    # only once all of them were written: a failure leaves none of them
+    partial = {label: os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.{os.getpid()}.partial"
+                                   f"{os.path.splitext(path)[1]}") for label, path in outputs.items()}
+    try:
+        if output.lower().endswith(".npz"):
+            write_npz(partial["output"], groom, result)
+        else:
+            write_usd(partial["output"], groom, result)
+        if preview:
+            write_preview(partial["preview"], groom, result)
+        if args.report:
+            report = dict(result.stats, seconds=elapsed, device=result.device, curves=groom.curve_count,
+                          params=dataclasses.asdict(params))
+            try:
+                with open(partial["report"], "w") as f:
+                    json.dump(report, f, indent=2)
+            except OSError as exc:
+                raise GroomError(f"{args.report}: could not write the report: {exc}") from None
+        for label, path in outputs.items():
+            os.replace(partial[label], path)
+    except OSError as exc:
+        raise GroomError(f"could not write the outputs: {exc}") from None
+    finally:
+        for temp in partial.values():
+            with contextlib.suppress(OSError):
+                os.remove(temp)
     bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s; wrote {output}" + (f" and {preview}" if preview else ""))
     return 0
 

@@ -10,12 +10,16 @@ import numpy as np
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 from . import strands
-from .usd import read_usd, write_usd
+from .usd import check_result, read_usd, refuse_source, write_usd
 
 __all__ = ["read_groom", "write_usd", "write_npz", "READERS"]
 
 # largest file the binary readers load into memory at once
 _MAX_FILE_BYTES = 8 << 30
+# an .npz's arrays may hold at most this many bytes per byte of file, plus _NPZ_SLACK_BYTES:
+# floats hardly compress, so a larger claim is a zip bomb or a corrupt header
+NPZ_BYTES_PER_FILE_BYTE = 64
+_NPZ_SLACK_BYTES = 256 << 20
 
 READERS = {
     ".hair": strands.read_hair,
@@ -26,7 +30,40 @@ READERS = {
 }
 
 
+def _check_npz_directory(path: str) -> None:
+    """Refuse an .npz whose arrays, by its zip directory and by each array's own header, hold more
+    than the file can honestly describe, before anything is inflated or allocated."""
+    import zipfile
+
+    size = os.path.getsize(path)
+    limit = NPZ_BYTES_PER_FILE_BYTE * size + _NPZ_SLACK_BYTES
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entries = archive.infolist()
+            declared = sum(entry.file_size for entry in entries)
+            if declared > limit:
+                raise GroomFileError(f"{path}: its zip directory declares {declared} bytes of arrays in a {size}-byte "
+                                     f"file; at most {limit} are read")
+            for entry in entries:
+                if not entry.filename.endswith(".npy"):
+                    continue
+                with archive.open(entry) as member:
+                    version = np.lib.format.read_magic(member)
+                    header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                              else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = header(member)
+                need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if need > entry.file_size:
+                    raise GroomFileError(f"{path}: array {entry.filename!r} claims shape {shape} of {dtype} "
+                                         f"({need} bytes) but its entry holds {entry.file_size} bytes")
+    except GroomFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zipfile and numpy raise many types for a bad archive
+        raise GroomFileError(f"{path}: not a readable .npz groom: {exc}") from None
+
+
 def _read_npz(path: str) -> Groom:
+    _check_npz_directory(path)
     try:
         with np.load(path, allow_pickle=False) as data:
             if "points" not in data or "curve_vertex_counts" not in data:
@@ -35,8 +72,10 @@ def _read_npz(path: str) -> Groom:
             curve_attrs = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
             return Groom(data["points"], data["curve_vertex_counts"], point_attrs, curve_attrs,
                          {"source": path, "source_format": "npz"})
-    except GroomError:
+    except GroomFileError:
         raise
+    except GroomError as exc:  # the file parsed but holds impossible curves
+        raise GroomFileError(f"{path}: {exc}") from None
     except Exception as exc:
         raise GroomFileError(f"{path}: not a readable .npz groom: {exc}") from None
 
@@ -83,9 +122,11 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
 def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
     """Write a groom (and a result's clump ids, guide ids and colours) as ``.npz``, atomically."""
     path = os.fspath(path)
-    if result is not None and result.clumpid.shape[0] != groom.curve_count:
-        raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
-                         f"{groom.curve_count} curves: it belongs to another groom")
+    if result is not None:
+        check_result(groom, result)
+    elif not isinstance(groom, Groom):
+        raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
+    refuse_source(path, groom)
     arrays = {"points": groom.points, "curve_vertex_counts": groom.curve_vertex_counts}
     arrays.update({f"point:{k}": v for k, v in groom.point_attributes.items()})
     arrays.update({f"curve:{k}": v for k, v in groom.curve_attributes.items()})

@@ -174,8 +174,13 @@ def read_ply(data: bytes, name: str) -> Groom:
         if words[0] == "format" and len(words) >= 2:
             fmt = words[1]
         elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
+            if any(el == words[1] for el, _, _ in elements):
+                raise GroomFileError(f"{name}: PLY header line {line!r}: element '{words[1]}' is declared twice")
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property" and elements and len(words) == 3 and words[1] in _PLY_TYPES:
+            if any(p == words[2] for p, _ in elements[-1][2]):
+                raise GroomFileError(f"{name}: PLY header line {line!r}: property '{words[2]}' of element "
+                                     f"'{elements[-1][0]}' is declared twice")
             elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
         else:
             raise GroomFileError(f"{name}: unsupported PLY header line {line!r}")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import struct
 from typing import Any
 
 import numpy as np
@@ -13,6 +15,80 @@ from ..groom import Groom
 __all__ = ["read_usd", "write_usd"]
 
 _RESULT_PRIMVARS = ("clumpid", "guideid", "guide", "guide_curve_index", "displayColor")
+
+# memory a USD read may take beyond what the process holds before it: this many bytes per byte of
+# file, and at least _READ_MEMORY_FLOOR (usd-core allocates arrays from counts in the file, so a
+# corrupt count would otherwise allocate whatever it says)
+READ_MEMORY_PER_FILE_BYTE = 64
+_READ_MEMORY_FLOOR = 512 << 20
+
+
+def _describe(exc: BaseException) -> str:
+    """The last line of an exception's message, even when the message itself fails to format
+    (usd-core's errors can hold bytes that are not UTF-8)."""
+    try:
+        text = str(exc).strip()
+    except Exception:  # noqa: BLE001 - formatting the message is what failed
+        text = " ".join(repr(a) for a in getattr(exc, "args", ()))[:300]
+    return text.splitlines()[-1].strip() if text else type(exc).__name__
+
+
+def _check_layer_file(path: str) -> None:
+    """What can be checked before usd-core opens the file: text layers must be UTF-8, and a crate
+    file's table of contents and sections must lie inside the file."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(88)
+        if head.startswith(b"PXR-USDC"):
+            if size < 24:
+                raise GroomFileError(f"{path}: byte 0: a USD crate file needs a 24-byte header; the file is {size} bytes")
+            (toc,) = struct.unpack_from("<Q", head, 16)
+            if toc + 8 > size:
+                raise GroomFileError(f"{path}: byte 16: table of contents at byte {toc} lies outside the "
+                                     f"{size}-byte file")
+            f.seek(toc)
+            (sections,) = struct.unpack("<Q", f.read(8))
+            if sections * 32 > size - toc - 8:
+                raise GroomFileError(f"{path}: byte {toc}: {sections} sections do not fit in the file")
+            table = f.read(32 * sections)
+            for i in range(sections):
+                name = table[32 * i:32 * i + 16].split(b"\0")[0].decode("ascii", "replace")
+                start, length = struct.unpack_from("<qq", table, 32 * i + 16)
+                if start < 0 or length < 0 or start + length > size:
+                    raise GroomFileError(f"{path}: byte {toc + 8 + 32 * i}: section {name!r} ({length} bytes at "
+                                         f"byte {start}) lies outside the {size}-byte file")
+        elif head.startswith(b"#usda"):
+            f.seek(0)
+            try:
+                f.read().decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise GroomFileError(f"{path}: byte {exc.start}: a .usda text layer must be UTF-8; "
+                                     f"found byte 0x{exc.object[exc.start]:02x}") from None
+
+
+@contextlib.contextmanager
+def _bounded_memory(file_size: int):
+    """Caps the process's address space while usd-core reads (Linux): a corrupt array count then
+    fails its allocation, which usd-core reports as a corrupt value, instead of taking memory."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        with open("/proc/self/status") as status:
+            held = next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
+    except (ImportError, OSError, StopIteration, ValueError):
+        yield
+        return
+    cap = held + max(_READ_MEMORY_FLOOR, READ_MEMORY_PER_FILE_BYTE * file_size)
+    if soft != resource.RLIM_INFINITY:
+        cap = min(cap, soft)
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 def _pxr():
@@ -88,11 +164,22 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         GroomFileError: The file does not open, holds no curves, or a prim's
             counts do not match its points.
     """
+    path = os.fspath(path)
+    _check_layer_file(path)
+    try:
+        return _read_stage(path, prim, time)
+    except MemoryError:
+        raise GroomFileError(f"{path}: reading it needs more memory than a file of its size can describe "
+                             f"({READ_MEMORY_PER_FILE_BYTE} bytes per byte): a count in it is corrupt") from None
+
+
+def _read_stage(path: str, prim: str | None, time: float | None) -> Groom:
     Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    file_size = os.path.getsize(path)
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as exc:  # pxr raises Tf.ErrorException
-        raise GroomFileError(f"{path}: not a readable USD file: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}") from None
+        raise GroomFileError(f"{path}: not a readable USD file: {_describe(exc)}") from None
     if stage is None:
         raise GroomFileError(f"{path}: not a readable USD file")
     code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
@@ -113,11 +200,16 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
     curve_start = point_start = 0
     for p in prims:
         try:
-            prim_data = _read_prim(UsdGeom, cache, code, p)
+            # values are unpacked here, from counts in the file: under a memory cap (opening the
+            # stage above, which starts usd-core's threads, is not)
+            with _bounded_memory(file_size):
+                prim_data = _read_prim(UsdGeom, cache, code, p)
         except GroomFileError as exc:
             raise GroomFileError(f"{path}: {exc}") from None
+        except MemoryError:
+            raise
         except Exception as exc:  # a prim whose attributes have unexpected types or shapes
-            raise GroomFileError(f"{path}: prim {p.GetPath()}: unreadable curves: {exc}") from None
+            raise GroomFileError(f"{path}: prim {p.GetPath()}: unreadable curves: {_describe(exc)}") from None
         if prim_data is None:
             continue
         world, counts, pa, ca, prim_constants = prim_data
@@ -131,7 +223,10 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         curve_start += int(counts.size)
         point_start += int(world.shape[0])
     if not all_points:
-        raise GroomFileError(f"{path}: the stage's BasisCurves prims hold no curves")
+        sampled = [str(p.GetPath()) for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().GetNumTimeSamples()]
+        hint = (f"; the points of {sampled[0]} exist only as time samples: pass a time (--time)"
+                if sampled and time is None else "")
+        raise GroomFileError(f"{path}: the stage's BasisCurves prims hold no curves{hint}")
 
     def merged(dicts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
         names = set(dicts[0]).intersection(*dicts[1:]) if dicts else set()
@@ -236,6 +331,26 @@ def _result_primvars(curves, result, start: int, stop: int) -> None:
     _set_primvar(curves, "displayColor", result.clump_color[clump], UsdGeom.Tokens.uniform)
 
 
+def check_result(groom: Groom, result) -> None:
+    """Raise GroomError unless ``groom`` is a Groom and ``result`` a ClumpResult of as many curves."""
+    if not isinstance(groom, Groom):
+        raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
+    missing = [name for name in ("clumpid", "guideid", "is_guide", "guides", "clump_color", "params")
+               if not hasattr(result, name)]
+    if result is None or missing:
+        raise GroomError(f"expected a warp_clumps.ClumpResult to write, got {type(result).__name__}")
+    if np.shape(result.clumpid) != (groom.curve_count,):
+        raise GroomError(f"the result has {np.shape(result.clumpid)} clump ids but the groom has "
+                         f"{groom.curve_count} curves: it belongs to another groom")
+
+
+def refuse_source(path: str, groom: Groom) -> None:
+    """Raise GroomFileError if ``path`` is the file ``groom`` was read from: it is never replaced."""
+    source = groom.metadata.get("source")
+    if isinstance(source, str) and os.path.exists(source) and os.path.exists(path) and os.path.samefile(path, source):
+        raise GroomFileError(f"{path}: is the file the groom was read from; the input is never replaced")
+
+
 def write_usd(path: str, groom: Groom, result) -> None:
     """Write the groom with its clumps, and the guides beside it, as USD.
 
@@ -251,11 +366,15 @@ def write_usd(path: str, groom: Groom, result) -> None:
     so a failure leaves no partial file and the input is never touched.
 
     Raises:
-        GroomError: The result does not belong to the groom.
-        GroomFileError: The output cannot be written.
+        GroomError: The groom is not a Groom, the result not a ClumpResult, or
+            it does not belong to the groom.
+        GroomFileError: The output cannot be written, or it is the file the
+            groom was read from.
     """
-    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     path = os.fspath(path)
+    check_result(groom, result)
+    refuse_source(path, groom)
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     if result.clumpid.shape[0] != groom.curve_count:
         raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
                          f"{groom.curve_count} curves: it belongs to another groom")
