@@ -86,15 +86,17 @@ def write_position_groups(
     group_number: wp.array(dtype=wp.int32),
     # outputs
     group_of_row: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
     group_start: wp.array(dtype=wp.int32),
     group_position: wp.array(dtype=wp.vec3),
 ):
-    """Groups of coincident roots: each row's group, each group's first entry in ``order`` (and
-    ``group_start[G] = C``), each group's position. ``group_number`` is the inclusive scan of
-    ``starts``."""
+    """Groups of coincident roots: each row's group and place in ``order``, each group's first
+    entry in ``order`` (and ``group_start[G] = C``), each group's position. ``group_number`` is
+    the inclusive scan of ``starts``."""
     t = wp.tid()
     g = group_number[t] - 1
     group_of_row[order[t]] = g
+    place_of_row[order[t]] = t
     if starts[t] == 1:
         group_start[g] = t
         group_position[g] = roots[order[t]]
@@ -109,6 +111,7 @@ def nearest_grouped_roots(
     group_start: wp.array(dtype=wp.int32),
     members: wp.array(dtype=wp.int32),
     group_of_row: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
     roots: wp.array(dtype=wp.vec3),
     query_curves: wp.array(dtype=wp.int32),
     radius: float,
@@ -122,21 +125,22 @@ def nearest_grouped_roots(
 
     The grid holds one point per group of coincident roots, and a group's members are listed in
     index order, so a group adds at most the members that enter the list (then the first that
-    does not): a root shared by a million curves costs K, not a million. A query that meets more
-    than ``budget`` groups stops and reports ``DENSE`` (asked again at a smaller radius)."""
+    does not): a root shared by a million curves costs K, not a million. The curve's own group
+    (distance 0) gives the members that follow it in index order, wrapping around, so curves
+    sharing a root link along their group instead of all to its first K members. A query that
+    meets more than ``budget`` groups stops and reports ``DENSE`` (asked again at a smaller
+    radius)."""
     t = wp.tid()
     c = query_curves[t]
     k = neighbour_index.shape[1]
     p = roots[c]
     own = group_of_row[c]
+    first = group_start[own]
+    size = group_start[own + 1] - first
     n = int(0)
-    # the curve's own group first: distance 0, lower indices first
-    for m in range(group_start[own], group_start[own + 1]):
-        j = members[m]
-        if j != c:
-            if n == k:
-                break
-            n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
+    for step in range(1, wp.min(size, k + 1)):
+        j = members[first + (place_of_row[c] - first + step) % size]
+        n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
     r2 = radius * radius
     met = int(0)
     query = wp.hash_grid_query(grid, p, radius)

@@ -247,7 +247,8 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
 @pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
 def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout):
     """Roots on an integer lattice (exact squared distances, many ties), all at one point, every
-    root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly."""
+    root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly,
+    coincident roots giving the rows that follow in row order."""
     rng = np.random.default_rng(5)
     n, k = 600, 9
     if layout == "lattice":
@@ -267,7 +268,16 @@ def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, l
     d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)
     rows = np.arange(n)
-    want = np.array([np.lexsort((rows, d2[r]))[:k] for r in range(n)])
-    np.testing.assert_array_equal(index.numpy(), want)
+    want = np.empty((n, k), np.int64)
+    for r in range(n):
+        # coincident rows: those after r in row order, wrapping; then the rest by (distance, row)
+        same = rows[(local == local[r]).all(axis=1)]
+        ring = np.roll(same, -int(np.flatnonzero(same == r)[0]))[1:k + 1]
+        rest = [j for j in np.lexsort((rows, d2[r])) if not (local[j] == local[r]).all()]
+        want[r] = np.concatenate([ring, rest])[:k]
+    got = index.numpy()
+    # the list is sorted by (distance, row): coincident rows first, in row order
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    np.testing.assert_array_equal(got, np.array([np.array(w)[np.lexsort((w, d2[r, w]))] for r, w in enumerate(want)]))
     # float32 squared distances (exact on the lattices, rounded in the dense patch)
     np.testing.assert_allclose(dist2.numpy(), np.take_along_axis(d2, want, axis=1), rtol=1e-6)

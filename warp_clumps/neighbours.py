@@ -36,7 +36,8 @@ _UNBOUNDED = 2**31 - 1
 class RootGroups:
     """Roots grouped by exact position: ``members`` lists the rows in (position, row) order,
     group ``g`` owning ``members[group_start[g]:group_start[g + 1]]`` (rows ascending) at
-    ``position[g]``; ``group_of_row`` is each row's group."""
+    ``position[g]``; ``group_of_row`` is each row's group, ``place_of_row`` its place in
+    ``members``."""
 
     def __init__(self, dg: DeviceGroom) -> None:
         device = dg.device
@@ -55,10 +56,11 @@ class RootGroups:
         wp.utils.array_scan(starts, number, inclusive=True)
         self.group_count = int(number[count - 1:].numpy()[0])
         self.group_of_row = wp.empty(count, dtype=wp.int32, device=device)
+        self.place_of_row = wp.empty(count, dtype=wp.int32, device=device)
         self.group_start = wp.empty(self.group_count + 1, dtype=wp.int32, device=device)
         self.position = wp.empty(self.group_count, dtype=wp.vec3, device=device)
         wp.launch(nk.write_position_groups, dim=count, inputs=[dg.roots, members, starts, number],
-                  outputs=[self.group_of_row, self.group_start, self.position], device=device)
+                  outputs=[self.group_of_row, self.place_of_row, self.group_start, self.position], device=device)
         self.members = members
 
 
@@ -106,7 +108,9 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
 
     Coincident roots are grouped first, and a ``wp.HashGrid`` holds one point per group, so
     the work per curve stays O(k) when many curves share a root (curves duplicated on export,
-    all roots at the origin). Each curve starts at the radius that the root density suggests;
+    all roots at the origin). Among the curves that share its root, a curve takes those that
+    follow it in row order, wrapping around (not the group's first ``k``, which every member
+    would otherwise pick). Each curve starts at the radius that the root density suggests;
     a curve that found fewer than ``k`` is asked again at twice its radius (up to one that
     covers every root), and one whose query met more than a fixed budget of groups (a dense
     patch) at half its radius; a curve that is dense at one radius and short at half of it is
@@ -161,7 +165,7 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
                 built = radius
             wp.launch(nk.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
-                              dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget],
+                              groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget],
                       outputs=[index, dist2, found], device=device)
             next_count.zero_()
             wp.launch(nk.route_queries, dim=query.shape[0],

@@ -1,0 +1,372 @@
+"""Attacks from issue 12 and more: out-of-range indices, inputs overwritten, memory bombs, bad text,
+coincident roots. Each case raises a GroomError naming the culprit or gives a correct result."""
+
+import os
+import random
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warp_clumps as wc
+from warp_clumps import ClumpParams, Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_usd
+from warp_clumps.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = int(os.environ.get("WARP_CLUMPS_PROPERTY_EXAMPLES", "40"))
+
+
+@pytest.fixture(scope="module")
+def small():
+    groom = synthetic.head_hair(200, seed=3).groom
+    return groom, extract_clumps(groom)
+
+
+def guides_in_range(groom, result):
+    assert result.guideid.min() >= 0 and result.guideid.max() < groom.curve_count
+    np.testing.assert_array_equal(result.clumpid[result.guideid], result.clumpid)
+
+
+# ---- indices that feed kernels ----------------------------------------------------------------
+
+@pytest.mark.parametrize("scale", [1e20, 1e21, 1e-22, 1e-30])
+def test_coordinates_out_of_float32_range_are_refused_by_name(scale):
+    pts = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1]], np.float64) * scale
+    with pytest.raises(GroomError, match=r"span .* supported is 1e-15 to 1e\+15"):
+        Groom(pts.astype(np.float32), [2, 2])
+
+
+@pytest.mark.parametrize("scale", [1e-14, 1e14])
+def test_coordinates_at_the_range_ends_give_the_rescaled_partition(scale):
+    groom = synthetic.head_hair(600, seed=2).groom
+    extent = float((groom.points.max(0) - groom.points.min(0)).max())
+    scaled = Groom((groom.points.astype(np.float64) * (scale / extent)).astype(np.float32), groom.curve_vertex_counts)
+    for mode in ("select", "generate"):
+        base, got = extract_clumps(groom, mode=mode), extract_clumps(scaled, mode=mode)
+        np.testing.assert_array_equal(got.clumpid, base.clumpid)
+        if mode == "select":
+            np.testing.assert_array_equal(got.guideid, base.guideid)
+            guides_in_range(scaled, got)
+
+
+def test_points_all_at_one_place_are_accepted():
+    result = extract_clumps(Groom(np.full((12, 3), 7.0, np.float32), [2] * 6), min_clump_size=1)
+    assert result.clump_count == 1 and result.is_guide.sum() == 1
+
+
+@pytest.mark.parametrize("name, value", [("straightness_bias", 1e39), ("length_bias", 1e300),
+                                         ("length_bias", float("inf")), ("straightness_bias", float("nan")),
+                                         ("length_bias", -1.0)])
+def test_score_weights_out_of_range_are_refused(name, value):
+    with pytest.raises(GroomError, match=name):
+        ClumpParams(**{name: value})
+
+
+def test_largest_score_weights_still_give_a_guide_per_clump(small):
+    groom, _ = small
+    result = extract_clumps(groom, straightness_bias=1e6, length_bias=1e6)
+    guides_in_range(groom, result)
+    assert result.is_guide.sum() == result.clump_count
+
+
+@pytest.mark.parametrize("counts, match", [
+    ([2**63 - 1, 2**63 - 1, 10], "curve 0 has 9223372036854775807 vertices, more than the 8 points"),
+    (np.array([2**64 - 1, 1, 1], np.uint64), "curve 0 has 18446744073709551615 vertices"),
+    ([2**31, 4, 4], "curve 0 has 2147483648 vertices"),
+    (np.array([1e19, 4.0, 4.0]), "curve 0 has 1e\\+19 vertices"),
+    ([True, True], "dtype bool"),
+])
+def test_vertex_counts_that_overflow_are_refused(counts, match):
+    with pytest.raises(GroomError, match=match):
+        Groom(np.zeros((8, 3), np.float32), counts)
+
+
+def test_one_outlier_point_does_not_move_the_neighbour_radius():
+    from warp_clumps.device_groom import upload_groom
+    from warp_clumps.neighbours import RootGroups, _initial_radius
+
+    groom = synthetic.head_hair(3000, seed=1).groom
+    moved_points = groom.points.copy()
+    moved_points[0] = [1e4, 1e4, 1e4]  # the root of curve 0
+    moved = Groom(moved_points, groom.curve_vertex_counts)
+    radii = [_initial_radius(RootGroups(upload_groom(g)).position, 16) for g in (groom, moved)]
+    assert radii[1] == pytest.approx(radii[0], rel=0.05)
+    base, got = extract_clumps(groom).clumpid, extract_clumps(moved).clumpid
+    from warp_clumps.metrics import adjusted_rand_index
+
+    assert adjusted_rand_index(base[1:], got[1:]) > 0.98
+
+
+@pytest.mark.parametrize("layout", ["one_root", "every_root_twice", "half_at_one_root"])
+def test_coincident_roots_never_join_separated_curves(layout):
+    """Curves that share roots: two fans of directions, 300 curves; a clump never mixes them."""
+    n = 300
+    rng = np.random.default_rng(4)
+    direction = np.where(np.arange(n)[:, None] < n // 2, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    direction = direction + rng.normal(0, 0.002, (n, 3))
+    if layout == "one_root":
+        roots = np.zeros((n, 3))
+    elif layout == "every_root_twice":
+        roots = np.repeat(rng.random((n // 2, 3)) * 0.01, 2, axis=0)
+    else:
+        roots = np.concatenate([np.zeros((n // 2, 3)), rng.random((n - n // 2, 3)) * 0.01])
+    steps = np.linspace(0, 1, 6)
+    pts = (roots[:, None] + steps[None, :, None] * direction[:, None]).reshape(-1, 3)
+    groom = Groom(pts.astype(np.float32), np.full(n, 6))
+    result = extract_clumps(groom, min_clump_size=1, max_member_distance=0)
+    guides_in_range(groom, result)
+    # no clump mixes the fans
+    assert not set(result.clumpid[: n // 2]) & set(result.clumpid[n // 2:])
+    if layout == "one_root":  # each curve links to the ones that follow it: each fan is one clump
+        assert result.clump_count == 2
+
+
+# ---- point 6: everything foreign is a GroomError ---------------------------------------------
+
+def test_foreign_inputs_raise_groom_error(small, tmp_path):
+    groom, result = small
+    with pytest.raises(GroomError, match="points cannot be read"):
+        Groom([[0, 0, 0], [1, 1]], [2])
+    with pytest.raises(GroomError, match="point_attributes must be a mapping"):
+        Groom(np.zeros((2, 3)), [2], point_attributes=[1, 2])
+    with pytest.raises(GroomError, match="curve attribute 'w' cannot be read"):
+        Groom(np.zeros((2, 3)), [1, 1], curve_attributes={"w": [[1], [1, 2]]})
+    with pytest.raises(GroomError, match="params must be a warp_clumps.ClumpParams"):
+        extract_clumps(groom, params={"threshold": 0.1})
+    with pytest.raises(GroomError, match="expected a warp_clumps.ClumpResult"):
+        write_usd(tmp_path / "x.usda", groom, object())
+    with pytest.raises(GroomError, match="expected a warp_clumps.Groom"):
+        write_usd(tmp_path / "x.usda", object(), result)
+    for ids in (np.full(groom.curve_count, 2**64 - 1, np.uint64), np.full(groom.curve_count, 1e19)):
+        with pytest.raises(GroomError, match="outside the int64 range"):
+            extract_clumps(groom, clump_ids=ids)
+    assert not list(tmp_path.iterdir())
+
+
+def test_ply_with_duplicate_property_or_element(tmp_path):
+    base = (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+            b"%selement strand 1\nproperty int nsegs\nend_header\n0 0 0\n0 0 1\n1\n")
+    for extra, match in ((b"property float x\n", "property 'x' of element 'vertex' is declared twice"),
+                         (b"element vertex 1\nproperty float x\n", "element 'vertex' is declared twice")):
+        path = tmp_path / "dup.ply"
+        path.write_bytes(base.replace(b"%s", extra))
+        with pytest.raises(GroomFileError, match=match):
+            read_groom(path)
+    path.write_bytes(base.replace(b"%s", b""))
+    assert read_groom(path).curve_count == 1
+
+
+def test_npz_with_impossible_groom_names_the_file(tmp_path):
+    path = tmp_path / "bad.npz"
+    np.savez(path, points=np.zeros((3, 3), np.float32), curve_vertex_counts=np.array([5]))
+    with pytest.raises(GroomFileError, match=r"bad.npz: curve 0 has 5 vertices"):
+        read_groom(path)
+
+
+# ---- memory bombs ------------------------------------------------------------------------------
+
+def test_npz_zip_bomb_is_refused_before_inflating(tmp_path):
+    path = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        with archive.open("points.npy", "w", force_zip64=True) as member:
+            np.lib.format.write_array_header_1_0(member, {"descr": "<f4", "fortran_order": False,
+                                                          "shape": (30_000_000, 3)})
+            chunk = bytes(1 << 20)
+            for _ in range(344):
+                member.write(chunk)
+        with archive.open("curve_vertex_counts.npy", "w") as member:
+            np.lib.format.write_array(member, np.array([2]))
+    assert path.stat().st_size < 1 << 20
+    with pytest.raises(GroomFileError, match="zip directory declares"):
+        read_groom(path)
+
+
+def test_npz_array_header_larger_than_its_entry_is_refused(tmp_path):
+    path = tmp_path / "lie.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        with archive.open("points.npy", "w") as member:
+            np.lib.format.write_array_header_1_0(member, {"descr": "<f4", "fortran_order": False, "shape": (2**40, 3)})
+        with archive.open("curve_vertex_counts.npy", "w") as member:
+            np.lib.format.write_array(member, np.array([2]))
+    with pytest.raises(GroomFileError, match=r"claims shape \(1099511627776, 3\)"):
+        read_groom(path)
+
+
+def usdc_bytes(tmp_path, groom, result):
+    path = tmp_path / "seed.usdc"
+    write_usd(path, groom, result)
+    return path.read_bytes()
+
+
+def read_in_subprocess(path: Path) -> tuple[str, int]:
+    """Read a file in a fresh process; return its outcome and its peak RSS in bytes."""
+    code = ("import resource, sys, warp_clumps as wc\n"
+            "try:\n    wc.read_groom(sys.argv[1]); out = 'read'\n"
+            "except wc.GroomFileError: out = 'GroomFileError'\n"
+            "except BaseException as exc: out = type(exc).__name__\n"
+            "print(out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)\n")
+    done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300,
+                          check=False)
+    outcome, rss = done.stdout.split()[-2:]
+    return outcome, int(rss)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the address-space cap is Linux only")
+def test_usdc_with_huge_array_count_is_refused_within_a_bounded_memory(tmp_path, small):
+    groom, result = small
+    data = bytearray(usdc_bytes(tmp_path, groom, result))
+    # every 8-byte-aligned word that is a small count, one at a time, set to 2**32 - 1 + ...: the
+    # first one usd-core reads an array size from must not allocate what it says
+    tried = 0
+    for at in range(88, len(data) - 8, 8):
+        word = int.from_bytes(data[at:at + 8], "little")
+        if not 100 <= word <= 100000:
+            continue
+        bomb = bytearray(data)
+        bomb[at:at + 4] = b"\xff\xff\xff\x7f"
+        path = tmp_path / "bomb.usdc"
+        path.write_bytes(bytes(bomb))
+        outcome, rss = read_in_subprocess(path)
+        assert outcome in ("read", "GroomFileError"), (at, outcome)
+        assert rss < 1 << 30, (at, rss)
+        tried += 1
+        if tried == 6:
+            break
+    assert tried
+
+
+def test_usda_that_is_not_utf8_names_the_byte(tmp_path, small):
+    groom, result = small
+    path = tmp_path / "bad.usda"
+    write_usd(path, groom, result)
+    data = bytearray(path.read_bytes())
+    data[500] = 0xcb
+    path.write_bytes(bytes(data))
+    with pytest.raises(GroomFileError, match="byte 500: a .usda text layer must be UTF-8"):
+        read_groom(path)
+
+
+def test_usd_with_points_only_as_time_samples_suggests_time(tmp_path):
+    from pxr import Usd, UsdGeom, Vt
+
+    path = tmp_path / "animated.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray([2]))
+    curves.CreatePointsAttr().Set(Vt.Vec3fArray([(0, 0, 0), (0, 0, 1)]), 1.0)
+    stage.GetRootLayer().Save()
+    with pytest.raises(GroomFileError, match="only as time samples: pass a time"):
+        read_groom(path)
+    assert read_groom(path, time=1.0).curve_count == 1
+
+
+# ---- reader fuzzing for USD (the other readers' are in test_reliability.py) --------------------
+
+@pytest.mark.parametrize("ext", [".usda", ".usdc"])
+def test_mutated_usd_only_raises_groom_file_error(tmp_path, small, ext):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from attack import mutate
+
+    groom, result = small
+    seed_path = tmp_path / f"seed{ext}"
+    write_usd(seed_path, groom, result)
+    original = seed_path.read_bytes()
+    rng = random.Random(ext)
+    for _ in range(EXAMPLES):
+        path = tmp_path / f"fuzz{ext}"
+        path.write_bytes(mutate(original, ext, rng))
+        try:
+            groom_read = read_groom(path)
+        except GroomFileError:
+            continue
+        assert groom_read.curve_count >= 1
+
+
+# ---- output safety ------------------------------------------------------------------------------
+
+@pytest.fixture()
+def hair_file(tmp_path):
+    data = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ct2hair_samples" / "Bangs_100.hair"
+    if not data.is_file():
+        pytest.skip("shared/data not beside the checkout")
+    path = tmp_path / "in.hair"
+    path.write_bytes(data.read_bytes())
+    return path
+
+
+@pytest.mark.parametrize("flags", [["--preview", "{in}"], ["--report", "{in}"], ["--report", "{out}"],
+                                   ["--preview", "{out}"], ["--preview", "{tmp}/missing/p.png"],
+                                   ["--report", "{tmp}"]])
+def test_cli_refuses_bad_outputs_before_the_job_and_writes_nothing(tmp_path, hair_file, capsys, flags):
+    before = hair_file.read_bytes()
+    out = tmp_path / "out.usda"
+    args = [f.format(**{"in": hair_file, "out": out, "tmp": tmp_path}) for f in flags]
+    assert main(["extract", str(hair_file), "-o", str(out), "-q", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warp-clumps: error:")
+    assert hair_file.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]
+
+
+def test_cli_failure_after_the_job_leaves_no_output(tmp_path, hair_file, capsys, monkeypatch):
+    from warp_clumps import preview
+
+    def broken(*args, **kwargs):
+        raise GroomError("the preview needs matplotlib")
+
+    monkeypatch.setattr(preview, "write_preview", broken)
+    out = tmp_path / "out.usda"
+    assert main(["extract", str(hair_file), "-o", str(out), "-q", "--preview", str(tmp_path / "p.png"),
+                 "--report", str(tmp_path / "r.json")]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]
+
+
+def test_cli_writes_all_outputs_and_removes_stale_partials(tmp_path, hair_file):
+    out = tmp_path / "out.usda"
+    stale = [tmp_path / ".out.999999999.partial.usda", tmp_path / ".out.usda.999999999.partial.usda",
+             tmp_path / "r.json.999999999.partial.json"]
+    keep = tmp_path / ".out.usda.notapid.partial.usda"
+    for path in [*stale, keep]:
+        path.write_text("left by a killed run")
+    assert main(["extract", str(hair_file), "-o", str(out), "-q", "--report", str(tmp_path / "r.json")]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(["in.hair", "out.usda", "r.json", keep.name])
+
+
+def test_cli_refuses_prim_and_time_for_non_usd_input_and_empty_demo(tmp_path, hair_file):
+    assert main(["extract", str(hair_file), "-o", str(tmp_path / "o.usda"), "-q", "--time", "3"]) == 2
+    assert main(["demo", "-o", str(tmp_path / "demo"), "-q", "--curves", "0"]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]
+
+
+def test_write_usd_refuses_to_replace_its_source(tmp_path, small):
+    groom, result = small
+    src = tmp_path / "src.usda"
+    write_usd(src, groom, result)
+    before = src.read_bytes()
+    read = read_groom(src)
+    with pytest.raises(GroomFileError, match="the file the groom was read from"):
+        write_usd(src, read, extract_clumps(read))
+    with pytest.raises(GroomFileError, match="the file the groom was read from"):
+        wc.write_npz(src, read)
+    assert src.read_bytes() == before
+
+
+# ---- slow: coincident roots at scale -------------------------------------------------------------
+
+@pytest.mark.slow
+def test_hundred_thousand_curves_at_one_root_finish_and_match_the_oracle_rows():
+    from warp_clumps.device_groom import upload_groom
+    from warp_clumps.neighbours import nearest_roots
+
+    n = 100_000
+    pts = np.zeros((2 * n, 3), np.float32)
+    pts[1::2, 2] = 1.0
+    dg = upload_groom(Groom(pts, np.full(n, 2)))
+    index = nearest_roots(dg, 16)[0].numpy()
+    # all at distance 0: the 16 rows that follow, wrapping around, listed in row order
+    want = np.sort((np.arange(n)[:, None] + np.arange(1, 17)[None, :]) % n, axis=1)
+    np.testing.assert_array_equal(index, want)
