@@ -175,21 +175,27 @@ def roots(args: argparse.Namespace) -> int:
     from warp_clumps.neighbours import nearest_roots
 
     n = args.curves
-    rng = np.random.default_rng(0)
-    random_roots = np.stack([rng.random(n) * 30, rng.random(n) * 30, np.zeros(n)], axis=1)
+    head = wc.synthetic.head_hair(n, seed=0).groom
+    roots = head.roots.astype(np.float64)
+    point_curve = head.curve_index_per_point
+
+    def with_roots(new_roots: np.ndarray) -> wc.Groom:
+        """The head's curves, each moved so that its root lies at ``new_roots``."""
+        moved = head.points.astype(np.float64) + (new_roots - roots)[point_curve]
+        return wc.Groom(moved.astype(np.float32), head.curve_vertex_counts)
+
+    # the same curves (so the same work after the neighbour search) with roots as they grew,
+    # all at the origin (as before a transform), every root twice (curves duplicated on export:
+    # the first half's roots repeated), half of them at the origin
+    half = n // 2
     layouts = {
-        "random": random_roots,
-        "one_root": np.zeros((n, 3)),
-        "each_twice": np.repeat(random_roots[: n // 2], 2, axis=0),
-        "half_at_one_root": np.concatenate([np.zeros((n // 2, 3)), random_roots[n // 2:]]),
+        "random": lambda: head,
+        "one_root": lambda: with_roots(np.zeros_like(roots)),
+        "each_twice": lambda: with_roots(np.repeat(roots[: n - half], 2, axis=0)[:n]),
+        "half_at_one_root": lambda: with_roots(np.concatenate([np.zeros((half, 3)), roots[half:]])),
     }
-    for name, layout in layouts.items():
-        # straight curves of 8 points, a little apart in direction so they are not all one clump
-        steps = np.linspace(0, 1, 8)
-        direction = np.stack([np.cos(rng.random(n) * 6.283) * 0.2, np.sin(rng.random(n) * 6.283) * 0.2,
-                              np.ones(n)], axis=1)
-        pts = (layout[:, None, :] + steps[None, :, None] * direction[:, None, :]).reshape(-1, 3).astype(np.float32)
-        groom = wc.Groom(pts, np.full(n, 8))
+    for name, make in layouts.items():
+        groom = make()
         dg = upload_groom(groom, args.device)
         nearest_roots(dg, 16)  # compile and warm up
         wp.synchronize()
@@ -205,10 +211,11 @@ def roots(args: argparse.Namespace) -> int:
             stages[stage] = stages.get(stage, 0.0) + now - last[0]
             last[0] = now
 
+        print(json.dumps({"layout": name, "curves": n, "neighbours_s": round(t1 - t0, 3)}), flush=True)
+        t1 = last[0] = time.perf_counter()
         result = wc.extract_clumps(dg, progress=progress) if not args.neighbours_only else None
         t2 = time.perf_counter()
-        print(json.dumps({"layout": name, "curves": n, "device": args.device, "neighbours_s": round(t1 - t0, 3),
-                          "job_s": None if result is None else round(t2 - t1, 3),
+        print(json.dumps({"layout": name, "curves": n, "device": args.device, "job_s": None if result is None else round(t2 - t1, 3),
                           "clumps": None if result is None else result.clump_count,
                           "stages_s": {k: round(v, 3) for k, v in stages.items()}}), flush=True)
     return 0

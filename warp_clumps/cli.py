@@ -191,10 +191,12 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     if args.report:
         outputs["report"] = args.report
     _check_outputs(outputs, inputs, make_folder)
+    bar("read", 0.0)
     if args.command == "demo":
         groom = make_groom(args.kind, args.curves).groom
     else:
         groom = read_groom(args.input, prim=args.prim, time=args.time)
+    bar("read", 1.0)
     bar.say(f"{groom.curve_count} curves, {groom.point_count} points on {args.device}")
     started = time.perf_counter()
     result = extract_clumps(groom, device=args.device, params=params,
@@ -209,11 +211,13 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     partial = {label: os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.{os.getpid()}.partial"
                                    f"{os.path.splitext(path)[1]}") for label, path in outputs.items()}
     try:
+        bar("write", 0.0)
         if output.lower().endswith(".npz"):
             write_npz(partial["output"], groom, result)
         else:
             write_usd(partial["output"], groom, result)
         if preview:
+            bar("write", 0.5)
             write_preview(partial["preview"], groom, result)
         if args.report:
             report = dict(result.stats, seconds=elapsed, device=result.device, curves=groom.curve_count,
@@ -225,6 +229,7 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
                 raise GroomError(f"{args.report}: could not write the report: {exc}") from None
         for label, path in outputs.items():
             os.replace(partial[label], path)
+        bar("write", 1.0)
     except OSError as exc:
         raise GroomError(f"could not write the outputs: {exc}") from None
     finally:
