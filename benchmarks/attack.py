@@ -9,7 +9,7 @@ fails there instead of taking the machine). Each worker mutates a seed file of i
 (truncation, overwritten header words and byte runs, count words set to 0xffffffff, appended
 junk, spliced chunks, random bytes; for .usda also characters and non-UTF-8 bytes), reads it
 with ``read_groom`` and counts the outcomes: read, ``GroomFileError``, or anything else (saved
-beside the report for a look). It reports the worker's peak RSS. ``roots`` times the neighbour
+beside the report for a look). It reports the worker's peak RSS (and its reader children's). ``roots`` times the neighbour
 search and the whole job on grooms whose roots all coincide, are duplicated, or are random.
 """
 
@@ -94,12 +94,15 @@ def mutate(original: bytes, ext: str, rng: random.Random) -> bytes:
     elif data:  # bytes that are not UTF-8, or many scattered bit flips
         for _ in range(rng.randint(1, 12)):
             at = rng.randrange(len(data))
-            data[at] = rng.choice([0x80, 0xc3, 0xff, 0xfe, 0x00]) if ext == ".usda" else data[at] ^ (1 << rng.randrange(8))
+            flipped = data[at] ^ (1 << rng.randrange(8))
+            data[at] = rng.choice([0x80, 0xc3, 0xff, 0xfe, 0x00]) if ext == ".usda" else flipped
     return bytes(data)
 
 
 def _peak_rss_bytes() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    """Peak RSS of this process and of the largest child it waited for (USD crate files are read
+    in a child process)."""
+    return max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) * 1024
 
 
 def worker(ext: str, files: int, seed: int, out_dir: Path) -> dict:
@@ -119,6 +122,8 @@ def worker(ext: str, files: int, seed: int, out_dir: Path) -> dict:
         for i in range(files):
             payload = mutate(original, ext, rng)
             path.write_bytes(payload)
+            # kept where a crash of the worker leaves it
+            (out_dir / f"current{ext}").write_bytes(payload)
             try:
                 read_groom(path)
                 name = "read"
@@ -215,7 +220,8 @@ def roots(args: argparse.Namespace) -> int:
         t1 = last[0] = time.perf_counter()
         result = wc.extract_clumps(dg, progress=progress) if not args.neighbours_only else None
         t2 = time.perf_counter()
-        print(json.dumps({"layout": name, "curves": n, "device": args.device, "job_s": None if result is None else round(t2 - t1, 3),
+        print(json.dumps({"layout": name, "curves": n, "device": args.device,
+                          "job_s": None if result is None else round(t2 - t1, 3),
                           "clumps": None if result is None else result.clump_count,
                           "stages_s": {k: round(v, 3) for k, v in stages.items()}}), flush=True)
     return 0

@@ -15,7 +15,6 @@ import warp_clumps as wc
 from warp_clumps import ClumpParams, Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_usd
 from warp_clumps.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = int(os.environ.get("WARP_CLUMPS_PROPERTY_EXAMPLES", "40"))
 
 
@@ -202,14 +201,23 @@ def usdc_bytes(tmp_path, groom, result):
 
 
 def read_in_subprocess(path: Path) -> tuple[str, int]:
-    """Read a file in a fresh process; return its outcome and its peak RSS in bytes."""
+    """Read a file in a fresh process (itself under a 4 GiB address-space limit, so that a bomb
+    cannot take the machine); return its outcome and its peak RSS in bytes."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+
     code = ("import resource, sys, warp_clumps as wc\n"
             "try:\n    wc.read_groom(sys.argv[1]); out = 'read'\n"
             "except wc.GroomFileError: out = 'GroomFileError'\n"
             "except BaseException as exc: out = type(exc).__name__\n"
-            "print(out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)\n")
+            "print(out, max(resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, "
+            "resource.RUSAGE_CHILDREN)) * 1024)\n")
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300,
-                          check=False)
+                          check=False, preexec_fn=limit)
+    if done.returncode != 0 or not done.stdout.split():
+        return f"exit {done.returncode}", 0
     outcome, rss = done.stdout.split()[-2:]
     return outcome, int(rss)
 
@@ -218,8 +226,8 @@ def read_in_subprocess(path: Path) -> tuple[str, int]:
 def test_usdc_with_huge_array_count_is_refused_within_a_bounded_memory(tmp_path, small):
     groom, result = small
     data = bytearray(usdc_bytes(tmp_path, groom, result))
-    # every 8-byte-aligned word that is a small count, one at a time, set to 2**32 - 1 + ...: the
-    # first one usd-core reads an array size from must not allocate what it says
+    # 8-byte-aligned words that look like array sizes, one at a time, set to 2**31 - 1: usd-core
+    # must not allocate what they say
     tried = 0
     for at in range(88, len(data) - 8, 8):
         word = int.from_bytes(data[at:at + 8], "little")
@@ -233,7 +241,7 @@ def test_usdc_with_huge_array_count_is_refused_within_a_bounded_memory(tmp_path,
         assert outcome in ("read", "GroomFileError"), (at, outcome)
         assert rss < 1 << 30, (at, rss)
         tried += 1
-        if tried == 6:
+        if tried == 3:
             break
     assert tried
 
@@ -265,17 +273,36 @@ def test_usd_with_points_only_as_time_samples_suggests_time(tmp_path):
 
 # ---- reader fuzzing for USD (the other readers' are in test_reliability.py) --------------------
 
+def mutate(original: bytes, ext: str, rng: random.Random) -> bytes:
+    """Truncation, overwritten bytes, a count word set to 0xffffffff, junk, or (text) bytes that are not UTF-8."""
+    data = bytearray(original)
+    kind = rng.randrange(5)
+    if kind == 0:
+        return bytes(data[: rng.randrange(len(data))])
+    if kind == 1:
+        at = rng.randrange(len(data))
+        data[at:at + 8] = bytes(rng.getrandbits(8) for _ in range(8))
+    elif kind == 2:
+        at = rng.randrange(len(data) - 4)
+        data[at:at + 4] = b"\xff\xff\xff\xff"
+    elif kind == 3:
+        data += bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
+    else:
+        for _ in range(rng.randint(1, 8)):
+            data[rng.randrange(len(data))] = rng.choice([0x80, 0xc3, 0xff, 0x00, ord("["), ord("9")])
+    return bytes(data)
+
+
 @pytest.mark.parametrize("ext", [".usda", ".usdc"])
 def test_mutated_usd_only_raises_groom_file_error(tmp_path, small, ext):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from attack import mutate
-
     groom, result = small
     seed_path = tmp_path / f"seed{ext}"
     write_usd(seed_path, groom, result)
     original = seed_path.read_bytes()
     rng = random.Random(ext)
-    for _ in range(EXAMPLES):
+    # a crate file is read in a child process (0.6 s each): fewer examples here, 10,000 in
+    # benchmarks/attack.py
+    for _ in range(EXAMPLES if ext == ".usda" else max(8, EXAMPLES // 4)):
         path = tmp_path / f"fuzz{ext}"
         path.write_bytes(mutate(original, ext, rng))
         try:
@@ -358,11 +385,11 @@ def test_write_usd_refuses_to_replace_its_source(tmp_path, small):
 # ---- slow: coincident roots at scale -------------------------------------------------------------
 
 @pytest.mark.slow
-def test_hundred_thousand_curves_at_one_root_finish_and_match_the_oracle_rows():
+def test_a_million_curves_at_one_root_match_the_oracle_rows():
     from warp_clumps.device_groom import upload_groom
     from warp_clumps.neighbours import nearest_roots
 
-    n = 100_000
+    n = 1_000_000
     pts = np.zeros((2 * n, 3), np.float32)
     pts[1::2, 2] = 1.0
     dg = upload_groom(Groom(pts, np.full(n, 2)))

@@ -113,7 +113,7 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     would otherwise pick). Each curve starts at the radius that the root density suggests;
     a curve that found fewer than ``k`` is asked again at twice its radius (up to one that
     covers every root), and one whose query met more than a fixed budget of groups (a dense
-    patch) at half its radius; a curve that is dense at one radius and short at half of it is
+    patch) at 1/32 of it; a curve that is dense at one radius and short at half of it is
     answered at the larger radius without a budget. Every answer is exact. Rows are padded
     with -1 (and a squared distance of 3e38) when the groom has ``k`` curves or fewer.
 

@@ -2,46 +2,29 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import struct
-from typing import Any
 
 import numpy as np
 
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
+from . import usd_stage
+from .usd_stage import READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
 
 __all__ = ["read_usd", "write_usd"]
 
-_RESULT_PRIMVARS = ("clumpid", "guideid", "guide", "guide_curve_index", "displayColor")
 
-# memory a USD read may take beyond what the process holds before it: this many bytes per byte of
-# file, and at least _READ_MEMORY_FLOOR (usd-core allocates arrays from counts in the file, so a
-# corrupt count would otherwise allocate whatever it says)
-READ_MEMORY_PER_FILE_BYTE = 64
-_READ_MEMORY_FLOOR = 512 << 20
-
-
-def _describe(exc: BaseException) -> str:
-    """The last line of an exception's message, even when the message itself fails to format
-    (usd-core's errors can hold bytes that are not UTF-8)."""
-    try:
-        text = str(exc).strip()
-    except Exception:  # noqa: BLE001 - formatting the message is what failed
-        text = " ".join(repr(a) for a in getattr(exc, "args", ()))[:300]
-    return text.splitlines()[-1].strip() if text else type(exc).__name__
-
-
-def _check_layer_file(path: str) -> None:
+def _check_layer_file(path: str) -> bool:
     """What can be checked before usd-core opens the file: text layers must be UTF-8, and a crate
-    file's table of contents and sections must lie inside the file."""
+    file's table of contents and sections must lie inside the file. Returns whether it is text."""
     size = os.path.getsize(path)
     with open(path, "rb") as f:
         head = f.read(88)
         if head.startswith(b"PXR-USDC"):
             if size < 24:
-                raise GroomFileError(f"{path}: byte 0: a USD crate file needs a 24-byte header; the file is {size} bytes")
+                raise GroomFileError(f"{path}: byte 0: a USD crate file needs a 24-byte header; "
+                                     f"the file is {size} bytes")
             (toc,) = struct.unpack_from("<Q", head, 16)
             if toc + 8 > size:
                 raise GroomFileError(f"{path}: byte 16: table of contents at byte {toc} lies outside the "
@@ -64,88 +47,17 @@ def _check_layer_file(path: str) -> None:
             except UnicodeDecodeError as exc:
                 raise GroomFileError(f"{path}: byte {exc.start}: a .usda text layer must be UTF-8; "
                                      f"found byte 0x{exc.object[exc.start]:02x}") from None
-
-
-@contextlib.contextmanager
-def _bounded_memory(file_size: int):
-    """Caps the process's address space while usd-core reads (Linux): a corrupt array count then
-    fails its allocation, which usd-core reports as a corrupt value, instead of taking memory."""
-    try:
-        import resource
-
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        with open("/proc/self/status") as status:
-            held = next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
-    except (ImportError, OSError, StopIteration, ValueError):
-        yield
-        return
-    cap = held + max(_READ_MEMORY_FLOOR, READ_MEMORY_PER_FILE_BYTE * file_size)
-    if soft != resource.RLIM_INFINITY:
-        cap = min(cap, soft)
-    if hard != resource.RLIM_INFINITY:
-        cap = min(cap, hard)
-    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+            return True
+        elif not head.startswith(b"PK\x03\x04"):
+            raise GroomFileError(f"{path}: byte 0: expected a USD layer ('#usda' text, 'PXR-USDC' crate or a .usdz "
+                                 f"zip), found {head[:8]!r}")
+    return False
 
 
 def _pxr():
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # imported lazily: usd-core is heavy to import
 
     return Gf, Sdf, Usd, UsdGeom, Vt
-
-
-def _read_prim(UsdGeom, cache, code, p):
-    """Points in world space, counts and primvars of one BasisCurves prim (None if it is empty)."""
-    constants: dict[str, Any] = {}
-    curves = UsdGeom.BasisCurves(p)
-    pts = curves.GetPointsAttr().Get(code)
-    counts = curves.GetCurveVertexCountsAttr().Get(code)
-    if pts is None or counts is None or len(counts) == 0:
-        return None
-    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
-    counts = np.asarray(counts, dtype=np.int64)
-    if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
-        raise GroomFileError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
-                             f"but it has {pts.shape[0]} points")
-    if not np.isfinite(pts).all():
-        bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
-        raise GroomFileError(f"prim {p.GetPath()}: point {bad} is not finite ({pts[bad].tolist()})")
-    matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
-    if not np.isfinite(matrix).all():
-        raise GroomFileError(f"prim {p.GetPath()}: its local-to-world transform is not finite")
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            world = pts @ matrix[:3, :3] + matrix[3, :3]
-        except FloatingPointError:
-            world = None
-    if world is None or np.abs(world).max() > np.finfo(np.float32).max:
-        raise GroomFileError(f"prim {p.GetPath()}: its points overflow float32 once transformed to world space")
-    pa: dict[str, np.ndarray] = {}
-    ca: dict[str, np.ndarray] = {}
-    widths = curves.GetWidthsAttr().Get(code)
-    if widths is not None and len(widths) == pts.shape[0]:
-        pa["width"] = np.asarray(widths, dtype=np.float32)
-    for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
-        name = pv.GetPrimvarName()
-        if name in _RESULT_PRIMVARS:
-            continue
-        value = pv.ComputeFlattened(code)
-        if value is None:
-            continue
-        array = np.asarray(value)
-        if array.dtype == object:
-            array = np.asarray([str(v) for v in value])
-        interp = pv.GetInterpolation()
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
-            pa[name] = array
-        elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
-            ca[name] = array
-        elif interp == UsdGeom.Tokens.constant:
-            constants[name] = array.tolist() if array.ndim else array.item()
-    return world, counts, pa, ca, constants
 
 
 def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -> Groom:
@@ -165,94 +77,53 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
             counts do not match its points.
     """
     path = os.fspath(path)
-    _check_layer_file(path)
-    try:
-        return _read_stage(path, prim, time)
-    except MemoryError:
-        raise GroomFileError(f"{path}: reading it needs more memory than a file of its size can describe "
-                             f"({READ_MEMORY_PER_FILE_BYTE} bytes per byte): a count in it is corrupt") from None
-
-
-def _read_stage(path: str, prim: str | None, time: float | None) -> Groom:
-    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
-    file_size = os.path.getsize(path)
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise GroomFileError(f"{path}: not a readable USD file: {_describe(exc)}") from None
-    if stage is None:
-        raise GroomFileError(f"{path}: not a readable USD file")
-    code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
-    if prim is not None:
-        found = stage.GetPrimAtPath(prim)
-        if not found or not found.IsA(UsdGeom.BasisCurves):
-            raise GroomFileError(f"{path}: no BasisCurves prim at {prim}")
-        prims = [found]
-    else:
-        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
-    if not prims:
-        raise GroomFileError(f"{path}: the stage has no BasisCurves prim")
-    cache = UsdGeom.XformCache(code)
-    all_points, all_counts, sources = [], [], []
-    point_attrs: list[dict[str, np.ndarray]] = []
-    curve_attrs: list[dict[str, np.ndarray]] = []
-    constants: dict[str, Any] = {}
-    curve_start = point_start = 0
-    for p in prims:
+    is_text = _check_layer_file(path)
+    too_big = (f"{path}: reading it needs more memory than a file of its size can describe "
+               f"({READ_MEMORY_PER_FILE_BYTE} bytes per byte): a count in it is corrupt")
+    if is_text:
         try:
-            # values are unpacked here, from counts in the file: under a memory cap (opening the
-            # stage above, which starts usd-core's threads, is not)
-            with _bounded_memory(file_size):
-                prim_data = _read_prim(UsdGeom, cache, code, p)
-        except GroomFileError as exc:
-            raise GroomFileError(f"{path}: {exc}") from None
+            points, counts, pa, ca, metadata = read_stage(path, prim, time)
+        except StageError as exc:
+            raise GroomFileError(str(exc)) from None
         except MemoryError:
-            raise
-        except Exception as exc:  # a prim whose attributes have unexpected types or shapes
-            raise GroomFileError(f"{path}: prim {p.GetPath()}: unreadable curves: {_describe(exc)}") from None
-        if prim_data is None:
-            continue
-        world, counts, pa, ca, prim_constants = prim_data
-        constants.update(prim_constants)
-        all_points.append(world)
-        all_counts.append(counts)
-        point_attrs.append(pa)
-        curve_attrs.append(ca)
-        sources.append({"path": str(p.GetPath()), "curve_start": curve_start, "curve_count": int(counts.size),
-                        "point_start": point_start, "point_count": int(world.shape[0])})
-        curve_start += int(counts.size)
-        point_start += int(world.shape[0])
-    if not all_points:
-        sampled = [str(p.GetPath()) for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().GetNumTimeSamples()]
-        hint = (f"; the points of {sampled[0]} exist only as time samples: pass a time (--time)"
-                if sampled and time is None else "")
-        raise GroomFileError(f"{path}: the stage's BasisCurves prims hold no curves{hint}")
-
-    def merged(dicts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        names = set(dicts[0]).intersection(*dicts[1:]) if dicts else set()
-        out = {}
-        for name in sorted(names):
-            shapes = {d[name].shape[1:] for d in dicts}
-            kinds = {d[name].dtype.kind for d in dicts}
-            if len(shapes) == 1 and len(kinds) == 1:
-                out[name] = np.concatenate([d[name] for d in dicts])
-        return out
-
-    metadata = {
-        "source": str(path),
-        "source_format": "usd",
-        "prims": sources,
-        "up_axis": str(UsdGeom.GetStageUpAxis(stage)),
-        "meters_per_unit": float(UsdGeom.GetStageMetersPerUnit(stage)),
-        "constants": constants,
-    }
+            raise GroomFileError(too_big) from None
+    else:
+        points, counts, pa, ca, metadata = _read_in_child(path, prim, time, too_big)
     try:
-        return Groom(np.concatenate(all_points).astype(np.float32), np.concatenate(all_counts),
-                     merged(point_attrs), merged(curve_attrs), metadata)
+        return Groom(points, counts, pa, ca, metadata)
     except GroomFileError:
         raise
     except GroomError as exc:
         raise GroomFileError(f"{path}: {exc}") from None
+
+
+def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str):
+    """Crate (binary) and other non-text layers are read in a child process of their own, under a
+    memory cap: usd-core trusts counts in them and can crash on a corrupt one."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="warp_clumps_usd_") as tmp:
+        out = os.path.join(tmp, "stage.npz")
+        command = [sys.executable, usd_stage.__file__, path, prim or "", "" if time is None else repr(float(time)), out]
+        try:
+            done = subprocess.run(command, capture_output=True, text=True, check=False)
+        except OSError as exc:
+            raise GroomFileError(f"{path}: could not start the USD reader process: {exc}") from None
+        if done.returncode == 3:
+            raise GroomFileError(done.stdout.strip())
+        if done.returncode == 4:
+            raise GroomFileError(too_big)
+        if done.returncode != 0 or not os.path.isfile(out):
+            how = f"signal {-done.returncode}" if done.returncode < 0 else f"exit {done.returncode}"
+            raise GroomFileError(f"{path}: usd-core failed reading it ({how}): the file is corrupt")
+        with np.load(out, allow_pickle=False) as data:
+            pa = {k[len("point:"):]: data[k] for k in data.files if k.startswith("point:")}
+            ca = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
+            metadata = json.loads(bytes(data["metadata_json"]).decode())
+            return data["points"], data["counts"], pa, ca, metadata
 
 
 def _vt_array(values: np.ndarray):

@@ -1,0 +1,243 @@
+"""Reading USD BasisCurves into arrays, in this process or in a child process of its own.
+
+This module imports nothing from warp_clumps (only numpy, usd-core and the standard library), so
+``python usd_stage.py IN PRIM TIME OUT CAP`` reads a file in a fresh process quickly: a crate
+file that crashes usd-core, or makes it allocate what a corrupt count says, then takes only that
+process, under an address-space cap, and the caller reports a StageError.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+__all__ = ["StageError", "read_stage", "bounded_memory", "READ_MEMORY_PER_FILE_BYTE"]
+
+
+# primvars the writer adds: not read back as attributes (a result is not an input)
+RESULT_PRIMVARS = ("clumpid", "guideid", "guide", "guide_curve_index", "displayColor")
+
+
+class StageError(Exception):
+    """A file that usd-core cannot read as curves; the message names the file and the prim."""
+
+
+# memory a USD read may take beyond what the process holds before it: this many bytes per byte of
+# file, and at least _READ_MEMORY_FLOOR (usd-core allocates arrays from counts in the file, so a
+# corrupt count would otherwise allocate whatever it says)
+READ_MEMORY_PER_FILE_BYTE = 64
+_READ_MEMORY_FLOOR = 512 << 20
+
+
+def describe(exc: BaseException) -> str:
+    """The last line of an exception's message, even when the message itself fails to format
+    (usd-core's errors can hold bytes that are not UTF-8)."""
+    try:
+        text = str(exc).strip()
+    except Exception:  # noqa: BLE001 - formatting the message is what failed
+        text = " ".join(repr(a) for a in getattr(exc, "args", ()))[:300]
+    return text.splitlines()[-1].strip() if text else type(exc).__name__
+
+
+@contextlib.contextmanager
+def bounded_memory(file_size: int):
+    """Caps the process's address space while usd-core reads (Linux): a corrupt array count then
+    fails its allocation, which usd-core reports as a corrupt value, instead of taking memory."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        with open("/proc/self/status") as status:
+            held = next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
+    except (ImportError, OSError, StopIteration, ValueError):
+        yield
+        return
+    cap = held + max(_READ_MEMORY_FLOOR, READ_MEMORY_PER_FILE_BYTE * file_size)
+    if soft != resource.RLIM_INFINITY:
+        cap = min(cap, soft)
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def _read_prim(UsdGeom, cache, code, p):
+    """Points in world space, counts and primvars of one BasisCurves prim (None if it is empty)."""
+    constants: dict[str, Any] = {}
+    curves = UsdGeom.BasisCurves(p)
+    pts = curves.GetPointsAttr().Get(code)
+    counts = curves.GetCurveVertexCountsAttr().Get(code)
+    if pts is None or counts is None or len(counts) == 0:
+        return None
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(counts, dtype=np.int64)
+    if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
+        raise StageError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
+                             f"but it has {pts.shape[0]} points")
+    if not np.isfinite(pts).all():
+        bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
+        raise StageError(f"prim {p.GetPath()}: point {bad} is not finite ({pts[bad].tolist()})")
+    matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
+    if not np.isfinite(matrix).all():
+        raise StageError(f"prim {p.GetPath()}: its local-to-world transform is not finite")
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            world = pts @ matrix[:3, :3] + matrix[3, :3]
+        except FloatingPointError:
+            world = None
+    if world is None or np.abs(world).max() > np.finfo(np.float32).max:
+        raise StageError(f"prim {p.GetPath()}: its points overflow float32 once transformed to world space")
+    pa: dict[str, np.ndarray] = {}
+    ca: dict[str, np.ndarray] = {}
+    widths = curves.GetWidthsAttr().Get(code)
+    if widths is not None and len(widths) == pts.shape[0]:
+        pa["width"] = np.asarray(widths, dtype=np.float32)
+    for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
+        name = pv.GetPrimvarName()
+        if name in RESULT_PRIMVARS:
+            continue
+        value = pv.ComputeFlattened(code)
+        if value is None:
+            continue
+        array = np.asarray(value)
+        if array.dtype == object:
+            array = np.asarray([str(v) for v in value])
+        interp = pv.GetInterpolation()
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
+            pa[name] = array
+        elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
+            ca[name] = array
+        elif interp == UsdGeom.Tokens.constant:
+            constants[name] = array.tolist() if array.ndim else array.item()
+    return world, counts, pa, ca, constants
+
+
+def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool = False):
+    """Every BasisCurves prim of a stage (or the one at ``prim``) in world space at ``time``.
+
+    Returns:
+        ``(points float32 [P, 3], counts int64 [C], point attributes, curve attributes, metadata)``,
+        the attributes kept where every prim has them with one shape and kind.
+
+    Raises:
+        StageError: The file does not open or holds no curves (the message names file and prim).
+        MemoryError: A value needs more memory than the cap allows.
+    """
+    from pxr import Usd, UsdGeom
+
+    file_size = os.path.getsize(path)
+    # opening is capped only where usd-core may not start threads under the cap (a child process
+    # that limited it to one); values are always unpacked under the cap
+    with bounded_memory(file_size) if cap_open else contextlib.nullcontext():
+        try:
+            stage = Usd.Stage.Open(str(path))
+        except MemoryError:
+            raise
+        except Exception as exc:  # pxr raises Tf.ErrorException
+            raise StageError(f"{path}: not a readable USD file: {describe(exc)}") from None
+    if stage is None:
+        raise StageError(f"{path}: not a readable USD file")
+    code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
+    if prim is not None:
+        try:
+            found = stage.GetPrimAtPath(prim)
+        except Exception:  # noqa: BLE001 - pxr raises for a string that is not a prim path
+            found = None
+        if not found or not found.IsA(UsdGeom.BasisCurves):
+            raise StageError(f"{path}: no BasisCurves prim at {prim}")
+        prims = [found]
+    else:
+        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+    if not prims:
+        raise StageError(f"{path}: the stage has no BasisCurves prim")
+    cache = UsdGeom.XformCache(code)
+    all_points, all_counts, sources = [], [], []
+    point_attrs: list[dict[str, np.ndarray]] = []
+    curve_attrs: list[dict[str, np.ndarray]] = []
+    constants: dict[str, Any] = {}
+    curve_start = point_start = 0
+    for p in prims:
+        try:
+            # values are unpacked here, from counts in the file: under a memory cap (opening the
+            # stage above, which starts usd-core's threads, is not)
+            with bounded_memory(file_size):
+                prim_data = _read_prim(UsdGeom, cache, code, p)
+        except StageError as exc:
+            raise StageError(f"{path}: {exc}") from None
+        except MemoryError:
+            raise
+        except Exception as exc:  # a prim whose attributes have unexpected types or shapes
+            raise StageError(f"{path}: prim {p.GetPath()}: unreadable curves: {describe(exc)}") from None
+        if prim_data is None:
+            continue
+        world, counts, pa, ca, prim_constants = prim_data
+        constants.update(prim_constants)
+        all_points.append(world)
+        all_counts.append(counts)
+        point_attrs.append(pa)
+        curve_attrs.append(ca)
+        sources.append({"path": str(p.GetPath()), "curve_start": curve_start, "curve_count": int(counts.size),
+                        "point_start": point_start, "point_count": int(world.shape[0])})
+        curve_start += int(counts.size)
+        point_start += int(world.shape[0])
+    if not all_points:
+        sampled = [str(p.GetPath()) for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().GetNumTimeSamples()]
+        hint = (f"; the points of {sampled[0]} exist only as time samples: pass a time (--time)"
+                if sampled and time is None else "")
+        raise StageError(f"{path}: the stage's BasisCurves prims hold no curves{hint}")
+
+    def merged(dicts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        names = set(dicts[0]).intersection(*dicts[1:]) if dicts else set()
+        out = {}
+        for name in sorted(names):
+            shapes = {d[name].shape[1:] for d in dicts}
+            kinds = {d[name].dtype.kind for d in dicts}
+            if len(shapes) == 1 and len(kinds) == 1:
+                out[name] = np.concatenate([d[name] for d in dicts])
+        return out
+
+    metadata = {
+        "source": str(path),
+        "source_format": "usd",
+        "prims": sources,
+        "up_axis": str(UsdGeom.GetStageUpAxis(stage)),
+        "meters_per_unit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+        "constants": constants,
+    }
+    return (np.concatenate(all_points).astype(np.float32), np.concatenate(all_counts), merged(point_attrs),
+            merged(curve_attrs), metadata)
+
+
+def main(argv: list[str]) -> int:
+    """Child process: read ``argv[0]`` (prim ``argv[1]``, time ``argv[2]``, "" for none) into the
+    .npz ``argv[3]`` (arrays, ``metadata_json``, ``peak_rss``); a StageError's message goes to
+    stdout with exit 3, a MemoryError exits 4."""
+    path, prim, time, out = argv[0], argv[1] or None, float(argv[2]) if argv[2] else None, argv[3]
+    from pxr import Work
+
+    Work.SetConcurrencyLimit(1)  # no worker threads to start under the memory cap
+    try:
+        points, counts, pa, ca, metadata = read_stage(path, prim, time, cap_open=True)
+    except StageError as exc:
+        sys.stdout.write(str(exc))
+        return 3
+    except MemoryError:
+        return 4
+    arrays = {"points": points, "counts": counts}
+    arrays.update({f"point:{k}": v for k, v in pa.items()})
+    arrays.update({f"curve:{k}": v for k, v in ca.items()})
+    arrays["metadata_json"] = np.frombuffer(json.dumps(metadata, default=str).encode(), dtype=np.uint8)
+    np.savez(out, **arrays)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
