@@ -100,9 +100,12 @@ def mutate(original: bytes, ext: str, rng: random.Random) -> bytes:
 
 
 def _peak_rss_bytes() -> int:
-    """Peak RSS of this process and of the largest child it waited for (USD crate files are read
-    in a child process)."""
-    return max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) * 1024
+    """Peak RSS of this process, of the children it waited for, and of the last USD reader child
+    (crate files are read in a forked child of a forkserver, which this process does not wait for)."""
+    from warp_clumps.io import usd
+
+    own = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) * 1024
+    return max(own, usd.last_reader_peak_rss)
 
 
 def worker(ext: str, files: int, seed: int, out_dir: Path) -> dict:

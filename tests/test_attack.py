@@ -300,9 +300,7 @@ def test_mutated_usd_only_raises_groom_file_error(tmp_path, small, ext):
     write_usd(seed_path, groom, result)
     original = seed_path.read_bytes()
     rng = random.Random(ext)
-    # a crate file is read in a child process (0.6 s each): fewer examples here, 10,000 in
-    # benchmarks/attack.py
-    for _ in range(EXAMPLES if ext == ".usda" else max(8, EXAMPLES // 4)):
+    for _ in range(EXAMPLES):
         path = tmp_path / f"fuzz{ext}"
         path.write_bytes(mutate(original, ext, rng))
         try:

@@ -97,33 +97,76 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         raise GroomFileError(f"{path}: {exc}") from None
 
 
+_forkserver = None
+# peak RSS in bytes of the last reader child (where it could say), for benchmarks/attack.py
+last_reader_peak_rss = 0
+
+
+def _reader_context():
+    """A multiprocessing forkserver that has imported usd-core once, so each read forks in a few
+    milliseconds; None where there is none (then a fresh interpreter reads)."""
+    global _forkserver
+    if _forkserver is None:
+        try:
+            import multiprocessing
+
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(["warp_clumps.io.usd_stage", "pxr.Usd", "pxr.UsdGeom", "pxr.Work"])
+            _forkserver = context
+        except ValueError:  # no forkserver on this platform
+            _forkserver = False
+    return _forkserver or None
+
+
 def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str):
     """Crate (binary) and other non-text layers are read in a child process of their own, under a
     memory cap: usd-core trusts counts in them and can crash on a corrupt one."""
     import json
-    import subprocess
-    import sys
     import tempfile
 
+    global last_reader_peak_rss
     with tempfile.TemporaryDirectory(prefix="warp_clumps_usd_") as tmp:
         out = os.path.join(tmp, "stage.npz")
-        command = [sys.executable, usd_stage.__file__, path, prim or "", "" if time is None else repr(float(time)), out]
+        code = _run_reader(path, prim, time, out)
         try:
-            done = subprocess.run(command, capture_output=True, text=True, check=False)
-        except OSError as exc:
-            raise GroomFileError(f"{path}: could not start the USD reader process: {exc}") from None
-        if done.returncode == 3:
-            raise GroomFileError(done.stdout.strip())
-        if done.returncode == 4:
+            with open(out + ".rss") as f:
+                last_reader_peak_rss = int(f.read())
+        except (OSError, ValueError):
+            last_reader_peak_rss = 0
+        if code == usd_stage.EXIT_STAGE_ERROR:
+            with open(out + ".txt") as f:
+                raise GroomFileError(f.read().strip())
+        if code == usd_stage.EXIT_MEMORY:
             raise GroomFileError(too_big)
-        if done.returncode != 0 or not os.path.isfile(out):
-            how = f"signal {-done.returncode}" if done.returncode < 0 else f"exit {done.returncode}"
+        if code != 0 or not os.path.isfile(out):
+            how = f"signal {-code}" if code < 0 else f"exit {code}"
             raise GroomFileError(f"{path}: usd-core failed reading it ({how}): the file is corrupt")
         with np.load(out, allow_pickle=False) as data:
             pa = {k[len("point:"):]: data[k] for k in data.files if k.startswith("point:")}
             ca = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
             metadata = json.loads(bytes(data["metadata_json"]).decode())
             return data["points"], data["counts"], pa, ca, metadata
+
+
+def _run_reader(path: str, prim: str | None, time: float | None, out: str) -> int:
+    """Exit code of a reader child (negative: the signal that ended it)."""
+    context = _reader_context()
+    if context is not None:
+        try:
+            child = context.Process(target=usd_stage.child_entry, args=(path, prim, time, out), daemon=True)
+            child.start()
+            child.join()
+            return child.exitcode
+        except (OSError, RuntimeError):  # the server could not start: read in a fresh interpreter
+            pass
+    import subprocess
+    import sys
+
+    command = [sys.executable, usd_stage.__file__, path, prim or "", "" if time is None else repr(float(time)), out]
+    try:
+        return subprocess.run(command, capture_output=True, check=False).returncode
+    except OSError as exc:
+        raise GroomFileError(f"{path}: could not start the USD reader process: {exc}") from None
 
 
 def _vt_array(values: np.ndarray):

@@ -216,27 +216,49 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
             merged(curve_attrs), metadata)
 
 
-def main(argv: list[str]) -> int:
-    """Child process: read ``argv[0]`` (prim ``argv[1]``, time ``argv[2]``, "" for none) into the
-    .npz ``argv[3]`` (arrays, ``metadata_json``, ``peak_rss``); a StageError's message goes to
-    stdout with exit 3, a MemoryError exits 4."""
-    path, prim, time, out = argv[0], argv[1] or None, float(argv[2]) if argv[2] else None, argv[3]
+# exit codes of a reader child beside 0 (read): a StageError (its message in OUT + ".txt"), memory
+EXIT_STAGE_ERROR = 3
+EXIT_MEMORY = 4
+
+
+def read_into(path: str, prim: str | None, time: float | None, out: str) -> int:
+    """In a child process: read the stage, usd-core on one thread and under the memory cap, into
+    the .npz ``out`` (arrays and ``metadata_json``); returns the exit code."""
     from pxr import Work
 
     Work.SetConcurrencyLimit(1)  # no worker threads to start under the memory cap
     try:
         points, counts, pa, ca, metadata = read_stage(path, prim, time, cap_open=True)
     except StageError as exc:
-        sys.stdout.write(str(exc))
-        return 3
+        with open(out + ".txt", "w") as f:
+            f.write(str(exc))
+        return EXIT_STAGE_ERROR
     except MemoryError:
-        return 4
+        return EXIT_MEMORY
     arrays = {"points": points, "counts": counts}
     arrays.update({f"point:{k}": v for k, v in pa.items()})
     arrays.update({f"curve:{k}": v for k, v in ca.items()})
     arrays["metadata_json"] = np.frombuffer(json.dumps(metadata, default=str).encode(), dtype=np.uint8)
     np.savez(out, **arrays)
     return 0
+
+
+def child_entry(path: str, prim: str | None, time: float | None, out: str) -> None:
+    """Target of a forked reader process: exits with :func:`read_into`'s code, leaving its peak
+    RSS in bytes in ``out + ".rss"``."""
+    code = read_into(path, prim, time, out)
+    with contextlib.suppress(Exception):
+        import resource
+
+        with open(out + ".rss", "w") as f:
+            f.write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+    sys.stdout.flush()
+    os._exit(code)
+
+
+def main(argv: list[str]) -> int:
+    """``python usd_stage.py IN PRIM TIME OUT`` ("" for no prim or time): :func:`read_into`."""
+    return read_into(argv[0], argv[1] or None, float(argv[2]) if argv[2] else None, argv[3])
 
 
 if __name__ == "__main__":
