@@ -10,12 +10,12 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import centroid as ck
-from .kernels import merge as mk
 from .kernels import neighbours as nk
 from .kernels import resample as rk
-from .kernels import seeds as sk
 from .kernels import trajectory as tk
-from .labels import clump_sizes, connected_components, dense_labels, iota, smallest_members
+from .agglomerate import agglomerate
+from .kernels import agglomerate as ak
+from .labels import connected_components, dense_labels, iota
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
@@ -25,16 +25,8 @@ _log = logging.getLogger(__name__)
 
 # largest resolution of the root hash grid per axis; cells hash into it, so it only bounds memory
 _GRID_DIM = 128
-# how many rounds of the parallel seed cover run before the rest are made seeds at once
-_MAX_SEED_ROUNDS = 64
-# seed rounds launched between two reads of the "still undecided" flag
-_SEED_ROUNDS_PER_READ = 4
-# how many times an over-spread clump may be split again, at half the link radius each time
-_MAX_SPLIT_ROUNDS = 8
-# rounds of centroid-linkage merging after a split
-_MAX_MERGE_ROUNDS = 32
-# passes of small-clump dissolution
-_MAX_DISSOLVE_PASSES = 8
+# the threshold is at least this many root spacings (relative to length): see cluster()
+SPACING_FLOOR = 2.0
 
 
 @dataclass
@@ -251,69 +243,6 @@ def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: Cl
     return spread, clump_spread
 
 
-def _split_spread_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
-                         pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
-                         progress: ProgressCallback):
-    """Split over-spread clumps around seeds (see :func:`cluster`). Returns the labels, their
-    count, and the centroid trajectories and spreads of those labels (None when the last round
-    still split: they would be of the labels before it)."""
-    device = dg.device
-    c = dg.curve_count
-    radius = float(params.threshold)
-    state = wp.empty(c, dtype=wp.int32, device=device)
-    state_next = wp.empty(c, dtype=wp.int32, device=device)
-    priority = wp.empty(c, dtype=wp.int64, device=device)
-    flag = wp.zeros(1, dtype=wp.int32, device=device)
-    slices = None
-    spread_state = None
-    for split_round in range(_MAX_SPLIT_ROUNDS):
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples, slices)
-        spread, clump_spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample,
-                                             params.search_window, spread_state)
-        flag.zero_()
-        wp.launch(sk.prepare_split, dim=c,
-                  inputs=[label, clump_spread, float(params.max_member_distance), neighbour_index, pair_distance,
-                          radius], outputs=[state, priority, flag], device=device)
-        to_split = int(flag.numpy()[0])
-        if to_split == 0:
-            return label, clump_count, (slices, spread, clump_spread)
-        _log.debug("guard round %d: splitting clumps holding %d curves (link radius %g)", split_round, to_split, radius)
-        # rounds go in batches between reads of the flag: a round after the cover is complete
-        # changes nothing, so the batch gives the same states as stopping at once
-        converged = False
-        for seed_round in range(_MAX_SEED_ROUNDS):
-            flag.zero_()
-            wp.launch(sk.seed_round, dim=c,
-                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, 0],
-                      outputs=[state_next, flag], device=device)
-            state, state_next = state_next, state
-            if seed_round % _SEED_ROUNDS_PER_READ == _SEED_ROUNDS_PER_READ - 1 and int(flag.numpy()[0]) == 0:
-                converged = True
-                break
-        if not converged:
-            # the rest are made seeds at once
-            wp.launch(sk.seed_round, dim=c,
-                      inputs=[label, neighbour_index, pair_distance, radius, priority, state, 1],
-                      outputs=[state_next, flag], device=device)
-            state, state_next = state_next, state
-        # one more pass so curves next to the last seeds are covered rather than left undecided
-        wp.launch(sk.seed_round, dim=c, inputs=[label, neighbour_index, pair_distance, radius, priority, state, 1],
-                  outputs=[state_next, flag], device=device)
-        state, state_next = state_next, state
-        representative = smallest_members(label, clump_count)
-        seeded = wp.empty(c, dtype=wp.int32, device=device)
-        wp.launch(sk.join_nearest_seed, dim=c,
-                  inputs=[label, representative, neighbour_index, pair_distance, radius, state], outputs=[seeded],
-                  device=device)
-        label, clump_count = dense_labels(seeded)
-        dirty = wp.empty(c, dtype=wp.int32, device=device)
-        wp.launch(sk.mark_touched, dim=c, inputs=[state, dirty], device=device)
-        spread_state = (spread, dirty)
-        radius *= 0.5
-        report(progress, "guard", (split_round + 1) / _MAX_SPLIT_ROUNDS)
-    return label, clump_count, None
-
-
 @dataclass
 class Clustering:
     """What the clustering leaves on the device for the later stages.
@@ -334,6 +263,10 @@ class Clustering:
     neighbour_index: wp.array
     pair_distance: wp.array
     slices: ClumpSlices | None = None
+    threshold: float = 0.0
+    spacing: float = 0.0
+    budget_met: bool = True
+    rounds: dict | None = None
 
 
 def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None,
@@ -360,171 +293,70 @@ def neighbour_distances(dg: DeviceGroom, params: ClumpParams, progress: Progress
     return resampled, neighbour_index, pair_distance
 
 
-def _merge_under_bound(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
-                       pair_distance: wp.array, resampled: Resampled, params: ClumpParams,
-                       progress: ProgressCallback, known=None):
-    """Merge linked clumps by centroid linkage while a conservative estimate says the spread bound
-    holds, so the pieces of a split chain grow back to clumps as large as the bound allows.
-
-    Each round, every clump proposes its cheapest feasible linked clump; the smaller of a pair
-    moves, a clump that receives does not move, and a target takes all its givers when the sum of
-    their pulls on its centroid keeps the bound (else only its cheapest giver).
-
-    ``known`` (centroid trajectories and spreads of ``label``) spares the first round computing
-    them. Returns dense labels, their count, and their centroid trajectories (None when the last
-    round still merged)."""
-    device = dg.device
-    merges = wp.zeros(1, dtype=wp.int32, device=device)
-    bound = float(params.max_member_distance)
-    inv_quantum = float(2.0**40 / max(bound, 1e-30) / max(dg.curve_count, 1))
-    # clump ids stay those of the first round (a merged clump takes its target's id), so the
-    # sums and spreads of clumps no merge touched carry over; ids are made dense at the end
-    count = clump_count
-    dirty_clump = None
-    slices = None if known is None else known[0]
-    spread_state = None
-    best = wp.empty(count, dtype=wp.int64, device=device)
-    receives = wp.empty(count, dtype=wp.int32, device=device)
-    inflow = wp.empty(count, dtype=wp.int64, device=device)
-    best_giver = wp.empty(count, dtype=wp.int64, device=device)
-    merge_into = wp.empty(count, dtype=wp.int32, device=device)
-    changed = wp.empty(count, dtype=wp.int32, device=device)
-    link_count = wp.zeros(1, dtype=wp.int32, device=device)
-    link_from = link_to = wp.empty(0, dtype=wp.int32, device=device)
-    wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
-              inputs=[label, neighbour_index, pair_distance, float(params.threshold), 0],
-              outputs=[link_from, link_to, link_count], device=device)
-    links = int(link_count.numpy()[0])
-    if links:
-        link_from = wp.empty(links, dtype=wp.int32, device=device)
-        link_to = wp.empty(links, dtype=wp.int32, device=device)
-        link_count.zero_()
-        wp.launch(mk.collect_cross_links, dim=neighbour_index.shape,
-                  inputs=[label, neighbour_index, pair_distance, float(params.threshold), 1],
-                  outputs=[link_from, link_to, link_count], device=device)
-    settled = links == 0
-    for merge_round in range(_MAX_MERGE_ROUNDS):
-        if links == 0:
-            break
-        if merge_round == 0 and known is not None:
-            slices, spread, clump_spread = known
-        else:
-            slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
-            spread, clump_spread = member_spread(dg, label, count, slices, resampled,
-                                                 params.first_compared_sample, params.search_window, spread_state)
-        size = clump_sizes(label, count)
-        best.fill_(9223372036854775807)
-        wp.launch(mk.propose_merges, dim=links,
-                  inputs=[label, link_from, link_to, slices.centroid, slices.clump_length, clump_spread, size,
-                          params.first_compared_sample, params.search_window, bound],
-                  outputs=[best], device=device)
-        receives.zero_()
-        wp.launch(mk.mark_receivers, dim=count, inputs=[best, size], outputs=[receives], device=device)
-        inflow.zero_()
-        best_giver.fill_(9223372036854775807)
-        wp.launch(mk.gather_givers, dim=count, inputs=[best, size, receives, bound, inv_quantum],
-                  outputs=[inflow, best_giver], device=device)
-        changed.zero_()
-        merges.zero_()
-        wp.launch(mk.accept_givers, dim=count,
-                  inputs=[best, size, clump_spread, receives, inflow, best_giver, bound, inv_quantum],
-                  outputs=[merge_into, merges, changed], device=device)
-        if int(merges.numpy()[0]) == 0:
-            settled = True
-            break
-        merged = wp.empty_like(label)
-        dirty = wp.empty_like(label)
-        wp.launch(mk.apply_merges, dim=dg.curve_count, inputs=[label, merge_into, changed], outputs=[merged, dirty],
-                  device=device)
-        label = merged
-        spread_state = (spread, dirty)
-        dirty_clump = wp.clone(changed)
-        report(progress, "merge", (merge_round + 1) / _MAX_MERGE_ROUNDS)
-    dense, dense_count = dense_labels(label)
-    if not settled or slices is None:
-        return dense, dense_count, None
-    return dense, dense_count, renumber_slices(slices, label, dense, dense_count)
-
-
-def _dissolve_small_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
-                           resampled: Resampled, params: ClumpParams, known: ClumpSlices | None = None):
-    """Move the curves of clumps under ``min_clump_size`` into the nearest larger clump.
-
-    Each such curve looks at the clumps of its K neighbours that hold at least
-    ``min_clump_size`` curves and joins the one whose centroid trajectory it
-    lies nearest to; with the guard on, only if that distance is within
-    ``max_member_distance``. Passes repeat while curves move, so a chain of
-    small clumps drains into a large one. A curve with no such clump among its
-    neighbours stays, and its clump is kept even though it is small.
-
-    ``known`` (the centroid trajectories of ``label``) spares the first pass computing them.
-    Returns the labels, their count and their centroid trajectories (None when the last pass
-    still moved curves).
-    """
-    if params.min_clump_size <= 1:
-        return label, clump_count, known
-    device = dg.device
-    bound = params.max_member_distance if params.max_member_distance > 0.0 else 3.4e38
-    changed = wp.zeros(1, dtype=wp.int32, device=device)
-    # clump ids stay those of the first pass, so the centroids of clumps no curve left or joined
-    # carry over; ids are made dense at the end
-    count = clump_count
-    slices = known
-    dirty_clump = None
-    settled = False
-    for dissolve_pass in range(_MAX_DISSOLVE_PASSES):
-        if dissolve_pass > 0 or slices is None:
-            slices = clump_slices(dg, label, count, resampled.length, params.samples, slices, dirty_clump)
-        size = clump_sizes(label, count)
-        rank = smallest_members(label, count)
-        changed.zero_()
-        moved = wp.empty_like(label)
-        wp.launch(mk.absorb_small_clumps, dim=dg.curve_count,
-                  inputs=[label, size, neighbour_index, resampled.samples, resampled.length, slices.centroid,
-                          slices.clump_length, params.first_compared_sample, params.search_window,
-                          int(params.min_clump_size), float(bound), rank],
-                  outputs=[moved, changed], device=device)
-        if int(changed.numpy()[0]) == 0:
-            settled = True
-            break
-        dirty_clump = wp.zeros(count, dtype=wp.int32, device=device)
-        wp.launch(mk.mark_moved, dim=dg.curve_count, inputs=[label, moved, dirty_clump], device=device)
-        label = moved
-    dense, dense_count = dense_labels(label)
-    if not settled:
-        return dense, dense_count, None
-    return dense, dense_count, renumber_slices(slices, label, dense, dense_count)
+def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
+    """The groom's root spacing relative to its curves' length: the median over curves of the
+    distance to the 4th nearest root (half of it: about the gap between neighbouring roots) over
+    the curve's length. Medians keep outlier points and duplicated roots from moving it."""
+    k = neighbour_dist2.shape[1]
+    if k == 0 or neighbour_dist2.shape[0] < 2:
+        return 0.0
+    column = min(3, k - 1)
+    dist2 = neighbour_dist2.numpy()[:, column].astype(np.float64)
+    length = curve_length.numpy().astype(np.float64)
+    ok = (dist2 < 1.0e38) & (length > 0.0)
+    if not np.any(ok):
+        return 0.0
+    return float(np.median(np.sqrt(dist2[ok]) / length[ok]) * 0.5)
 
 
 def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
-    """Cluster curves by trajectory, following the spec's Clustering section.
+    """Cluster curves by trajectory.
 
-    1. Resample every curve at ``params.samples`` arc fractions.
-    2. Find each curve's ``params.neighbours`` nearest roots.
-    3. Link each (curve, neighbour) pair whose relative trajectory distance is
-       under ``params.threshold``; union-find gives the components.
-    4. Chaining guard (``params.max_member_distance > 0``): a component whose
-       members stray further than that from its centroid trajectory is split
-       around seed curves (each member joining its nearest linked seed;
-       repeated at half the link radius while any piece is still too spread),
-       then linked pieces merge back by centroid linkage for as long as the
-       merged clump is estimated (conservatively) to keep every member within the bound.
-    5. Clumps under ``params.min_clump_size`` are dissolved: each curve joins
-       the larger clump among its neighbours' whose centroid trajectory it
-       lies nearest to (with the guard on, only within ``max_member_distance``).
-       A curve with no such clump keeps its own.
+    1. Resample every curve at ``params.samples`` arc fractions and find each curve's
+       ``params.neighbours`` nearest roots.
+    2. The effective threshold is ``params.threshold``, raised to ``SPACING_FLOOR`` root spacings
+       (relative to length) on grooms whose roots lie further apart than that: curves a root gap
+       apart cannot be told apart more finely. The guard scales with it.
+    3. Starting partition: every curve alone (default), or with ``max_member_distance=0`` the spec's
+       plain union-find over neighbour pairs whose trajectory distance is under the threshold.
+    4. :func:`~warp_clumps.agglomerate.agglomerate`: clumps under ``min_clump_size`` join their
+       nearest clump; then clumps merge by centroid-trajectory distance up to the threshold (the
+       guard bounding each merged clump's spread), or down to the clump budget.
     """
-    resampled, neighbour_index, pair_distance = neighbour_distances(dg, params, progress)
-    label, clump_count = dense_labels(connected_components(neighbour_index, pair_distance, params.threshold))
-    report(progress, "union-find", 1.0)
-    slices = None
-    if params.max_member_distance > 0.0:
-        label, clump_count, known = _split_spread_clumps(dg, label, clump_count, neighbour_index, pair_distance,
-                                                         resampled, params, progress)
-        label, clump_count, slices = _merge_under_bound(dg, label, clump_count, neighbour_index, pair_distance,
-                                                        resampled, params, progress, known)
-    report(progress, "guard", 1.0)
-    label, clump_count, slices = _dissolve_small_clumps(dg, label, clump_count, neighbour_index, resampled, params,
-                                                        slices)
-    report(progress, "dissolve", 1.0)
-    return Clustering(label, clump_count, resampled, neighbour_index, pair_distance, slices)
+    device = dg.device
+    resampled = resample(dg, params.samples)
+    report(progress, "resample", 1.0)
+    neighbour_index, neighbour_dist2 = nearest_roots(dg, params.neighbours)
+    report(progress, "neighbours", 1.0)
+    spacing = root_spacing(neighbour_dist2, resampled.length)
+    threshold = max(params.threshold, SPACING_FLOOR * spacing)
+    scale = threshold / params.threshold if params.threshold > 0.0 else 1.0
+    guard = params.max_member_distance * scale
+    pair_distance = None
+    if params.max_member_distance == 0.0:
+        pair_distance = wp.empty(neighbour_index.shape, dtype=wp.float32, device=device)
+        wp.launch(tk.pair_distances, dim=neighbour_index.shape,
+                  inputs=[resampled.samples, resampled.length, neighbour_index, params.first_compared_sample,
+                          params.search_window, float(threshold)],
+                  outputs=[pair_distance], device=device)
+        wp.launch(tk.copy_mirrored_distances, dim=neighbour_index.shape, inputs=[neighbour_index],
+                  outputs=[pair_distance], device=device)
+        start, start_count = dense_labels(connected_components(neighbour_index, pair_distance, threshold))
+        report(progress, "union-find", 1.0)
+    else:
+        start, start_count = iota(dg.curve_count, device), dg.curve_count
+    # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
+    # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length
+    lengths = resampled.length.numpy()
+    step = float(np.quantile(lengths, 0.95)) / (params.samples - 1) if lengths.size else 1.0
+    local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
+    sliced = resample(dg, params.samples, local_spacing, known_length=resampled.length)
+    target = params.target_clump_count(dg.curve_count)
+    merged = agglomerate(dg, start, start_count, neighbour_index, sliced, resampled.length,
+                         sample_start=params.sample_start, window=params.search_window, min_size=params.min_clump_size,
+                         threshold=threshold if params.max_member_distance > 0.0 else 0.0,
+                         spread_bound=guard, target=target, progress=progress)
+    report(progress, "merge", 1.0)
+    rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
+    return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance, None,
+                      threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds)

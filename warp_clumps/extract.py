@@ -129,6 +129,22 @@ def _selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> tuple[Groom, np.
     return guides, source, local, guide_offsets
 
 
+def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: ClumpParams,
+                      budget_met: bool) -> list[str]:
+    """Say when clumping did little or a budget could not be met, with the parameter to change."""
+    warnings = []
+    target = params.target_clump_count(curve_count)
+    if target is not None and not budget_met:
+        warnings.append(f"guide budget not met: asked for {target} clumps, got {clump_count} "
+                        f"(min_clump_size={params.min_clump_size} leaves no finer partition; lower it)")
+    if curve_count >= 2 * params.min_clump_size and stats["mean_clump_size"] < 2 * params.min_clump_size:
+        hint = ("lower curves_per_guide/clump_count" if target is not None
+                else "raise threshold (--threshold) or set a guide budget (--clump-count / --curves-per-guide)")
+        warnings.append(f"clumping did little: mean clump size {stats['mean_clump_size']:.1f} curves is under "
+                        f"2 x min_clump_size ({2 * params.min_clump_size}); {hint}")
+    return warnings
+
+
 def extract_clumps(
     groom: Groom | DeviceGroom,
     *,
@@ -229,10 +245,18 @@ def extract_clumps(
     stats = {
         "clump_count": clump_count,
         "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
+        "smallest_clump": int(sizes.min()) if clump_count else 0,
         "largest_clump": int(sizes.max()) if clump_count else 0,
+        "clumps_under_min_size": int(np.count_nonzero(sizes < params.min_clump_size)),
         "mean_member_distance": float(spread_host.mean()),
         "max_member_distance": float(spread_host.max()),
     }
+    if clump_ids is None:
+        stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing, rounds=clustering.rounds)
+    stats["warnings"] = _quality_warnings(groom.curve_count, clump_count, stats, params,
+                                          clustering.budget_met if clump_ids is None else True)
+    for message in stats["warnings"]:
+        _log.warning(message)
     return ClumpResult(
         clumpid=label_host,
         clump_count=clump_count,

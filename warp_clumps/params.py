@@ -58,6 +58,10 @@ class ClumpParams:
             guide's arc length.
         clump_attribute: Name of the curve attribute read as external clump
             ids when ``clump_ids`` is ``True``, and written on output.
+        clump_count: Guide budget: exactly this many clumps (whenever the
+            groom has enough curves), in place of the threshold cut. 0: off.
+        curves_per_guide: Guide budget as curves per clump: ``round(C / M)``
+            clumps. 0: off. At most one of the two budgets may be set.
     """
 
     neighbours: int = 16
@@ -76,6 +80,8 @@ class ClumpParams:
     smoothing_strength: float = 0.5
     slab_fraction: float = 0.05
     clump_attribute: str = "clumpid"
+    clump_count: int = 0
+    curves_per_guide: int = 0
 
     def __post_init__(self) -> None:
         def integer(name: str, low: int, high: int | None = None) -> None:
@@ -113,6 +119,11 @@ class ClumpParams:
         real("slab_fraction", 0.0, 1.0)
         if self.slab_fraction <= 0.0:
             raise GroomError(f"parameter slab_fraction={self.slab_fraction} must be in (0, 1]")
+        integer("clump_count", 0)
+        integer("curves_per_guide", 0)
+        if self.clump_count and self.curves_per_guide:
+            raise GroomError(f"parameters clump_count={self.clump_count} and curves_per_guide={self.curves_per_guide} "
+                             f"both set a guide budget; set one")
         if not isinstance(self.clump_attribute, str) or not self.clump_attribute:
             raise GroomError(f"parameter clump_attribute={self.clump_attribute!r} must be a non-empty string")
 
@@ -120,6 +131,14 @@ class ClumpParams:
     def first_compared_sample(self) -> int:
         """Index of the first sample at or past ``sample_start``."""
         return min(self.samples - 1, int(math.ceil(self.sample_start * (self.samples - 1) - 1e-9)))
+
+    def target_clump_count(self, curve_count: int) -> int | None:
+        """The clump count the budget asks for on a groom of ``curve_count`` curves, or None."""
+        if self.clump_count:
+            return min(self.clump_count, curve_count)
+        if self.curves_per_guide:
+            return max(1, min(curve_count, int(round(curve_count / self.curves_per_guide))))
+        return None
 
     def replace(self, **changes: Any) -> "ClumpParams":
         """Return a copy with some fields changed (validated again)."""

@@ -1,0 +1,492 @@
+"""Agglomeration of clumps by centroid-trajectory distance: the clump graph, its edge costs,
+proposals, hooking and merging of per-clump fixed-point sums.
+
+Clumps are numbered ``0..K0-1`` once (the starting partition) and keep those ids; a merged clump
+points at the clump it joined through ``parent``. Every decision compares integers: an edge's cost
+is quantised into the high half of an int64 key whose low half is the edge's index, so both ends of
+an edge see the same key and ties go to the lower index.
+"""
+
+import warp as wp
+
+from .fixedpoint import from_fixed, to_fixed
+from .trajectory import point_segment_dist2
+
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
+
+# "no key" / "no edge": larger than any packed key
+NO_KEY = wp.constant(wp.int64(9223372036854775807))
+# quantum of edge costs in keys: relative distances are compared to 1e-7 of a curve length
+COST_SCALE = wp.constant(1.0e7)
+LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
+
+
+@wp.func
+def pack_edge_key(cost: float, edge: int) -> wp.int64:
+    q = wp.int64(LARGEST_COST_Q)
+    if cost * COST_SCALE < 2147483647.0:
+        q = wp.int64(cost * COST_SCALE)
+    return (q << wp.int64(32)) | wp.int64(edge)
+
+
+@wp.func
+def key_edge(key: wp.int64) -> int:
+    return int(key & wp.int64(4294967295))
+
+
+@wp.func
+def pair_key(a: int, b: int) -> wp.int64:
+    lo = wp.min(a, b)
+    hi = wp.max(a, b)
+    return (wp.int64(lo) << wp.int64(32)) | wp.int64(hi)
+
+
+@wp.kernel
+def local_slice_spacing(
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    curve_length: wp.array(dtype=wp.float32),
+    slice_count: int,
+    # outputs
+    spacing: wp.array(dtype=wp.float32),
+):
+    """Arc step of a curve's slices: the longest of it and its root neighbours in ``slice_count - 1``
+    steps, so neighbours share slice positions and a member cut short stops early instead of being
+    stretched over the clump."""
+    c = wp.tid()
+    longest = curve_length[c]
+    for n in range(neighbour_index.shape[1]):
+        o = neighbour_index[c, n]
+        if o >= 0:
+            longest = wp.max(longest, curve_length[o])
+    spacing[c] = wp.max(longest, 1.0e-30) / float(slice_count - 1)
+
+
+@wp.kernel
+def accumulate_members(
+    label: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    curve_length: wp.array(dtype=wp.float32),
+    inv_quantum: float,
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+):
+    """Per clump: fixed-point sums of its members' slice positions, members per slice, members,
+    longest member."""
+    c, j = wp.tid()
+    k = label[c]
+    if j == 0:
+        wp.atomic_add(size, k, 1)
+        wp.atomic_max(longest, k, curve_length[c])
+    if j >= valid_samples[c]:
+        return
+    p = slice_samples[c, j]
+    wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 2, to_fixed(p[2], inv_quantum))
+    wp.atomic_add(slice_hits, k, j, 1)
+
+
+@wp.kernel
+def finish_clump_centroids(
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    # outputs
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
+    """Mean position per (clump, slice) of the flagged clumps, and how many slices any member reaches."""
+    k = wp.tid()
+    if dirty[k] == 0:
+        return
+    n = int(0)
+    for j in range(centroid.shape[1]):
+        h = slice_hits[k, j]
+        if h > 0:
+            centroid[k, j] = wp.vec3(
+                from_fixed(slice_sum[k, j, 0], h, inv_quantum),
+                from_fixed(slice_sum[k, j, 1], h, inv_quantum),
+                from_fixed(slice_sum[k, j, 2], h, inv_quantum),
+            )
+            n = j + 1
+    reach[k] = wp.max(n, 1)
+    dirty[k] = 0
+
+
+@wp.func
+def mean_distance_to_centroid_line(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    a: int,
+    b: int,
+    sample_start: float,
+    window: int,
+) -> float:
+    """Mean distance from clump ``a``'s centroid slices (from ``sample_start`` of its extent on) to
+    clump ``b``'s centroid polyline, searching ``b``'s segments within ``window`` slices of the same
+    index (0: all), so paths that wind or stretch a little still match."""
+    na = reach[a]
+    nb = reach[b]
+    first = wp.clamp(int(wp.ceil(sample_start * float(na - 1) - 1.0e-6)), 0, na - 1)
+    total = float(0.0)
+    for j in range(first, na):
+        p = centroid[a, j]
+        best = float(3.4e38)
+        if nb == 1:
+            best = wp.length_sq(p - centroid[b, 0])
+        else:
+            lo = int(0)
+            hi = nb - 2
+            if window > 0:
+                centre = wp.min(j, nb - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(nb - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, centroid[b, s], centroid[b, s + 1]))
+        total += wp.sqrt(best)
+    return total / float(na - first)
+
+
+@wp.func
+def centroid_distance(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+    window: int,
+) -> float:
+    """Distance between two clumps' centroid trajectories: the smaller of the two directions' mean
+    nearest distance (so a clump of members cut short matches the long clump it lies along),
+    relative to the longer clump's longest member."""
+    d = wp.min(mean_distance_to_centroid_line(centroid, reach, a, b, sample_start, window),
+               mean_distance_to_centroid_line(centroid, reach, b, a, sample_start, window))
+    return d / wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+
+
+@wp.kernel
+def curve_edge_keys(
+    label: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+):
+    """One key per (curve, neighbour) slot: the pair of clumps it joins, or NO_KEY inside a clump."""
+    c, n = wp.tid()
+    slot = c * neighbour_index.shape[1] + n
+    o = neighbour_index[c, n]
+    keys[slot] = NO_KEY
+    if o >= 0:
+        a = label[c]
+        b = label[o]
+        if a != b:
+            keys[slot] = pair_key(a, b)
+
+
+@wp.kernel
+def relabel_edge_keys(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    edge_count: int,
+    parent: wp.array(dtype=wp.int32),
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+):
+    """The clump pairs of the current edges after a round's merges (NO_KEY where the ends merged)."""
+    e = wp.tid()
+    keys[e] = NO_KEY
+    if e >= edge_count:
+        return
+    a = parent[edge_u[e]]
+    b = parent[edge_v[e]]
+    if a != b:
+        keys[e] = pair_key(a, b)
+
+
+@wp.kernel
+def flag_unique_keys(keys: wp.array(dtype=wp.int64), count: int, head: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    head[i] = 0
+    if i < count and keys[i] != NO_KEY:
+        if i == 0 or keys[i - 1] != keys[i]:
+            head[i] = 1
+
+
+@wp.kernel
+def scatter_unique_keys(
+    keys: wp.array(dtype=wp.int64),
+    head: wp.array(dtype=wp.int32),
+    head_scan: wp.array(dtype=wp.int32),
+    # outputs
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    if head[i] == 0:
+        return
+    e = head_scan[i] - 1
+    edge_u[e] = int(keys[i] >> wp.int64(32))
+    edge_v[e] = int(keys[i] & wp.int64(4294967295))
+
+
+@wp.kernel
+def nearest_clump_by_root(
+    parent: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    has_edge: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    min_size: int,
+    all_live: int,
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+    key_offset: int,
+):
+    """For a live clump with no edge left (small ones only unless ``all_live``), an edge to the live
+    clump whose root centroid is nearest (ties to the lower id): brute force over clumps, used only
+    for the few clumps the root-neighbour graph leaves isolated."""
+    k = wp.tid()
+    keys[key_offset + k] = NO_KEY
+    if parent[k] != k or has_edge[k] != 0:
+        return
+    if all_live == 0 and size[k] >= min_size:
+        return
+    best = float(3.4e38)
+    best_k = int(-1)
+    p = centroid[k, 0]
+    for o in range(parent.shape[0]):
+        if o != k and parent[o] == o:
+            d = wp.length_sq(centroid[o, 0] - p)
+            if d < best:
+                best = d
+                best_k = o
+    if best_k >= 0:
+        keys[key_offset + k] = pair_key(k, best_k)
+
+
+@wp.kernel
+def mark_edge_ends(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
+                   has_edge: wp.array(dtype=wp.int32)):
+    e = wp.tid()
+    has_edge[edge_u[e]] = 1
+    has_edge[edge_v[e]] = 1
+
+
+@wp.kernel
+def edge_costs(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """Centroid-trajectory distance of every clump pair, and the smallest packed key of all."""
+    e = wp.tid()
+    d = centroid_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start, window)
+    cost[e] = d
+    wp.atomic_min(lowest, 0, pack_edge_key(d, e))
+
+
+@wp.func
+def merged_spread(na: float, sa: float, nb: float, sb: float, d: float) -> float:
+    """Upper bound of the mean member distance to the centroid of two merged clumps (the triangle
+    inequality through each old centroid, which moves by the other's share of ``d``)."""
+    n = na + nb
+    return (na * (sa + d * nb / n) + nb * (sb + d * na / n)) / n
+
+
+@wp.kernel
+def propose_merges(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    mode: int,
+    min_size: int,
+    level: float,
+    spread_bound: float,
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Every clump's cheapest eligible edge. Mode 0 (minimum size): a clump under ``min_size``
+    proposes along any edge. Mode 1 (agglomeration): both ends propose along edges costing at most
+    ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
+    e = wp.tid()
+    a = edge_u[e]
+    b = edge_v[e]
+    d = cost[e]
+    key = pack_edge_key(d, e)
+    if mode == 0:
+        if size[a] < min_size:
+            wp.atomic_min(best, a, key)
+        if size[b] < min_size:
+            wp.atomic_min(best, b, key)
+        return
+    if d > level:
+        return
+    if merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound:
+        return
+    wp.atomic_min(best, a, key)
+    wp.atomic_min(best, b, key)
+
+
+@wp.kernel
+def hook_clumps(
+    best: wp.array(dtype=wp.int64),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    mode: int,
+    key_cutoff: wp.int64,
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    mutual_key: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
+):
+    """Hook clumps onto their proposal. Mode 0: every proposing clump hooks onto its partner, except
+    that of a mutual pair only the higher id hooks (so no cycle forms). Mode 1: only mutual pairs
+    merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
+    ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
+    ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs."""
+    k = wp.tid()
+    mutual_key[k] = NO_KEY
+    key = best[k]
+    if key == NO_KEY:
+        return
+    e = key_edge(key)
+    partner = edge_u[e]
+    if partner == k:
+        partner = edge_v[e]
+    mutual = best[partner] == key
+    if mutual and k < partner:
+        mutual_key[k] = key
+        wp.atomic_add(counts, 1, 1)
+    if mode == 0:
+        if (not mutual) or k > partner:
+            parent[k] = partner
+            wp.atomic_add(counts, 0, 1)
+        return
+    if mutual and k > partner and key <= key_cutoff:
+        parent[k] = partner
+        wp.atomic_add(counts, 0, 1)
+
+
+@wp.kernel
+def jump_parents(parent: wp.array(dtype=wp.int32), parent_next: wp.array(dtype=wp.int32)):
+    k = wp.tid()
+    parent_next[k] = parent[parent[k]]
+
+
+@wp.kernel
+def merge_into_parents(
+    parent: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    dirty: wp.array(dtype=wp.int32),
+):
+    """Add the sums of every clump that hooked this round into the clump it now belongs to
+    (integer atomics: the same totals in any order)."""
+    k, j = wp.tid()
+    if merged_now[k] == 0:
+        return
+    r = parent[k]
+    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
+    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
+    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
+    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
+    if j == 0:
+        wp.atomic_add(size, r, size[k])
+        wp.atomic_max(longest, r, longest[k])
+        dirty[r] = 1
+
+
+@wp.kernel
+def flag_hooked(parent_before: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32),
+                merged_now: wp.array(dtype=wp.int32)):
+    """Clumps that were live before this round and hooked onto another during it."""
+    k = wp.tid()
+    merged_now[k] = 0
+    if parent_before[k] == k and parent[k] != k:
+        merged_now[k] = 1
+
+
+@wp.kernel
+def update_spread_bounds(
+    parent: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
+    cost: wp.array(dtype=wp.float32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
+    # outputs
+    spread: wp.array(dtype=wp.float32),
+):
+    """Spread bound of the clumps a mutual pair merged into (mode 1: one giver per receiver)."""
+    k = wp.tid()
+    if merged_now[k] == 0:
+        return
+    r = parent[k]
+    d = cost[key_edge(best[k])]
+    spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]), spread_before[k], d)
+
+
+@wp.kernel
+def member_spread_sums(
+    label: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    inv_quantum: float,
+    # outputs
+    spread_sum: wp.array(dtype=wp.int64),
+):
+    """Each curve's mean distance to its clump's centroid over its slices (relative to the clump's
+    longest member), summed per clump in fixed point."""
+    c = wp.tid()
+    k = parent[label[c]]
+    n = valid_samples[c]
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        total += wp.length(slice_samples[c, j] - centroid[k, j])
+    d = total / (float(n - first) * wp.max(longest[k], 1.0e-30))
+    wp.atomic_add(spread_sum, k, to_fixed(wp.min(d, 1.0e3), inv_quantum))
+
+
+@wp.kernel
+def finish_spreads(spread_sum: wp.array(dtype=wp.int64), size: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32),
+                   inv_quantum: float, spread: wp.array(dtype=wp.float32)):
+    k = wp.tid()
+    if parent[k] == k and size[k] > 0:
+        spread[k] = from_fixed(spread_sum[k], size[k], inv_quantum)
+
+
+@wp.kernel
+def resolve_labels(label: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
+    """Curve labels after agglomeration: the clump each curve's starting clump ended in."""
+    c = wp.tid()
+    out[c] = parent[label[c]]
+
+
+@wp.kernel
+def pair_key_copy(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int64)):
+    e = wp.tid()
+    keys[e] = pair_key(edge_u[e], edge_v[e])

@@ -1,0 +1,359 @@
+"""Clump agglomeration: minimum clump size, threshold cut and guide budget on one clump graph.
+
+Starting from a partition (every curve alone, or union-find components), clumps merge by the
+distance between their centroid trajectories, in parallel rounds over a graph whose edges are the
+clump pairs that the K nearest roots connect:
+
+1. **Minimum size** (Borůvka rounds): every clump under ``min_clump_size`` hooks onto its nearest
+   clump; rounds repeat until none is left (or one clump holds the groom). Nothing vetoes these.
+2. **Threshold** (mutual-nearest rounds): clumps whose centroid trajectories lie within a level merge
+   in mutual pairs, while the merged clump's spread bound stays under the guard. The level is the
+   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, and rounds stop once it passes
+   the threshold: every call runs the same sequence of rounds and the threshold only says where to
+   stop, so a larger threshold never gives more clumps.
+3. **Budget** (``clump_count``): the same rounds with no threshold until the count is reached; the
+   last round merges only the cheapest pairs needed to land on it exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .device_groom import DeviceGroom
+from .kernels import agglomerate as ak
+from .progress import ProgressCallback, report
+
+__all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "ladder_level"]
+
+_log = logging.getLogger(__name__)
+
+# rungs of the level ladder per doubling of the distance
+LADDER_STEPS = 8
+# a round count no groom reaches (each round merges at least one pair); a bound against bugs
+_MAX_ROUNDS = 100000
+_NO_KEY = 9223372036854775807
+
+
+def ladder_level(cost: float) -> float:
+    """The smallest rung ``2**(k / LADDER_STEPS)`` at or above ``cost``."""
+    if cost <= 0.0:
+        return 0.0
+    k = math.ceil(math.log2(cost) * LADDER_STEPS - 1e-9)
+    return 2.0 ** (k / LADDER_STEPS)
+
+
+@dataclass
+class Agglomeration:
+    """What the agglomeration did.
+
+    Attributes:
+        label: int32 ``[C]`` final clump per curve row (values in ``[0, C)``, not dense).
+        clump_count: Clumps left.
+        min_size_rounds: Borůvka rounds of the minimum-size phase.
+        merge_rounds: Rounds of the threshold or budget phase.
+        level: The last level the merges ran at.
+        budget_met: False when ``target`` was asked for and could not be reached.
+    """
+
+    label: wp.array
+    clump_count: int
+    min_size_rounds: int
+    merge_rounds: int
+    level: float
+    budget_met: bool
+
+
+def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
+                curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
+                spread_bound: float, target: int | None, progress: ProgressCallback = None) -> Agglomeration:
+    """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
+
+    Args:
+        dg: The groom on the device.
+        label: int32 ``[C]`` starting clump per curve row, dense.
+        clump_count: Clumps in ``label``.
+        neighbour_index: int32 ``[C, K]`` root neighbours.
+        sliced: Curves sliced at their local spacing (``samples``, ``valid``).
+        curve_length: float32 ``[C]``.
+        sample_start: Arc fraction before which slices are not compared.
+        window: Slices searched either side when matching centroid paths (0: all).
+        min_size: No clump ends smaller, unless the groom is.
+        threshold: Relative centroid distance up to which clumps merge (threshold mode).
+        spread_bound: Guard: a threshold merge must keep the merged clump's spread bound under it.
+        target: Clump count to reach instead of the threshold cut (None for threshold mode).
+        progress: Optional progress callback.
+
+    Returns:
+        An :class:`Agglomeration`.
+    """
+    graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window)
+    min_rounds = graph.enforce_min_size(min_size)
+    report(progress, "min size", 1.0)
+    _log.debug("minimum size: %d clumps after %d rounds", graph.live, min_rounds)
+    if target is None:
+        graph.exact_spreads()
+        rounds, level = graph.merge_to(threshold, None, spread_bound, progress)
+    else:
+        rounds, level = graph.merge_to(None, target, spread_bound, progress)
+    _log.debug("merges: %d clumps after %d rounds (level %g)", graph.live, rounds, level)
+    return Agglomeration(graph.final_label(), graph.live, min_rounds, rounds, level,
+                         target is None or graph.live == target)
+
+
+class ClumpGraph:
+    """Clumps of one partition with their centroid trajectories, sizes and spread bounds, and the
+    graph of clump pairs the root neighbours connect. Buffers are allocated once per call.
+
+    Args:
+        dg: The groom on the device.
+        label: int32 ``[C]`` starting clump per curve row, dense ``0..K0-1``.
+        clump_count: K0.
+        neighbour_index: int32 ``[C, K]`` root neighbours, -1 padded.
+        sliced: Curve slices (``samples [C, S]`` vec3 and ``valid [C]``) at each curve's local spacing.
+        curve_length: float32 ``[C]``.
+        sample_start: Arc fraction before which slices are not compared.
+    """
+
+    def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
+                 sliced, curve_length: wp.array, sample_start: float, window: int = 3):
+        device = dg.device
+        self.device = device
+        self.dg = dg
+        self.label = label
+        self.count = clump_count
+        self.live = clump_count
+        self.sliced = sliced
+        self.sample_start = float(sample_start)
+        self.window = int(window)
+        k0 = clump_count
+        s = sliced.samples.shape[1]
+        self.slice_sum = wp.zeros((k0, s, 3), dtype=wp.int64, device=device)
+        self.slice_hits = wp.zeros((k0, s), dtype=wp.int32, device=device)
+        self.size = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.longest = wp.zeros(k0, dtype=wp.float32, device=device)
+        self.centroid = wp.zeros((k0, s), dtype=wp.vec3, device=device)
+        self.reach = wp.ones(k0, dtype=wp.int32, device=device)
+        self.dirty = wp.ones(k0, dtype=wp.int32, device=device)
+        self.spread = wp.zeros(k0, dtype=wp.float32, device=device)
+        self.parent = wp.array(np.arange(k0, dtype=np.int32), device=device)
+        self.parent_scratch = wp.empty(k0, dtype=wp.int32, device=device)
+        self.parent_before = wp.empty(k0, dtype=wp.int32, device=device)
+        self.merged_now = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.best = wp.empty(k0, dtype=wp.int64, device=device)
+        self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
+        self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.counts = wp.zeros(2, dtype=wp.int32, device=device)
+        self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
+        self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
+        self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
+        wp.launch(ak.accumulate_members, dim=sliced.samples.shape,
+                  inputs=[label, sliced.samples, sliced.valid, curve_length, dg.inv_quantum],
+                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest], device=device)
+        self._finish_centroids()
+        # edge keys: one slot per (curve, neighbour) plus one per clump for isolated clumps
+        c, k = neighbour_index.shape
+        self.capacity = c * k + k0
+        self.keys = wp.empty(2 * self.capacity, dtype=wp.int64, device=device)
+        self.key_values = wp.zeros(2 * self.capacity, dtype=wp.int32, device=device)
+        self.head = wp.empty(self.capacity, dtype=wp.int32, device=device)
+        self.head_scan = wp.empty(self.capacity, dtype=wp.int32, device=device)
+        self.edge_u = wp.empty(self.capacity, dtype=wp.int32, device=device)
+        self.edge_v = wp.empty(self.capacity, dtype=wp.int32, device=device)
+        self.cost = wp.empty(self.capacity, dtype=wp.float32, device=device)
+        self.edge_count = 0
+        keys = self.keys[: c * k]
+        wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
+        self._rebuild_edges(c * k)
+
+    # -- graph upkeep ---------------------------------------------------------------------------
+
+    def _finish_centroids(self) -> None:
+        wp.launch(ak.finish_clump_centroids, dim=self.count,
+                  inputs=[self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty],
+                  outputs=[self.centroid, self.reach], device=self.device)
+
+    def _rebuild_edges(self, key_count: int) -> None:
+        """Sort the first ``key_count`` keys, keep each clump pair once, and cost the edges."""
+        device = self.device
+        self.key_values.zero_()
+        wp.utils.radix_sort_pairs(self.keys, self.key_values, key_count)
+        head = self.head[:key_count]
+        wp.launch(ak.flag_unique_keys, dim=key_count, inputs=[self.keys, key_count, head], device=device)
+        scan = self.head_scan[:key_count]
+        wp.utils.array_scan(head, scan, inclusive=True)
+        self.edge_count = int(scan[key_count - 1 : key_count].numpy()[0]) if key_count else 0
+        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, head, scan],
+                  outputs=[self.edge_u, self.edge_v], device=device)
+        self._cost_edges()
+
+    def _cost_edges(self) -> None:
+        self.lowest.fill_(_NO_KEY)
+        if self.edge_count:
+            wp.launch(ak.edge_costs, dim=self.edge_count,
+                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
+                              self.window],
+                      outputs=[self.cost, self.lowest], device=self.device)
+
+    def add_isolated_edges(self, min_size: int, all_live: bool) -> None:
+        """Give every live clump with no edge left (small ones only, unless ``all_live``) an edge to
+        the live clump with the nearest root centroid."""
+        device = self.device
+        self.has_edge.zero_()
+        if self.edge_count:
+            wp.launch(ak.mark_edge_ends, dim=self.edge_count, inputs=[self.edge_u, self.edge_v, self.has_edge],
+                      device=device)
+        n = self.edge_count
+        keys = self.keys
+        if n:
+            wp.launch(ak.pair_key_copy, dim=n, inputs=[self.edge_u, self.edge_v], outputs=[keys], device=device)
+        wp.launch(ak.nearest_clump_by_root, dim=self.count,
+                  inputs=[self.parent, self.size, self.has_edge, self.centroid, int(min_size), int(all_live)],
+                  outputs=[keys, n], device=device)
+        self._rebuild_edges(n + self.count)
+
+    # -- rounds ---------------------------------------------------------------------------------
+
+    def _propose(self, mode: int, min_size: int, level: float, spread_bound: float) -> None:
+        self.best.fill_(_NO_KEY)
+        if self.edge_count:
+            wp.launch(ak.propose_merges, dim=self.edge_count,
+                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, mode, int(min_size),
+                              float(level), float(spread_bound)],
+                      outputs=[self.best], device=self.device)
+
+    def _hook(self, mode: int, key_cutoff: int) -> tuple[int, int]:
+        """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs)."""
+        wp.copy(self.parent_before, self.parent)
+        self.counts.zero_()
+        wp.launch(ak.hook_clumps, dim=self.count,
+                  inputs=[self.best, self.edge_u, self.edge_v, mode, wp.int64(key_cutoff)],
+                  outputs=[self.parent, self.mutual_key, self.counts], device=self.device)
+        hooks, mutual = (int(v) for v in self.counts.numpy())
+        return hooks, mutual
+
+    def _apply(self, mode: int, hooks: int, jumps: int) -> None:
+        """Fold the clumps that hooked into their new clumps and rebuild the graph."""
+        device = self.device
+        for _ in range(jumps):
+            wp.launch(ak.jump_parents, dim=self.count, inputs=[self.parent, self.parent_scratch], device=device)
+            self.parent, self.parent_scratch = self.parent_scratch, self.parent
+        wp.launch(ak.flag_hooked, dim=self.count, inputs=[self.parent_before, self.parent, self.merged_now],
+                  device=device)
+        if mode == 1:
+            wp.copy(self.size_before, self.size)
+            wp.copy(self.spread_before, self.spread)
+        wp.launch(ak.merge_into_parents, dim=(self.count, self.slice_hits.shape[1]),
+                  inputs=[self.parent, self.merged_now],
+                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty], device=device)
+        if mode == 1:
+            wp.launch(ak.update_spread_bounds, dim=self.count,
+                      inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
+                              self.spread_before], outputs=[self.spread], device=device)
+        self._finish_centroids()
+        self.live -= hooks
+        n = self.edge_count
+        if n:
+            wp.launch(ak.relabel_edge_keys, dim=n, inputs=[self.edge_u, self.edge_v, n, self.parent],
+                      outputs=[self.keys], device=device)
+        self._rebuild_edges(n)
+
+    def enforce_min_size(self, min_size: int) -> int:
+        """Borůvka rounds until no live clump is under ``min_size`` (or one clump is left).
+        Returns the number of rounds."""
+        rounds = 0
+        jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
+        while self.live > 1 and min_size > 1 and rounds < _MAX_ROUNDS:
+            self._propose(0, min_size, 0.0, 0.0)
+            hooks, _ = self._hook(0, _NO_KEY)
+            rounds += 1
+            if hooks:
+                self._apply(0, hooks, jumps)
+                continue
+            # small clumps the root neighbours leave isolated get an edge to the nearest clump
+            before = self.edge_count
+            self.add_isolated_edges(min_size, all_live=False)
+            if self.edge_count == before:
+                break
+        return rounds
+
+    def exact_spreads(self) -> None:
+        """Each live clump's mean member distance to its centroid (the start of the spread bounds)."""
+        device = self.device
+        total = wp.zeros(self.count, dtype=wp.int64, device=device)
+        inv_quantum = float(2.0**40 / max(self.dg.curve_count, 1))
+        wp.launch(ak.member_spread_sums, dim=self.label.shape[0],
+                  inputs=[self.label, self.parent, self.sliced.samples, self.sliced.valid, self.centroid,
+                          self.longest, self.sample_start, inv_quantum], outputs=[total], device=device)
+        wp.launch(ak.finish_spreads, dim=self.count, inputs=[total, self.size, self.parent, inv_quantum],
+                  outputs=[self.spread], device=device)
+
+    def lowest_cost(self) -> float | None:
+        """The cheapest edge's cost, or None when no edge is left."""
+        if self.edge_count == 0:
+            return None
+        e = int(self.lowest.numpy()[0]) & 0xFFFFFFFF
+        return float(self.cost[e : e + 1].numpy()[0])
+
+    def merge_to(self, threshold: float | None, target: int | None, spread_bound: float,
+                 progress: ProgressCallback = None) -> tuple[int, float]:
+        """Mutual-nearest rounds up the level ladder: stop once the level passes ``threshold``, or
+        (with ``target``, ignoring threshold and guard) once ``target`` clumps are left.
+        Returns (rounds, last level)."""
+        rounds = 0
+        level = 0.0
+        start = self.live
+        bound = spread_bound if target is None else 3.4e38
+        while self.live > 1 and (target is None or self.live > target) and rounds < _MAX_ROUNDS:
+            cost = self.lowest_cost()
+            if cost is None:
+                if target is None:
+                    break
+                before = self.edge_count
+                self.add_isolated_edges(0, all_live=True)
+                if self.edge_count == before:
+                    break
+                continue
+            level = max(level, ladder_level(cost))
+            if threshold is not None and level > threshold:
+                break
+            self._propose(1, 0, level, bound)
+            cutoff = _NO_KEY
+            if target is not None:
+                _, mutual = self._hook(1, -1)
+                if self.live - mutual < target:
+                    # the last round: only the cheapest pairs that land exactly on the target
+                    wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
+                    need = self.live - target
+                    cutoff = int(self.keys[need - 1 : need].numpy()[0])
+                wp.copy(self.parent, self.parent_before)
+            hooks, _ = self._hook(1, cutoff)
+            rounds += 1
+            if hooks:
+                self._apply(1, hooks, 1)
+            else:
+                # every pair within the level broke the guard: go up one rung
+                level = 2.0 ** (1.0 / LADDER_STEPS) * level
+                if threshold is not None and level > threshold:
+                    break
+            if progress is not None and target is not None and start > target:
+                report(progress, "merge", min(1.0, (start - self.live) / (start - target)))
+        return rounds, level
+
+    def _sortable_mutual_keys(self) -> wp.array:
+        """The round's mutual-pair keys copied into the front of the sort buffer."""
+        wp.copy(self.keys, self.mutual_key, count=self.count)
+        self.key_values.zero_()
+        return self.keys
+
+    def final_label(self) -> wp.array:
+        out = wp.empty_like(self.label)
+        wp.launch(ak.resolve_labels, dim=self.label.shape[0], inputs=[self.label, self.parent], outputs=[out],
+                  device=self.device)
+        return out
+
+
