@@ -125,13 +125,15 @@ def mean_distance_to_centroid_line(
     reach: wp.array(dtype=wp.int32),
     a: int,
     b: int,
+    extent: int,
     sample_start: float,
     window: int,
 ) -> float:
-    """Mean distance from clump ``a``'s centroid slices (from ``sample_start`` of its extent on) to
+    """Mean distance from clump ``a``'s first ``extent`` centroid slices (from ``sample_start`` of that
+    extent on) to
     clump ``b``'s centroid polyline, searching ``b``'s segments within ``window`` slices of the same
     index (0: all), so paths that wind or stretch a little still match."""
-    na = reach[a]
+    na = extent
     nb = reach[b]
     first = wp.clamp(int(wp.ceil(sample_start * float(na - 1) - 1.0e-6)), 0, na - 1)
     total = float(0.0)
@@ -154,6 +156,55 @@ def mean_distance_to_centroid_line(
 
 
 @wp.func
+def centroid_distance_under(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+    window: int,
+    limit: float,
+) -> float:
+    """Distance between two clumps' centroid trajectories over the slices both reach (so a clump of
+    members cut short is compared along the part it shares with a long one): the mean of the two
+    directions' mean nearest distance, relative to the longer clump's longest member.
+
+    The walk stops once the result must exceed ``limit``, returning a value above it."""
+    n = wp.min(reach[a], reach[b])
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    norm = 2.0 * float(n - first) * scale
+    budget = limit * norm
+    total = float(0.0)
+    for direction in range(2):
+        p_clump = a
+        q_clump = b
+        if direction == 1:
+            p_clump = b
+            q_clump = a
+        nq = reach[q_clump]
+        for j in range(first, n):
+            if total > budget:
+                return total / norm
+            p = centroid[p_clump, j]
+            best = float(3.4e38)
+            if nq == 1:
+                best = wp.length_sq(p - centroid[q_clump, 0])
+            else:
+                lo = int(0)
+                hi = nq - 2
+                if window > 0:
+                    centre = wp.min(j, nq - 2)
+                    lo = wp.max(0, centre - window)
+                    hi = wp.min(nq - 2, centre + window)
+                for s in range(lo, hi + 1):
+                    best = wp.min(best, point_segment_dist2(p, centroid[q_clump, s], centroid[q_clump, s + 1]))
+            total += wp.sqrt(best)
+    return total / norm
+
+
+@wp.func
 def centroid_distance(
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
@@ -163,12 +214,70 @@ def centroid_distance(
     sample_start: float,
     window: int,
 ) -> float:
-    """Distance between two clumps' centroid trajectories: the smaller of the two directions' mean
-    nearest distance (so a clump of members cut short matches the long clump it lies along),
-    relative to the longer clump's longest member."""
-    d = wp.min(mean_distance_to_centroid_line(centroid, reach, a, b, sample_start, window),
-               mean_distance_to_centroid_line(centroid, reach, b, a, sample_start, window))
-    return d / wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    """:func:`centroid_distance_under` in full."""
+    return centroid_distance_under(centroid, reach, longest, a, b, sample_start, window, 3.4e38)
+
+
+@wp.func
+def same_slice_distance(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+) -> float:
+    """An upper bound of :func:`centroid_distance`: slice j to slice j (an end of a segment that
+    the windowed search looks at)."""
+    n = wp.min(reach[a], reach[b])
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        total += wp.length(centroid[a, j] - centroid[b, j])
+    return total / (float(n - first) * wp.max(wp.max(longest[a], longest[b]), 1.0e-30))
+
+
+@wp.kernel
+def nearest_upper_bounds(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    # outputs
+    bound: wp.array(dtype=wp.float32),
+):
+    """Per clump, an upper bound of its nearest edge's cost (a min of floats: the same in any order)."""
+    e = wp.tid()
+    a = edge_u[e]
+    b = edge_v[e]
+    d = same_slice_distance(centroid, reach, longest, a, b, sample_start)
+    wp.atomic_min(bound, a, d)
+    wp.atomic_min(bound, b, d)
+
+
+@wp.kernel
+def nearest_edge_costs(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    bound: wp.array(dtype=wp.float32),
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+):
+    """Edge costs exact where an edge may be the nearest of one of its clumps, and some value above
+    both clumps' bound elsewhere (such an edge is no clump's proposal; it is costed in full once a
+    clump at its end changes). For the first graph, where every curve is its own clump."""
+    e = wp.tid()
+    a = edge_u[e]
+    b = edge_v[e]
+    cost[e] = centroid_distance_under(centroid, reach, longest, a, b, sample_start, window,
+                                      wp.max(bound[a], bound[b]))
 
 
 @wp.kernel
@@ -198,11 +307,14 @@ def relabel_edge_keys(
     parent: wp.array(dtype=wp.int32),
     # outputs
     keys: wp.array(dtype=wp.int64),
+    source: wp.array(dtype=wp.int32),
 ):
-    """The clump pairs of the current edges after a round's merges (NO_KEY where the ends merged)."""
+    """The clump pairs of the current edges after a round's merges (NO_KEY where the ends merged),
+    each tagged with the edge it came from."""
     e = wp.tid()
     keys[e] = NO_KEY
-    if e >= edge_count:
+    source[e] = e
+    if e >= edge_count or edge_u[e] < 0:
         return
     a = parent[edge_u[e]]
     b = parent[edge_v[e]]
@@ -222,18 +334,23 @@ def flag_unique_keys(keys: wp.array(dtype=wp.int64), count: int, head: wp.array(
 @wp.kernel
 def scatter_unique_keys(
     keys: wp.array(dtype=wp.int64),
+    source: wp.array(dtype=wp.int32),
     head: wp.array(dtype=wp.int32),
     head_scan: wp.array(dtype=wp.int32),
     # outputs
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
+    edge_source: wp.array(dtype=wp.int32),
 ):
+    """The sorted, distinct clump pairs as edges, each with the slot it came from (the previous edge
+    for a rebuilt graph, so an edge whose clumps did not change keeps its cost)."""
     i = wp.tid()
     if head[i] == 0:
         return
     e = head_scan[i] - 1
     edge_u[e] = int(keys[i] >> wp.int64(32))
     edge_v[e] = int(keys[i] & wp.int64(4294967295))
+    edge_source[e] = source[i]
 
 
 @wp.kernel
@@ -274,8 +391,17 @@ def nearest_clump_by_root(
 def mark_edge_ends(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
                    has_edge: wp.array(dtype=wp.int32)):
     e = wp.tid()
-    has_edge[edge_u[e]] = 1
-    has_edge[edge_v[e]] = 1
+    if edge_u[e] >= 0:
+        has_edge[edge_u[e]] = 1
+        has_edge[edge_v[e]] = 1
+
+
+@wp.kernel
+def carry_costs(edge_source: wp.array(dtype=wp.int32), previous_cost: wp.array(dtype=wp.float32),
+                cost: wp.array(dtype=wp.float32)):
+    """After a sorted rebuild: each edge starts from the cost of the edge it came from."""
+    e = wp.tid()
+    cost[e] = previous_cost[edge_source[e]]
 
 
 @wp.kernel
@@ -287,15 +413,42 @@ def edge_costs(
     longest: wp.array(dtype=wp.float32),
     sample_start: float,
     window: int,
+    changed: wp.array(dtype=wp.int32),
+    all_changed: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
-    """Centroid-trajectory distance of every clump pair, and the smallest packed key of all."""
+    """Centroid-trajectory distance of every live clump pair (kept where neither clump changed since
+    it was computed), and the smallest packed key of all."""
     e = wp.tid()
-    d = centroid_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start, window)
-    cost[e] = d
-    wp.atomic_min(lowest, 0, pack_edge_key(d, e))
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
+        cost[e] = centroid_distance(centroid, reach, longest, a, b, sample_start, window)
+    wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+
+
+@wp.kernel
+def relabel_edges_in_place(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
+                           parent: wp.array(dtype=wp.int32)):
+    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1); duplicates of
+    a pair may remain until the next sorted rebuild (they carry the same cost, so they change no
+    decision: ties go to the lower edge index from both ends)."""
+    e = wp.tid()
+    u = edge_u[e]
+    if u < 0:
+        return
+    a = parent[u]
+    b = parent[edge_v[e]]
+    if a == b:
+        edge_u[e] = -1
+        edge_v[e] = -1
+    else:
+        edge_u[e] = wp.min(a, b)
+        edge_v[e] = wp.max(a, b)
 
 
 @wp.func
@@ -325,6 +478,8 @@ def propose_merges(
     ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
     e = wp.tid()
     a = edge_u[e]
+    if a < 0:
+        return
     b = edge_v[e]
     d = cost[e]
     key = pack_edge_key(d, e)
@@ -347,8 +502,10 @@ def hook_clumps(
     best: wp.array(dtype=wp.int64),
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
     mode: int,
     key_cutoff: wp.int64,
+    min_size: int,
     # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
@@ -358,11 +515,14 @@ def hook_clumps(
     that of a mutual pair only the higher id hooks (so no cycle forms). Mode 1: only mutual pairs
     merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
     ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
-    ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs."""
+    ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
+    ``min_size`` with no proposal (no edge left)."""
     k = wp.tid()
     mutual_key[k] = NO_KEY
     key = best[k]
     if key == NO_KEY:
+        if parent[k] == k and size[k] < min_size:
+            wp.atomic_add(counts, 2, 1)
         return
     e = key_edge(key)
     partner = edge_u[e]
@@ -398,6 +558,7 @@ def merge_into_parents(
     size: wp.array(dtype=wp.int32),
     longest: wp.array(dtype=wp.float32),
     dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
 ):
     """Add the sums of every clump that hooked this round into the clump it now belongs to
     (integer atomics: the same totals in any order)."""
@@ -413,6 +574,7 @@ def merge_into_parents(
         wp.atomic_add(size, r, size[k])
         wp.atomic_max(longest, r, longest[k])
         dirty[r] = 1
+        changed[r] = 1
 
 
 @wp.kernel
@@ -489,4 +651,6 @@ def resolve_labels(label: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.in
 @wp.kernel
 def pair_key_copy(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int64)):
     e = wp.tid()
-    keys[e] = pair_key(edge_u[e], edge_v[e])
+    keys[e] = NO_KEY
+    if edge_u[e] >= 0:
+        keys[e] = pair_key(edge_u[e], edge_v[e])

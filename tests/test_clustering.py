@@ -75,20 +75,27 @@ def test_small_clump_joins_nearest_larger_clump():
     groom = Groom(pts.astype(np.float32), counts)
     kept = extract_clumps(groom, min_clump_size=1, neighbours=8)
     assert kept.clump_count == 3
-    result = extract_clumps(groom, min_clump_size=5, neighbours=8, max_member_distance=0.0)
-    assert result.clump_count == 2
-    assert (result.clumpid[40:] == result.clumpid[0]).all()
-    # with the chaining guard on, a clump 0.3 lengths away is out of reach: the pair stays apart
-    guarded = extract_clumps(groom, min_clump_size=5, neighbours=8)
-    assert guarded.clump_count == 3
+    # min_clump_size is kept whatever the distance: the pair 0.3 lengths away joins clump a,
+    # with the guard on (the default) and with the spec's plain union-find alike
+    for guard in (0.05, 0.0):
+        result = extract_clumps(groom, min_clump_size=5, neighbours=8, max_member_distance=guard)
+        assert result.clump_count == 2
+        assert (result.clumpid[40:] == result.clumpid[0]).all()
+        assert result.stats["clumps_under_min_size"] == 0
 
 
-def test_small_clumps_with_no_larger_clump_in_reach_stay():
+def test_small_clumps_isolated_from_the_rest_still_join():
+    # two groups of three curves 5 lengths apart: no root neighbour links them (neighbours=2),
+    # yet each group is under min_clump_size, so they end in one clump
     roots = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [5, 0, 0], [5.01, 0, 0], [5, 0.01, 0]])
     pts, counts = bundle(roots, lambda t: np.stack([0 * t, 0 * t, t], 1))
-    result = extract_clumps(Groom(pts.astype(np.float32), counts), min_clump_size=10)
-    assert result.clump_count == 2
+    groom = Groom(pts.astype(np.float32), counts)
+    result = extract_clumps(groom, min_clump_size=3, neighbours=2, threshold=0.01)
     np.testing.assert_array_equal(result.clumpid, [0, 0, 0, 1, 1, 1])
+    joined = extract_clumps(groom, min_clump_size=4, neighbours=2, threshold=0.01)
+    np.testing.assert_array_equal(joined.clumpid, [0] * 6)
+    # a groom smaller than the minimum is one clump
+    assert extract_clumps(groom, min_clump_size=10).clump_count == 1
 
 
 def same_partition(a, b):
@@ -117,23 +124,29 @@ def test_synthetic_grooms_recover_known_clumps(kind):
 
 
 def test_chaining_guard_bounds_member_distance():
-    # a smooth comb with no gaps: plain union-find chains it into one clump
+    # a smooth comb with no gaps: plain union-find chains it into one clump; centroid linkage with
+    # the guard keeps clumps whose members stay near their centroid
     rng = np.random.default_rng(3)
     roots = np.stack([rng.uniform(0, 0.6, 600), rng.uniform(0, 0.6, 600), np.zeros(600)], 1)
     pts, counts = bundle(roots, lambda t: np.stack([0.3 * t, 0 * t, t], 1))
     groom = Groom(pts.astype(np.float32), counts)
     plain = extract_clumps(groom, max_member_distance=0.0)
-    guarded = extract_clumps(groom, min_clump_size=1)
+    guarded = extract_clumps(groom)
     assert plain.clump_count == 1
-    assert guarded.clump_count > 10
     assert plain.stats["max_member_distance"] > 0.15
-    # before dissolution every member lies within the guard's bound of its clump's centroid
+    assert guarded.clump_count > 10
     assert guarded.stats["max_member_distance"] <= 0.05
-    # a dissolved curve joins only a clump whose centroid lies within the bound; centroids move as
-    # curves join, so the figure held to after dissolution is twice the bound
-    dissolved = extract_clumps(groom)
-    assert dissolved.stats["max_member_distance"] <= 0.1
-    assert np.bincount(dissolved.clumpid).min() >= 1
+    assert np.bincount(guarded.clumpid).min() >= 5
+
+
+def test_sparse_grooms_get_clumps_of_the_minimum_size():
+    # roots far apart relative to the curves (a guide-like set): the threshold floor and the
+    # minimum size still give clumps, not a groom of single curves
+    sg = synthetic.make_groom("sparse_guides", 400, seed=2)
+    result = extract_clumps(sg.groom)
+    sizes = np.bincount(result.clumpid)
+    assert sizes.min() >= 5
+    assert result.stats["threshold_used"] > 0.03
 
 
 def test_bad_parameters_raise_groom_error():

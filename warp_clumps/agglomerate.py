@@ -26,6 +26,7 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import agglomerate as ak
+from .labels import dense_labels
 from .progress import ProgressCallback, report
 
 __all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "ladder_level"]
@@ -37,6 +38,9 @@ LADDER_STEPS = 8
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
+# merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
+# place: merged pairs die and duplicates wait for the rebuild)
+_ROUNDS_PER_REBUILD = 16
 
 
 def ladder_level(cost: float) -> float:
@@ -91,10 +95,20 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     Returns:
         An :class:`Agglomeration`.
     """
-    graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window)
+    graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
+                       nearest_only=min_size > 1)
     min_rounds = graph.enforce_min_size(min_size)
+    if graph.nearest_only or min_rounds == 0:
+        graph.all_changed = True
+        graph.nearest_only = False
+        graph._cost_edges()
     report(progress, "min size", 1.0)
     _log.debug("minimum size: %d clumps after %d rounds", graph.live, min_rounds)
+    if min_rounds:
+        # a fresh graph over the clumps that are left: every later round's launches over clumps
+        # then cover those, not every curve the first graph started from
+        label, clump_count = dense_labels(graph.final_label())
+        graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window)
     if target is None:
         graph.exact_spreads()
         rounds, level = graph.merge_to(threshold, None, spread_bound, progress)
@@ -120,7 +134,8 @@ class ClumpGraph:
     """
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
-                 sliced, curve_length: wp.array, sample_start: float, window: int = 3):
+                 sliced, curve_length: wp.array, sample_start: float, window: int = 3,
+                 nearest_only: bool = False):
         device = dg.device
         self.device = device
         self.dg = dg
@@ -147,7 +162,7 @@ class ClumpGraph:
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
-        self.counts = wp.zeros(2, dtype=wp.int32, device=device)
+        self.counts = wp.zeros(3, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
@@ -165,9 +180,17 @@ class ClumpGraph:
         self.edge_u = wp.empty(self.capacity, dtype=wp.int32, device=device)
         self.edge_v = wp.empty(self.capacity, dtype=wp.int32, device=device)
         self.cost = wp.empty(self.capacity, dtype=wp.float32, device=device)
+        self.previous_cost = wp.empty(self.capacity, dtype=wp.float32, device=device)
+        self.edge_source = wp.zeros(self.capacity, dtype=wp.int32, device=device)
+        self.changed = wp.ones(k0, dtype=wp.int32, device=device)
+        self.all_changed = True
+        self.applied = 0
+        # the first costs exact only where an edge may be a clump's nearest (minimum-size rounds)
+        self.nearest_only = nearest_only
         self.edge_count = 0
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
+        self.key_values.zero_()
         self._rebuild_edges(c * k)
 
     # -- graph upkeep ---------------------------------------------------------------------------
@@ -180,24 +203,41 @@ class ClumpGraph:
     def _rebuild_edges(self, key_count: int) -> None:
         """Sort the first ``key_count`` keys, keep each clump pair once, and cost the edges."""
         device = self.device
-        self.key_values.zero_()
         wp.utils.radix_sort_pairs(self.keys, self.key_values, key_count)
         head = self.head[:key_count]
         wp.launch(ak.flag_unique_keys, dim=key_count, inputs=[self.keys, key_count, head], device=device)
         scan = self.head_scan[:key_count]
         wp.utils.array_scan(head, scan, inclusive=True)
         self.edge_count = int(scan[key_count - 1 : key_count].numpy()[0]) if key_count else 0
-        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, head, scan],
-                  outputs=[self.edge_u, self.edge_v], device=device)
+        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
+                  outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
+        if self.edge_count and not self.all_changed:
+            wp.copy(self.previous_cost, self.cost, count=key_count)
+            wp.launch(ak.carry_costs, dim=self.edge_count, inputs=[self.edge_source, self.previous_cost, self.cost],
+                      device=device)
         self._cost_edges()
 
     def _cost_edges(self) -> None:
         self.lowest.fill_(_NO_KEY)
+        if self.edge_count and self.nearest_only and self.all_changed:
+            bound = wp.full(self.count, 3.4e38, dtype=wp.float32, device=self.device)
+            wp.launch(ak.nearest_upper_bounds, dim=self.edge_count,
+                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start],
+                      outputs=[bound], device=self.device)
+            wp.launch(ak.nearest_edge_costs, dim=self.edge_count,
+                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
+                              self.window, bound], outputs=[self.cost], device=self.device)
+            # inexact costs must not be carried: the next costing recomputes every edge
+            self.nearest_only = False
+            self.changed.fill_(1)
+            return
         if self.edge_count:
             wp.launch(ak.edge_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window],
+                              self.window, self.changed, int(self.all_changed)],
                       outputs=[self.cost, self.lowest], device=self.device)
+        self.all_changed = False
+        self.changed.zero_()
 
     def add_isolated_edges(self, min_size: int, all_live: bool) -> None:
         """Give every live clump with no edge left (small ones only, unless ``all_live``) an edge to
@@ -214,6 +254,7 @@ class ClumpGraph:
         wp.launch(ak.nearest_clump_by_root, dim=self.count,
                   inputs=[self.parent, self.size, self.has_edge, self.centroid, int(min_size), int(all_live)],
                   outputs=[keys, n], device=device)
+        self.all_changed = True
         self._rebuild_edges(n + self.count)
 
     # -- rounds ---------------------------------------------------------------------------------
@@ -226,15 +267,16 @@ class ClumpGraph:
                               float(level), float(spread_bound)],
                       outputs=[self.best], device=self.device)
 
-    def _hook(self, mode: int, key_cutoff: int) -> tuple[int, int]:
-        """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs)."""
+    def _hook(self, mode: int, key_cutoff: int, min_size: int = 0) -> tuple[int, int, int]:
+        """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs,
+        live clumps under ``min_size`` with no edge to propose along)."""
         wp.copy(self.parent_before, self.parent)
         self.counts.zero_()
         wp.launch(ak.hook_clumps, dim=self.count,
-                  inputs=[self.best, self.edge_u, self.edge_v, mode, wp.int64(key_cutoff)],
+                  inputs=[self.best, self.edge_u, self.edge_v, self.size, mode, wp.int64(key_cutoff), int(min_size)],
                   outputs=[self.parent, self.mutual_key, self.counts], device=self.device)
-        hooks, mutual = (int(v) for v in self.counts.numpy())
-        return hooks, mutual
+        hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
+        return hooks, mutual, stranded
 
     def _apply(self, mode: int, hooks: int, jumps: int) -> None:
         """Fold the clumps that hooked into their new clumps and rebuild the graph."""
@@ -249,7 +291,8 @@ class ClumpGraph:
             wp.copy(self.spread_before, self.spread)
         wp.launch(ak.merge_into_parents, dim=(self.count, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now],
-                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty], device=device)
+                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed],
+                  device=device)
         if mode == 1:
             wp.launch(ak.update_spread_bounds, dim=self.count,
                       inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
@@ -257,9 +300,14 @@ class ClumpGraph:
         self._finish_centroids()
         self.live -= hooks
         n = self.edge_count
+        self.applied += 1
+        if n and mode == 1 and self.applied % _ROUNDS_PER_REBUILD != 0:
+            wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
+            self._cost_edges()
+            return
         if n:
             wp.launch(ak.relabel_edge_keys, dim=n, inputs=[self.edge_u, self.edge_v, n, self.parent],
-                      outputs=[self.keys], device=device)
+                      outputs=[self.keys, self.key_values], device=device)
         self._rebuild_edges(n)
 
     def enforce_min_size(self, min_size: int) -> int:
@@ -269,11 +317,13 @@ class ClumpGraph:
         jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
         while self.live > 1 and min_size > 1 and rounds < _MAX_ROUNDS:
             self._propose(0, min_size, 0.0, 0.0)
-            hooks, _ = self._hook(0, _NO_KEY)
-            rounds += 1
+            hooks, _, stranded = self._hook(0, _NO_KEY, min_size)
             if hooks:
+                rounds += 1
                 self._apply(0, hooks, jumps)
                 continue
+            if stranded == 0:
+                break
             # small clumps the root neighbours leave isolated get an edge to the nearest clump
             before = self.edge_count
             self.add_isolated_edges(min_size, all_live=False)
@@ -324,14 +374,14 @@ class ClumpGraph:
             self._propose(1, 0, level, bound)
             cutoff = _NO_KEY
             if target is not None:
-                _, mutual = self._hook(1, -1)
+                _, mutual, _ = self._hook(1, -1)
                 if self.live - mutual < target:
                     # the last round: only the cheapest pairs that land exactly on the target
                     wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
                     need = self.live - target
                     cutoff = int(self.keys[need - 1 : need].numpy()[0])
                 wp.copy(self.parent, self.parent_before)
-            hooks, _ = self._hook(1, cutoff)
+            hooks, _, _ = self._hook(1, cutoff)
             rounds += 1
             if hooks:
                 self._apply(1, hooks, 1)
@@ -347,7 +397,6 @@ class ClumpGraph:
     def _sortable_mutual_keys(self) -> wp.array:
         """The round's mutual-pair keys copied into the front of the sort buffer."""
         wp.copy(self.keys, self.mutual_key, count=self.count)
-        self.key_values.zero_()
         return self.keys
 
     def final_label(self) -> wp.array:

@@ -69,7 +69,7 @@ class ClumpParams:
     sample_start: float = 0.2
     threshold: float = 0.03
     min_clump_size: int = 5
-    max_member_distance: float = 0.05
+    max_member_distance: float = 0.035
     search_window: int = 3
     mode: str = "select"
     straightness_bias: float = 0.5

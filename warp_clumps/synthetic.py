@@ -1,6 +1,6 @@
 """Synthetic grooms with known clumps, for the demo, the tests and the benchmarks.
 
-Three kinds, all vectorised (a million curves in seconds):
+Five kinds, all vectorised (a million curves in seconds):
 
 - ``head_hair``: long hair on a scalp cap. Members converge on their clump's
   centre path within the first third of their length. Some clumps spread
@@ -11,6 +11,9 @@ Three kinds, all vectorised (a million curves in seconds):
   each curve passing over its neighbours' roots, tips gathering per clump.
 - ``curly_hair``: long curly hair whose members wind around their clump's
   helical centre path.
+- ``partial_fur``: short fur whose tips close in only partly, with neighbouring
+  clumps of different lengths (what real fur looks like, and what failed).
+- ``sparse_guides``: a few hundred strands in small groups, spaced wide.
 
 Every kind has uneven vertex counts and uneven vertex spacing along each curve.
 Scene units are centimetres.
@@ -25,7 +28,8 @@ import numpy as np
 from .errors import GroomError
 from .groom import Groom
 
-__all__ = ["SyntheticGroom", "head_hair", "flat_fur", "curly_hair", "make_groom", "KINDS"]
+__all__ = ["KINDS", "SyntheticGroom", "curly_hair", "flat_fur", "head_hair", "make_groom", "partial_fur",
+           "sparse_guides"]
 
 
 @dataclass
@@ -268,10 +272,77 @@ def curly_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0)
     return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "curly_hair")
 
 
+def partial_fur(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) -> SyntheticGroom:
+    """Short fur whose clumps only partly converge: the family that plain trajectory linking misses.
+
+    Clumps of 8 to 25 strands (on average) over a 40 x 40 cm patch of skin; member roots spread up to
+    a quarter of the strand length around the clump's centre, tips close in to 15 % of that spread,
+    not onto a line; neighbouring clumps differ in length (0.7-1.3x) and direction; each strand is
+    70-100 % of its clump's length, with 4 to 7 points.
+
+    Args:
+        curves: Number of curves.
+        clumps: Number of clumps; by default ``curves / 16``.
+        seed: Random seed.
+
+    Returns:
+        A ``SyntheticGroom``.
+    """
+    clumps = clumps if clumps is not None else max(1, curves // 16)
+    _check(curves, clumps)
+    rng = np.random.default_rng(seed)
+    side = 40.0
+    gap = side / np.sqrt(clumps)
+    base_length = gap / (2 * 0.25 * 0.8)  # root discs of neighbouring clumps just touch
+    grid = int(np.ceil(np.sqrt(clumps)))
+    cell = np.arange(clumps)
+    centre = np.stack([(cell % grid + 0.5 + rng.uniform(-0.25, 0.25, clumps)) * side / grid,
+                       (cell // grid + 0.5 + rng.uniform(-0.25, 0.25, clumps)) * side / grid,
+                       np.zeros(clumps)], axis=1)
+    clump_length = base_length * rng.uniform(0.7, 1.3, clumps)
+    spread = 0.25 * clump_length * rng.uniform(0.6, 1.0, clumps)
+    comb = np.array([1.0, 0.0, 0.0])
+    tilt = rng.uniform(np.radians(30), np.radians(60), clumps)
+    yaw = rng.normal(0, np.radians(20), clumps)
+    direction = np.stack([np.cos(tilt) * np.cos(yaw), np.cos(tilt) * np.sin(yaw), np.sin(tilt)], axis=1)
+    truth = _assign_members(curves, clumps, 0.0, rng)
+    k = truth
+    radial = np.sqrt(rng.random(curves)) * spread[k]
+    angle = rng.uniform(0, 2 * np.pi, curves)
+    offset = np.stack([radial * np.cos(angle), radial * np.sin(angle), np.zeros(curves)], axis=1)
+    strand_length = clump_length[k] * rng.uniform(0.7, 1.0, curves)
+    counts = rng.integers(4, 8, curves)
+    curve, u = _parameters(counts, rng)
+    kk = k[curve]
+    s = u[:, None]
+    close_in = 1.0 - 0.85 * np.clip(u / 0.8, 0, 1)[:, None] ** 1.5
+    droop = 0.15 * strand_length[curve, None] * s**2 * comb
+    points = (centre[kk] + offset[curve] * close_in + direction[kk] * strand_length[curve, None] * s + droop
+              + rng.normal(0, 0.01 * base_length, (curve.size, 3)))
+    del clumps
+    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "partial_fur")
+
+
+def sparse_guides(curves: int = 300, *, seed: int = 0) -> SyntheticGroom:
+    """A sparse, guide-like set: a few hundred long strands on a scalp in groups of about six,
+    the strands spaced wider apart than a dense groom's clumps (like TressFX guide strands).
+
+    Args:
+        curves: Number of curves.
+        seed: Random seed.
+
+    Returns:
+        A ``SyntheticGroom``.
+    """
+    sg = head_hair(curves, clumps=max(1, curves // 6), seed=seed, points_per_curve=(12, 32))
+    return SyntheticGroom(sg.groom, sg.truth, "sparse_guides")
+
+
 # synthetic grooms are in centimetres with Z up
 _METADATA = {"up_axis": "Z", "meters_per_unit": 0.01}
 
-KINDS = {"head_hair": head_hair, "flat_fur": flat_fur, "curly_hair": curly_hair}
+KINDS = {"head_hair": head_hair, "flat_fur": flat_fur, "curly_hair": curly_hair, "partial_fur": partial_fur,
+         "sparse_guides": sparse_guides}
 
 
 def make_groom(kind: str, curves: int, *, seed: int = 0) -> SyntheticGroom:
