@@ -68,6 +68,7 @@ def accumulate_members(
     slice_samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
     curve_length: wp.array(dtype=wp.float32),
+    core: wp.array(dtype=wp.int32),
     inv_quantum: float,
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
@@ -75,12 +76,15 @@ def accumulate_members(
     size: wp.array(dtype=wp.int32),
     longest: wp.array(dtype=wp.float32),
 ):
-    """Per clump: fixed-point sums of its members' slice positions, members per slice, members,
-    longest member."""
+    """Per clump: members, and over its core members (those not attached only to reach the minimum
+    size) the fixed-point sums of their slice positions, members per slice and the longest."""
     c, j = wp.tid()
     k = label[c]
     if j == 0:
         wp.atomic_add(size, k, 1)
+    if core[c] == 0:
+        return
+    if j == 0:
         wp.atomic_max(longest, k, curve_length[c])
     if j >= valid_samples[c]:
         return
@@ -474,7 +478,8 @@ def propose_merges(
     best: wp.array(dtype=wp.int64),
 ):
     """Every clump's cheapest eligible edge. Mode 0 (minimum size): a clump under ``min_size``
-    proposes along any edge. Mode 1 (agglomeration): both ends propose along edges costing at most
+    proposes along any edge. Mode 2 (minimum size, pairing first): along edges between two clumps
+    under ``min_size`` only. Mode 1 (agglomeration): both ends propose along edges costing at most
     ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
     e = wp.tid()
     a = edge_u[e]
@@ -487,6 +492,11 @@ def propose_merges(
         if size[a] < min_size:
             wp.atomic_min(best, a, key)
         if size[b] < min_size:
+            wp.atomic_min(best, b, key)
+        return
+    if mode == 2:
+        if size[a] < min_size and size[b] < min_size:
+            wp.atomic_min(best, a, key)
             wp.atomic_min(best, b, key)
         return
     if d > level:
@@ -511,8 +521,8 @@ def hook_clumps(
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
 ):
-    """Hook clumps onto their proposal. Mode 0: every proposing clump hooks onto its partner, except
-    that of a mutual pair only the higher id hooks (so no cycle forms). Mode 1: only mutual pairs
+    """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
+    partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms). Mode 1: only mutual pairs
     merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
     ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
@@ -533,7 +543,10 @@ def hook_clumps(
         mutual_key[k] = key
         wp.atomic_add(counts, 1, 1)
     if mode == 0:
-        if (not mutual) or k > partner:
+        # a small clump joins its nearest clump if that one is large; two small clumps join only
+        # as a mutual pair (the higher id into the lower), so small clumps pair up into clumps
+        # near the minimum size rather than growing into long chains
+        if size[partner] >= min_size or (mutual and k > partner):
             parent[k] = partner
             wp.atomic_add(counts, 0, 1)
         return
@@ -552,6 +565,11 @@ def jump_parents(parent: wp.array(dtype=wp.int32), parent_next: wp.array(dtype=w
 def merge_into_parents(
     parent: wp.array(dtype=wp.int32),
     merged_now: wp.array(dtype=wp.int32),
+    size_start: wp.array(dtype=wp.int32),
+    attach_min_size: int,
+    best: wp.array(dtype=wp.int64),
+    cost: wp.array(dtype=wp.float32),
+    attach_cost: float,
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_hits: wp.array2d(dtype=wp.int32),
@@ -559,13 +577,22 @@ def merge_into_parents(
     longest: wp.array(dtype=wp.float32),
     dirty: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
 ):
     """Add the sums of every clump that hooked this round into the clump it now belongs to
-    (integer atomics: the same totals in any order)."""
+    (integer atomics: the same totals in any order). A small clump that hooked, further than
+    ``attach_cost``, onto a clump already of ``attach_min_size`` or more (minimum-size rounds) is
+    attached: it adds its members to the size but not to the centroid, so strays brought in to
+    reach the minimum do not pull the centroid that later merges are judged by."""
     k, j = wp.tid()
     if merged_now[k] == 0:
         return
     r = parent[k]
+    if attach_min_size > 0 and size_start[r] >= attach_min_size and cost[key_edge(best[k])] > attach_cost:
+        if j == 0:
+            wp.atomic_add(size, r, size[k])
+            attached[k] = 1
+        return
     wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
     wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
     wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
@@ -654,3 +681,21 @@ def pair_key_copy(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.in
     keys[e] = NO_KEY
     if edge_u[e] >= 0:
         keys[e] = pair_key(edge_u[e], edge_v[e])
+
+
+@wp.kernel
+def follow_curves(
+    merged_now: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    # outputs
+    current: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+):
+    """Each curve's clump after a round, and whether it still counts in its clump's centroid."""
+    c = wp.tid()
+    k = current[c]
+    if merged_now[k] != 0:
+        if attached[k] != 0:
+            core[c] = 0
+        current[c] = parent[k]

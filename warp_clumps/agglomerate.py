@@ -74,7 +74,8 @@ class Agglomeration:
 
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
-                spread_bound: float, target: int | None, progress: ProgressCallback = None) -> Agglomeration:
+                spread_bound: float, target: int | None, attach_cost: float = 3.4e38,
+                progress: ProgressCallback = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
     Args:
@@ -90,6 +91,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         threshold: Relative centroid distance up to which clumps merge (threshold mode).
         spread_bound: Guard: a threshold merge must keep the merged clump's spread bound under it.
         target: Clump count to reach instead of the threshold cut (None for threshold mode).
+        attach_cost: A small clump joining a large one from further than this (relative) is attached
+            to it (a member, not counted in its centroid). Must not depend on the threshold.
         progress: Optional progress callback.
 
     Returns:
@@ -97,7 +100,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     """
     graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                        nearest_only=min_size > 1)
-    min_rounds = graph.enforce_min_size(min_size)
+    min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=target is not None)
     if graph.nearest_only or min_rounds == 0:
         graph.all_changed = True
         graph.nearest_only = False
@@ -108,7 +111,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         # a fresh graph over the clumps that are left: every later round's launches over clumps
         # then cover those, not every curve the first graph started from
         label, clump_count = dense_labels(graph.final_label())
-        graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window)
+        graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
+                           core=graph.core)
     if target is None:
         graph.exact_spreads()
         rounds, level = graph.merge_to(threshold, None, spread_bound, progress)
@@ -135,7 +139,7 @@ class ClumpGraph:
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                  sliced, curve_length: wp.array, sample_start: float, window: int = 3,
-                 nearest_only: bool = False):
+                 nearest_only: bool = False, core: wp.array | None = None):
         device = dg.device
         self.device = device
         self.dg = dg
@@ -166,8 +170,14 @@ class ClumpGraph:
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
+        c_count = label.shape[0]
+        self.core = core if core is not None else wp.ones(c_count, dtype=wp.int32, device=device)
+        self.current = wp.clone(label)
+        self.attached = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.min_size = 0
+        self.attach_cost = 3.4e38
         wp.launch(ak.accumulate_members, dim=sliced.samples.shape,
-                  inputs=[label, sliced.samples, sliced.valid, curve_length, dg.inv_quantum],
+                  inputs=[label, sliced.samples, sliced.valid, curve_length, self.core, dg.inv_quantum],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest], device=device)
         self._finish_centroids()
         # edge keys: one slot per (curve, neighbour) plus one per clump for isolated clumps
@@ -286,13 +296,19 @@ class ClumpGraph:
             self.parent, self.parent_scratch = self.parent_scratch, self.parent
         wp.launch(ak.flag_hooked, dim=self.count, inputs=[self.parent_before, self.parent, self.merged_now],
                   device=device)
+        wp.copy(self.size_before, self.size)
         if mode == 1:
-            wp.copy(self.size_before, self.size)
             wp.copy(self.spread_before, self.spread)
         wp.launch(ak.merge_into_parents, dim=(self.count, self.slice_hits.shape[1]),
-                  inputs=[self.parent, self.merged_now],
-                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed],
+                  inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
+                          self.best, self.cost, self.attach_cost],
+                  outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
+                           self.attached],
                   device=device)
+        if mode == 0:
+            wp.launch(ak.follow_curves, dim=self.label.shape[0],
+                      inputs=[self.merged_now, self.attached, self.parent], outputs=[self.current, self.core],
+                      device=device)
         if mode == 1:
             wp.launch(ak.update_spread_bounds, dim=self.count,
                       inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
@@ -310,12 +326,25 @@ class ClumpGraph:
                       outputs=[self.keys, self.key_values], device=device)
         self._rebuild_edges(n)
 
-    def enforce_min_size(self, min_size: int) -> int:
-        """Borůvka rounds until no live clump is under ``min_size`` (or one clump is left).
+    def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False) -> int:
+        """Borůvka rounds until no live clump is under ``min_size`` (or one clump is left). A small
+        clump joining a large one from further than ``attach_cost`` is attached (counted, not in the
+        centroid). ``pair_first``: small clumps pair among themselves before any joins a large one.
         Returns the number of rounds."""
         rounds = 0
         jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
+        self.min_size = int(min_size)
+        self.attach_cost = float(attach_cost)
         while self.live > 1 and min_size > 1 and rounds < _MAX_ROUNDS:
+            if pair_first:
+                # small clumps pair up among themselves while they can (a budget needs clumps near
+                # the minimum size, not large ones that absorbed their small neighbours)
+                self._propose(2, min_size, 0.0, 0.0)
+                hooks, _, _ = self._hook(1, _NO_KEY)
+                if hooks:
+                    rounds += 1
+                    self._apply(0, hooks, jumps)
+                    continue
             self._propose(0, min_size, 0.0, 0.0)
             hooks, _, stranded = self._hook(0, _NO_KEY, min_size)
             if hooks:
@@ -346,7 +375,10 @@ class ClumpGraph:
         """The cheapest edge's cost, or None when no edge is left."""
         if self.edge_count == 0:
             return None
-        e = int(self.lowest.numpy()[0]) & 0xFFFFFFFF
+        key = int(self.lowest.numpy()[0])
+        if key == _NO_KEY:
+            return None
+        e = key & 0xFFFFFFFF
         return float(self.cost[e : e + 1].numpy()[0])
 
     def merge_to(self, threshold: float | None, target: int | None, spread_bound: float,

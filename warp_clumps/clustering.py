@@ -316,7 +316,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
        ``params.neighbours`` nearest roots.
     2. The effective threshold is ``params.threshold``, raised to ``SPACING_FLOOR`` root spacings
        (relative to length) on grooms whose roots lie further apart than that: curves a root gap
-       apart cannot be told apart more finely. The guard scales with it.
+       apart cannot be told apart more finely. The guard widens by the floor's ratio to the
+       default threshold.
     3. Starting partition: every curve alone (default), or with ``max_member_distance=0`` the spec's
        plain union-find over neighbour pairs whose trajectory distance is under the threshold.
     4. :func:`~warp_clumps.agglomerate.agglomerate`: clumps under ``min_clump_size`` join their
@@ -329,9 +330,11 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     neighbour_index, neighbour_dist2 = nearest_roots(dg, params.neighbours)
     report(progress, "neighbours", 1.0)
     spacing = root_spacing(neighbour_dist2, resampled.length)
-    threshold = max(params.threshold, SPACING_FLOOR * spacing)
-    scale = threshold / params.threshold if params.threshold > 0.0 else 1.0
-    guard = params.max_member_distance * scale
+    floor = SPACING_FLOOR * spacing
+    threshold = max(params.threshold, floor)
+    # the guard widens with the floor, by how far the floor lies above the default threshold; it
+    # must not depend on the threshold itself, or a larger threshold could split more
+    guard = params.max_member_distance * max(1.0, floor / ClumpParams.threshold)
     pair_distance = None
     if params.max_member_distance == 0.0:
         pair_distance = wp.empty(neighbour_index.shape, dtype=wp.float32, device=device)
@@ -355,7 +358,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     merged = agglomerate(dg, start, start_count, neighbour_index, sliced, resampled.length,
                          sample_start=params.sample_start, window=params.search_window, min_size=params.min_clump_size,
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
-                         spread_bound=guard, target=target, progress=progress)
+                         spread_bound=guard, target=target,
+                         attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing), progress=progress)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance, None,
