@@ -203,24 +203,33 @@ def test_resample_with_known_lengths_matches_measuring_them(device):
     assert np.all(measured.valid.numpy()[first.length.numpy() > 0] == 6)
 
 
-@pytest.mark.parametrize("kind", ["head_hair", "flat_fur"])
-def test_centroids_carried_through_clustering_equal_recomputed_ones(device, kind):
+@pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
+def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
+    # the agglomeration adds clumps' fixed-point sums as they merge; recomputed from the final
+    # labels (the same core members) they must agree to the bit
     from warp_clumps import synthetic
-    from warp_clumps.clustering import cluster, clump_slices, renumber_slices
-    from warp_clumps.labels import gather
+    from warp_clumps.agglomerate import ClumpGraph
+    from warp_clumps.clustering import nearest_roots
+    from warp_clumps.labels import iota
 
     dg = upload_groom(synthetic.make_groom(kind, 1500, seed=5).groom, device)
     params = ClumpParams()
-    result = cluster(dg, params)
-    assert result.slices is not None
-    # renumbered as extract_clumps does: clumps in the order of their smallest groom curve index
-    label_groom, count = dense_labels(gather(result.label, dg.curve_rank))
-    label = gather(label_groom, dg.curve_order)
-    carried = renumber_slices(result.slices, result.label, label, count)
-    fresh = clump_slices(dg, label, count, result.resampled.length, params.samples)
-    for name in ("clump_length", "centroid", "slice_sum", "slice_hits"):
-        np.testing.assert_array_equal(getattr(carried, name).numpy(), getattr(fresh, name).numpy(), err_msg=name)
-    np.testing.assert_array_equal(carried.slice_samples.numpy(), fresh.slice_samples.numpy())
+    resampled = resample(dg, params.samples)
+    neighbours, _ = nearest_roots(dg, params.neighbours)
+    step = float(np.quantile(resampled.length.numpy(), 0.95)) / (params.samples - 1)
+    sliced = resample(dg, params.samples, wp.full(dg.curve_count, step, dtype=wp.float32, device=device),
+                      known_length=resampled.length)
+    graph = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
+                       params.sample_start, params.search_window)
+    graph.enforce_min_size(params.min_clump_size, attach_cost=0.03)
+    graph.merge_to(0.06, None, 1.0)
+    final = graph.final_label().numpy()
+    live, dense = np.unique(final, return_inverse=True)
+    fresh = ClumpGraph(dg, wp.array(dense.astype(np.int32), device=device), live.size, neighbours, sliced,
+                       resampled.length, params.sample_start, params.search_window, core=graph.core)
+    assert 1 < live.size < dg.curve_count
+    for name in ("slice_sum", "slice_hits", "size", "longest", "centroid", "reach"):
+        np.testing.assert_array_equal(getattr(graph, name).numpy()[live], getattr(fresh, name).numpy(), err_msg=name)
 
 
 @pytest.mark.parametrize("contiguous", [0, 1])
