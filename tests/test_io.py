@@ -1,6 +1,7 @@
 """Readers, writers and the command line."""
 
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 from warp_clumps import Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_npz, write_usd
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"  # third-party grooms and hand-made fixtures (tests/data/README.md)
 EXPECTED = {
     "ct2hair_samples/Bangs_100.hair": (100, 1165), "ct2hair_samples/Bangs_100.data": (100, 1165),
     "ct2hair_samples/Bangs_100.bin": (100, 1165), "ct2hair_samples/Bangs_100_ascii.ply": (100, 1165),
@@ -18,18 +19,17 @@ EXPECTED = {
     "tressfx/ponytail_back.tfx": (517, 8272), "tressfx/ponytail_front_top.tfx": (969, 15504),
     "tressfx/ponytail_side.tfx": (3066, 49056), "tressfx/ponytail_tail.tfx": (474, 7584),
     "tressfx/sintel_hair.tfx": (228, 7296),
+    "handmade/tressfx_v4_strand_uv.tfx": (12, 96), "handmade/tressfx_v4_all_blocks.tfx": (5, 20),
+    "handmade/tressfx_2_ascii.tfx": (10, 75),
 }
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared/data not beside the checkout")
 
 
-@needs_data
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_real_files_read_to_listed_counts(name):
     groom = read_groom(DATA / name)
     assert (groom.curve_count, groom.point_count) == EXPECTED[name]
 
 
-@needs_data
 def test_the_five_bangs_files_give_identical_strands():
     grooms = [read_groom(DATA / n) for n in EXPECTED if "Bangs" in n]
     for g in grooms[1:]:
@@ -140,11 +140,10 @@ def test_cli_extract_on_usd_and_hair_and_bad_input(tmp_path):
                    "-q", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert out.exists() and (tmp_path / "r.json").exists()
-    if DATA.is_dir():
-        hair_out = tmp_path / "bangs.usda"
-        done = run_cli("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(hair_out), "-q", cwd=tmp_path)
-        assert done.returncode == 0, done.stderr
-        assert hair_out.exists()
+    hair_out = tmp_path / "bangs.usda"
+    done = run_cli("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(hair_out), "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert hair_out.exists()
     bad = tmp_path / "bad.hair"
     bad.write_bytes(b"nothair" * 30)
     target = tmp_path / "never.usda"
@@ -266,3 +265,129 @@ def test_usd_with_non_finite_geometry_names_the_prim(tmp_path, fault):
         warnings.simplefilter("error")  # no floating-point warning on the way to the error
         with pytest.raises(GroomFileError, match="/groom/hair"):
             read_groom(path)
+
+
+# ---- TressFX as shipped: version 4 with more blocks, ASCII 2.0 -------------------------------
+
+def fixture_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_tressfx_fixtures", DATA / "handmade" / "make_tressfx_fixtures.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_handmade_tressfx_fixtures_are_what_their_script_makes():
+    for name, payload in fixture_script().build().items():
+        assert (DATA / "handmade" / name).read_bytes() == payload, name
+
+
+def test_tressfx_v4_with_a_strand_uv_block_after_the_vertices():
+    make = fixture_script()
+    strands, per_strand = make.V4_UV
+    groom = read_groom(DATA / "handmade/tressfx_v4_strand_uv.tfx")
+    want = np.concatenate([make.expected_points(s, per_strand) for s in range(strands)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_array_equal(groom.curve_vertex_counts, per_strand)
+    np.testing.assert_array_equal(groom.curve_attributes["root_uv"], make.strand_uv(strands))
+    np.testing.assert_array_equal(groom.point_attributes["invmass"], np.tile([0, 0] + [1] * (per_strand - 2), strands))
+
+
+def test_tressfx_v4_with_every_block_in_another_order():
+    make = fixture_script()
+    strands, per_strand = make.V4_ALL
+    groom = read_groom(DATA / "handmade/tressfx_v4_all_blocks.tfx")
+    want = np.concatenate([make.expected_points(s, per_strand) for s in range(strands)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_allclose(groom.point_attributes["Cd"], np.tile([0.1, 0.2, 0.3], (strands * per_strand, 1)))
+    np.testing.assert_allclose(groom.point_attributes["opacity"], 0.9)
+    np.testing.assert_allclose(groom.curve_attributes["thickness"], np.linspace(0.5, 1.0, strands))
+    np.testing.assert_allclose(groom.point_attributes["uv"][:per_strand, 1], np.linspace(0, 1, per_strand))
+    np.testing.assert_array_equal(groom.curve_attributes["root_uv"], make.strand_uv(strands))
+
+
+def v4_file(strands=2, per_strand=4, blocks=(), size_extra=0):
+    """A version-4 file: vertices at 160, then ``blocks`` (header byte, offset, bytes) as given."""
+    head = bytearray(struct.pack("<fIII", 4.0, strands, per_strand, 160) + bytes(144))
+    body = bytearray(np.arange(strands * per_strand * 4, dtype="<f4").tobytes())
+    for at, offset, payload in blocks:
+        struct.pack_into("<I", head, at, offset)
+        end = offset - 160 + len(payload)
+        body.extend(bytes(max(0, end - len(body))))
+        body[offset - 160:end] = payload
+    return bytes(head + body) + bytes(size_extra)
+
+
+@pytest.mark.parametrize("blocks, extra, match", [
+    ([(16, 160 + 128, bytes(8))], 0, r"strand UV block \(2 x 2 float32, 16 bytes at byte 288\) runs past"),
+    ([(16, 100, bytes(16))], 0, "strand UV offset 100 lies inside the 160-byte header"),
+    ([(24, 160 + 120, bytes(8))], 0, "strand thickness block at byte 280 overlaps the vertices"),
+    ([(16, 160 + 128, bytes(16)), (24, 160 + 136, bytes(8))], 0, "overlaps the strand UV block"),
+    ([(16, 160 + 128, bytes(16))], 4, r"byte 304: 4 trailing bytes after the last block the header names \(strand UV"),
+    ([], 8, "8 trailing bytes after the last block the header names"),
+])
+def test_tressfx_v4_blocks_must_fit_and_not_overlap(tmp_path, blocks, extra, match):
+    path = tmp_path / "bad.tfx"
+    data = v4_file(blocks=blocks, size_extra=extra)
+    if "runs past" in match:
+        data = data[:160 + 128 + 8]
+    path.write_bytes(data)
+    with pytest.raises(GroomFileError, match=match):
+        read_groom(path)
+
+
+def test_tressfx_ascii_fixture_reads_every_strand_and_texcoord():
+    make = fixture_script()
+    groom = read_groom(DATA / "handmade/tressfx_2_ascii.tfx")
+    np.testing.assert_array_equal(groom.curve_vertex_counts, make.ASCII_COUNTS)
+    want = np.concatenate([make.expected_points(s, n) for s, n in enumerate(make.ASCII_COUNTS)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_allclose(groom.curve_attributes["root_uv"][:, 0], np.arange(10) / 10, atol=1e-6)
+    assert groom.metadata["tfx_header"]["maxNumVerticesInStrand"] == "9"
+
+
+def ascii_tfx(strand_lines, header="version 2.0\nscale 1.0\nrotation 0 0 0\ntranslation 0 0 0\n", strands=None):
+    count = sum(line.startswith("strand") for line in strand_lines) if strands is None else strands
+    return (header + f"numStrands {count}\nis sorted 1\n" + "\n".join(strand_lines) + "\n").encode()
+
+
+def test_tressfx_ascii_applies_scale_then_roll_pitch_yaw_then_translation(tmp_path):
+    # roll (z) pi/2 takes x to y, then pitch (x) pi/2 takes y to z; scale 2, then translate
+    header = f"version 2.0\nscale 2.0\nrotation {np.pi / 2!r} 0 {np.pi / 2!r}\ntranslation 10 20 30\n"
+    path = tmp_path / "turned.tfx"
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 2 texcoord 0.5 0.25", "0 0 0", "1, 0, 0"], header))
+    groom = read_groom(path)
+    np.testing.assert_allclose(groom.points, [[10, 20, 30], [10, 20, 32]], atol=1e-5)
+    np.testing.assert_allclose(groom.curve_attributes["root_uv"], [[0.5, 0.25]])
+
+
+def test_tressfx_ascii_drops_non_finite_vertex_lines_as_the_sdk_does(tmp_path, caplog):
+    path = tmp_path / "inf.tfx"
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 3 texcoord 0 0", "0 0 0", "-1.#INF -1.#INF -1.#INF", "0 0 1",
+                                "strand 1 numVerts 1 texcoord 0 0", "-1.#IND 0 0",
+                                "strand 2 numVerts 2 texcoord 0 0", "1 0 0", "1 0 1"]))
+    with caplog.at_level("WARNING"):
+        groom = read_groom(path)
+    np.testing.assert_array_equal(groom.curve_vertex_counts, [2, 2])
+    np.testing.assert_allclose(groom.points, [[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1]])
+    assert groom.metadata["dropped_vertices"] == 2 and "2 vertex lines" in caplog.text
+
+
+@pytest.mark.parametrize("text, match", [
+    (b"version 2.0\nscale 1\n", "no 'numStrands N' line in its 2 lines"),
+    (b"version 2.0\nnumStrands 5\nstrand 0 numVerts 1\n0 0 0\n", "numStrands 5 cannot fit in the 2 lines"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 9\n0 0 0\n", "line 3: strand 0 has 9 vertices but only 1"),
+    (b"version 2.0\nnumStrands 1\nstrand zero\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 x 0\n", "line 4: expected three numbers"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 0\n", "line 4: expected three numbers"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 0 0\nstrand 1 numVerts 1\n", "line 5: unexpected text"),
+    (b"version two\nnumStrands 1\n", "line 1: 'version' needs 1 finite number"),
+    (b"version 2.0\nscale 1e39\nnumStrands 1\nstrand 0 numVerts 1\n1e38 0 0\n", "past float32"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n\xff\n", "only ASCII text"),
+])
+def test_bad_ascii_tressfx_names_the_line(tmp_path, text, match):
+    path = tmp_path / "bad.tfx"
+    path.write_bytes(text)
+    with pytest.raises(GroomFileError, match=match):
+        read_groom(path)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from warp_clumps import ClumpParams, Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_usd
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"
 EXAMPLES = int(os.environ.get("WARP_CLUMPS_PROPERTY_EXAMPLES", "40"))
 
 
@@ -186,11 +186,15 @@ def test_random_bytes_only_raise_groom_file_error(tmp_path, ext):
         read_bytes_as(tmp_path, ext, bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 400))))
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason="shared/data not beside the checkout")
-@pytest.mark.parametrize("ext", sorted(SEEDS))
-def test_mutated_files_only_raise_groom_file_error(tmp_path, ext):
-    original = (DATA / SEEDS[ext]).read_bytes()
-    rng = random.Random(ext)
+# other layouts a reader takes, fuzzed as the seeds are
+MORE_SEEDS = ["handmade/tressfx_v4_strand_uv.tfx", "handmade/tressfx_v4_all_blocks.tfx", "handmade/tressfx_2_ascii.tfx"]
+
+
+@pytest.mark.parametrize("seed", sorted(SEEDS.values()) + MORE_SEEDS)
+def test_mutated_files_only_raise_groom_file_error(tmp_path, seed):
+    original = (DATA / seed).read_bytes()
+    ext = Path(seed).suffix
+    rng = random.Random(seed)
     for _ in range(EXAMPLES):
         data = bytearray(original)
         kind = rng.randrange(3)
@@ -203,6 +207,23 @@ def test_mutated_files_only_raise_groom_file_error(tmp_path, ext):
         else:  # append junk
             data += bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
         read_bytes_as(tmp_path, ext, bytes(data))
+
+
+def test_mutated_ascii_tressfx_only_raises_groom_file_error(tmp_path):
+    text = (DATA / "handmade/tressfx_2_ascii.tfx").read_text()
+    rng = random.Random(11)
+    read = 0
+    for _ in range(EXAMPLES):
+        chars = list(text)
+        for _ in range(rng.randint(1, 6)):
+            at = rng.randrange(len(chars))
+            if rng.random() < 0.8:
+                chars[at] = rng.choice("0123456789 .-e,\r\n#INFabc")
+            else:  # drop or repeat a line
+                end = text.find("\n", at) + 1 or len(chars)
+                chars[at:end] = chars[at:end] * rng.randrange(3)
+        read += read_bytes_as(tmp_path, ".tfx", "".join(chars).encode()) is not None
+    assert read  # some mutations (a digit changed) still read
 
 
 def test_mutated_usda_only_raises_groom_file_error(tmp_path):

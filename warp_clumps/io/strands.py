@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import io
+import itertools
+import logging
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -10,7 +14,9 @@ from ..errors import GroomFileError
 from ..groom import Groom
 from .reader import ByteReader
 
-__all__ = ["read_hair", "read_data", "read_ct2hair_bin", "read_tfx", "read_ply"]
+__all__ = ["read_ct2hair_bin", "read_data", "read_hair", "read_ply", "read_tfx", "read_tfx_ascii"]
+
+_log = logging.getLogger(__name__)
 
 
 def _counted_strands(r: ByteReader, floats_per_vertex: int) -> Groom:
@@ -116,9 +122,31 @@ def read_hair(data: bytes, name: str) -> Groom:
     return Groom(points, counts, attributes)
 
 
+# version-4 blocks besides the vertices: (header byte of the offset, name, float32 per element,
+# one element per vertex (else per strand), attribute kind, attribute name)
+_TFX4_BLOCKS = (
+    (16, "strand UV", 2, False, "curve", "root_uv"),
+    (20, "vertex UV", 2, True, "point", "uv"),
+    (24, "strand thickness", 1, False, "curve", "thickness"),
+    (28, "vertex colour", 4, True, "point", "Cd"),
+)
+
+
 def read_tfx(data: bytes, name: str) -> Groom:
-    """AMD TressFX ``.tfx``, version 3 (296-byte header, float3 vertices) or 4 (160-byte header,
-    float4 vertices whose w, the inverse mass, becomes the point attribute ``invmass``)."""
+    """AMD TressFX ``.tfx``: binary version 3 or 4, or the ASCII format of TressFX 2.0.
+
+    Version 3 has a 296-byte header and float3 vertices. Version 4 has a 160-byte header
+    and float4 vertices whose w, the inverse mass, becomes the point attribute ``invmass``;
+    the header may name further blocks (offsets at bytes 16 to 28, 0 when absent): strand UV
+    (curve attribute ``root_uv``), vertex UV (point ``uv``), strand thickness (curve
+    ``thickness``) and vertex colour (point ``Cd``, its alpha ``opacity``). Every block must
+    lie inside the file, past the header, overlapping no other; bytes after the last block are
+    refused. A file whose first word is ``version`` or ``numStrands`` is read as ASCII
+    (:func:`read_tfx_ascii`).
+    """
+    head = data[:64].lstrip()
+    if head.startswith((b"version", b"numStrands")):
+        return read_tfx_ascii(data, name)
     r = ByteReader(data, name)
     r.require(16, "the TressFX header")
     version = r.scalar("<f4", "version")
@@ -134,7 +162,7 @@ def read_tfx(data: bytes, name: str) -> Groom:
         r.offset = 144
         vertex_offset = r.scalar("<u4", "vertex offset (byte 144)") or header
     else:
-        raise r.fail(f"expected TressFX version 3.0 or 4.0, found {version!r}", 0)
+        raise r.fail(f"expected TressFX version 3.0 or 4.0 (or an ASCII file starting 'version'), found {version!r}", 0)
     if strands == 0 or per_strand == 0:
         raise r.fail(f"{strands} strands of {per_strand} vertices: the file holds no curve", 4)
     if vertex_offset < header:
@@ -144,9 +172,200 @@ def read_tfx(data: bytes, name: str) -> Groom:
     if needed > r.remaining:
         raise r.fail(f"{strands} strands x {per_strand} vertices need {needed} bytes; {r.remaining} remain", 4)
     vertices = r.array("<f4", strands * per_strand * stride, "vertices").reshape(-1, stride)
-    r.expect_end()
-    attributes = {"invmass": vertices[:, 3].copy()} if stride == 4 else {}
-    return Groom(vertices[:, :3], np.full(strands, per_strand, np.int64), attributes)
+    point_attributes: dict[str, np.ndarray] = {}
+    curve_attributes: dict[str, np.ndarray] = {}
+    if stride == 4:
+        point_attributes["invmass"] = vertices[:, 3].copy()
+        blocks = [(vertex_offset, vertex_offset + needed, "vertices", 12)]
+        wanted = []
+        for at, what, width, per_vertex, kind, attribute in _TFX4_BLOCKS:
+            offset = int(np.frombuffer(data, "<u4", 1, at)[0])
+            if offset == 0:
+                continue
+            count = strands * per_strand if per_vertex else strands
+            size = count * width * 4
+            if offset < header:
+                raise r.fail(f"{what} offset {offset} lies inside the {header}-byte header", at)
+            if offset + size > len(data):
+                raise r.fail(f"{what} block ({count} x {width} float32, {size} bytes at byte {offset}) runs past "
+                             f"the end of the file ({len(data)} bytes)", at)
+            blocks.append((offset, offset + size, what, at))
+            wanted.append((offset, count, width, kind, attribute))
+        blocks.sort()
+        for (start_a, end_a, what_a, _), (start_b, _, what_b, at_b) in itertools.pairwise(blocks):
+            if start_b < end_a:
+                raise r.fail(f"the {what_b} block at byte {start_b} overlaps the {what_a} block "
+                             f"(bytes {start_a} to {end_a})", at_b)
+        last_end = blocks[-1][1]
+        if last_end < len(data):
+            raise r.fail(f"{len(data) - last_end} trailing bytes after the last block the header names "
+                         f"({blocks[-1][2]}, ending at byte {last_end})", last_end)
+        for offset, count, width, kind, attribute in wanted:
+            values = np.frombuffer(data, "<f4", count * width, offset).reshape(count, width) if width > 1 \
+                else np.frombuffer(data, "<f4", count, offset).copy()
+            target = point_attributes if kind == "point" else curve_attributes
+            if attribute == "Cd":
+                target["Cd"] = values[:, :3].copy()
+                target["opacity"] = values[:, 3].copy()
+            else:
+                target[attribute] = values.copy()
+    else:
+        r.expect_end()
+    return Groom(vertices[:, :3], np.full(strands, per_strand, np.int64), point_attributes, curve_attributes)
+
+
+# header keys of the ASCII format whose values are read; others (bothEndsImmovable,
+# maxNumVerticesInStrand, numFollowHairsPerGuideHair, maxRadiusAroundGuideHair) are kept as metadata
+_TFX_ASCII_VALUES = {"version": 1, "scale": 1, "rotation": 3, "translation": 3}
+
+
+def _ascii_numbers(words: list[str], count: int, line: int, name: str, what: str) -> list[float]:
+    try:
+        values = [float(w) for w in words[:count]]
+    except ValueError:
+        values = []
+    if len(values) != count or not np.isfinite(values).all():
+        raise GroomFileError(f"{name}: line {line}: {what} needs {count} finite number(s), found {' '.join(words)!r}")
+    return values
+
+
+def _roll_pitch_yaw(pitch: float, yaw: float, roll: float) -> np.ndarray:
+    """The rotation TressFX 2.0 applies (DirectX's RotationRollPitchYaw: roll about z, then
+    pitch about x, then yaw about y), as a matrix acting on column vectors."""
+    cx, sx, cy, sy, cz, sz = np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return ry @ rx @ rz
+
+
+def _ascii_vertices(lines: list[str], starts: np.ndarray, counts: np.ndarray, name: str) -> np.ndarray:
+    """float64 ``[sum(counts), 3]`` from the vertex lines of every strand; NaN rows for the lines
+    to drop (blank, or a non-finite value, which MSVC spells 1.#INF, -1.#IND, 1.#QNAN)."""
+    total = int(counts.sum())
+    chunks = [lines[start:start + n] for start, n in zip(starts.tolist(), counts.tolist())]
+    joined = "\n".join(itertools.chain.from_iterable(chunks)).replace(",", " ")
+    try:  # one C pass over every vertex line; a file with a line to drop or refuse takes the path below
+        points = np.loadtxt(io.StringIO(joined), dtype=np.float64, ndmin=2, comments=None)
+        if points.shape == (total, 3):
+            return points
+    except ValueError:
+        pass
+    line_index = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(total)
+    points = np.full((total, 3), np.nan)
+    for k, j in enumerate(line_index.tolist()):
+        words = lines[j].replace(",", " ").split()
+        if not words:
+            continue
+        try:
+            values = [float(word) for word in words]
+        except ValueError:
+            values = None
+        if values is not None and len(values) == 3:
+            points[k] = values
+        elif not any("#" in word for word in words):
+            raise GroomFileError(f"{name}: line {j + 1}: expected three numbers x y z, found {lines[j].strip()[:40]!r}")
+    return points
+
+
+def read_tfx_ascii(data: bytes, name: str) -> Groom:
+    """The ASCII ``.tfx`` of TressFX 2.0 (as TressFXUnity's sample heads and the AMD 2.0 SDK).
+
+    Header lines ``version 2.0``, ``scale s``, ``rotation x y z`` (radians),
+    ``translation x y z`` and others, then ``numStrands N``, an optional
+    ``is sorted 1`` line, then per strand a line ``strand i numVerts M texcoord u v`` and M
+    lines ``x y z`` (commas between the numbers are allowed). Points are scaled, rotated
+    (roll about z, then pitch about x, then yaw about y, as the SDK does) and translated by
+    the header's values; the strand texcoord becomes the curve attribute ``root_uv``. A
+    vertex line that is blank or holds a non-finite value (the SDK's exporter wrote
+    ``-1.#INF``) is dropped, as the SDK's loader drops it, with a logged warning; a strand
+    left with no vertex is dropped. Strands may have different vertex counts.
+
+    Raises:
+        GroomFileError: Naming the line at fault: a missing or impossible ``numStrands``, a
+            strand line that is not ``strand i numVerts M``, a count that runs past the end of
+            the file, a vertex line that is not three numbers, or text after the last strand.
+    """
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise GroomFileError(f"{name}: byte {exc.start}: an ASCII TressFX file holds only ASCII text") from None
+    lines = text.splitlines()
+    header: dict[str, Any] = {}
+    values = {"scale": [1.0], "rotation": [0.0, 0.0, 0.0], "translation": [0.0, 0.0, 0.0]}
+    strands = None
+    i = 0
+    while i < len(lines):
+        words = lines[i].split()
+        i += 1
+        if not words:
+            continue
+        key = words[0]
+        if key == "numStrands":
+            if len(words) != 2 or not words[1].isdigit():
+                raise GroomFileError(f"{name}: line {i}: expected 'numStrands N', found {lines[i - 1].strip()!r}")
+            strands = int(words[1])
+            break
+        if key == "strand":
+            raise GroomFileError(f"{name}: line {i}: a strand line comes before 'numStrands'")
+        if not key.isidentifier():
+            raise GroomFileError(f"{name}: line {i}: expected a header line 'name value', found {lines[i - 1].strip()!r}")
+        if key in _TFX_ASCII_VALUES:
+            numbers = _ascii_numbers(words[1:], _TFX_ASCII_VALUES[key], i, name, f"'{key}'")
+            values[key] = numbers
+            header[key] = numbers[0] if len(numbers) == 1 else numbers
+        else:
+            header[key] = " ".join(words[1:])
+    if strands is None:
+        raise GroomFileError(f"{name}: no 'numStrands N' line in its {len(lines)} lines")
+    # every strand needs at least its 'strand' line: a larger claimed count cannot fit
+    if strands == 0 or strands > len(lines) - i:
+        raise GroomFileError(f"{name}: line {i}: numStrands {strands} cannot fit in the {len(lines) - i} lines that follow")
+    if i < len(lines) and lines[i].split()[:1] == ["is"]:
+        i += 1  # 'is sorted 1'
+    starts = np.empty(strands, dtype=np.int64)
+    counts = np.empty(strands, dtype=np.int64)
+    root_uv = np.zeros((strands, 2), dtype=np.float32)
+    for s in range(strands):  # strand header lines only; the vertex lines are parsed in one pass below
+        while i < len(lines) and not lines[i].strip():
+            i += 1
+        words = lines[i].split() if i < len(lines) else []
+        if len(words) < 4 or words[0] != "strand" or words[2] != "numVerts" or not words[3].isdigit():
+            found = repr(lines[i].strip()) if i < len(lines) else "the end of the file"
+            raise GroomFileError(f"{name}: line {i + 1}: expected strand {s} as 'strand {s} numVerts M', found {found}")
+        n = int(words[3])
+        if n > len(lines) - i - 1:
+            raise GroomFileError(f"{name}: line {i + 1}: strand {s} has {n} vertices but only {len(lines) - i - 1} "
+                                 f"lines follow")
+        if len(words) >= 7 and words[4] == "texcoord":
+            root_uv[s] = _ascii_numbers(words[5:7], 2, i + 1, name, f"strand {s} texcoord")
+        starts[s], counts[s] = i + 1, n
+        i += 1 + n
+    extra = next((j for j in range(i, len(lines)) if lines[j].strip()), None)
+    if extra is not None:
+        raise GroomFileError(f"{name}: line {extra + 1}: unexpected text after the last of {strands} strands: "
+                             f"{lines[extra].strip()[:40]!r}")
+    total = int(counts.sum())
+    points = _ascii_vertices(lines, starts, counts, name)
+    keep = np.isfinite(points).all(axis=1)
+    strand_of = np.repeat(np.arange(strands), counts)
+    kept_counts = np.bincount(strand_of[keep], minlength=strands)
+    dropped = total - int(keep.sum())
+    if dropped:
+        _log.warning("%s: %d vertex lines blank or not finite (e.g. '-1.#INF') were dropped, as TressFX's own "
+                     "loader drops them; %d strands were left with no vertex", name, dropped,
+                     int((kept_counts == 0).sum()))
+    if not keep.any():
+        raise GroomFileError(f"{name}: no strand has a finite vertex")
+    scale = values["scale"][0]
+    rotation = _roll_pitch_yaw(*values["rotation"])
+    with np.errstate(over="ignore", invalid="ignore"):
+        world = (points[keep] * scale) @ rotation.T + np.asarray(values["translation"])
+    if not np.isfinite(world).all() or np.abs(world).max() > np.finfo(np.float32).max:
+        raise GroomFileError(f"{name}: the header's scale, rotation and translation take points past float32")
+    present = kept_counts > 0
+    metadata = {"tfx_header": header, "dropped_vertices": dropped}
+    return Groom(world.astype(np.float32), kept_counts[present], {}, {"root_uv": root_uv[present]}, metadata)
 
 
 _PLY_TYPES = {
