@@ -391,3 +391,102 @@ def test_bad_ascii_tressfx_names_the_line(tmp_path, text, match):
     path.write_bytes(text)
     with pytest.raises(GroomFileError, match=match):
         read_groom(path)
+
+
+# ---- USD: read-back of our own output, the guides prim, valid stages ------------------------
+
+def usd_errors(path):
+    from pxr import Usd, UsdValidation
+
+    stage = Usd.Stage.Open(str(path))
+    registry = UsdValidation.ValidationRegistry()
+    context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    return [e.GetMessage() for e in context.Validate(stage) if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+def bare_usd_source(path, root_level):
+    """A stage as other tools write it: no default prim, no upAxis, no metersPerUnit."""
+    from pxr import Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    if not root_level:
+        UsdGeom.Xform.Define(stage, "/World")
+    sg = synthetic.head_hair(300, seed=4)
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair" if root_level else "/World/hair")
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(sg.groom.points))
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(sg.groom.curve_vertex_counts))
+    stage.GetRootLayer().Save()
+    assert not stage.GetDefaultPrim() and not stage.HasAuthoredMetadata("upAxis")
+    return sg.groom
+
+
+@pytest.mark.parametrize("case", ["new select", "new generate", "new external ids", "copy of our output",
+                                  "copy without default prim", "copy of root-level curves"])
+def test_every_usd_writer_path_passes_usd_validators(tmp_path, case):
+    from pxr import Usd, UsdGeom
+
+    if case.startswith("new"):
+        groom, result = small_result(tmp_path, "generate" if "generate" in case else "select")
+        if "external" in case:
+            result = extract_clumps(groom, clump_ids=np.arange(groom.curve_count) // 7)
+    else:
+        src = tmp_path / "src.usda"
+        if case == "copy of our output":
+            write_usd(src, *small_result(tmp_path))
+        else:
+            bare_usd_source(src, root_level="root-level" in case)
+        groom = read_groom(src)
+        result = extract_clumps(groom)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    assert not usd_errors(out), usd_errors(out)
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetDefaultPrim() and stage.HasAuthoredMetadata("upAxis") and stage.HasAuthoredMetadata("metersPerUnit")
+    guides = [p for p in stage.Traverse() if p.GetCustomDataByKey("warp_clumps:role") == "guides"]
+    assert len(guides) == (2 if case == "copy of our output" else 1)  # an input's guides prim is kept
+    assert len(UsdGeom.BasisCurves(guides[-1]).GetCurveVertexCountsAttr().Get()) == result.clump_count
+    assert not guides[-1].GetParent().IsA(UsdGeom.Gprim)
+
+
+def test_usd_output_reads_back_as_the_groom_with_every_result_primvar(tmp_path):
+    groom, result = small_result(tmp_path)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    back = read_groom(out)  # no prim=: the guides prim is skipped
+    assert back.curve_count == groom.curve_count and back.point_count == groom.point_count
+    ca = back.curve_attributes
+    np.testing.assert_array_equal(ca["clumpid"], result.clumpid)
+    np.testing.assert_array_equal(ca["guideid"], result.guideid)
+    np.testing.assert_array_equal(ca["guide"], result.is_guide.astype(np.int32))
+    np.testing.assert_array_equal(ca["guide_curve_index"], result.clumpid)
+    np.testing.assert_allclose(ca["displayColor"], result.clump_color[result.clumpid])
+    guides = read_groom(out, prim="/groom/guides")  # named, the guides prim reads
+    assert guides.curve_count == result.clump_count
+    np.testing.assert_allclose(guides.point_attributes["clumpwidth"], result.clump_width)
+    only_guides = tmp_path / "only_guides.usda"
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out))
+    stage.RemovePrim("/groom/curves")
+    stage.GetRootLayer().Export(str(only_guides))
+    with pytest.raises(GroomFileError, match="only BasisCurves prims are guides written by warp-clumps"):
+        read_groom(only_guides)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode):
+    src = tmp_path / "src.usda"
+    bare_usd_source(src, root_level=False)
+    first = tmp_path / "first.usda"
+    done = run_cli("extract", str(src), "-o", str(first), "--mode", mode, "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    back = read_groom(first)
+    assert back.curve_count == 300 and "clumpid" in back.curve_attributes
+    again = extract_clumps(back, clump_ids=True, mode=mode)
+    np.testing.assert_array_equal(again.clumpid, back.curve_attributes["clumpid"])
+    np.testing.assert_array_equal(again.guideid, back.curve_attributes["guideid"])
+    second = tmp_path / "second.usda"
+    done = run_cli("extract", str(first), "-o", str(second), "--mode", mode, "--clump-attribute", "clumpid", "-q",
+                   cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    np.testing.assert_array_equal(read_groom(second).curve_attributes["clumpid"], back.curve_attributes["clumpid"])

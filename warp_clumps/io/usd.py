@@ -10,9 +10,11 @@ import numpy as np
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 
-__all__ = ["read_usd", "write_usd"]
+__all__ = ["GUIDES_ROLE_KEY", "read_usd", "write_usd"]
 
-_RESULT_PRIMVARS = ("clumpid", "guideid", "guide", "guide_curve_index", "displayColor")
+# customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
+# such prims unless one is named with prim=, so reading an output gives back the groom alone
+GUIDES_ROLE_KEY = "warp_clumps:role"
 
 
 def _pxr():
@@ -54,8 +56,6 @@ def _read_prim(UsdGeom, cache, code, p):
         pa["width"] = np.asarray(widths, dtype=np.float32)
     for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
         name = pv.GetPrimvarName()
-        if name in _RESULT_PRIMVARS:
-            continue
         value = pv.ComputeFlattened(code)
         if value is None:
             continue
@@ -75,7 +75,11 @@ def _read_prim(UsdGeom, cache, code, p):
 def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -> Groom:
     """Read every ``BasisCurves`` prim of a USD file (or the one at ``prim``) as one groom.
 
-    Points are taken in world space (each prim's local-to-world transform
+    A guides prim that :func:`write_usd` made (marked with the customData
+    ``warp_clumps:role = "guides"``) is skipped unless ``prim`` names it, so an
+    output reads back as the groom it was made from, with the result's
+    primvars (``clumpid``, ``guideid``, ``guide``, ``guide_curve_index``,
+    ``displayColor``) as curve attributes. Points are taken in world space (each prim's local-to-world transform
     applied) at ``time`` (default: the default time code). Vertex and varying
     primvars become point attributes, uniform primvars curve attributes
     (kept where every prim has them with the same shape); ``widths`` becomes
@@ -102,7 +106,11 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
             raise GroomFileError(f"{path}: no BasisCurves prim at {prim}")
         prims = [found]
     else:
-        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+        curve_prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+        prims = [p for p in curve_prims if p.GetCustomDataByKey(GUIDES_ROLE_KEY) != "guides"]
+        if curve_prims and not prims:
+            raise GroomFileError(f"{path}: its only BasisCurves prims are guides written by warp-clumps "
+                                 f"({', '.join(str(p.GetPath()) for p in curve_prims)}); name one with prim= to read it")
     if not prims:
         raise GroomFileError(f"{path}: the stage has no BasisCurves prim")
     cache = UsdGeom.XformCache(code)
@@ -244,10 +252,13 @@ def write_usd(path: str, groom: Groom, result) -> None:
     ``guide_curve_index`` (the curve's guide in the guides prim) and
     ``displayColor`` (the clump colour). The guides prim (``guides``, beside
     the curves) carries vertex ``clumpwidth`` and uniform ``clumpradius``,
-    ``clumpid`` and the averaged attributes. When the groom was read from
-    USD, the source stage is copied whole (prim paths, transforms, up axis and
-    units kept) and the primvars are added to its curve prims; otherwise a new
-    stage is made. The file is written beside the target and renamed over it,
+    ``clumpid`` and the averaged attributes, marked with the customData
+    ``warp_clumps:role = "guides"`` (which :func:`read_usd` skips). When the
+    groom was read from USD, the source stage is copied whole (prim paths,
+    transforms, up axis and units kept) and the primvars are added to its
+    curve prims; a default prim (the curves' root prim), ``upAxis`` and
+    ``metersPerUnit`` are added where the source lacks them. Otherwise a new
+    stage is made, with all three. The file is written beside the target and renamed over it,
     so a failure leaves no partial file and the input is never touched.
 
     Raises:
@@ -276,7 +287,11 @@ def write_usd(path: str, groom: Groom, result) -> None:
                 curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
                 _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
             default = stage.GetDefaultPrim()
-            parent = str(default.GetPath()) if default else ""
+            if not default:  # a stage without a default prim fails validation: name the curves' root prim
+                default = stage.GetPrimAtPath(Sdf.Path(meta["prims"][0]["path"]).GetPrefixes()[0])
+                stage.SetDefaultPrim(default)
+            # the guides go under the default prim, unless it is itself a gprim (gprims do not nest)
+            parent = "" if default.IsA(UsdGeom.Gprim) else str(default.GetPath())
         else:
             stage = Usd.Stage.CreateNew(temp)
             UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
@@ -286,7 +301,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
             curves = _define_curves(stage, "/groom/curves", groom)
             _result_primvars(curves, result, 0, groom.curve_count)
             parent = "/groom"
-        if not stage.GetMetadata("upAxis"):
+        if not stage.HasAuthoredMetadata("upAxis"):
             UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
         if not stage.HasAuthoredMetadata("metersPerUnit"):
             UsdGeom.SetStageMetersPerUnit(stage, float(meta.get("meters_per_unit", 0.01)))
@@ -302,6 +317,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
             world_to_local = np.asarray(matrix.GetInverse(), dtype=np.float64)
         guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local)
         _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
+        guide_prim.GetPrim().SetCustomDataByKey(GUIDES_ROLE_KEY, "guides")
         stage.GetRootLayer().Save()
         del stage
         os.replace(temp, path)
