@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = 30
-wp.init()
+from warp_clumps.quiet import start_warp
+
+wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines in test output
+start_warp()  # as the library starts Warp: without the CUDA-driver warning on a machine with no GPU
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 

@@ -94,6 +94,14 @@ def test_npz_round_trip(tmp_path):
     back = read_groom(out)
     np.testing.assert_array_equal(back.points, groom.points)
     np.testing.assert_array_equal(back.curve_attributes["clumpid"], result.clumpid)
+    assert back.curve_count == groom.curve_count  # the guides do not join the groom
+    with np.load(out) as data:  # the guides are kept, in the same layout under guides:
+        guides = Groom(data["guides:points"], data["guides:curve_vertex_counts"])
+        np.testing.assert_array_equal(guides.points, result.guides.points)
+        np.testing.assert_array_equal(guides.curve_vertex_counts, result.guides.curve_vertex_counts)
+        np.testing.assert_array_equal(data["guides:point:clumpwidth"], result.clump_width)
+        np.testing.assert_array_equal(data["guides:curve:clumpradius"], result.clump_radius)
+        np.testing.assert_array_equal(data["guides:curve:Cd"], result.clump_color)
 
 
 @pytest.mark.parametrize("payload, match", [
@@ -490,3 +498,84 @@ def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode
                    cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     np.testing.assert_array_equal(read_groom(second).curve_attributes["clumpid"], back.curve_attributes["clumpid"])
+
+
+# ---- the command line as a new user meets it ------------------------------------------------
+
+def test_cli_version_and_demo_kind_help(tmp_path):
+    import warp_clumps
+
+    done = run_cli("--version", cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.startswith(f"warp-clumps {warp_clumps.__version__} (Warp ")
+    done = run_cli("demo", "--help", cwd=tmp_path)
+    assert "flat_fur (short fur" in done.stdout
+
+
+@pytest.mark.parametrize("where", ["output", "report", "preview"])
+def test_cli_refuses_a_missing_output_folder_before_reading_the_groom(tmp_path, where):
+    # the input is not a groom at all: an error about it would mean it was read first
+    bad_input = tmp_path / "not_a_groom.hair"
+    bad_input.write_bytes(b"junk")
+    paths = {"output": tmp_path / "out.usda", "report": tmp_path / "r.json", "preview": tmp_path / "p.png"}
+    paths[where] = tmp_path / "missing" / paths[where].name
+    done = run_cli("extract", str(bad_input), "-o", str(paths["output"]), "--report", str(paths["report"]),
+                   "--preview", str(paths["preview"]), cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [f"warp-clumps: error: {paths[where]}: the folder "
+                                                f"{tmp_path / 'missing'} does not exist"]
+
+
+def test_cli_refuses_a_missing_device_before_reading_the_groom(tmp_path):
+    import warp as wp
+
+    if wp.get_cuda_device_count() > 0:
+        pytest.skip("this machine has a CUDA device")
+    bad_input = tmp_path / "not_a_groom.hair"
+    bad_input.write_bytes(b"junk")
+    done = run_cli("extract", str(bad_input), "-o", str(tmp_path / "out.usda"), "--device", "cuda:0", cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "device 'cuda:0' is not available" in lines[0] and "--device cpu" in lines[0]
+
+
+def test_cli_is_quiet_by_default_and_verbose_shows_warp(tmp_path):
+    args = ("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(tmp_path / "out.usda"))
+    done = run_cli(*args, "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and done.stderr == ""  # no banner, no module loads, no CUDA driver warning
+    done = run_cli(*args, "-q", "--verbose", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Warp " in done.stdout and "initialized" in done.stdout
+
+
+def test_library_calls_leave_stdout_alone(tmp_path):
+    code = ("import warp_clumps as wc; g = wc.synthetic.head_hair(300, seed=1).groom; "
+            "r = wc.extract_clumps(g); d = wc.upload_groom(g); wc.extract_clumps(d, mode='generate')")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and "CUDA driver" not in done.stderr
+    shown_code = code.replace("import warp_clumps as wc; ", "import warp_clumps as wc; wc.show_warp_output(); ", 1)
+    shown = subprocess.run([sys.executable, "-c", shown_code],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert shown.returncode == 0, shown.stderr
+    assert "initialized" in shown.stdout
+
+
+def test_cli_report_holds_sizes_parameters_and_warnings(tmp_path):
+    import json
+
+    report = tmp_path / "r.json"
+    done = run_cli("extract", str(DATA / "tressfx/ponytail_tail.tfx"), "-o", str(tmp_path / "out.usda"),
+                   "--report", str(report), "--min-clump-size", "8", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    text = report.read_text()
+    assert text.endswith("}\n")
+    data = json.loads(text)
+    back = read_groom(tmp_path / "out.usda")
+    sizes = np.bincount(back.curve_attributes["clumpid"])
+    values, counts = np.unique(sizes, return_counts=True)
+    assert data["clump_size_histogram"] == {"size": values.tolist(), "clumps": counts.tolist()}
+    assert data["clumps_under_min_size"] == int((sizes < 8).sum()) and data["min_clump_size"] == 8
+    assert data["params"]["min_clump_size"] == 8 and data["curves"] == 474 == sizes.sum()
+    assert isinstance(data["warnings"], list)
+    assert f"{len(sizes)} clumps in " in done.stderr and f"s (sizes {sizes.min()} to {sizes.max()}, " in done.stderr

@@ -16,9 +16,6 @@ from .params import MODES, ClumpParams
 
 __all__ = ["main"]
 
-# Warp's log level for warnings and errors only (its module-load lines are info)
-_WARP_QUIET_LOG_LEVEL = 30
-
 _HELP = {
     "neighbours": "K nearest roots compared per curve",
     "samples": "arc-length samples per curve",
@@ -35,6 +32,8 @@ _HELP = {
     "smoothing_iterations": "generation: Laplacian smoothing passes",
     "smoothing_strength": "generation: step of each smoothing pass, in [0, 1]",
     "slab_fraction": "clump width: slab thickness as a fraction of the guide's arc length",
+    "clump_count": "guide budget: exactly this many clumps, in place of the threshold cut; 0 = off",
+    "curves_per_guide": "guide budget: one clump per this many curves; 0 = off",
 }
 
 
@@ -80,6 +79,7 @@ def _params(args: argparse.Namespace) -> ClumpParams:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="warp-clumps", description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
     for name, help_text in (("extract", "cluster a groom file and write USD with clumps and guides"),
                             ("demo", "run the whole job on an embedded synthetic groom")):
@@ -94,22 +94,89 @@ def _parser() -> argparse.ArgumentParser:
         else:
             p.add_argument("-o", "--output-dir", default="warp_clumps_demo", help="folder for demo.usda and demo.png")
             p.add_argument("--curves", type=int, default=20000, help="curves in the demo groom (default 20000)")
-            p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"])
+            p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"],
+                           help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
+                                "patch) or curly_hair (helical curls) (default head_hair)")
         p.add_argument("--mode", choices=MODES, default="select", help="select an existing curve or generate one per clump")
         p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
         p.add_argument("--preview", metavar="PNG", help="write a preview image")
         p.add_argument("--report", metavar="JSON", help="write clump statistics as JSON")
         p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+        p.add_argument("--verbose", action="store_true",
+                       help="show Warp's own output (its banner, module loads, CUDA driver warning)")
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         _add_parameters(p)
     return parser
 
 
-def _run(args: argparse.Namespace, bar: _Bar) -> int:
-    import warp as wp
+def _version() -> str:
+    from importlib import metadata
 
-    wp.config.quiet = True  # no banner
-    wp.config.log_level = _WARP_QUIET_LOG_LEVEL  # no per-module load lines
+    from . import __version__
+
+    try:
+        warp_version = metadata.version("warp-lang")
+    except metadata.PackageNotFoundError:
+        warp_version = "not installed"
+    return f"warp-clumps {__version__} (Warp {warp_version})"
+
+
+def _check_device(device: str, verbose: bool) -> None:
+    """Start Warp (quietly unless ``verbose``) and refuse a device it does not have, before any work."""
+    from .quiet import show_warp_output, start_warp
+
+    show_warp_output(verbose)
+    wp = start_warp()
+    try:
+        wp.get_device(device)
+    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
+        hint = ""
+        if str(device).startswith("cuda") and wp.get_cuda_device_count() == 0:
+            hint = "; Warp finds no CUDA device on this machine (no NVIDIA driver or GPU): use --device cpu"
+        raise GroomError(f"device {device!r} is not available: {exc}{hint}") from None
+
+
+def _check_folders(paths: list[str | None]) -> None:
+    """Refuse, before the groom is read, an output whose folder does not exist."""
+    for path in paths:
+        if path:
+            folder = os.path.dirname(os.path.abspath(path))
+            if not os.path.isdir(folder):
+                raise GroomError(f"{path}: the folder {folder} does not exist")
+
+
+def _size_histogram(sizes) -> dict[str, list[int]]:
+    """Clump sizes as ``{"size": [...], "clumps": [...]}``: how many clumps have each size."""
+    import numpy as np
+
+    values, counts = np.unique(np.asarray(sizes), return_counts=True)
+    return {"size": values.tolist(), "clumps": counts.tolist()}
+
+
+def _write_report(path: str, result, params: ClumpParams, elapsed: float, curves: int) -> None:
+    stats = dict(result.stats)
+    sizes = stats.pop("clump_sizes", None)
+    report = dict(stats, seconds=elapsed, device=result.device, curves=curves, params=dataclasses.asdict(params))
+    report["min_clump_size"] = params.min_clump_size
+    if sizes is not None:
+        report["clump_size_histogram"] = _size_histogram(sizes)
+        report.setdefault("clumps_under_min_size", int((sizes < params.min_clump_size).sum()))
+    report["warnings"] = list(stats.get("warnings", []))
+    with open(path, "w") as f:
+        json.dump(report, f, indent=2)
+        f.write("\n")
+
+
+def _sizes_line(result, params: ClumpParams) -> str:
+    sizes = result.stats.get("clump_sizes")
+    if sizes is None or not len(sizes):
+        return ""
+    under = int((sizes < params.min_clump_size).sum())
+    return (f" (sizes {int(sizes.min())} to {int(sizes.max())}, mean {float(sizes.mean()):.1f}; "
+            f"{under} under the minimum {params.min_clump_size})")
+
+
+def _run(args: argparse.Namespace, bar: _Bar) -> int:
     from .extract import extract_clumps
     from .io import read_groom, write_npz, write_usd
     from .preview import write_preview
@@ -118,6 +185,8 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     clump_attribute = getattr(args, "clump_attribute", None)
     args.clump_attribute = clump_attribute or "clumpid"
     params = _params(args)
+    _check_folders([getattr(args, "output", None), args.preview, args.report])
+    _check_device(args.device, args.verbose)
     if args.command == "demo":
         os.makedirs(args.output_dir, exist_ok=True)
         groom = make_groom(args.kind, args.curves).groom
@@ -143,11 +212,9 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     if preview:
         write_preview(preview, groom, result)
     if args.report:
-        report = dict(result.stats, seconds=elapsed, device=result.device, curves=groom.curve_count,
-                      params=dataclasses.asdict(params))
-        with open(args.report, "w") as f:
-            json.dump(report, f, indent=2)
-    bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s; wrote {output}" + (f" and {preview}" if preview else ""))
+        _write_report(args.report, result, params, elapsed, groom.curve_count)
+    bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {output}"
+            + (f" and {preview}" if preview else ""))
     return 0
 
 

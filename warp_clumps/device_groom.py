@@ -11,6 +11,7 @@ import warp as wp
 from .errors import GroomError
 from .groom import Groom
 from .kernels import resample as rk
+from .quiet import with_quiet_warp
 
 __all__ = ["DeviceGroom", "upload_groom"]
 
@@ -88,6 +89,7 @@ class DeviceGroom:
         return self.roots.numpy()
 
 
+@with_quiet_warp
 def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> DeviceGroom:
     """Copy a groom's geometry to ``device`` in local coordinates, curves in root order.
 

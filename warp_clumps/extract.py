@@ -18,6 +18,7 @@ from .kernels import resample as rk
 from .labels import clump_sizes, dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
+from .quiet import with_quiet_warp
 
 __all__ = ["ClumpResult", "extract_clumps", "external_clump_labels"]
 
@@ -145,6 +146,7 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     return warnings
 
 
+@with_quiet_warp
 def extract_clumps(
     groom: Groom | DeviceGroom,
     *,
@@ -244,6 +246,7 @@ def extract_clumps(
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
     stats = {
         "clump_count": clump_count,
+        "clump_sizes": sizes,
         "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
         "smallest_clump": int(sizes.min()) if clump_count else 0,
         "largest_clump": int(sizes.max()) if clump_count else 0,

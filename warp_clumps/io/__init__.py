@@ -81,7 +81,14 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
 
 
 def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
-    """Write a groom (and a result's clump ids, guide ids and colours) as ``.npz``, atomically."""
+    """Write a groom (and a result's clump ids, guide ids, colours and guides) as ``.npz``, atomically.
+
+    The groom in the layout :func:`read_groom` reads (``points``, ``curve_vertex_counts``,
+    ``point:NAME``, ``curve:NAME``); with a result, the curve arrays ``clumpid``, ``guideid``,
+    ``guide``, ``guide_curve_index`` and ``Cd``, and the guides in the same layout under
+    ``guides:`` (``guides:points``, ``guides:curve_vertex_counts``, ``guides:point:clumpwidth``,
+    ``guides:curve:clumpradius``, ``guides:curve:Cd``, ...). Reading the file back gives the groom.
+    """
     path = os.fspath(path)
     if result is not None and result.clumpid.shape[0] != groom.curve_count:
         raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
@@ -93,7 +100,15 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
         arrays["curve:clumpid"] = result.clumpid
         arrays["curve:guideid"] = result.guideid
         arrays["curve:guide"] = result.is_guide.astype(np.int32)
+        arrays["curve:guide_curve_index"] = result.clumpid
         arrays["curve:Cd"] = result.clump_color[result.clumpid]
+        # the guides, one curve per clump in clump order, in the same layout under "guides:"
+        guides = result.guides
+        arrays["guides:points"] = guides.points
+        arrays["guides:curve_vertex_counts"] = guides.curve_vertex_counts
+        arrays.update({f"guides:point:{k}": v for k, v in guides.point_attributes.items()})
+        arrays.update({f"guides:curve:{k}": v for k, v in guides.curve_attributes.items()})
+        arrays["guides:curve:Cd"] = result.clump_color
     temp = f"{path}.{os.getpid()}.partial.npz"
     try:
         np.savez_compressed(temp, **arrays)
