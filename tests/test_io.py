@@ -280,7 +280,8 @@ def test_usd_with_non_finite_geometry_names_the_prim(tmp_path, fault):
 def fixture_script():
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("make_tressfx_fixtures", DATA / "handmade" / "make_tressfx_fixtures.py")
+    script = DATA / "handmade" / "make_tressfx_fixtures.py"
+    spec = importlib.util.spec_from_file_location("make_tressfx_fixtures", script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

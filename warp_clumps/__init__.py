@@ -11,5 +11,6 @@ from .io import read_groom, write_npz, write_usd
 from .params import ClumpParams
 from .quiet import show_warp_output
 
-__all__ = ["Groom", "DeviceGroom", "upload_groom", "GroomError", "GroomFileError", "ClumpParams", "ClumpResult", "extract_clumps", "synthetic", "read_groom", "write_usd", "write_npz", "show_warp_output"]
+__all__ = ["Groom", "DeviceGroom", "upload_groom", "GroomError", "GroomFileError", "ClumpParams", "ClumpResult",
+           "extract_clumps", "synthetic", "read_groom", "write_usd", "write_npz", "show_warp_output"]
 __version__ = "0.1.0"

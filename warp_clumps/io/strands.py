@@ -309,7 +309,8 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
         if key == "strand":
             raise GroomFileError(f"{name}: line {i}: a strand line comes before 'numStrands'")
         if not key.isidentifier():
-            raise GroomFileError(f"{name}: line {i}: expected a header line 'name value', found {lines[i - 1].strip()!r}")
+            raise GroomFileError(f"{name}: line {i}: expected a header line 'name value', "
+                                 f"found {lines[i - 1].strip()!r}")
         if key in _TFX_ASCII_VALUES:
             numbers = _ascii_numbers(words[1:], _TFX_ASCII_VALUES[key], i, name, f"'{key}'")
             values[key] = numbers
@@ -320,7 +321,8 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
         raise GroomFileError(f"{name}: no 'numStrands N' line in its {len(lines)} lines")
     # every strand needs at least its 'strand' line: a larger claimed count cannot fit
     if strands == 0 or strands > len(lines) - i:
-        raise GroomFileError(f"{name}: line {i}: numStrands {strands} cannot fit in the {len(lines) - i} lines that follow")
+        raise GroomFileError(f"{name}: line {i}: numStrands {strands} cannot fit in the {len(lines) - i} "
+                             f"lines that follow")
     if i < len(lines) and lines[i].split()[:1] == ["is"]:
         i += 1  # 'is sorted 1'
     starts = np.empty(strands, dtype=np.int64)

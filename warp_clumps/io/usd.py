@@ -109,8 +109,9 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         curve_prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
         prims = [p for p in curve_prims if p.GetCustomDataByKey(GUIDES_ROLE_KEY) != "guides"]
         if curve_prims and not prims:
+            names = ", ".join(str(p.GetPath()) for p in curve_prims)
             raise GroomFileError(f"{path}: its only BasisCurves prims are guides written by warp-clumps "
-                                 f"({', '.join(str(p.GetPath()) for p in curve_prims)}); name one with prim= to read it")
+                                 f"({names}); name one with prim= to read it")
     if not prims:
         raise GroomFileError(f"{path}: the stage has no BasisCurves prim")
     cache = UsdGeom.XformCache(code)
