@@ -499,6 +499,9 @@ def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode
                    cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     np.testing.assert_array_equal(read_groom(second).curve_attributes["clumpid"], back.curve_attributes["clumpid"])
+    # the guides prim describes guides only, not the input curves' guide of an earlier run
+    guides = read_groom(second, prim="/World/guides1")
+    assert guides.curve_count == again.clump_count and "guideid" not in guides.curve_attributes
 
 
 # ---- the command line as a new user meets it ------------------------------------------------

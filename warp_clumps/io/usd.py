@@ -15,6 +15,9 @@ __all__ = ["GUIDES_ROLE_KEY", "read_usd", "write_usd"]
 # customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
 # such prims unless one is named with prim=, so reading an output gives back the groom alone
 GUIDES_ROLE_KEY = "warp_clumps:role"
+# primvars that describe input curves (their guide): not carried onto the guides prim when a groom
+# read from an earlier output brings them along as curve attributes
+_INPUT_CURVE_RESULTS = ("guideid", "guide", "guide_curve_index")
 
 
 def _pxr():
@@ -205,7 +208,8 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
     pv.Set(value)
 
 
-def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None):
+def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None,
+                   skip: tuple[str, ...] = ()):
     """A linear BasisCurves prim with the groom's curves and primvars; ``world_to_local`` (a
     row-vector 4x4, as USD's) brings world-space points into the prim's parent space."""
     _, _, _, UsdGeom, _ = _pxr()
@@ -227,7 +231,8 @@ def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | 
         if name != "width":
             _set_primvar(curves, name, values, UsdGeom.Tokens.vertex)
     for name, values in groom.curve_attributes.items():
-        _set_primvar(curves, name, values, UsdGeom.Tokens.uniform)
+        if name not in skip:
+            _set_primvar(curves, name, values, UsdGeom.Tokens.uniform)
     return curves
 
 
@@ -316,7 +321,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
         if parent:
             matrix = UsdGeom.XformCache().GetLocalToWorldTransform(stage.GetPrimAtPath(parent))
             world_to_local = np.asarray(matrix.GetInverse(), dtype=np.float64)
-        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local)
+        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local, skip=_INPUT_CURVE_RESULTS)
         _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
         guide_prim.GetPrim().SetCustomDataByKey(GUIDES_ROLE_KEY, "guides")
         stage.GetRootLayer().Save()
