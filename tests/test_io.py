@@ -525,8 +525,8 @@ def test_cli_refuses_a_missing_output_folder_before_reading_the_groom(tmp_path, 
     done = run_cli("extract", str(bad_input), "-o", str(paths["output"]), "--report", str(paths["report"]),
                    "--preview", str(paths["preview"]), cwd=tmp_path)
     assert done.returncode == 2
-    assert done.stderr.strip().splitlines() == [f"warp-clumps: error: {paths[where]}: the folder "
-                                                f"{tmp_path / 'missing'} does not exist"]
+    assert done.stderr.strip().splitlines() == [(f"warp-clumps: error: {paths[where]}: the folder "
+                                                 f"{tmp_path / 'missing'} does not exist")]
 
 
 def test_cli_refuses_a_missing_device_before_reading_the_groom(tmp_path):
@@ -555,12 +555,13 @@ def test_cli_is_quiet_by_default_and_verbose_shows_warp(tmp_path):
 def test_library_calls_leave_stdout_alone(tmp_path):
     code = ("import warp_clumps as wc; g = wc.synthetic.head_hair(300, seed=1).groom; "
             "r = wc.extract_clumps(g); d = wc.upload_groom(g); wc.extract_clumps(d, mode='generate')")
-    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout == "" and "CUDA driver" not in done.stderr
     shown_code = code.replace("import warp_clumps as wc; ", "import warp_clumps as wc; wc.show_warp_output(); ", 1)
     shown = subprocess.run([sys.executable, "-c", shown_code],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
     assert shown.returncode == 0, shown.stderr
     assert "initialized" in shown.stdout
 

@@ -129,7 +129,7 @@ def _check_device(device: str, verbose: bool) -> None:
     wp = start_warp()
     try:
         wp.get_device(device)
-    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
+    except (RuntimeError, ValueError) as exc:  # Warp's errors for unknown devices
         hint = ""
         if str(device).startswith("cuda") and wp.get_cuda_device_count() == 0:
             hint = "; Warp finds no CUDA device on this machine (no NVIDIA driver or GPU): use --device cpu"
