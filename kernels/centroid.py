@@ -1,4 +1,4 @@
-"""Clump centroid trajectories, member spreads and guide selection scores."""
+"""Clump centroid trajectories and member spreads (guide selection scores: select.py)."""
 
 import warp as wp
 
@@ -145,60 +145,6 @@ def member_spread(
     value = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, k, first_sample, window)
     spread[c] = value
     wp.atomic_max(clump_spread, k, value)
-
-
-@wp.kernel
-def score_members(
-    label: wp.array(dtype=wp.int32),
-    slice_samples: wp.array2d(dtype=wp.vec3),
-    centroid: wp.array2d(dtype=wp.vec3),
-    curve_length: wp.array(dtype=wp.float32),
-    straightness: wp.array(dtype=wp.float32),
-    clump_length: wp.array(dtype=wp.float32),
-    first_slice: int,
-    straightness_bias: float,
-    length_bias: float,
-    min_length_ratio: float,
-    # outputs
-    score: wp.array(dtype=wp.float32),
-    best_score: wp.array(dtype=wp.float32),
-):
-    """Guide score of each member, lower is better: mean distance to the centroid over every
-    slice (the tip standing in for slices past the member's end) relative to the clump's longest
-    curve, plus ``straightness_bias * (1 - straightness)`` and ``length_bias * (1 - length / longest)``.
-    Members shorter than ``min_length_ratio`` x longest score +inf (never chosen unless all are)."""
-    c = wp.tid()
-    k = label[c]
-    longest = clump_length[k]
-    slices = slice_samples.shape[1]
-    total = float(0.0)
-    for j in range(first_slice, slices):
-        total += wp.length(slice_samples[c, j] - centroid[k, j])
-    distance = float(0.0)
-    length_ratio = float(1.0)
-    if longest > 0.0:
-        distance = total / (float(slices - first_slice) * longest)
-        length_ratio = curve_length[c] / longest
-    value = distance + straightness_bias * (1.0 - straightness[c]) + length_bias * (1.0 - length_ratio)
-    if length_ratio < min_length_ratio:
-        value = 3.0e38
-    score[c] = value
-    wp.atomic_min(best_score, k, value)
-
-
-@wp.kernel
-def pick_best_member(
-    label: wp.array(dtype=wp.int32),
-    score: wp.array(dtype=wp.float32),
-    best_score: wp.array(dtype=wp.float32),
-    # outputs
-    guide: wp.array(dtype=wp.int32),
-):
-    """Ties between equal scores go to the lowest curve index."""
-    c = wp.tid()
-    k = label[c]
-    if score[c] == best_score[k]:
-        wp.atomic_min(guide, k, c)
 
 
 @wp.kernel

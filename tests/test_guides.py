@@ -68,16 +68,27 @@ def test_cylinder_width_and_radius():
     np.testing.assert_array_equal(result.guides.point_attributes["clumpwidth"], result.clump_width)
 
 
-def test_generate_averages_point_attributes_per_bin():
+@pytest.mark.parametrize("binning", ["arc", "planes"])
+def test_generate_averages_point_attributes_per_bin(binning):
     pts, counts = parallel_bundle([[0.01, 0, 0], [-0.01, 0, 0]], points=101)
     z = pts[:, 2]
     ramp = np.stack([z, 2 * z, np.ones_like(z)], 1).astype(np.float32)
     groom = Groom(pts, counts, {"width": z.astype(np.float32) * 3, "Cd": ramp, "tag": np.repeat([3, 7], 101)},
                   {"density": np.array([1.0, 3.0], np.float32), "group": np.array([5, 5])})
-    result = extract_clumps(groom, mode="generate", guide_points=10, smoothing_iterations=0, **ONE_CLUMP)
-    bin_centre = (np.arange(10) + 0.5) / 10
-    np.testing.assert_allclose(result.guides.point_attributes["width"], 3 * bin_centre, atol=0.02)
-    np.testing.assert_allclose(result.guides.point_attributes["Cd"][:, 1], 2 * bin_centre, atol=0.02)
+    result = extract_clumps(groom, mode="generate", guide_points=10, smoothing_iterations=0,
+                            generate_binning=binning, **ONE_CLUMP)
+    if binning == "planes":  # points at the bin centres along the clump, attributes the bin means
+        bin_centre = (np.arange(10) + 0.5) / 10
+        np.testing.assert_allclose(result.guides.points[:, 2], bin_centre, atol=0.02)
+        want_width, want_cd = 3 * bin_centre, 2 * bin_centre
+    else:  # points at regular arc slices from root to tip; each bin gathers the points nearest its guide point
+        np.testing.assert_allclose(result.guides.points[:, 2], np.arange(10) / 9, atol=1e-6)
+        spacing = 1 / 9
+        low = np.clip((np.arange(10) - 0.5) * spacing, 0, 1)
+        high = np.clip((np.arange(10) + 0.5) * spacing, 0, 1)
+        want_width, want_cd = 3 * (low + high) / 2, 2 * (low + high) / 2  # half bins at the two ends
+    np.testing.assert_allclose(result.guides.point_attributes["width"], want_width, atol=0.02)
+    np.testing.assert_allclose(result.guides.point_attributes["Cd"][:, 1], want_cd, atol=0.02)
     np.testing.assert_allclose(result.guides.curve_attributes["density"], [2.0], atol=1e-5)
     assert result.guides.curve_attributes["group"].tolist() == [5]
     assert result.guides.point_attributes["tag"].tolist() == [3] * 10  # a tie goes to the smaller value

@@ -12,7 +12,7 @@ import time
 from typing import Sequence
 
 from .errors import GroomError
-from .params import MODES, ClumpParams
+from .params import BINNINGS, MODES, ClumpParams
 
 __all__ = ["main"]
 
@@ -32,6 +32,7 @@ _HELP = {
     "length_bias": "selection: weight preferring longer guides",
     "min_length_ratio": "selection: members shorter than this fraction of the clump's longest are not eligible",
     "guide_points": "generation: points per generated guide",
+    "generate_binning": "generation: arc (bins by arc length along the clump) or planes (across its direction)",
     "smoothing_iterations": "generation: Laplacian smoothing passes",
     "smoothing_strength": "generation: step of each smoothing pass, in [0, 1]",
     "slab_fraction": "clump width: slab thickness as a fraction of the guide's arc length",
@@ -68,6 +69,9 @@ def _add_parameters(parser: argparse.ArgumentParser) -> None:
         if f.name in ("mode", "clump_attribute"):
             continue
         value = getattr(defaults, f.name)
+        if f.name == "generate_binning":
+            group.add_argument("--generate-binning", choices=BINNINGS, default=value, help=f"{_HELP[f.name]} (default {value})")
+            continue
         group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value, metavar="N" if isinstance(value, int) else "X",
                            help=f"{_HELP[f.name]} (default {value})")
 

@@ -149,7 +149,7 @@ def extract_clumps(
             (``neighbours``, ``samples``, ``sample_start``, ``threshold``,
             ``min_clump_size``, ``max_member_distance``, ``mode``,
             ``straightness_bias``, ``length_bias``, ``min_length_ratio``,
-            ``guide_points``, ``smoothing_iterations``,
+            ``guide_points``, ``generate_binning``, ``smoothing_iterations``,
             ``smoothing_strength``, ``slab_fraction``, ``clump_attribute``).
         clump_ids: ``None`` to cluster by trajectory; ``True`` to read the
             curve attribute ``params.clump_attribute``; an attribute name; or

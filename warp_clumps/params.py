@@ -14,9 +14,10 @@ from typing import Any
 
 from .errors import GroomError
 
-__all__ = ["ClumpParams", "MODES"]
+__all__ = ["ClumpParams", "MODES", "BINNINGS"]
 
 MODES = ("select", "generate")
+BINNINGS = ("arc", "planes")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,9 @@ class ClumpParams:
         min_length_ratio: Selection: members shorter than this fraction of the
             clump's longest curve are not eligible as guide.
         guide_points: Generation: points (bins) per generated guide.
+        generate_binning: Generation: ``"arc"`` bins members by arc length along
+            the clump (the guide is its centroid trajectory); ``"planes"`` cuts
+            the clump with planes perpendicular to its overall direction.
         smoothing_iterations: Generation: Laplacian smoothing passes.
         smoothing_strength: Generation: step of each smoothing pass, in (0, 1].
         slab_fraction: Clump width: slab thickness as a fraction of the
@@ -72,6 +76,7 @@ class ClumpParams:
     length_bias: float = 0.5
     min_length_ratio: float = 0.5
     guide_points: int = 16
+    generate_binning: str = "arc"
     smoothing_iterations: int = 4
     smoothing_strength: float = 0.5
     slab_fraction: float = 0.05
@@ -108,6 +113,8 @@ class ClumpParams:
         real("length_bias", 0.0)
         real("min_length_ratio", 0.0, 1.0)
         integer("guide_points", 2, 4096)
+        if self.generate_binning not in BINNINGS:
+            raise GroomError(f"parameter generate_binning={self.generate_binning!r} must be one of {', '.join(BINNINGS)}")
         integer("smoothing_iterations", 0, 1000)
         real("smoothing_strength", 0.0, 1.0)
         real("slab_fraction", 0.0, 1.0)

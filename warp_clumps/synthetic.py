@@ -99,7 +99,7 @@ def _assign_members(curves: int, clumps: int, stray_fraction: float, rng: np.ran
 
 
 def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0,
-              points_per_curve: tuple[int, int] = (8, 24)) -> SyntheticGroom:
+              points_per_curve: tuple[int, int] = (8, 24), length_spread: float | None = None) -> SyntheticGroom:
     """Long head hair on a scalp cap of radius 10 cm, hair about 25 cm long.
 
     Args:
@@ -109,6 +109,9 @@ def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0,
             (denser clumps, as a denser groom of the same style has).
         seed: Random seed.
         points_per_curve: Inclusive range of vertex counts per curve.
+        length_spread: Layered lengths: every member is cut to a uniform
+            fraction in ``[1 - length_spread, 1]`` of its clump's path (0.65
+            gives 35-100 %). By default 30 % of curves are cut to 55-100 %.
 
     Returns:
         A ``SyntheticGroom``.
@@ -137,6 +140,8 @@ def head_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0,
     k = np.where(stray, rng.integers(0, clumps, curves), truth)
     counts = rng.integers(points_per_curve[0], points_per_curve[1] + 1, curves)
     cut = np.where(rng.random(curves) < 0.3, rng.uniform(0.55, 1.0, curves), 1.0)
+    if length_spread is not None:  # its own stream, so the default groom stays the same
+        cut = 1.0 - np.clip(length_spread, 0.0, 1.0) * np.random.default_rng([seed, 1]).random(curves)
     radial = np.sqrt(rng.random(curves)) * spread[k]
     angle = rng.uniform(0, 2 * np.pi, curves)
     offset = radial[:, None] * (np.cos(angle)[:, None] * e1[k] + np.sin(angle)[:, None] * e2[k])
