@@ -152,3 +152,234 @@ def test_selected_guides_are_the_groom_curves_with_their_attributes(device):
     np.testing.assert_array_equal(result.guides.point_attributes["width"], want.point_attributes["width"])
     np.testing.assert_array_equal(result.guides.curve_attributes["strand"], want.curve_attributes["strand"])
     np.testing.assert_array_equal(result.guideid, chosen[order][result.clumpid])
+
+
+# ---- selection scores: numpy oracle of the weighted centroid distance ----
+
+def score_oracle(groom, straightness_bias, length_bias, min_length_ratio=0.5, slices=16):
+    """Guide score of every curve of a one-clump groom, straight from the definition: mean distance
+    to the centroid at ``slices`` arc slices of the longest curve (the tip standing in past a
+    curve's end; the centroid averages the curves that reach a slice), relative to the longest,
+    times ``1 + bias x penalty`` for straightness and length, the penalties normalised by their
+    spread over eligible curves; +inf for curves that are not eligible."""
+    offsets = groom.curve_offsets
+    curves = [groom.points[offsets[c]:offsets[c + 1]].astype(np.float64) for c in range(groom.curve_count)]
+    arcs = [np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]) for p in curves]
+    length = np.array([a[-1] for a in arcs])
+    longest = length.max()
+    t = np.arange(slices) * (longest / (slices - 1))
+    samples = np.stack([np.stack([np.interp(t, a, p[:, i]) for i in range(3)], 1) for a, p in zip(arcs, curves)])
+    reached = t[None] <= length[:, None] * 1.000001
+    reached[:, 0] = True
+    centroid = (samples * reached[..., None]).sum(0) / reached.sum(0)[:, None]
+    distance = np.linalg.norm(samples - centroid[None], axis=2).mean(1) / longest
+    straightness = np.array([min(np.linalg.norm(p[-1] - p[0]) / a[-1], 1.0) for a, p in zip(arcs, curves)])
+    ratio = length / longest
+    eligible = ratio >= min_length_ratio
+    bend, short = 1 - straightness, 1 - ratio
+
+    def penalty(x):
+        low, high = x[eligible].min(), x[eligible].max()
+        return np.clip((x - low) / (high - low), 0, 1) if high > low else np.zeros_like(x)
+
+    score = distance * (1 + straightness_bias * penalty(bend)) * (1 + length_bias * penalty(short))
+    return np.where(eligible, score, np.inf), straightness, ratio
+
+
+def varied_bundle(seed, count=12):
+    """One clump of straight and wavy curves of different lengths and offsets along z."""
+    rng = np.random.default_rng(seed)
+    pts, counts = [], []
+    for c in range(count):
+        n = int(rng.integers(20, 40))
+        length = rng.uniform(0.4, 1.0)
+        t = np.linspace(0, length, n)
+        offset = rng.normal(0, 0.03, 2)
+        wave = rng.uniform(0, 0.01) * np.sin(t * rng.uniform(15, 40))
+        pts.append(np.stack([offset[0] + wave, offset[1] + 0 * t, t], 1))
+        counts.append(n)
+    return Groom(np.concatenate(pts).astype(np.float32), counts)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("biases", [(0.0, 0.0), (0.5, 0.5), (3.0, 0.0), (0.0, 3.0), (40.0, 40.0)])
+def test_selection_matches_the_score_oracle(seed, biases):
+    groom = varied_bundle(seed)
+    score, _, _ = score_oracle(groom, *biases)
+    result = extract_clumps(groom, straightness_bias=biases[0], length_bias=biases[1], **ONE_CLUMP)
+    chosen = int(np.flatnonzero(result.is_guide)[0])
+    assert score[chosen] <= score.min() * (1 + 1e-4)
+
+
+def test_bias_zero_picks_the_most_central_and_large_biases_the_straightest_or_longest():
+    groom = varied_bundle(4)
+    distance, straightness, ratio = score_oracle(groom, 0.0, 0.0)
+    eligible = np.isfinite(distance)
+    assert np.argmin(distance) != np.argmax(np.where(eligible, straightness, -1))
+    assert np.argmin(distance) != np.argmax(ratio)
+    picks = {}
+    for name, sb, lb in (("central", 0.0, 0.0), ("straight", 1e4, 0.0), ("long", 0.0, 1e4)):
+        result = extract_clumps(groom, straightness_bias=sb, length_bias=lb, **ONE_CLUMP)
+        picks[name] = int(np.flatnonzero(result.is_guide)[0])
+    assert picks["central"] == np.argmin(distance)
+    assert picks["straight"] == np.argmax(np.where(eligible, straightness, -1))
+    assert picks["long"] == np.argmax(ratio)
+
+
+def test_raising_the_straightness_bias_never_picks_a_less_straight_curve():
+    groom = varied_bundle(5)
+    _, straightness, _ = score_oracle(groom, 0.0, 0.0)
+    chosen = [int(np.flatnonzero(extract_clumps(groom, straightness_bias=b, length_bias=0.0, **ONE_CLUMP).is_guide)[0])
+              for b in (0.0, 0.5, 2.0, 10.0, 100.0, 1e4)]
+    assert np.all(np.diff(straightness[chosen]) >= 0)
+
+
+def test_defaults_keep_a_central_curve_a_little_short_and_wavy():
+    # the issue's case: the central curve is 92 % of the longest and slightly wavy; the others are
+    # long and straight but 0.02 off the centre. Additive penalties (0.5 x 0.08 = 0.04) chose an outer one.
+    t = np.linspace(0, 1, 81)
+    ring = [np.stack([0 * t + 0.02 * np.cos(a), 0 * t + 0.02 * np.sin(a), t], 1) for a in np.arange(8) * np.pi / 4]
+    tc = t * 0.92
+    centre = np.stack([0.002 * np.sin(tc * 40), 0 * tc, tc], 1)
+    groom = Groom(np.concatenate(ring + [centre]).astype(np.float32), [81] * 9)
+    result = extract_clumps(groom, **ONE_CLUMP)
+    assert result.is_guide[8]
+
+
+def test_equal_scores_go_to_the_lower_curve_index(device):
+    offsets = [[0.05, 0, 0], [-0.05, 0, 0], [0, 0, 0], [0, 0.05, 0], [0, -0.05, 0], [0, 0, 0]]
+    pts, counts = parallel_bundle(offsets)
+    result = extract_clumps(Groom(pts, counts), device=device, **ONE_CLUMP)
+    np.testing.assert_array_equal(np.flatnonzero(result.is_guide), [2])
+
+
+# ---- generation binned by arc length ----
+
+def hook_bundle(offsets_y=(-0.04, -0.02, 0.02, 0.04), points=60):
+    """Curves that rise over a half circle and fall back past their roots (like hair over the
+    scalp), offset across the bend's plane, so at equal arc length their mean is the centre path."""
+    s = np.linspace(0, 1, points)
+    angle = np.clip(s / 0.5, 0, 1) * np.pi
+    radius = 0.3
+    arc_left = np.clip(s - 0.5, 0, None)
+    centre = np.stack([radius - radius * np.cos(angle), 0 * s, radius * np.sin(angle) - arc_left * 1.5], 1)
+    curves = [centre + np.array([0.0, y, 0.0]) for y in offsets_y]
+    return Groom(np.concatenate(curves).astype(np.float32), [points] * len(offsets_y)), centre
+
+
+def nearest_distance(p, line):
+    from oracles import point_polyline_distance
+
+    return np.array([point_polyline_distance(q, line) for q in p])
+
+
+def test_arc_binning_follows_a_bent_clump_where_planes_do_not(device):
+    groom, centre = hook_bundle()
+    fine = np.repeat(centre, 1, axis=0)
+    arc = extract_clumps(groom, device=device, mode="generate", smoothing_iterations=0, **ONE_CLUMP)
+    planes = extract_clumps(groom, device=device, mode="generate", generate_binning="planes", smoothing_iterations=0,
+                            **ONE_CLUMP)
+    arc_distance = nearest_distance(arc.guides.points, fine)
+    planes_distance = nearest_distance(planes.guides.points, fine)
+    assert arc_distance.max() < 1e-4
+    assert planes_distance.mean() > 100 * max(arc_distance.mean(), 1e-6)
+    np.testing.assert_allclose(arc.guides.points[0], centre[0], atol=1e-5)
+    np.testing.assert_allclose(arc.guides.points[-1], centre[-1], atol=1e-4)
+
+
+def test_arc_smoothing_moves_points_no_further_than_the_centroids_standard_error():
+    offsets_y = (-0.04, -0.02, 0.02, 0.04)
+    groom, centre = hook_bundle(offsets_y)
+    result = extract_clumps(groom, mode="generate", smoothing_iterations=50, smoothing_strength=1.0, **ONE_CLUMP)
+    unsmoothed = extract_clumps(groom, mode="generate", smoothing_iterations=0, **ONE_CLUMP)
+    moved = np.linalg.norm(result.guides.points - unsmoothed.guides.points, axis=1)
+    spread = np.sqrt(np.mean(np.square(offsets_y)))  # every slice: the members' RMS distance to the centroid
+    bound = spread / np.sqrt(3) / np.sqrt(len(offsets_y))
+    assert moved.max() <= bound * (1 + 1e-4) + 1e-6
+    assert moved.max() >= bound * 0.5  # it did smooth: the half circle pulls the points inward
+    assert moved[0] == 0 and moved[-1] == 0
+
+
+def test_arc_guide_runs_to_the_longest_members_tip_not_past_it(device):
+    lengths = [1.0, 0.9, 0.7, 0.5, 0.45]
+    offsets = [[0.004, 0.0], [0.03, 0.0], [-0.03, 0.0], [0.0, 0.03], [0.0, -0.03]]
+    pts, counts = [], []
+    for (x, y), length in zip(offsets, lengths):
+        t = np.linspace(0, length, 30)
+        pts.append(np.stack([x + 0 * t, y + 0 * t, t], 1))
+        counts.append(30)
+    groom = Groom(np.concatenate(pts).astype(np.float32), counts)
+    result = extract_clumps(groom, device=device, mode="generate", **ONE_CLUMP)
+    guide = result.guides.points
+    np.testing.assert_allclose(guide[-1], [0.004, 0.0, 1.0], atol=1e-5)  # the longest member's tip
+    np.testing.assert_allclose(guide[0], np.mean(np.asarray(offsets), 0).tolist() + [0.0], atol=1e-5)
+    assert guide[:, 2].max() <= 1.0 + 1e-5
+    assert np.all(np.diff(guide[:, 2]) > 0)
+
+
+def test_arc_bins_that_no_point_reaches_are_interpolated():
+    pts = np.array([[0.01, 0, 0], [0.01, 0, 0.45], [0.01, 0, 1.0], [-0.01, 0, 0], [-0.01, 0, 0.45], [-0.01, 0, 1.0]],
+                   np.float32)
+    groom = Groom(pts, [3, 3], {"width": pts[:, 2].copy()})
+    result = extract_clumps(groom, mode="generate", guide_points=16, smoothing_iterations=0, **ONE_CLUMP)
+    np.testing.assert_allclose(result.guides.points[:, 2], np.arange(16) / 15, atol=1e-6)
+    # filled bins 0 (z 0), 7 (z 0.45, nearest guide point 6.75) and 15 (z 1); the rest blend linearly
+    b = np.arange(16)
+    want = np.where(b <= 7, 0.45 * b / 7, 0.45 + 0.55 * (b - 7) / 8)
+    np.testing.assert_allclose(result.guides.point_attributes["width"], want, atol=1e-5)
+
+
+def width_oracle(groom, clumpid, guides, slab_fraction, skip=None):
+    """Clump width at every guide point and radius per clump, in float64, from the definition."""
+    width, radius = [], []
+    offsets = guides.curve_offsets
+    point_clump = clumpid[groom.curve_index_per_point]
+    keep = np.ones(groom.point_count, bool) if skip is None else ~np.isin(groom.curve_index_per_point, skip)
+    points = groom.points.astype(np.float64)
+    for k in range(guides.curve_count):
+        g = guides.points[offsets[k]:offsets[k + 1]].astype(np.float64)
+        arc = np.linalg.norm(np.diff(g, axis=0), axis=1).sum()
+        member = points[(point_clump == k) & keep]
+        rms = []
+        for i in range(len(g)):
+            d = g[min(i + 1, len(g) - 1)] - g[max(i - 1, 0)]
+            tangent = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else np.array([0, 0, 1.0])
+            rel = member - g[i]
+            along = rel @ tangent
+            inside = np.abs(along) <= 0.5 * slab_fraction * arc
+            r = np.linalg.norm(rel[inside] - along[inside, None] * tangent, axis=1)
+            width.append(r.mean() if r.size else 0.0)
+            if r.size:
+                rms.append(np.sqrt(2) * np.sqrt(np.mean(r * r)))
+        radius.append(np.mean(rms) if rms else 0.0)
+    return np.array(width), np.array(radius)
+
+
+@pytest.mark.parametrize("mode,binning", [("select", "arc"), ("generate", "arc"), ("generate", "planes")])
+def test_width_and_radius_match_the_oracle_around_each_kind_of_guide(mode, binning):
+    groom = synthetic.make_groom("curly_hair", 700, seed=4).groom
+    result = extract_clumps(groom, mode=mode, generate_binning=binning, slab_fraction=0.08)
+    skip = np.flatnonzero(result.is_guide) if mode == "select" else None
+    width, radius = width_oracle(groom, result.clumpid, result.guides, 0.08, skip)
+    np.testing.assert_allclose(result.clump_width, width, rtol=2e-3, atol=1e-4)
+    np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
+
+
+def test_generation_is_deterministic_and_binning_is_validated(device):
+    groom = synthetic.make_groom("head_hair", 1500, seed=5).groom
+    runs = [extract_clumps(groom, device=device, mode="generate", generate_binning=b) for b in ("arc", "arc", "planes")]
+    np.testing.assert_array_equal(runs[0].guides.points, runs[1].guides.points)
+    np.testing.assert_array_equal(runs[0].clump_width, runs[1].clump_width)
+    assert not np.array_equal(runs[0].guides.points, runs[2].guides.points)
+    with pytest.raises(GroomError, match="generate_binning"):
+        extract_clumps(groom, mode="generate", generate_binning="spiral")
+
+
+def test_cli_takes_generate_binning():
+    from warp_clumps.cli import _params, _parser
+
+    args = _parser().parse_args(["demo", "--mode", "generate", "--generate-binning", "planes"])
+    args.clump_attribute = "clumpid"
+    assert _params(args).generate_binning == "planes"
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["demo", "--generate-binning", "spiral"])
