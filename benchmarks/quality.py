@@ -24,7 +24,6 @@ import sys
 import time
 
 import numpy as np
-
 from common import commit, device_name, quiet_warp, real_grooms, stamp
 
 SYNTHETIC = [("head_hair", 20000), ("head_hair", 100000), ("flat_fur", 20000), ("curly_hair", 20000)]

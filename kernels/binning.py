@@ -122,7 +122,8 @@ def accumulate_arc_bins(
 
 
 @wp.func
-def bin_value(bin_sum: wp.array3d(dtype=wp.int64), bin_count: wp.array2d(dtype=wp.int32), k: int, b: int, inv_quantum: float) -> wp.vec3:
+def bin_value(bin_sum: wp.array3d(dtype=wp.int64), bin_count: wp.array2d(dtype=wp.int32), k: int, b: int,
+              inv_quantum: float) -> wp.vec3:
     n = bin_count[k, b]
     return wp.vec3(
         from_fixed(bin_sum[k, b, 0], n, inv_quantum),

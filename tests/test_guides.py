@@ -126,7 +126,8 @@ def test_guide_invariants_on_synthetic(mode):
         np.testing.assert_array_equal(result.guideid, result.clumpid)
         # generated roots lie near the root centroid of their clump
         roots = sg.groom.roots
-        centroid = np.stack([np.bincount(result.clumpid, roots[:, i], k) for i in range(3)], 1) / np.bincount(result.clumpid, minlength=k)[:, None]
+        sizes = np.bincount(result.clumpid, minlength=k)[:, None]
+        centroid = np.stack([np.bincount(result.clumpid, roots[:, i], k) for i in range(3)], 1) / sizes
         g_roots = result.guides.roots
         assert np.median(np.linalg.norm(g_roots - centroid, axis=1)) < 1.0
     assert np.isfinite(result.clump_width).all() and (result.clump_width >= 0).all()

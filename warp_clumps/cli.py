@@ -70,7 +70,8 @@ def _add_parameters(parser: argparse.ArgumentParser) -> None:
             continue
         value = getattr(defaults, f.name)
         if f.name == "generate_binning":
-            group.add_argument("--generate-binning", choices=BINNINGS, default=value, help=f"{_HELP[f.name]} (default {value})")
+            group.add_argument("--generate-binning", choices=BINNINGS, default=value,
+                               help=f"{_HELP[f.name]} (default {value})")
             continue
         group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value, metavar="N" if isinstance(value, int) else "X",
                            help=f"{_HELP[f.name]} (default {value})")

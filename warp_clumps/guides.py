@@ -110,7 +110,8 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
                   inputs=[label, trajectory.slice_samples, trajectory.sliced.valid, trajectory.centroid, inv_q_sq],
                   outputs=[spread_sum], device=device)
         bound = wp.empty((clump_count, bins), dtype=wp.float32, device=device)
-        wp.launch(bk.centroid_uncertainty, dim=(clump_count, bins), inputs=[spread_sum, trajectory.slice_hits, inv_q_sq],
+        wp.launch(bk.centroid_uncertainty, dim=(clump_count, bins),
+                  inputs=[spread_sum, trajectory.slice_hits, inv_q_sq],
                   outputs=[bound], device=device)
         wp.launch(bk.accumulate_arc_bins, dim=dg.curve_count,
                   inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, trajectory.clump_length,
@@ -208,7 +209,8 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(sk.accumulate_slabs, dim=dg.curve_count,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, skip_curve, guide_points, guide_offsets, tangent, half,
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, skip_curve, guide_points,
+                      guide_offsets, tangent, half,
                       inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)

@@ -120,7 +120,8 @@ class ClumpParams:
         real("min_length_ratio", 0.0, 1.0)
         integer("guide_points", 2, 4096)
         if self.generate_binning not in BINNINGS:
-            raise GroomError(f"parameter generate_binning={self.generate_binning!r} must be one of {', '.join(BINNINGS)}")
+            raise GroomError(f"parameter generate_binning={self.generate_binning!r} must be one of "
+                             f"{', '.join(BINNINGS)}")
         integer("smoothing_iterations", 0, 1000)
         real("smoothing_strength", 0.0, 1.0)
         real("slab_fraction", 0.0, 1.0)
