@@ -16,6 +16,10 @@ from .kernels import select as select_kernels
 from .kernels import slab as sk
 from .params import ClumpParams
 
+# selection scores the whole arc: skipping the root region (sample_start) made the median rank of
+# the guide among long members by centre distance 0.125 instead of 0.091 on layered head hair
+_FIRST_SCORED_SLICE = 0
+
 __all__ = ["select_guides", "generate_guides", "measure_widths", "clump_colors", "GeneratedGuides"]
 
 
@@ -23,8 +27,9 @@ def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled:
                   slices: ClumpSlices, params: ClumpParams) -> wp.array:
     """The most representative member of every clump (spec: Guide Selection).
 
-    A member's score is its mean distance to the clump's centroid trajectory (from
-    ``sample_start`` on, its tip standing in for slices past its end), weighted by
+    A member's score is its mean distance to the clump's centroid trajectory over every slice
+    (root included, unlike the pair distance: a guide should be central from its root on; its
+    tip standing in for slices past its end), weighted by
     ``1 + straightness_bias x p_s`` and ``1 + length_bias x p_l``, where the penalties are
     ``1 - straightness`` and ``1 - length / longest`` normalised by their spread over the clump's
     eligible members (0 for the straightest / longest, 1 for the least straight / shortest).
@@ -43,7 +48,7 @@ def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled:
     short_high = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(select_kernels.measure_members, dim=c,
               inputs=[label, slices.slice_samples, slices.centroid, resampled.length, resampled.straightness,
-                      slices.clump_length, 0, float(params.min_length_ratio)],
+                      slices.clump_length, _FIRST_SCORED_SLICE, float(params.min_length_ratio)],
               outputs=[distance, eligible, bend_low, bend_high, short_high], device=device)
     score = wp.empty(c, dtype=wp.float32, device=device)
     best = wp.full(clump_count, 3.4e38, dtype=wp.float32, device=device)
