@@ -1,6 +1,7 @@
 """Readers, writers and the command line."""
 
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 from warp_clumps import Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_npz, write_usd
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"  # third-party grooms and hand-made fixtures (tests/data/README.md)
 EXPECTED = {
     "ct2hair_samples/Bangs_100.hair": (100, 1165), "ct2hair_samples/Bangs_100.data": (100, 1165),
     "ct2hair_samples/Bangs_100.bin": (100, 1165), "ct2hair_samples/Bangs_100_ascii.ply": (100, 1165),
@@ -18,18 +19,17 @@ EXPECTED = {
     "tressfx/ponytail_back.tfx": (517, 8272), "tressfx/ponytail_front_top.tfx": (969, 15504),
     "tressfx/ponytail_side.tfx": (3066, 49056), "tressfx/ponytail_tail.tfx": (474, 7584),
     "tressfx/sintel_hair.tfx": (228, 7296),
+    "handmade/tressfx_v4_strand_uv.tfx": (12, 96), "handmade/tressfx_v4_all_blocks.tfx": (5, 20),
+    "handmade/tressfx_2_ascii.tfx": (10, 75),
 }
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared/data not beside the checkout")
 
 
-@needs_data
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_real_files_read_to_listed_counts(name):
     groom = read_groom(DATA / name)
     assert (groom.curve_count, groom.point_count) == EXPECTED[name]
 
 
-@needs_data
 def test_the_five_bangs_files_give_identical_strands():
     grooms = [read_groom(DATA / n) for n in EXPECTED if "Bangs" in n]
     for g in grooms[1:]:
@@ -94,6 +94,14 @@ def test_npz_round_trip(tmp_path):
     back = read_groom(out)
     np.testing.assert_array_equal(back.points, groom.points)
     np.testing.assert_array_equal(back.curve_attributes["clumpid"], result.clumpid)
+    assert back.curve_count == groom.curve_count  # the guides do not join the groom
+    with np.load(out) as data:  # the guides are kept, in the same layout under guides:
+        guides = Groom(data["guides:points"], data["guides:curve_vertex_counts"])
+        np.testing.assert_array_equal(guides.points, result.guides.points)
+        np.testing.assert_array_equal(guides.curve_vertex_counts, result.guides.curve_vertex_counts)
+        np.testing.assert_array_equal(data["guides:point:clumpwidth"], result.clump_width)
+        np.testing.assert_array_equal(data["guides:curve:clumpradius"], result.clump_radius)
+        np.testing.assert_array_equal(data["guides:curve:Cd"], result.clump_color)
 
 
 @pytest.mark.parametrize("payload, match", [
@@ -140,11 +148,10 @@ def test_cli_extract_on_usd_and_hair_and_bad_input(tmp_path):
                    "-q", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert out.exists() and (tmp_path / "r.json").exists()
-    if DATA.is_dir():
-        hair_out = tmp_path / "bangs.usda"
-        done = run_cli("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(hair_out), "-q", cwd=tmp_path)
-        assert done.returncode == 0, done.stderr
-        assert hair_out.exists()
+    hair_out = tmp_path / "bangs.usda"
+    done = run_cli("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(hair_out), "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert hair_out.exists()
     bad = tmp_path / "bad.hair"
     bad.write_bytes(b"nothair" * 30)
     target = tmp_path / "never.usda"
@@ -266,3 +273,314 @@ def test_usd_with_non_finite_geometry_names_the_prim(tmp_path, fault):
         warnings.simplefilter("error")  # no floating-point warning on the way to the error
         with pytest.raises(GroomFileError, match="/groom/hair"):
             read_groom(path)
+
+
+# ---- TressFX as shipped: version 4 with more blocks, ASCII 2.0 -------------------------------
+
+def fixture_script():
+    import importlib.util
+
+    script = DATA / "handmade" / "make_tressfx_fixtures.py"
+    spec = importlib.util.spec_from_file_location("make_tressfx_fixtures", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_handmade_tressfx_fixtures_are_what_their_script_makes():
+    for name, payload in fixture_script().build().items():
+        assert (DATA / "handmade" / name).read_bytes() == payload, name
+
+
+def test_tressfx_v4_with_a_strand_uv_block_after_the_vertices():
+    make = fixture_script()
+    strands, per_strand = make.V4_UV
+    groom = read_groom(DATA / "handmade/tressfx_v4_strand_uv.tfx")
+    want = np.concatenate([make.expected_points(s, per_strand) for s in range(strands)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_array_equal(groom.curve_vertex_counts, per_strand)
+    np.testing.assert_array_equal(groom.curve_attributes["root_uv"], make.strand_uv(strands))
+    np.testing.assert_array_equal(groom.point_attributes["invmass"], np.tile([0, 0] + [1] * (per_strand - 2), strands))
+
+
+def test_tressfx_v4_with_every_block_in_another_order():
+    make = fixture_script()
+    strands, per_strand = make.V4_ALL
+    groom = read_groom(DATA / "handmade/tressfx_v4_all_blocks.tfx")
+    want = np.concatenate([make.expected_points(s, per_strand) for s in range(strands)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_allclose(groom.point_attributes["Cd"], np.tile([0.1, 0.2, 0.3], (strands * per_strand, 1)))
+    np.testing.assert_allclose(groom.point_attributes["opacity"], 0.9)
+    np.testing.assert_allclose(groom.curve_attributes["thickness"], np.linspace(0.5, 1.0, strands))
+    np.testing.assert_allclose(groom.point_attributes["uv"][:per_strand, 1], np.linspace(0, 1, per_strand))
+    np.testing.assert_array_equal(groom.curve_attributes["root_uv"], make.strand_uv(strands))
+
+
+def v4_file(strands=2, per_strand=4, blocks=(), size_extra=0):
+    """A version-4 file: vertices at 160, then ``blocks`` (header byte, offset, bytes) as given."""
+    head = bytearray(struct.pack("<fIII", 4.0, strands, per_strand, 160) + bytes(144))
+    body = bytearray(np.arange(strands * per_strand * 4, dtype="<f4").tobytes())
+    for at, offset, payload in blocks:
+        struct.pack_into("<I", head, at, offset)
+        end = offset - 160 + len(payload)
+        body.extend(bytes(max(0, end - len(body))))
+        body[offset - 160:end] = payload
+    return bytes(head + body) + bytes(size_extra)
+
+
+@pytest.mark.parametrize("blocks, extra, match", [
+    ([(16, 160 + 128, bytes(8))], 0, r"strand UV block \(2 x 2 float32, 16 bytes at byte 288\) runs past"),
+    ([(16, 100, bytes(16))], 0, "strand UV offset 100 lies inside the 160-byte header"),
+    ([(24, 160 + 120, bytes(8))], 0, "strand thickness block at byte 280 overlaps the vertices"),
+    ([(16, 160 + 128, bytes(16)), (24, 160 + 136, bytes(8))], 0, "overlaps the strand UV block"),
+    ([(16, 160 + 128, bytes(16))], 4, r"byte 304: 4 trailing bytes after the last block the header names \(strand UV"),
+    ([], 8, "8 trailing bytes after the last block the header names"),
+])
+def test_tressfx_v4_blocks_must_fit_and_not_overlap(tmp_path, blocks, extra, match):
+    path = tmp_path / "bad.tfx"
+    data = v4_file(blocks=blocks, size_extra=extra)
+    if "runs past" in match:
+        data = data[:160 + 128 + 8]
+    path.write_bytes(data)
+    with pytest.raises(GroomFileError, match=match):
+        read_groom(path)
+
+
+def test_tressfx_ascii_fixture_reads_every_strand_and_texcoord():
+    make = fixture_script()
+    groom = read_groom(DATA / "handmade/tressfx_2_ascii.tfx")
+    np.testing.assert_array_equal(groom.curve_vertex_counts, make.ASCII_COUNTS)
+    want = np.concatenate([make.expected_points(s, n) for s, n in enumerate(make.ASCII_COUNTS)])
+    np.testing.assert_allclose(groom.points, want, atol=1e-6)
+    np.testing.assert_allclose(groom.curve_attributes["root_uv"][:, 0], np.arange(10) / 10, atol=1e-6)
+    assert groom.metadata["tfx_header"]["maxNumVerticesInStrand"] == "9"
+
+
+def ascii_tfx(strand_lines, header="version 2.0\nscale 1.0\nrotation 0 0 0\ntranslation 0 0 0\n", strands=None):
+    count = sum(line.startswith("strand") for line in strand_lines) if strands is None else strands
+    return (header + f"numStrands {count}\nis sorted 1\n" + "\n".join(strand_lines) + "\n").encode()
+
+
+def test_tressfx_ascii_applies_scale_then_roll_pitch_yaw_then_translation(tmp_path):
+    # roll (z) pi/2 takes x to y, then pitch (x) pi/2 takes y to z; scale 2, then translate
+    header = f"version 2.0\nscale 2.0\nrotation {np.pi / 2!r} 0 {np.pi / 2!r}\ntranslation 10 20 30\n"
+    path = tmp_path / "turned.tfx"
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 2 texcoord 0.5 0.25", "0 0 0", "1, 0, 0"], header))
+    groom = read_groom(path)
+    np.testing.assert_allclose(groom.points, [[10, 20, 30], [10, 20, 32]], atol=1e-5)
+    np.testing.assert_allclose(groom.curve_attributes["root_uv"], [[0.5, 0.25]])
+
+
+def test_tressfx_ascii_drops_non_finite_vertex_lines_as_the_sdk_does(tmp_path, caplog):
+    path = tmp_path / "inf.tfx"
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 3 texcoord 0 0", "0 0 0", "-1.#INF -1.#INF -1.#INF", "0 0 1",
+                                "strand 1 numVerts 1 texcoord 0 0", "-1.#IND 0 0",
+                                "strand 2 numVerts 2 texcoord 0 0", "1 0 0", "1 0 1"]))
+    with caplog.at_level("WARNING"):
+        groom = read_groom(path)
+    np.testing.assert_array_equal(groom.curve_vertex_counts, [2, 2])
+    np.testing.assert_allclose(groom.points, [[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1]])
+    assert groom.metadata["dropped_vertices"] == 2 and "2 vertex lines" in caplog.text
+
+
+@pytest.mark.parametrize("text, match", [
+    (b"version 2.0\nscale 1\n", "no 'numStrands N' line in its 2 lines"),
+    (b"version 2.0\nnumStrands 5\nstrand 0 numVerts 1\n0 0 0\n", "numStrands 5 cannot fit in the 2 lines"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 9\n0 0 0\n", "line 3: strand 0 has 9 vertices but only 1"),
+    (b"version 2.0\nnumStrands 1\nstrand zero\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 x 0\n", "line 4: expected three numbers"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 0\n", "line 4: expected three numbers"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n0 0 0\nstrand 1 numVerts 1\n", "line 5: unexpected text"),
+    (b"version two\nnumStrands 1\n", "line 1: 'version' needs 1 finite number"),
+    (b"version 2.0\nscale 1e39\nnumStrands 1\nstrand 0 numVerts 1\n1e38 0 0\n", "past float32"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n\xff\n", "only ASCII text"),
+])
+def test_bad_ascii_tressfx_names_the_line(tmp_path, text, match):
+    path = tmp_path / "bad.tfx"
+    path.write_bytes(text)
+    with pytest.raises(GroomFileError, match=match):
+        read_groom(path)
+
+
+# ---- USD: read-back of our own output, the guides prim, valid stages ------------------------
+
+def usd_errors(path):
+    from pxr import Usd, UsdValidation
+
+    stage = Usd.Stage.Open(str(path))
+    registry = UsdValidation.ValidationRegistry()
+    context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    return [e.GetMessage() for e in context.Validate(stage) if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+def bare_usd_source(path, root_level):
+    """A stage as other tools write it: no default prim, no upAxis, no metersPerUnit."""
+    from pxr import Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    if not root_level:
+        UsdGeom.Xform.Define(stage, "/World")
+    sg = synthetic.head_hair(300, seed=4)
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair" if root_level else "/World/hair")
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(sg.groom.points))
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(sg.groom.curve_vertex_counts))
+    stage.GetRootLayer().Save()
+    assert not stage.GetDefaultPrim() and not stage.HasAuthoredMetadata("upAxis")
+    return sg.groom
+
+
+@pytest.mark.parametrize("case", ["new select", "new generate", "new external ids", "copy of our output",
+                                  "copy without default prim", "copy of root-level curves"])
+def test_every_usd_writer_path_passes_usd_validators(tmp_path, case):
+    from pxr import Usd, UsdGeom
+
+    if case.startswith("new"):
+        groom, result = small_result(tmp_path, "generate" if "generate" in case else "select")
+        if "external" in case:
+            result = extract_clumps(groom, clump_ids=np.arange(groom.curve_count) // 7)
+    else:
+        src = tmp_path / "src.usda"
+        if case == "copy of our output":
+            write_usd(src, *small_result(tmp_path))
+        else:
+            bare_usd_source(src, root_level="root-level" in case)
+        groom = read_groom(src)
+        result = extract_clumps(groom)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    assert not usd_errors(out), usd_errors(out)
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetDefaultPrim() and stage.HasAuthoredMetadata("upAxis") and stage.HasAuthoredMetadata("metersPerUnit")
+    guides = [p for p in stage.Traverse() if p.GetCustomDataByKey("warp_clumps:role") == "guides"]
+    assert len(guides) == (2 if case == "copy of our output" else 1)  # an input's guides prim is kept
+    assert len(UsdGeom.BasisCurves(guides[-1]).GetCurveVertexCountsAttr().Get()) == result.clump_count
+    assert not guides[-1].GetParent().IsA(UsdGeom.Gprim)
+
+
+def test_usd_output_reads_back_as_the_groom_with_every_result_primvar(tmp_path):
+    groom, result = small_result(tmp_path)
+    out = tmp_path / "out.usda"
+    write_usd(out, groom, result)
+    back = read_groom(out)  # no prim=: the guides prim is skipped
+    assert back.curve_count == groom.curve_count and back.point_count == groom.point_count
+    ca = back.curve_attributes
+    np.testing.assert_array_equal(ca["clumpid"], result.clumpid)
+    np.testing.assert_array_equal(ca["guideid"], result.guideid)
+    np.testing.assert_array_equal(ca["guide"], result.is_guide.astype(np.int32))
+    np.testing.assert_array_equal(ca["guide_curve_index"], result.clumpid)
+    np.testing.assert_allclose(ca["displayColor"], result.clump_color[result.clumpid])
+    guides = read_groom(out, prim="/groom/guides")  # named, the guides prim reads
+    assert guides.curve_count == result.clump_count
+    np.testing.assert_allclose(guides.point_attributes["clumpwidth"], result.clump_width)
+    only_guides = tmp_path / "only_guides.usda"
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out))
+    stage.RemovePrim("/groom/curves")
+    stage.GetRootLayer().Export(str(only_guides))
+    with pytest.raises(GroomFileError, match="only BasisCurves prims are guides written by warp-clumps"):
+        read_groom(only_guides)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode):
+    src = tmp_path / "src.usda"
+    bare_usd_source(src, root_level=False)
+    first = tmp_path / "first.usda"
+    done = run_cli("extract", str(src), "-o", str(first), "--mode", mode, "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    back = read_groom(first)
+    assert back.curve_count == 300 and "clumpid" in back.curve_attributes
+    again = extract_clumps(back, clump_ids=True, mode=mode)
+    np.testing.assert_array_equal(again.clumpid, back.curve_attributes["clumpid"])
+    np.testing.assert_array_equal(again.guideid, back.curve_attributes["guideid"])
+    second = tmp_path / "second.usda"
+    done = run_cli("extract", str(first), "-o", str(second), "--mode", mode, "--clump-attribute", "clumpid", "-q",
+                   cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    np.testing.assert_array_equal(read_groom(second).curve_attributes["clumpid"], back.curve_attributes["clumpid"])
+    # the guides prim describes guides only, not the input curves' guide of an earlier run
+    guides = read_groom(second, prim="/World/guides1")
+    assert guides.curve_count == again.clump_count and "guideid" not in guides.curve_attributes
+
+
+# ---- the command line as a new user meets it ------------------------------------------------
+
+def test_cli_version_and_demo_kind_help(tmp_path):
+    import warp_clumps
+
+    done = run_cli("--version", cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.startswith(f"warp-clumps {warp_clumps.__version__} (Warp ")
+    done = run_cli("demo", "--help", cwd=tmp_path)
+    assert "flat_fur (short fur" in done.stdout
+
+
+@pytest.mark.parametrize("where", ["output", "report", "preview"])
+def test_cli_refuses_a_missing_output_folder_before_reading_the_groom(tmp_path, where):
+    # the input is not a groom at all: an error about it would mean it was read first
+    bad_input = tmp_path / "not_a_groom.hair"
+    bad_input.write_bytes(b"junk")
+    paths = {"output": tmp_path / "out.usda", "report": tmp_path / "r.json", "preview": tmp_path / "p.png"}
+    paths[where] = tmp_path / "missing" / paths[where].name
+    done = run_cli("extract", str(bad_input), "-o", str(paths["output"]), "--report", str(paths["report"]),
+                   "--preview", str(paths["preview"]), cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [(f"warp-clumps: error: {paths[where]}: the folder "
+                                                 f"{tmp_path / 'missing'} does not exist")]
+
+
+def test_cli_refuses_a_missing_device_before_reading_the_groom(tmp_path):
+    import warp as wp
+
+    if wp.get_cuda_device_count() > 0:
+        pytest.skip("this machine has a CUDA device")
+    bad_input = tmp_path / "not_a_groom.hair"
+    bad_input.write_bytes(b"junk")
+    done = run_cli("extract", str(bad_input), "-o", str(tmp_path / "out.usda"), "--device", "cuda:0", cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "device 'cuda:0' is not available" in lines[0] and "--device cpu" in lines[0]
+
+
+def test_cli_is_quiet_by_default_and_verbose_shows_warp(tmp_path):
+    args = ("extract", str(DATA / "ct2hair_samples/Bangs_100.hair"), "-o", str(tmp_path / "out.usda"))
+    done = run_cli(*args, "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and done.stderr == ""  # no banner, no module loads, no CUDA driver warning
+    done = run_cli(*args, "-q", "--verbose", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Warp " in done.stdout and "initialized" in done.stdout
+
+
+def test_library_calls_leave_stdout_alone(tmp_path):
+    code = ("import warp_clumps as wc; g = wc.synthetic.head_hair(300, seed=1).groom; "
+            "r = wc.extract_clumps(g); d = wc.upload_groom(g); wc.extract_clumps(d, mode='generate')")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and "CUDA driver" not in done.stderr
+    shown_code = code.replace("import warp_clumps as wc; ", "import warp_clumps as wc; wc.show_warp_output(); ", 1)
+    shown = subprocess.run([sys.executable, "-c", shown_code],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
+    assert shown.returncode == 0, shown.stderr
+    assert "initialized" in shown.stdout
+
+
+def test_cli_report_holds_sizes_parameters_and_warnings(tmp_path):
+    import json
+
+    report = tmp_path / "r.json"
+    done = run_cli("extract", str(DATA / "tressfx/ponytail_tail.tfx"), "-o", str(tmp_path / "out.usda"),
+                   "--report", str(report), "--min-clump-size", "8", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    text = report.read_text()
+    assert text.endswith("}\n")
+    data = json.loads(text)
+    back = read_groom(tmp_path / "out.usda")
+    sizes = np.bincount(back.curve_attributes["clumpid"])
+    values, counts = np.unique(sizes, return_counts=True)
+    assert data["clump_size_histogram"] == {"size": values.tolist(), "clumps": counts.tolist()}
+    assert data["clumps_under_min_size"] == int((sizes < 8).sum()) and data["min_clump_size"] == 8
+    assert data["params"]["min_clump_size"] == 8 and data["curves"] == 474 == sizes.sum()
+    assert isinstance(data["warnings"], list)
+    assert f"{len(sizes)} clumps in " in done.stderr and f"s (sizes {sizes.min()} to {sizes.max()}, " in done.stderr
