@@ -88,7 +88,9 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     neighbours. Float curve attributes are averaged over members; integer and string attributes
     take the most common value (per bin for point attributes, per clump for curve attributes;
     ties to the smallest value). Laplacian smoothing then removes noise, the first and last
-    points held.
+    points held; in arc binning no point moves further from the centroid than its standard error
+    along one direction (``sqrt(sum d^2 / 3) / n`` over the members reaching that slice), so the
+    passes cannot pull a bent or curly clump's guide off its centre line.
 
     ``label`` holds the clump of each device row, ``label_groom`` (host) of each curve in the
     groom's order; ``slices`` are the clumps' centroid trajectories (the guide itself in arc
