@@ -26,7 +26,8 @@ import time
 import numpy as np
 from common import commit, device_name, quiet_warp, real_grooms, stamp
 
-SYNTHETIC = [("head_hair", 20000), ("head_hair", 100000), ("flat_fur", 20000), ("curly_hair", 20000)]
+SYNTHETIC = [("head_hair", 20000), ("head_hair", 100000), ("flat_fur", 20000), ("curly_hair", 20000),
+             ("partial_fur", 20000), ("sparse_guides", 300)]
 BINNINGS = ("arc", "planes")
 
 SLICES = 64
