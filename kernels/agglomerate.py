@@ -169,16 +169,26 @@ def centroid_distance_under(
     sample_start: float,
     window: int,
     limit: float,
+    full_extent: int,
 ) -> float:
-    """Distance between two clumps' centroid trajectories over the slices both reach (so a clump of
-    members cut short is compared along the part it shares with a long one): the mean of the two
-    directions' mean nearest distance, relative to the longer clump's longest member.
+    """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
+    nearest distance, relative to the longer clump's longest member. Over the slices both reach
+    (so a clump of members cut short is compared along the part it shares with a long one), or
+    with ``full_extent`` over each clump's own slices (so clumps of different lengths differ).
 
     The walk stops once the result must exceed ``limit``, returning a value above it."""
-    n = wp.min(reach[a], reach[b])
-    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    common = wp.min(reach[a], reach[b])
     scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
-    norm = 2.0 * float(n - first) * scale
+    count = float(0.0)
+    for direction in range(2):
+        n = common
+        if full_extent != 0:
+            n = reach[a]
+            if direction == 1:
+                n = reach[b]
+        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+        count += float(n - first)
+    norm = count * scale
     budget = limit * norm
     total = float(0.0)
     for direction in range(2):
@@ -188,6 +198,10 @@ def centroid_distance_under(
             p_clump = b
             q_clump = a
         nq = reach[q_clump]
+        n = common
+        if full_extent != 0:
+            n = reach[p_clump]
+        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
         for j in range(first, n):
             if total > budget:
                 return total / norm
@@ -217,9 +231,10 @@ def centroid_distance(
     b: int,
     sample_start: float,
     window: int,
+    full_extent: int,
 ) -> float:
     """:func:`centroid_distance_under` in full."""
-    return centroid_distance_under(centroid, reach, longest, a, b, sample_start, window, 3.4e38)
+    return centroid_distance_under(centroid, reach, longest, a, b, sample_start, window, 3.4e38, full_extent)
 
 
 @wp.func
@@ -281,7 +296,7 @@ def nearest_edge_costs(
     a = edge_u[e]
     b = edge_v[e]
     cost[e] = centroid_distance_under(centroid, reach, longest, a, b, sample_start, window,
-                                      wp.max(bound[a], bound[b]))
+                                      wp.max(bound[a], bound[b]), 0)
 
 
 @wp.kernel
@@ -419,19 +434,30 @@ def edge_costs(
     window: int,
     changed: wp.array(dtype=wp.int32),
     all_changed: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
     """Centroid-trajectory distance of every live clump pair (kept where neither clump changed since
-    it was computed), and the smallest packed key of all."""
+    it was computed), and the smallest packed key of all. With ``ward``, the distance is weighted
+    by ``sqrt(2 na nb / (na + nb))`` (Ward's criterion in distance units: the same for two single
+    curves, larger for two large clumps), so a budget merges small clumps first and ends with
+    clumps of even spread, as k-means does."""
     e = wp.tid()
     a = edge_u[e]
     if a < 0:
         return
     b = edge_v[e]
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        cost[e] = centroid_distance(centroid, reach, longest, a, b, sample_start, window)
+        d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+        if ward != 0:
+            na = float(size[a])
+            nb = float(size[b])
+            d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+        cost[e] = d
     wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
 
 
@@ -522,7 +548,8 @@ def hook_clumps(
     counts: wp.array(dtype=wp.int32),
 ):
     """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
-    partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms). Mode 1: only mutual pairs
+    partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
+    Mode 1: only mutual pairs
     merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
     ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
@@ -661,7 +688,8 @@ def member_spread_sums(
 
 
 @wp.kernel
-def finish_spreads(spread_sum: wp.array(dtype=wp.int64), size: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32),
+def finish_spreads(spread_sum: wp.array(dtype=wp.int64), size: wp.array(dtype=wp.int32),
+                   parent: wp.array(dtype=wp.int32),
                    inv_quantum: float, spread: wp.array(dtype=wp.float32)):
     k = wp.tid()
     if parent[k] == k and size[k] > 0:
@@ -699,3 +727,126 @@ def follow_curves(
         if attached[k] != 0:
             core[c] = 0
         current[c] = parent[k]
+
+
+@wp.func
+def member_distance_to_clump(
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    c: int,
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    k: int,
+    sample_start: float,
+    window: int,
+    full_extent: int,
+) -> float:
+    """Mean distance of curve ``c``'s slices (from ``sample_start`` of its extent on) to clump
+    ``k``'s centroid path (nearest segment within ``window`` slices), over the clump's longest."""
+    n = valid_samples[c]
+    nq = reach[k]
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        p = slice_samples[c, j]
+        best = float(3.4e38)
+        if nq == 1:
+            best = wp.length_sq(p - centroid[k, 0])
+        else:
+            lo = int(0)
+            hi = nq - 2
+            if window > 0:
+                centre = wp.min(j, nq - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(nq - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
+        total += wp.sqrt(best)
+    forward = total / float(n - first)
+    if full_extent == 0:
+        return forward / wp.max(longest[k], 1.0e-30)
+    # and back: the clump's path to the curve, so a curve much shorter or longer than its clump
+    # is not near it
+    first_k = wp.clamp(int(wp.ceil(sample_start * float(nq - 1) - 1.0e-6)), 0, nq - 1)
+    back = float(0.0)
+    for j in range(first_k, nq):
+        p = centroid[k, j]
+        best = float(3.4e38)
+        if n == 1:
+            best = wp.length_sq(p - slice_samples[c, 0])
+        else:
+            lo = int(0)
+            hi = n - 2
+            if window > 0:
+                centre = wp.min(j, n - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(n - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, slice_samples[c, s], slice_samples[c, s + 1]))
+        back += wp.sqrt(best)
+    return 0.5 * (forward + back / float(nq - first_k)) / wp.max(longest[k], 1.0e-30)
+
+
+@wp.kernel
+def propose_reassignment(
+    assigned: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    full_extent: int,
+    # outputs
+    proposal: wp.array(dtype=wp.int32),
+    leaving: wp.array(dtype=wp.int32),
+):
+    """Each core curve's nearest clump among its own and its root neighbours' (ties stay, then go
+    to the lower id); counts the curves that want to leave each clump."""
+    c = wp.tid()
+    own = assigned[c]
+    proposal[c] = own
+    if core[c] == 0:
+        return
+    best_k = own
+    best = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, own, sample_start,
+                                    window, full_extent)
+    for n in range(neighbour_index.shape[1]):
+        o = neighbour_index[c, n]
+        if o < 0:
+            continue
+        k = assigned[o]
+        if k == own or k == best_k:
+            continue
+        d = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, k, sample_start,
+                                     window, full_extent)
+        if d < best or (d == best and k < best_k and best_k != own):
+            best = d
+            best_k = k
+    if best_k != own:
+        proposal[c] = best_k
+        wp.atomic_add(leaving, own, 1)
+
+
+@wp.kernel
+def apply_reassignment(
+    proposal: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    leaving: wp.array(dtype=wp.int32),
+    min_size: int,
+    # outputs
+    assigned: wp.array(dtype=wp.int32),
+    moved: wp.array(dtype=wp.int32),
+):
+    """Move the curves whose clump keeps at least ``min_size`` members when all that want to leave
+    it do (else none of them moves this pass): no clump empties or falls under the minimum."""
+    c = wp.tid()
+    own = assigned[c]
+    target = proposal[c]
+    if target != own and size[own] - leaving[own] >= min_size:
+        assigned[c] = target
+        wp.atomic_add(moved, 0, 1)

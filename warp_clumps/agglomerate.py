@@ -11,15 +11,18 @@ clump pairs that the K nearest roots connect:
    rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, and rounds stop once it passes
    the threshold: every call runs the same sequence of rounds and the threshold only says where to
    stop, so a larger threshold never gives more clumps.
-3. **Budget** (``clump_count``): the same rounds with no threshold until the count is reached; the
-   last round merges only the cheapest pairs needed to land on it exactly.
+3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs over each
+   clump's whole path, until the count is reached; the last round merges only the cheapest pairs
+   needed to land on it exactly. A few passes of member reassignment (each curve to the nearest
+   centroid among its own and its root neighbours' clumps, keeping every clump at the minimum
+   size) then even the clumps out.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
@@ -74,7 +77,7 @@ class Agglomeration:
 
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
-                spread_bound: float, target: int | None, attach_cost: float = 3.4e38,
+                spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
                 progress: ProgressCallback = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
@@ -93,6 +96,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         target: Clump count to reach instead of the threshold cut (None for threshold mode).
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
+        refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
         progress: Optional progress callback.
 
     Returns:
@@ -117,7 +121,13 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph.exact_spreads()
         rounds, level = graph.merge_to(threshold, None, spread_bound, progress)
     else:
+        graph.ward = True
+        graph.all_changed = True
+        graph._cost_edges()
         rounds, level = graph.merge_to(None, target, spread_bound, progress)
+    if refine_passes:
+        moved = graph.refine(neighbour_index, refine_passes, min_size)
+        _log.debug("refinement: %d curves moved in the last pass", moved)
     _log.debug("merges: %d clumps after %d rounds (level %g)", graph.live, rounds, level)
     return Agglomeration(graph.final_label(), graph.live, min_rounds, rounds, level,
                          target is None or graph.live == target)
@@ -171,6 +181,8 @@ class ClumpGraph:
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
         c_count = label.shape[0]
+        self.curve_length = curve_length
+        self.refined = None
         self.core = core if core is not None else wp.ones(c_count, dtype=wp.int32, device=device)
         self.current = wp.clone(label)
         self.attached = wp.zeros(k0, dtype=wp.int32, device=device)
@@ -197,6 +209,8 @@ class ClumpGraph:
         self.applied = 0
         # the first costs exact only where an edge may be a clump's nearest (minimum-size rounds)
         self.nearest_only = nearest_only
+        # Ward-weighted costs (a budget's merges): set before the merge rounds
+        self.ward = False
         self.edge_count = 0
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
@@ -244,7 +258,8 @@ class ClumpGraph:
         if self.edge_count:
             wp.launch(ak.edge_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, self.changed, int(self.all_changed)],
+                              self.window, self.changed, int(self.all_changed), self.size, int(self.ward),
+                              int(self.ward)],
                       outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
@@ -431,7 +446,41 @@ class ClumpGraph:
         wp.copy(self.keys, self.mutual_key, count=self.count)
         return self.keys
 
+    def refine(self, neighbour_index: wp.array, passes: int, min_size: int) -> int:
+        """Lloyd-style passes: every core curve moves to the nearest clump centroid among its own and
+        its root neighbours' clumps (a clump keeps at least ``min_size`` members, so the count and the
+        minimum hold), then the centroids are recomputed. Returns the curves moved in the last pass."""
+        device = self.device
+        assigned = self.final_label()
+        proposal = wp.empty_like(assigned)
+        leaving = wp.zeros(self.count, dtype=wp.int32, device=device)
+        moved = wp.zeros(1, dtype=wp.int32, device=device)
+        curve_length = self.curve_length
+        for _ in range(passes):
+            leaving.zero_()
+            wp.launch(ak.propose_reassignment, dim=assigned.shape[0],
+                      inputs=[assigned, self.core, neighbour_index, self.sliced.samples, self.sliced.valid,
+                              self.centroid, self.reach, self.longest, self.sample_start, self.window,
+                              int(self.ward)],
+                      outputs=[proposal, leaving], device=device)
+            moved.zero_()
+            wp.launch(ak.apply_reassignment, dim=assigned.shape[0],
+                      inputs=[proposal, self.size, leaving, max(int(min_size), 1)], outputs=[assigned, moved],
+                      device=device)
+            for array in (self.slice_sum, self.slice_hits, self.size, self.longest):
+                array.zero_()
+            wp.launch(ak.accumulate_members, dim=self.sliced.samples.shape,
+                      inputs=[assigned, self.sliced.samples, self.sliced.valid, curve_length, self.core,
+                              self.dg.inv_quantum],
+                      outputs=[self.slice_sum, self.slice_hits, self.size, self.longest], device=device)
+            self.dirty.fill_(1)
+            self._finish_centroids()
+        self.refined = assigned
+        return int(moved.numpy()[0]) if passes else 0
+
     def final_label(self) -> wp.array:
+        if self.refined is not None:
+            return self.refined
         out = wp.empty_like(self.label)
         wp.launch(ak.resolve_labels, dim=self.label.shape[0], inputs=[self.label, self.parent], outputs=[out],
                   device=self.device)

@@ -8,13 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .agglomerate import agglomerate
 from .device_groom import DeviceGroom
 from .kernels import centroid as ck
 from .kernels import neighbours as nk
 from .kernels import resample as rk
 from .kernels import trajectory as tk
-from .agglomerate import agglomerate
-from .kernels import agglomerate as ak
 from .labels import connected_components, dense_labels, iota
 from .params import ClumpParams
 from .progress import ProgressCallback, report
@@ -27,6 +26,9 @@ _log = logging.getLogger(__name__)
 _GRID_DIM = 128
 # the threshold is at least this many root spacings (relative to length): see cluster()
 SPACING_FLOOR = 2.0
+# a budget's clumps come from merges alone; a few passes of member reassignment then even them out
+# (on the threshold's clumps they changed the ARI by under 0.001 on every family, for their cost)
+BUDGET_REFINE_PASSES = 3
 
 
 @dataclass
@@ -359,7 +361,9 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          sample_start=params.sample_start, window=params.search_window, min_size=params.min_clump_size,
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
                          spread_bound=guard, target=target,
-                         attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing), progress=progress)
+                         attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
+                         refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
+                         progress=progress)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance, None,
