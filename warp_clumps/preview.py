@@ -54,8 +54,9 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
         ax.set_yticks([])
     sizes = np.bincount(result.clumpid, minlength=result.clump_count)
     small = int((sizes < result.params.min_clump_size).sum())
-    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps ({small} under the minimum size, "
-                 f"no larger clump in reach), guides ({result.mode}) in black")
+    warned = "; " + result.stats["warnings"][0].split(":")[0] if result.stats.get("warnings") else ""
+    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps of {sizes.min()} to {sizes.max()} curves "
+                 f"({small} under the minimum size){warned}, guides ({result.mode}) in black")
     fig.tight_layout()
     temp = f"{path}.{os.getpid()}.partial.png"
     try:
