@@ -14,9 +14,10 @@ from typing import Any
 
 from .errors import GroomError
 
-__all__ = ["ClumpParams", "MODES"]
+__all__ = ["ClumpParams", "MODES", "BINNINGS"]
 
 MODES = ("select", "generate")
+BINNINGS = ("arc", "planes")
 # largest straightness_bias and length_bias
 MAX_SCORE_WEIGHT = 1e6
 
@@ -54,12 +55,19 @@ class ClumpParams:
         min_length_ratio: Selection: members shorter than this fraction of the
             clump's longest curve are not eligible as guide.
         guide_points: Generation: points (bins) per generated guide.
+        generate_binning: Generation: ``"arc"`` bins members by arc length along
+            the clump (the guide is its centroid trajectory); ``"planes"`` cuts
+            the clump with planes perpendicular to its overall direction.
         smoothing_iterations: Generation: Laplacian smoothing passes.
         smoothing_strength: Generation: step of each smoothing pass, in (0, 1].
         slab_fraction: Clump width: slab thickness as a fraction of the
             guide's arc length.
         clump_attribute: Name of the curve attribute read as external clump
             ids when ``clump_ids`` is ``True``, and written on output.
+        clump_count: Guide budget: exactly this many clumps (whenever the
+            groom has enough curves), in place of the threshold cut. 0: off.
+        curves_per_guide: Guide budget as curves per clump: ``round(C / M)``
+            clumps. 0: off. At most one of the two budgets may be set.
     """
 
     neighbours: int = 16
@@ -67,17 +75,20 @@ class ClumpParams:
     sample_start: float = 0.2
     threshold: float = 0.03
     min_clump_size: int = 5
-    max_member_distance: float = 0.05
+    max_member_distance: float = 0.035
     search_window: int = 3
     mode: str = "select"
     straightness_bias: float = 0.5
     length_bias: float = 0.5
     min_length_ratio: float = 0.5
     guide_points: int = 16
+    generate_binning: str = "arc"
     smoothing_iterations: int = 4
     smoothing_strength: float = 0.5
     slab_fraction: float = 0.05
     clump_attribute: str = "clumpid"
+    clump_count: int = 0
+    curves_per_guide: int = 0
 
     def __post_init__(self) -> None:
         def integer(name: str, low: int, high: int | None = None) -> None:
@@ -106,17 +117,25 @@ class ClumpParams:
         integer("search_window", 0, 1024)
         if self.mode not in MODES:
             raise GroomError(f"parameter mode={self.mode!r} must be one of {', '.join(MODES)}")
-        # score weights are bounded so a score (a relative distance plus weighted penalties in [0, 1])
+        # score weights are bounded so a score (a relative distance times 1 + weighted penalties in [0, 1])
         # stays finite in float32: an infinite or NaN score would leave a clump without a guide
         real("straightness_bias", 0.0, MAX_SCORE_WEIGHT)
         real("length_bias", 0.0, MAX_SCORE_WEIGHT)
         real("min_length_ratio", 0.0, 1.0)
         integer("guide_points", 2, 4096)
+        if self.generate_binning not in BINNINGS:
+            raise GroomError(f"parameter generate_binning={self.generate_binning!r} must be one of "
+                             f"{', '.join(BINNINGS)}")
         integer("smoothing_iterations", 0, 1000)
         real("smoothing_strength", 0.0, 1.0)
         real("slab_fraction", 0.0, 1.0)
         if self.slab_fraction <= 0.0:
             raise GroomError(f"parameter slab_fraction={self.slab_fraction} must be in (0, 1]")
+        integer("clump_count", 0)
+        integer("curves_per_guide", 0)
+        if self.clump_count and self.curves_per_guide:
+            raise GroomError(f"parameters clump_count={self.clump_count} and curves_per_guide={self.curves_per_guide} "
+                             f"both set a guide budget; set one")
         if not isinstance(self.clump_attribute, str) or not self.clump_attribute:
             raise GroomError(f"parameter clump_attribute={self.clump_attribute!r} must be a non-empty string")
 
@@ -124,6 +143,14 @@ class ClumpParams:
     def first_compared_sample(self) -> int:
         """Index of the first sample at or past ``sample_start``."""
         return min(self.samples - 1, int(math.ceil(self.sample_start * (self.samples - 1) - 1e-9)))
+
+    def target_clump_count(self, curve_count: int) -> int | None:
+        """The clump count the budget asks for on a groom of ``curve_count`` curves, or None."""
+        if self.clump_count:
+            return min(self.clump_count, curve_count)
+        if self.curves_per_guide:
+            return max(1, min(curve_count, int(round(curve_count / self.curves_per_guide))))
+        return None
 
     def replace(self, **changes: Any) -> "ClumpParams":
         """Return a copy with some fields changed (validated again)."""

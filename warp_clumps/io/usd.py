@@ -10,9 +10,13 @@ import numpy as np
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 from . import usd_stage
-from .usd_stage import READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
+from .usd_stage import GUIDES_ROLE_KEY, READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
 
-__all__ = ["read_usd", "write_usd"]
+__all__ = ["GUIDES_ROLE_KEY", "read_usd", "write_usd"]
+
+# primvars that describe input curves (their guide): not carried onto the guides prim when a groom
+# read from an earlier output brings them along as curve attributes
+_INPUT_CURVE_RESULTS = ("guideid", "guide", "guide_curve_index")
 
 
 def _check_layer_file(path: str) -> bool:
@@ -63,8 +67,12 @@ def _pxr():
 def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -> Groom:
     """Read every ``BasisCurves`` prim of a USD file (or the one at ``prim``) as one groom.
 
-    Points are taken in world space (each prim's local-to-world transform
-    applied) at ``time`` (default: the default time code). Vertex and varying
+    A guides prim that :func:`write_usd` made (marked with the customData
+    ``warp_clumps:role = "guides"``) is skipped unless ``prim`` names it, so an
+    output reads back as the groom it was made from, with the result's
+    primvars (``clumpid``, ``guideid``, ``guide``, ``guide_curve_index``,
+    ``displayColor``) as curve attributes. Points are taken in world space
+    (each prim's local-to-world transform applied) at ``time`` (default: the default time code). Vertex and varying
     primvars become point attributes, uniform primvars curve attributes
     (kept where every prim has them with the same shape); ``widths`` becomes
     ``width``. Cubic curves are read as their control points. The groom's
@@ -72,9 +80,15 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
     curves came from which prim, so :func:`write_usd` writes results back onto
     the same prims.
 
+    A text layer is read in this process; a crate (binary) layer, whose
+    corrupt counts usd-core trusts, in a child process of its own (forked from
+    a server that imported usd-core once) under an address-space cap of
+    ``READ_MEMORY_PER_FILE_BYTE`` bytes per byte of file (at least 512 MiB).
+
     Raises:
         GroomFileError: The file does not open, holds no curves, or a prim's
-            counts do not match its points.
+            counts do not match its points; a crate file that crashes usd-core
+            or needs more memory than the cap.
     """
     path = os.fspath(path)
     is_text = _check_layer_file(path)
@@ -205,7 +219,8 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
     pv.Set(value)
 
 
-def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None):
+def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None,
+                   skip: tuple[str, ...] = ()):
     """A linear BasisCurves prim with the groom's curves and primvars; ``world_to_local`` (a
     row-vector 4x4, as USD's) brings world-space points into the prim's parent space."""
     _, _, _, UsdGeom, _ = _pxr()
@@ -227,7 +242,8 @@ def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | 
         if name != "width":
             _set_primvar(curves, name, values, UsdGeom.Tokens.vertex)
     for name, values in groom.curve_attributes.items():
-        _set_primvar(curves, name, values, UsdGeom.Tokens.uniform)
+        if name not in skip:
+            _set_primvar(curves, name, values, UsdGeom.Tokens.uniform)
     return curves
 
 
@@ -273,10 +289,13 @@ def write_usd(path: str, groom: Groom, result) -> None:
     ``guide_curve_index`` (the curve's guide in the guides prim) and
     ``displayColor`` (the clump colour). The guides prim (``guides``, beside
     the curves) carries vertex ``clumpwidth`` and uniform ``clumpradius``,
-    ``clumpid`` and the averaged attributes. When the groom was read from
-    USD, the source stage is copied whole (prim paths, transforms, up axis and
-    units kept) and the primvars are added to its curve prims; otherwise a new
-    stage is made. The file is written beside the target and renamed over it,
+    ``clumpid`` and the averaged attributes, marked with the customData
+    ``warp_clumps:role = "guides"`` (which :func:`read_usd` skips). When the
+    groom was read from USD, the source stage is copied whole (prim paths,
+    transforms, up axis and units kept) and the primvars are added to its
+    curve prims; a default prim (the curves' root prim), ``upAxis`` and
+    ``metersPerUnit`` are added where the source lacks them. Otherwise a new
+    stage is made, with all three. The file is written beside the target and renamed over it,
     so a failure leaves no partial file and the input is never touched.
 
     Raises:
@@ -309,7 +328,11 @@ def write_usd(path: str, groom: Groom, result) -> None:
                 curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
                 _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
             default = stage.GetDefaultPrim()
-            parent = str(default.GetPath()) if default else ""
+            if not default:  # a stage without a default prim fails validation: name the curves' root prim
+                default = stage.GetPrimAtPath(Sdf.Path(meta["prims"][0]["path"]).GetPrefixes()[0])
+                stage.SetDefaultPrim(default)
+            # the guides go under the default prim, unless it is itself a gprim (gprims do not nest)
+            parent = "" if default.IsA(UsdGeom.Gprim) else str(default.GetPath())
         else:
             stage = Usd.Stage.CreateNew(temp)
             UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
@@ -319,7 +342,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
             curves = _define_curves(stage, "/groom/curves", groom)
             _result_primvars(curves, result, 0, groom.curve_count)
             parent = "/groom"
-        if not stage.GetMetadata("upAxis"):
+        if not stage.HasAuthoredMetadata("upAxis"):
             UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
         if not stage.HasAuthoredMetadata("metersPerUnit"):
             UsdGeom.SetStageMetersPerUnit(stage, float(meta.get("meters_per_unit", 0.01)))
@@ -333,8 +356,9 @@ def write_usd(path: str, groom: Groom, result) -> None:
         if parent:
             matrix = UsdGeom.XformCache().GetLocalToWorldTransform(stage.GetPrimAtPath(parent))
             world_to_local = np.asarray(matrix.GetInverse(), dtype=np.float64)
-        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local)
+        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local, skip=_INPUT_CURVE_RESULTS)
         _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
+        guide_prim.GetPrim().SetCustomDataByKey(GUIDES_ROLE_KEY, "guides")
         stage.GetRootLayer().Save()
         del stage
         os.replace(temp, path)

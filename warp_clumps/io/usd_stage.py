@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["StageError", "read_stage", "bounded_memory", "READ_MEMORY_PER_FILE_BYTE"]
+__all__ = ["GUIDES_ROLE_KEY", "READ_MEMORY_PER_FILE_BYTE", "StageError", "bounded_memory", "read_stage"]
 
 
-# primvars the writer adds: not read back as attributes (a result is not an input)
-RESULT_PRIMVARS = ("clumpid", "guideid", "guide", "guide_curve_index", "displayColor")
+# customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
+# such prims unless one is named with prim=, so reading an output gives back the groom alone
+GUIDES_ROLE_KEY = "warp_clumps:role"
 
 
 class StageError(Exception):
@@ -102,8 +103,6 @@ def _read_prim(UsdGeom, cache, code, p):
         pa["width"] = np.asarray(widths, dtype=np.float32)
     for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
         name = pv.GetPrimvarName()
-        if name in RESULT_PRIMVARS:
-            continue
         value = pv.ComputeFlattened(code)
         if value is None:
             continue
@@ -155,7 +154,12 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
             raise StageError(f"{path}: no BasisCurves prim at {prim}")
         prims = [found]
     else:
-        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+        curve_prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+        prims = [p for p in curve_prims if p.GetCustomDataByKey(GUIDES_ROLE_KEY) != "guides"]
+        if curve_prims and not prims:
+            names = ", ".join(str(p.GetPath()) for p in curve_prims)
+            raise StageError(f"{path}: its only BasisCurves prims are guides written by warp-clumps "
+                             f"({names}); name one with prim= to read it")
     if not prims:
         raise StageError(f"{path}: the stage has no BasisCurves prim")
     cache = UsdGeom.XformCache(code)

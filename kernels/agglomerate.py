@@ -1,0 +1,852 @@
+"""Agglomeration of clumps by centroid-trajectory distance: the clump graph, its edge costs,
+proposals, hooking and merging of per-clump fixed-point sums.
+
+Clumps are numbered ``0..K0-1`` once (the starting partition) and keep those ids; a merged clump
+points at the clump it joined through ``parent``. Every decision compares integers: an edge's cost
+is quantised into the high half of an int64 key whose low half is the edge's index, so both ends of
+an edge see the same key and ties go to the lower index.
+"""
+
+import warp as wp
+
+from .fixedpoint import from_fixed, to_fixed
+from .trajectory import point_segment_dist2
+
+# no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
+
+# "no key" / "no edge": larger than any packed key
+NO_KEY = wp.constant(wp.int64(9223372036854775807))
+# quantum of edge costs in keys: relative distances are compared to 1e-7 of a curve length
+COST_SCALE = wp.constant(1.0e7)
+LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
+
+
+@wp.func
+def pack_edge_key(cost: float, edge: int) -> wp.int64:
+    q = wp.int64(LARGEST_COST_Q)
+    if cost * COST_SCALE < 2147483647.0:
+        q = wp.int64(cost * COST_SCALE)
+    return (q << wp.int64(32)) | wp.int64(edge)
+
+
+@wp.func
+def key_edge(key: wp.int64) -> int:
+    return int(key & wp.int64(4294967295))
+
+
+@wp.func
+def pair_key(a: int, b: int) -> wp.int64:
+    lo = wp.min(a, b)
+    hi = wp.max(a, b)
+    return (wp.int64(lo) << wp.int64(32)) | wp.int64(hi)
+
+
+@wp.kernel
+def local_slice_spacing(
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    curve_length: wp.array(dtype=wp.float32),
+    slice_count: int,
+    # outputs
+    spacing: wp.array(dtype=wp.float32),
+):
+    """Arc step of a curve's slices: the longest of it and its root neighbours in ``slice_count - 1``
+    steps, so neighbours share slice positions and a member cut short stops early instead of being
+    stretched over the clump."""
+    c = wp.tid()
+    longest = curve_length[c]
+    for n in range(neighbour_index.shape[1]):
+        o = neighbour_index[c, n]
+        if o >= 0:
+            longest = wp.max(longest, curve_length[o])
+    spacing[c] = wp.max(longest, 1.0e-30) / float(slice_count - 1)
+
+
+@wp.kernel
+def accumulate_members(
+    label: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    curve_length: wp.array(dtype=wp.float32),
+    core: wp.array(dtype=wp.int32),
+    inv_quantum: float,
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+):
+    """Per clump: members, and over its core members (those not attached only to reach the minimum
+    size) the fixed-point sums of their slice positions, members per slice and the longest."""
+    c, j = wp.tid()
+    k = label[c]
+    if j == 0:
+        wp.atomic_add(size, k, 1)
+    if core[c] == 0:
+        return
+    if j == 0:
+        wp.atomic_max(longest, k, curve_length[c])
+    if j >= valid_samples[c]:
+        return
+    p = slice_samples[c, j]
+    wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
+    wp.atomic_add(slice_sum, k, j, 2, to_fixed(p[2], inv_quantum))
+    wp.atomic_add(slice_hits, k, j, 1)
+
+
+@wp.kernel
+def finish_clump_centroids(
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    # outputs
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
+    """Mean position per (clump, slice) of the flagged clumps, and how many slices any member reaches."""
+    k = wp.tid()
+    if dirty[k] == 0:
+        return
+    n = int(0)
+    for j in range(centroid.shape[1]):
+        h = slice_hits[k, j]
+        if h > 0:
+            centroid[k, j] = wp.vec3(
+                from_fixed(slice_sum[k, j, 0], h, inv_quantum),
+                from_fixed(slice_sum[k, j, 1], h, inv_quantum),
+                from_fixed(slice_sum[k, j, 2], h, inv_quantum),
+            )
+            n = j + 1
+    reach[k] = wp.max(n, 1)
+    dirty[k] = 0
+
+
+@wp.func
+def mean_distance_to_centroid_line(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    a: int,
+    b: int,
+    extent: int,
+    sample_start: float,
+    window: int,
+) -> float:
+    """Mean distance from clump ``a``'s first ``extent`` centroid slices (from ``sample_start`` of that
+    extent on) to
+    clump ``b``'s centroid polyline, searching ``b``'s segments within ``window`` slices of the same
+    index (0: all), so paths that wind or stretch a little still match."""
+    na = extent
+    nb = reach[b]
+    first = wp.clamp(int(wp.ceil(sample_start * float(na - 1) - 1.0e-6)), 0, na - 1)
+    total = float(0.0)
+    for j in range(first, na):
+        p = centroid[a, j]
+        best = float(3.4e38)
+        if nb == 1:
+            best = wp.length_sq(p - centroid[b, 0])
+        else:
+            lo = int(0)
+            hi = nb - 2
+            if window > 0:
+                centre = wp.min(j, nb - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(nb - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, centroid[b, s], centroid[b, s + 1]))
+        total += wp.sqrt(best)
+    return total / float(na - first)
+
+
+@wp.func
+def centroid_distance_under(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+    window: int,
+    limit: float,
+    full_extent: int,
+) -> float:
+    """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
+    nearest distance, relative to the longer clump's longest member. Over the slices both reach
+    (so a clump of members cut short is compared along the part it shares with a long one), or
+    with ``full_extent`` over each clump's own slices (so clumps of different lengths differ).
+
+    The walk stops once the result must exceed ``limit``, returning a value above it."""
+    common = wp.min(reach[a], reach[b])
+    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    count = float(0.0)
+    for direction in range(2):
+        n = common
+        if full_extent != 0:
+            n = reach[a]
+            if direction == 1:
+                n = reach[b]
+        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+        count += float(n - first)
+    norm = count * scale
+    budget = limit * norm
+    total = float(0.0)
+    for direction in range(2):
+        p_clump = a
+        q_clump = b
+        if direction == 1:
+            p_clump = b
+            q_clump = a
+        nq = reach[q_clump]
+        n = common
+        if full_extent != 0:
+            n = reach[p_clump]
+        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+        for j in range(first, n):
+            if total > budget:
+                return total / norm
+            p = centroid[p_clump, j]
+            best = float(3.4e38)
+            if nq == 1:
+                best = wp.length_sq(p - centroid[q_clump, 0])
+            else:
+                lo = int(0)
+                hi = nq - 2
+                if window > 0:
+                    centre = wp.min(j, nq - 2)
+                    lo = wp.max(0, centre - window)
+                    hi = wp.min(nq - 2, centre + window)
+                for s in range(lo, hi + 1):
+                    best = wp.min(best, point_segment_dist2(p, centroid[q_clump, s], centroid[q_clump, s + 1]))
+            total += wp.sqrt(best)
+    return total / norm
+
+
+@wp.func
+def centroid_distance(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+    window: int,
+    full_extent: int,
+) -> float:
+    """:func:`centroid_distance_under` in full."""
+    return centroid_distance_under(centroid, reach, longest, a, b, sample_start, window, 3.4e38, full_extent)
+
+
+@wp.func
+def same_slice_distance(
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    a: int,
+    b: int,
+    sample_start: float,
+) -> float:
+    """An upper bound of :func:`centroid_distance`: slice j to slice j (an end of a segment that
+    the windowed search looks at)."""
+    n = wp.min(reach[a], reach[b])
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        total += wp.length(centroid[a, j] - centroid[b, j])
+    return total / (float(n - first) * wp.max(wp.max(longest[a], longest[b]), 1.0e-30))
+
+
+@wp.kernel
+def nearest_upper_bounds(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    # outputs
+    bound: wp.array(dtype=wp.float32),
+):
+    """Per clump, an upper bound of its nearest edge's cost (a min of floats: the same in any order)."""
+    e = wp.tid()
+    a = edge_u[e]
+    b = edge_v[e]
+    d = same_slice_distance(centroid, reach, longest, a, b, sample_start)
+    wp.atomic_min(bound, a, d)
+    wp.atomic_min(bound, b, d)
+
+
+@wp.kernel
+def nearest_edge_costs(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    bound: wp.array(dtype=wp.float32),
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+):
+    """Edge costs exact where an edge may be the nearest of one of its clumps, and some value above
+    both clumps' bound elsewhere (such an edge is no clump's proposal; it is costed in full once a
+    clump at its end changes). For the first graph, where every curve is its own clump."""
+    e = wp.tid()
+    a = edge_u[e]
+    b = edge_v[e]
+    cost[e] = centroid_distance_under(centroid, reach, longest, a, b, sample_start, window,
+                                      wp.max(bound[a], bound[b]), 0)
+
+
+@wp.kernel
+def curve_edge_keys(
+    label: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+):
+    """One key per (curve, neighbour) slot: the pair of clumps it joins, or NO_KEY inside a clump."""
+    c, n = wp.tid()
+    slot = c * neighbour_index.shape[1] + n
+    o = neighbour_index[c, n]
+    keys[slot] = NO_KEY
+    if o >= 0:
+        a = label[c]
+        b = label[o]
+        if a != b:
+            keys[slot] = pair_key(a, b)
+
+
+@wp.kernel
+def relabel_edge_keys(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    edge_count: int,
+    parent: wp.array(dtype=wp.int32),
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+    source: wp.array(dtype=wp.int32),
+):
+    """The clump pairs of the current edges after a round's merges (NO_KEY where the ends merged),
+    each tagged with the edge it came from."""
+    e = wp.tid()
+    keys[e] = NO_KEY
+    source[e] = e
+    if e >= edge_count or edge_u[e] < 0:
+        return
+    a = parent[edge_u[e]]
+    b = parent[edge_v[e]]
+    if a != b:
+        keys[e] = pair_key(a, b)
+
+
+@wp.kernel
+def flag_unique_keys(keys: wp.array(dtype=wp.int64), count: int, head: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    head[i] = 0
+    if i < count and keys[i] != NO_KEY:
+        if i == 0 or keys[i - 1] != keys[i]:
+            head[i] = 1
+
+
+@wp.kernel
+def scatter_unique_keys(
+    keys: wp.array(dtype=wp.int64),
+    source: wp.array(dtype=wp.int32),
+    head: wp.array(dtype=wp.int32),
+    head_scan: wp.array(dtype=wp.int32),
+    # outputs
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    edge_source: wp.array(dtype=wp.int32),
+):
+    """The sorted, distinct clump pairs as edges, each with the slot it came from (the previous edge
+    for a rebuilt graph, so an edge whose clumps did not change keeps its cost)."""
+    i = wp.tid()
+    if head[i] == 0:
+        return
+    e = head_scan[i] - 1
+    edge_u[e] = int(keys[i] >> wp.int64(32))
+    edge_v[e] = int(keys[i] & wp.int64(4294967295))
+    edge_source[e] = source[i]
+
+
+@wp.kernel
+def nearest_clump_by_root(
+    parent: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    has_edge: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    min_size: int,
+    all_live: int,
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+    key_offset: int,
+):
+    """For a live clump with no edge left (small ones only unless ``all_live``), an edge to the live
+    clump whose root centroid is nearest (ties to the lower id): brute force over clumps, used only
+    for the few clumps the root-neighbour graph leaves isolated."""
+    k = wp.tid()
+    keys[key_offset + k] = NO_KEY
+    if parent[k] != k or has_edge[k] != 0:
+        return
+    if all_live == 0 and size[k] >= min_size:
+        return
+    best = float(3.4e38)
+    best_k = int(-1)
+    p = centroid[k, 0]
+    for o in range(parent.shape[0]):
+        if o != k and parent[o] == o:
+            d = wp.length_sq(centroid[o, 0] - p)
+            if d < best:
+                best = d
+                best_k = o
+    if best_k >= 0:
+        keys[key_offset + k] = pair_key(k, best_k)
+
+
+@wp.kernel
+def mark_edge_ends(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
+                   has_edge: wp.array(dtype=wp.int32)):
+    e = wp.tid()
+    if edge_u[e] >= 0:
+        has_edge[edge_u[e]] = 1
+        has_edge[edge_v[e]] = 1
+
+
+@wp.kernel
+def carry_costs(edge_source: wp.array(dtype=wp.int32), previous_cost: wp.array(dtype=wp.float32),
+                cost: wp.array(dtype=wp.float32)):
+    """After a sorted rebuild: each edge starts from the cost of the edge it came from."""
+    e = wp.tid()
+    cost[e] = previous_cost[edge_source[e]]
+
+
+@wp.kernel
+def edge_costs(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    changed: wp.array(dtype=wp.int32),
+    all_changed: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """Centroid-trajectory distance of every live clump pair (kept where neither clump changed since
+    it was computed), and the smallest packed key of all. With ``ward``, the distance is weighted
+    by ``sqrt(2 na nb / (na + nb))`` (Ward's criterion in distance units: the same for two single
+    curves, larger for two large clumps), so a budget merges small clumps first and ends with
+    clumps of even spread, as k-means does."""
+    e = wp.tid()
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
+        d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+        if ward != 0:
+            na = float(size[a])
+            nb = float(size[b])
+            d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+        cost[e] = d
+    wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+
+
+@wp.kernel
+def relabel_edges_in_place(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
+                           parent: wp.array(dtype=wp.int32)):
+    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1); duplicates of
+    a pair may remain until the next sorted rebuild (they carry the same cost, so they change no
+    decision: ties go to the lower edge index from both ends)."""
+    e = wp.tid()
+    u = edge_u[e]
+    if u < 0:
+        return
+    a = parent[u]
+    b = parent[edge_v[e]]
+    if a == b:
+        edge_u[e] = -1
+        edge_v[e] = -1
+    else:
+        edge_u[e] = wp.min(a, b)
+        edge_v[e] = wp.max(a, b)
+
+
+@wp.func
+def merged_spread(na: float, sa: float, nb: float, sb: float, d: float) -> float:
+    """Upper bound of the mean member distance to the centroid of two merged clumps (the triangle
+    inequality through each old centroid, which moves by the other's share of ``d``)."""
+    n = na + nb
+    return (na * (sa + d * nb / n) + nb * (sb + d * na / n)) / n
+
+
+@wp.kernel
+def propose_merges(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    mode: int,
+    min_size: int,
+    level: float,
+    spread_bound: float,
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Every clump's cheapest eligible edge. Mode 0 (minimum size): a clump under ``min_size``
+    proposes along any edge. Mode 2 (minimum size, pairing first): along edges between two clumps
+    under ``min_size`` only. Mode 1 (agglomeration): both ends propose along edges costing at most
+    ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
+    e = wp.tid()
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    d = cost[e]
+    key = pack_edge_key(d, e)
+    if mode == 0:
+        if size[a] < min_size:
+            wp.atomic_min(best, a, key)
+        if size[b] < min_size:
+            wp.atomic_min(best, b, key)
+        return
+    if mode == 2:
+        if size[a] < min_size and size[b] < min_size:
+            wp.atomic_min(best, a, key)
+            wp.atomic_min(best, b, key)
+        return
+    if d > level:
+        return
+    if merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound:
+        return
+    wp.atomic_min(best, a, key)
+    wp.atomic_min(best, b, key)
+
+
+@wp.kernel
+def hook_clumps(
+    best: wp.array(dtype=wp.int64),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    mode: int,
+    key_cutoff: wp.int64,
+    min_size: int,
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    mutual_key: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
+):
+    """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
+    partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
+    Mode 1: only mutual pairs
+    merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
+    ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
+    ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
+    ``min_size`` with no proposal (no edge left)."""
+    k = wp.tid()
+    mutual_key[k] = NO_KEY
+    key = best[k]
+    if key == NO_KEY:
+        if parent[k] == k and size[k] < min_size:
+            wp.atomic_add(counts, 2, 1)
+        return
+    e = key_edge(key)
+    partner = edge_u[e]
+    if partner == k:
+        partner = edge_v[e]
+    mutual = best[partner] == key
+    if mutual and k < partner:
+        mutual_key[k] = key
+        wp.atomic_add(counts, 1, 1)
+    if mode == 0:
+        # a small clump joins its nearest clump if that one is large; two small clumps join only
+        # as a mutual pair (the higher id into the lower), so small clumps pair up into clumps
+        # near the minimum size rather than growing into long chains
+        if size[partner] >= min_size or (mutual and k > partner):
+            parent[k] = partner
+            wp.atomic_add(counts, 0, 1)
+        return
+    if mutual and k > partner and key <= key_cutoff:
+        parent[k] = partner
+        wp.atomic_add(counts, 0, 1)
+
+
+@wp.kernel
+def jump_parents(parent: wp.array(dtype=wp.int32), parent_next: wp.array(dtype=wp.int32)):
+    k = wp.tid()
+    parent_next[k] = parent[parent[k]]
+
+
+@wp.kernel
+def merge_into_parents(
+    parent: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    size_start: wp.array(dtype=wp.int32),
+    attach_min_size: int,
+    best: wp.array(dtype=wp.int64),
+    cost: wp.array(dtype=wp.float32),
+    attach_cost: float,
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+):
+    """Add the sums of every clump that hooked this round into the clump it now belongs to
+    (integer atomics: the same totals in any order). A small clump that hooked, further than
+    ``attach_cost``, onto a clump already of ``attach_min_size`` or more (minimum-size rounds) is
+    attached: it adds its members to the size but not to the centroid, so strays brought in to
+    reach the minimum do not pull the centroid that later merges are judged by."""
+    k, j = wp.tid()
+    if merged_now[k] == 0:
+        return
+    r = parent[k]
+    if attach_min_size > 0 and size_start[r] >= attach_min_size and cost[key_edge(best[k])] > attach_cost:
+        if j == 0:
+            wp.atomic_add(size, r, size[k])
+            attached[k] = 1
+        return
+    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
+    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
+    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
+    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
+    if j == 0:
+        wp.atomic_add(size, r, size[k])
+        wp.atomic_max(longest, r, longest[k])
+        dirty[r] = 1
+        changed[r] = 1
+
+
+@wp.kernel
+def flag_hooked(parent_before: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32),
+                merged_now: wp.array(dtype=wp.int32)):
+    """Clumps that were live before this round and hooked onto another during it."""
+    k = wp.tid()
+    merged_now[k] = 0
+    if parent_before[k] == k and parent[k] != k:
+        merged_now[k] = 1
+
+
+@wp.kernel
+def update_spread_bounds(
+    parent: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
+    cost: wp.array(dtype=wp.float32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
+    # outputs
+    spread: wp.array(dtype=wp.float32),
+):
+    """Spread bound of the clumps a mutual pair merged into (mode 1: one giver per receiver)."""
+    k = wp.tid()
+    if merged_now[k] == 0:
+        return
+    r = parent[k]
+    d = cost[key_edge(best[k])]
+    spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]), spread_before[k], d)
+
+
+@wp.kernel
+def member_spread_sums(
+    label: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    inv_quantum: float,
+    # outputs
+    spread_sum: wp.array(dtype=wp.int64),
+):
+    """Each curve's mean distance to its clump's centroid over its slices (relative to the clump's
+    longest member), summed per clump in fixed point."""
+    c = wp.tid()
+    k = parent[label[c]]
+    n = valid_samples[c]
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        total += wp.length(slice_samples[c, j] - centroid[k, j])
+    d = total / (float(n - first) * wp.max(longest[k], 1.0e-30))
+    wp.atomic_add(spread_sum, k, to_fixed(wp.min(d, 1.0e3), inv_quantum))
+
+
+@wp.kernel
+def finish_spreads(spread_sum: wp.array(dtype=wp.int64), size: wp.array(dtype=wp.int32),
+                   parent: wp.array(dtype=wp.int32),
+                   inv_quantum: float, spread: wp.array(dtype=wp.float32)):
+    k = wp.tid()
+    if parent[k] == k and size[k] > 0:
+        spread[k] = from_fixed(spread_sum[k], size[k], inv_quantum)
+
+
+@wp.kernel
+def resolve_labels(label: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.int32)):
+    """Curve labels after agglomeration: the clump each curve's starting clump ended in."""
+    c = wp.tid()
+    out[c] = parent[label[c]]
+
+
+@wp.kernel
+def pair_key_copy(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int64)):
+    e = wp.tid()
+    keys[e] = NO_KEY
+    if edge_u[e] >= 0:
+        keys[e] = pair_key(edge_u[e], edge_v[e])
+
+
+@wp.kernel
+def follow_curves(
+    merged_now: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    # outputs
+    current: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+):
+    """Each curve's clump after a round, and whether it still counts in its clump's centroid."""
+    c = wp.tid()
+    k = current[c]
+    if merged_now[k] != 0:
+        if attached[k] != 0:
+            core[c] = 0
+        current[c] = parent[k]
+
+
+@wp.func
+def member_distance_to_clump(
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    c: int,
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    k: int,
+    sample_start: float,
+    window: int,
+    full_extent: int,
+) -> float:
+    """Mean distance of curve ``c``'s slices (from ``sample_start`` of its extent on) to clump
+    ``k``'s centroid path (nearest segment within ``window`` slices), over the clump's longest."""
+    n = valid_samples[c]
+    nq = reach[k]
+    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    total = float(0.0)
+    for j in range(first, n):
+        p = slice_samples[c, j]
+        best = float(3.4e38)
+        if nq == 1:
+            best = wp.length_sq(p - centroid[k, 0])
+        else:
+            lo = int(0)
+            hi = nq - 2
+            if window > 0:
+                centre = wp.min(j, nq - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(nq - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
+        total += wp.sqrt(best)
+    forward = total / float(n - first)
+    if full_extent == 0:
+        return forward / wp.max(longest[k], 1.0e-30)
+    # and back: the clump's path to the curve, so a curve much shorter or longer than its clump
+    # is not near it
+    first_k = wp.clamp(int(wp.ceil(sample_start * float(nq - 1) - 1.0e-6)), 0, nq - 1)
+    back = float(0.0)
+    for j in range(first_k, nq):
+        p = centroid[k, j]
+        best = float(3.4e38)
+        if n == 1:
+            best = wp.length_sq(p - slice_samples[c, 0])
+        else:
+            lo = int(0)
+            hi = n - 2
+            if window > 0:
+                centre = wp.min(j, n - 2)
+                lo = wp.max(0, centre - window)
+                hi = wp.min(n - 2, centre + window)
+            for s in range(lo, hi + 1):
+                best = wp.min(best, point_segment_dist2(p, slice_samples[c, s], slice_samples[c, s + 1]))
+        back += wp.sqrt(best)
+    return 0.5 * (forward + back / float(nq - first_k)) / wp.max(longest[k], 1.0e-30)
+
+
+@wp.kernel
+def propose_reassignment(
+    assigned: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    full_extent: int,
+    # outputs
+    proposal: wp.array(dtype=wp.int32),
+    leaving: wp.array(dtype=wp.int32),
+):
+    """Each core curve's nearest clump among its own and its root neighbours' (ties stay, then go
+    to the lower id); counts the curves that want to leave each clump."""
+    c = wp.tid()
+    own = assigned[c]
+    proposal[c] = own
+    if core[c] == 0:
+        return
+    best_k = own
+    best = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, own, sample_start,
+                                    window, full_extent)
+    for n in range(neighbour_index.shape[1]):
+        o = neighbour_index[c, n]
+        if o < 0:
+            continue
+        k = assigned[o]
+        if k == own or k == best_k:
+            continue
+        d = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, k, sample_start,
+                                     window, full_extent)
+        if d < best or (d == best and k < best_k and best_k != own):
+            best = d
+            best_k = k
+    if best_k != own:
+        proposal[c] = best_k
+        wp.atomic_add(leaving, own, 1)
+
+
+@wp.kernel
+def apply_reassignment(
+    proposal: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    leaving: wp.array(dtype=wp.int32),
+    min_size: int,
+    # outputs
+    assigned: wp.array(dtype=wp.int32),
+    moved: wp.array(dtype=wp.int32),
+):
+    """Move the curves whose clump keeps at least ``min_size`` members when all that want to leave
+    it do (else none of them moves this pass): no clump empties or falls under the minimum."""
+    c = wp.tid()
+    own = assigned[c]
+    target = proposal[c]
+    if target != own and size[own] - leaving[own] >= min_size:
+        assigned[c] = target
+        wp.atomic_add(moved, 0, 1)
