@@ -160,9 +160,9 @@ def _check_outputs(outputs: dict[str, str], inputs: list[str], make_folder: str 
         if make_folder is not None and folder == os.path.realpath(make_folder) and not os.path.exists(folder):
             folder = os.path.dirname(folder)
         if not os.path.isdir(folder):
-            raise GroomError(f"{path}: the folder of the {label} does not exist")
+            raise GroomError(f"{path}: the folder {folder} does not exist")
         if not os.access(folder, os.W_OK | os.X_OK):
-            raise GroomError(f"{path}: the folder of the {label} is not writable")
+            raise GroomError(f"{path}: the folder {folder} is not writable")
 
 
 def _version() -> str:
