@@ -162,12 +162,15 @@ def fuzz(args: argparse.Namespace) -> int:
     failed = False
     for ext in args.ext or EXTENSIONS:
         cmd = [sys.executable, __file__, "_worker", ext, str(args.files), str(args.seed), str(out_dir)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit_memory, check=False)
+        # usd-core's warnings about the corrupt files (bytes that are not text) go to a log
+        with open(out_dir / f"stderr_{ext[1:]}.log", "wb") as log:
+            proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=log, preexec_fn=limit_memory, check=False)
         if proc.returncode != 0:
-            row = {"ext": ext, "error": f"worker exit {proc.returncode}: {proc.stderr.strip()[-400:]}"}
+            tail = (out_dir / f"stderr_{ext[1:]}.log").read_bytes()[-400:].decode("utf-8", "replace")
+            row = {"ext": ext, "error": f"worker exit {proc.returncode}: {tail}"}
             failed = True
         else:
-            row = json.loads(proc.stdout.strip().splitlines()[-1])
+            row = json.loads(proc.stdout.decode().strip().splitlines()[-1])
             bad = {k: v for k, v in row["outcomes"].items() if k not in ("read", "GroomFileError")}
             failed |= bool(bad) or row["peak_rss_mb"] >= 1024
         rows.append(row)

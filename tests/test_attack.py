@@ -226,15 +226,15 @@ def read_in_subprocess(path: Path) -> tuple[str, int]:
 def test_usdc_with_huge_array_count_is_refused_within_a_bounded_memory(tmp_path, small):
     groom, result = small
     data = bytearray(usdc_bytes(tmp_path, groom, result))
-    # 8-byte-aligned words that look like array sizes, one at a time, set to 2**31 - 1: usd-core
-    # must not allocate what they say
+    # 8-byte-aligned words that look like array sizes, one at a time, set to 201M: an array of
+    # that many vec3f would take 2.4 GB (under the 4 GiB the test allows, over the 1 GB asserted)
     tried = 0
     for at in range(88, len(data) - 8, 8):
         word = int.from_bytes(data[at:at + 8], "little")
         if not 100 <= word <= 100000:
             continue
         bomb = bytearray(data)
-        bomb[at:at + 4] = b"\xff\xff\xff\x7f"
+        bomb[at:at + 4] = b"\x00\x00\x00\x0c"
         path = tmp_path / "bomb.usdc"
         path.write_bytes(bytes(bomb))
         outcome, rss = read_in_subprocess(path)
@@ -395,3 +395,21 @@ def test_a_million_curves_at_one_root_match_the_oracle_rows():
     # all at distance 0: the 16 rows that follow, wrapping around, listed in row order
     want = np.sort((np.arange(n)[:, None] + np.arange(1, 17)[None, :]) % n, axis=1)
     np.testing.assert_array_equal(index, want)
+
+
+def test_neighbour_search_reports_progress_between_rounds():
+    from warp_clumps.device_groom import upload_groom
+    from warp_clumps.neighbours import nearest_roots
+
+    rng = np.random.default_rng(8)
+    # a sparse lattice and a dense patch: curves need several rounds (wider and narrower)
+    roots = np.concatenate([rng.integers(0, 64, (300, 3)).astype(np.float64),
+                            rng.integers(0, 8, (300, 3)) / 1024.0 + 30.0])
+    pts = np.repeat(roots, 2, axis=0)
+    pts[1::2] += [0, 0, 1]
+    seen = []
+    nearest_roots(upload_groom(Groom(pts.astype(np.float32), np.full(600, 2))), 9,
+                  progress=lambda stage, fraction: seen.append((stage, fraction)))
+    assert seen and {stage for stage, _ in seen} == {"neighbours"}
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions) and 0.0 < fractions[0] and fractions[-1] < 1.0

@@ -11,6 +11,7 @@ import warp as wp
 from .device_groom import DeviceGroom
 from .kernels import neighbours as nk
 from .labels import iota
+from .progress import ProgressCallback, report
 
 __all__ = ["nearest_roots", "RootGroups", "group_roots"]
 
@@ -103,7 +104,7 @@ def _concatenate(parts: list[wp.array], device) -> wp.array:
     return out
 
 
-def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
+def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) -> tuple[wp.array, wp.array]:
     """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index).
 
     Coincident roots are grouped first, and a ``wp.HashGrid`` holds one point per group, so
@@ -120,6 +121,8 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
     Args:
         dg: The device groom; rows and indices are its row order.
         k: Neighbours per curve.
+        progress: Optional ``callback("neighbours", fraction)``, called after each round with
+            the fraction of curves answered (below 1: the caller reports the end).
 
     Returns:
         ``neighbour_index`` int32 ``[C, k]`` and ``neighbour_dist2`` float32 ``[C, k]``.
@@ -181,4 +184,7 @@ def nearest_roots(dg: DeviceGroom, k: int) -> tuple[wp.array, wp.array]:
                 _log.debug("root radius %g: of %d curves, %s go wider, wider without a budget, narrower, "
                            "again without a budget", radius, query.shape[0], routed.tolist())
         pending = arriving
+        left = sum(part.shape[0] for parts in pending.values() for part in parts)
+        if pending:
+            report(progress, "neighbours", min(0.99, 1.0 - left / count))
     return index, dist2
