@@ -102,10 +102,13 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         _add_parameters(p)
+    _add_batch_parser(sub)
     return parser
 
 
 def _run(args: argparse.Namespace, bar: _Bar) -> int:
+    if args.command == "batch":
+        return _run_batch(args, bar)
     import warp as wp
 
     wp.config.quiet = True  # no banner
@@ -149,6 +152,70 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
             json.dump(report, f, indent=2)
     bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s; wrote {output}" + (f" and {preview}" if preview else ""))
     return 0
+
+
+# ---------------------------------------------------------------- batch
+
+
+def _add_batch_parser(sub) -> None:
+    p = sub.add_parser("batch", help="clump many grooms (and every frame of animated USD grooms) on Dask")
+    p.add_argument("inputs", nargs="+", help="groom files, glob patterns ('shots/**/*.usd'), or .jsonl manifests "
+                                             "of {input, output, parameters, rest_frame, prim, clump_attribute}")
+    p.add_argument("-o", "--output-dir", required=True, help="folder for the outputs and the manifest")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler (tcp://host:8786); "
+                                                         "default: an embedded cluster on this machine")
+    p.add_argument("--workers", type=int, metavar="N", help="embedded cluster: workers (default one per core, or per GPU)")
+    p.add_argument("--device", default="auto", help="Warp device on each worker: auto (cuda:0 where the worker "
+                                                    "sees a GPU, else cpu), cpu or cuda:0 (default auto)")
+    p.add_argument("--resume", action="store_true", help="skip items whose output and manifest entry match")
+    p.add_argument("--format", default="usd", choices=["usd", "usda", "usdc", "npz"], help="output format (default usd)")
+    p.add_argument("--manifest", metavar="JSONL", help="manifest path (default OUTPUT_DIR/warp_clumps_manifest.jsonl)")
+    p.add_argument("--rest-frame", type=float, metavar="T", help="animated grooms: time code the clumps are "
+                                                                 "decided on (default each groom's first)")
+    p.add_argument("--frames-per-task", type=int, default=8, metavar="N", help="animated grooms: frames per task (default 8)")
+    p.add_argument("--prim", help="USD inputs: read only the BasisCurves prim at this path")
+    p.add_argument("--clump-attribute", default=None, metavar="NAME",
+                   help="use this curve attribute as external clump ids instead of clustering")
+    p.add_argument("--mode", choices=MODES, default="select", help="select an existing curve or generate one per clump")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    _add_parameters(p)
+
+
+def _run_batch(args: argparse.Namespace, bar: _Bar) -> int:
+    from .batch import run_batch
+
+    try:
+        import distributed  # noqa: F401  (imported first: it sets its own log level on import)
+    except ImportError:
+        raise GroomError("warp-clumps batch needs Dask distributed: pip install 'warp-clumps[batch]'") from None
+    if not getattr(args, "debug", False):
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    clump_attribute = args.clump_attribute
+    args.clump_attribute = clump_attribute or "clumpid"
+    params = _params(args)
+
+    def progress(event: dict) -> None:
+        if event["kind"] == "frames":
+            bar(f"frames {event['frames_done']}/{event['frames']}", event["frames_done"] / max(event["frames"], 1))
+            return
+        entry = event["entry"]
+        name = os.path.basename(entry["input"])
+        if entry["status"] == "ok":
+            frames = f", {entry['frames']} frames" if entry.get("frames") else ""
+            detail = f"{entry['clump_count']} clumps{frames}, {entry['seconds']['total']:.2f}s"
+        else:
+            detail = entry.get("error", "")
+        bar.say(f"[{event['items_done']}/{event['items']}] {entry['status']} {name}: {detail}")
+
+    summary = run_batch(args.inputs, args.output_dir, params=params, scheduler=args.scheduler, workers=args.workers,
+                        device=args.device, resume=args.resume, output_format=args.format,
+                        rest_frame=args.rest_frame, prim=args.prim, clump_attribute=clump_attribute,
+                        frames_per_task=args.frames_per_task, manifest=args.manifest, progress=progress)
+    bar.say(summary.describe())
+    for entry in summary.failed:
+        print(f"warp-clumps: failed: {entry['input']}: {entry.get('error', '')}", file=sys.stderr)
+    return summary.exit_code
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,337 @@
+"""Batches on a 2-worker Dask LocalCluster, and animated grooms (rest-frame clumps, guides per frame)."""
+
+import dataclasses
+import glob
+import hashlib
+import json
+import os
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+import warp_clumps as wc
+from warp_clumps import animated
+from warp_clumps.batch import MANIFEST_NAME, collect_items, run_batch, start_cluster
+
+distributed = pytest.importorskip("distributed")
+
+GROOMS = 20
+CURVES = 1200
+FRAMES = 24
+
+
+@pytest.fixture(scope="module")
+def client():
+    client, cluster = start_cluster(2, device="cpu")
+    yield client
+    client.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def grooms(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("grooms")
+    for i in range(GROOMS):
+        wc.write_npz(folder / f"groom_{i:02d}.npz", wc.synthetic.make_groom("head_hair", CURVES, seed=i).groom)
+    return folder
+
+
+def sha256(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def manifest_lines(folder):
+    with open(os.path.join(folder, MANIFEST_NAME)) as f:
+        return [json.loads(line) for line in f]
+
+
+def hidden_files(folder):
+    return [n for n in os.listdir(folder) if n.startswith(".")]
+
+
+def primvars(path, prim, *names, time=None):
+    """Primvars as written (the reader leaves result primvars out when it reads a groom back)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    api = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim))
+    code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
+    return {n: np.asarray(api.GetPrimvar(n).Get(code)) for n in names}
+
+
+def test_batch_of_twenty_then_resume_after_a_deleted_output(client, grooms, tmp_path):
+    out = tmp_path / "out"
+    summary = run_batch([str(grooms / "*.npz")], out, client=client)
+    assert summary.exit_code == 0 and summary.count("ok") == GROOMS and summary.workers == 2
+    outputs = sorted(glob.glob(str(out / "*.usd")))
+    assert [os.path.basename(p) for p in outputs] == [f"groom_{i:02d}.usd" for i in range(GROOMS)]
+    assert hidden_files(out) == []
+    lines = manifest_lines(out)
+    assert len(lines) == GROOMS
+    for entry in lines:
+        assert entry["status"] == "ok" and entry["attempts"] == 1
+        assert entry["input_size"] == os.path.getsize(entry["input"]) and entry["input_sha256"] == sha256(entry["input"])
+        assert entry["output_sha256"] == sha256(entry["output"])
+        assert entry["settings"]["parameters"] == dataclasses.asdict(wc.ClumpParams())
+    # the batch's results are what a direct call gives, item for item (checked on three of them)
+    for i in (0, 7, 19):
+        groom = wc.read_groom(grooms / f"groom_{i:02d}.npz")
+        direct = wc.extract_clumps(groom)
+        written = primvars(out / f"groom_{i:02d}.usd", "/groom/curves", "clumpid", "guideid")
+        entry = next(e for e in lines if e["input"].endswith(f"groom_{i:02d}.npz"))
+        assert entry["clump_count"] == direct.clump_count and entry["curves"] == CURVES
+        np.testing.assert_array_equal(written["clumpid"], direct.clumpid)
+        np.testing.assert_array_equal(written["guideid"], direct.guideid)
+
+    before = {p: sha256(p) for p in outputs}
+    os.remove(out / "groom_05.usd")
+    with open(out / "groom_11.usd", "r+b") as f:  # a damaged output does not match its entry either
+        f.truncate(100)
+    resumed = run_batch([str(grooms / "*.npz")], out, client=client, resume=True)
+    assert resumed.exit_code == 0
+    assert resumed.count("skipped") == GROOMS - 2 and resumed.count("ok") == 2
+    ran = sorted(os.path.basename(e["output"]) for e in resumed.entries if e["status"] == "ok")
+    assert ran == ["groom_05.usd", "groom_11.usd"]
+    assert {p: sha256(p) for p in outputs} == before  # remade bit for bit
+    assert len(manifest_lines(out)) == GROOMS + 2
+
+    # other parameters: nothing matches, everything runs again
+    changed = run_batch([str(grooms / "groom_0[0-2].npz")], out, client=client, resume=True,
+                        params=wc.ClumpParams(threshold=0.04))
+    assert changed.count("ok") == 3 and changed.count("skipped") == 0
+
+
+def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path):
+    source = tmp_path / "in"
+    source.mkdir()
+    for i in range(4):
+        shutil.copy(grooms / f"groom_{i:02d}.npz", source)
+    (source / "broken.npz").write_bytes(b"PK\x03\x04 not really a zip archive")
+    (source / "bad_header.hair").write_bytes(b"HAIR" + b"\xff" * 20)
+    out = tmp_path / "out"
+    summary = run_batch([str(source / "*.npz"), str(source / "*.hair")], out, client=client)
+    assert summary.exit_code == 1
+    assert summary.count("ok") == 4 and summary.count("failed") == 2
+    for entry in summary.failed:
+        assert os.path.basename(entry["input"]) in entry["error"] and "\n" not in entry["error"]
+        assert entry["input_sha256"] == sha256(entry["input"])
+        assert not os.path.exists(entry["output"])
+    assert sorted(os.listdir(out)) == sorted([f"groom_{i:02d}.usd" for i in range(4)] + [MANIFEST_NAME])
+
+    # the command line: one line per item, a summary, exit status 1, through an existing scheduler
+    from warp_clumps.cli import main
+
+    address = client.scheduler.address
+    code = main(["batch", str(source / "*.npz"), str(source / "*.hair"), "-o", str(tmp_path / "cli"),
+                 "--scheduler", address, "--format", "npz", "-q"])
+    assert code == 1
+    assert len(glob.glob(str(tmp_path / "cli" / "groom_*.npz"))) == 4
+
+
+class DieWhileCommitting(distributed.WorkerPlugin):
+    """Kills the worker process (os._exit, as a crash would) after an item's output is written to its
+    temporary file and before it is renamed: once for ``once`` (a marker file remembers), always for
+    ``always``."""
+
+    def __init__(self, once, always, marker):
+        self.once, self.always, self.marker = once, always, marker
+
+    def setup(self, worker):
+        from warp_clumps import batch
+
+        original = batch._commit_output
+
+        def commit(temp, output):
+            name = os.path.basename(output)
+            if name == self.always or (name == self.once and not os.path.exists(self.marker)):
+                if name == self.once:
+                    open(self.marker, "w").close()
+                assert os.path.exists(temp)
+                os._exit(1)
+            original(temp, output)
+
+        batch._commit_output = commit
+
+
+def test_a_worker_killed_mid_item_leaves_nothing_partial(grooms, tmp_path):
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    out = tmp_path / "out"
+    client, cluster = start_cluster(2, device="cpu")
+    try:
+        client.register_plugin(DieWhileCommitting("groom_02.usd", "groom_04.usd", str(tmp_path / "died")))
+        summary = run_batch([str(grooms / "groom_0[0-7].npz")], out, client=client)
+    finally:
+        client.close()
+        cluster.close()
+    assert os.path.exists(tmp_path / "died")
+    by_name = {os.path.basename(e["output"]): e for e in summary.entries}
+    assert by_name["groom_02.usd"]["status"] == "ok" and by_name["groom_02.usd"]["attempts"] == 2
+    assert by_name["groom_04.usd"]["status"] == "failed" and by_name["groom_04.usd"]["attempts"] == 2
+    assert "worker died" in by_name["groom_04.usd"]["error"]
+    assert summary.count("ok") == 7 and summary.exit_code == 1
+    # nothing at the dead item's output, no temporary file left, every other output whole
+    assert not os.path.exists(out / "groom_04.usd")
+    assert hidden_files(out) == []
+    for name, entry in by_name.items():
+        if entry["status"] == "ok":
+            assert sha256(out / name) == entry["output_sha256"]
+
+
+def test_bad_inputs_are_refused_before_anything_runs(grooms, tmp_path):
+    with pytest.raises(wc.GroomError, match="matches no file"):
+        collect_items([str(tmp_path / "*.usd")], tmp_path / "out")
+    manifest = tmp_path / "items.jsonl"
+    manifest.write_text(json.dumps({"input": str(grooms / "groom_00.npz"), "parameters": {"threshold": 0.05}}) + "\n"
+                        + json.dumps({"input": str(grooms / "groom_01.npz"), "parameters": {"threshold": -1}}) + "\n")
+    with pytest.raises(wc.GroomError, match="items.jsonl line 2: parameter threshold"):
+        collect_items([str(manifest)], tmp_path / "out")
+    manifest.write_text(json.dumps({"input": str(grooms / "groom_00.npz"), "parameters": {"treshold": 0.05}}) + "\n")
+    with pytest.raises(wc.GroomError, match="line 1: unknown parameter 'treshold'"):
+        collect_items([str(manifest)], tmp_path / "out")
+    manifest.write_text(json.dumps({"input": str(grooms / "groom_00.npz"), "output": "a.usd"}) + "\n"
+                        + json.dumps({"input": str(grooms / "groom_01.npz"), "output": "a.usd"}) + "\n")
+    with pytest.raises(wc.GroomError, match="would both be written"):
+        collect_items([str(manifest)], tmp_path / "out")
+    manifest.write_text("{not json\n")
+    with pytest.raises(wc.GroomError, match="line 1: not JSON"):
+        collect_items([str(manifest)], tmp_path / "out")
+    manifest.write_text(json.dumps({"input": "groom_03.npz", "output": "sub/three.usda",
+                                    "parameters": {"mode": "generate"}, "rest_frame": 4}) + "\n")
+    shutil.copy(grooms / "groom_03.npz", tmp_path)
+    (item,) = collect_items([str(manifest)], tmp_path / "out", params=wc.ClumpParams(threshold=0.04))
+    assert item.input == str(tmp_path / "groom_03.npz") and item.output == str(tmp_path / "out" / "sub" / "three.usda")
+    assert item.parameters["mode"] == "generate" and item.parameters["threshold"] == 0.04 and item.rest_frame == 4.0
+
+
+# ---------------------------------------------------------------- animated grooms
+
+
+def rotation_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def frame_points(groom, frame):
+    """Frames 1-12 move the groom rigidly (a turn about z and a slide); frames 13-24 bend every curve
+    about its root, more towards the tip, from the frame-12 pose."""
+    points = groom.points.astype(np.float64)
+    rigid = min(frame, 12)
+    moved = points @ rotation_z(0.04 * (rigid - 1)).T + np.array([0.3 * (rigid - 1), 0.1 * (rigid - 1), 0.0])
+    if frame <= 12:
+        return moved
+    roots = np.repeat(moved[groom.curve_offsets[:-1]], groom.curve_vertex_counts, axis=0)
+    first = np.repeat(groom.curve_offsets[:-1], groom.curve_vertex_counts)
+    along = (np.arange(groom.point_count) - first) / np.repeat(np.maximum(groom.curve_vertex_counts - 1, 1),
+                                                                groom.curve_vertex_counts)
+    angle = 0.03 * (frame - 12) * along
+    rel = moved - roots
+    c, s = np.cos(angle), np.sin(angle)
+    bent = np.stack([rel[:, 0], c * rel[:, 1] - s * rel[:, 2], s * rel[:, 1] + c * rel[:, 2]], axis=1)
+    return roots + bent
+
+
+def write_animated(path, groom, frames=FRAMES, counts_at=None):
+    from pxr import Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    root = UsdGeom.Xform.Define(stage, "/groom")
+    stage.SetDefaultPrim(root.GetPrim())
+    curves = UsdGeom.BasisCurves.Define(stage, "/groom/hair")
+    curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    if counts_at is not None:  # a frame whose vertex counts differ: curves 0 and 1 trade a vertex
+        bad = groom.curve_vertex_counts.copy()
+        bad[0] += 1
+        bad[1] -= 1
+        curves.GetCurveVertexCountsAttr().Set(Vt.IntArray.FromNumpy(groom.curve_vertex_counts), 1)
+        curves.GetCurveVertexCountsAttr().Set(Vt.IntArray.FromNumpy(bad), counts_at)
+        curves.GetCurveVertexCountsAttr().Set(Vt.IntArray.FromNumpy(groom.curve_vertex_counts), counts_at + 1)
+    attr = curves.CreatePointsAttr()
+    for f in range(1, frames + 1):
+        attr.Set(Vt.Vec3fArray.FromNumpy(frame_points(groom, f).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+
+
+@pytest.fixture(scope="module")
+def animated_groom(tmp_path_factory):
+    groom = wc.synthetic.make_groom("head_hair", CURVES, seed=3).groom
+    path = tmp_path_factory.mktemp("animated") / "walk.usdc"
+    write_animated(path, groom)
+    return groom, path
+
+
+def guides_at(path, time):
+    return wc.read_groom(path, prim="/groom/guides", time=time)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_animated_groom_on_the_cluster(client, animated_groom, tmp_path, mode):
+    groom, path = animated_groom
+    summary = run_batch([str(path)], tmp_path, client=client, params=wc.ClumpParams(mode=mode), frames_per_task=5)
+    (entry,) = summary.entries
+    assert entry["status"] == "ok" and entry["frames"] == FRAMES and entry["rest_frame"] == 1.0
+    out = tmp_path / "walk.usd"
+    assert entry["output_sha256"] == sha256(out) and hidden_files(tmp_path) == []
+
+    # clumps decided on the rest frame: what a direct call on frame 1 gives, on every frame
+    rest = wc.extract_clumps(wc.Groom(frame_points(groom, 1), groom.curve_vertex_counts), mode=mode)
+    assert entry["clump_count"] == rest.clump_count
+    for t in (1, 9, 24):
+        curves = wc.read_groom(out, prim="/groom/hair", time=t)
+        written = primvars(out, "/groom/hair", "clumpid", "guideid", time=t)
+        np.testing.assert_array_equal(written["clumpid"], rest.clumpid)
+        np.testing.assert_array_equal(written["guideid"], rest.guideid)
+        np.testing.assert_allclose(curves.points, frame_points(groom, t), atol=1e-4)
+
+    g1 = guides_at(out, 1)
+    assert g1.curve_count == rest.clump_count
+    np.testing.assert_array_equal(g1.points, rest.guides.points)
+    np.testing.assert_array_equal(g1.point_attributes["clumpwidth"], rest.clump_width)
+    np.testing.assert_array_equal(g1.curve_attributes["clumpradius"], rest.clump_radius)
+    scale = float(np.ptp(groom.points, axis=0).max())
+    # a rigidly moved frame gives the rigidly moved guides, widths and radii
+    g9 = guides_at(out, 9)
+    moved = g1.points.astype(np.float64) @ rotation_z(0.04 * 8).T + np.array([2.4, 0.8, 0.0])
+    np.testing.assert_allclose(g9.points, moved, atol=1e-5 * scale)
+    np.testing.assert_allclose(g9.point_attributes["clumpwidth"], g1.point_attributes["clumpwidth"], atol=1e-5 * scale)
+    np.testing.assert_allclose(g9.curve_attributes["clumpradius"], g1.curve_attributes["clumpradius"], atol=1e-5 * scale)
+    # a bent frame: the guides follow their members
+    g24 = guides_at(out, 24)
+    bent = frame_points(groom, 24)
+    if mode == "select":
+        chosen = groom.subset(rest.guideid[np.unique(rest.clumpid, return_index=True)[1]])
+        source = wc.Groom(bent, groom.curve_vertex_counts).subset(
+            rest.guideid[np.unique(rest.clumpid, return_index=True)[1]])
+        assert chosen.curve_count == g24.curve_count
+        np.testing.assert_allclose(g24.points, source.points, atol=1e-5 * scale)
+    else:
+        # what a direct call gives on that frame with the rest frame's clumps as external ids
+        direct = wc.extract_clumps(wc.Groom(bent, groom.curve_vertex_counts), mode=mode, clump_ids=rest.clumpid)
+        np.testing.assert_array_equal(g24.points, direct.guides.points)
+        np.testing.assert_array_equal(g24.point_attributes["clumpwidth"], direct.clump_width)
+        np.testing.assert_array_equal(g24.curve_attributes["clumpradius"], direct.clump_radius)
+        guide_clump = np.repeat(np.arange(rest.clump_count), g24.curve_vertex_counts)
+        g12 = guides_at(out, 12)
+        assert np.abs(g24.points[guide_clump == 0] - g12.points[guide_clump == 0]).max() > 1e-3 * scale
+
+
+def test_a_frame_with_other_vertex_counts_is_named(animated_groom, tmp_path):
+    groom, _ = animated_groom
+    path = tmp_path / "broken.usda"
+    write_animated(path, groom, frames=10, counts_at=7)
+    assert animated.time_codes(path) == [float(f) for f in range(1, 11)]
+    decision = animated.decide_on_rest(path, rest_frame=2)
+    assert decision.rest_time == 2.0 and decision.times[0] == 1.0
+    frames = animated.read_frames(decision, [3, 6])
+    np.testing.assert_allclose(frames[1][1], frame_points(groom, 6), atol=1e-4)
+    with pytest.raises(wc.GroomFileError, match=r"frame 7: prim /groom/hair curve 0 has \d+ vertices; "
+                                                r"at the rest frame 2 it has"):
+        animated.read_frames(decision, [6, 7, 8])
+    with pytest.raises(wc.GroomError, match="outside the groom's time codes"):
+        animated.decide_on_rest(path, rest_frame=40)

@@ -1,0 +1,402 @@
+"""Animated grooms: clumps decided on a rest frame, guides, widths and radii on every frame.
+
+A USD groom whose ``points`` are time-sampled is clustered once, on its rest
+frame: clump ids and (selection mode) guide choices are decided there and held
+on every frame. Each frame then gets its guides, clump widths and radii
+recomputed from each clump's members at that frame, a few launches per frame
+over all clumps. The output is the input stage with the clump primvars on its
+curves and a guides prim whose points, ``clumpwidth`` and ``clumpradius`` are
+time-sampled.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import warp as wp
+
+from .clustering import clump_slices, resample
+from .device_groom import upload_groom
+from .errors import GroomError, GroomFileError
+from .extract import ClumpResult, _selected_guides, extract_clumps
+from .groom import Groom
+from .guides import generate_guides, measure_widths
+from .io import read_groom
+from .labels import gather
+from .params import ClumpParams
+from .progress import ProgressCallback, report
+
+__all__ = ["RestDecision", "FrameGuides", "time_codes", "decide_on_rest", "read_frames", "frame_guides",
+           "write_animated_usd", "extract_animated"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass
+class RestDecision:
+    """What the rest frame decides, held on every frame.
+
+    Attributes:
+        source: The USD file.
+        rest_time: The rest frame's time code.
+        times: Every frame's time code, in order.
+        result: The full result on the rest frame (clump ids, guide choices, colours).
+        metadata: The rest groom's metadata (source prims and their curve ranges).
+        curve_vertex_counts: int32 ``[C]`` vertex counts of the rest frame; every frame must match.
+    """
+
+    source: str
+    rest_time: float
+    times: list[float]
+    result: ClumpResult
+    metadata: dict[str, Any]
+    curve_vertex_counts: np.ndarray
+
+    @property
+    def guide_curves(self) -> np.ndarray | None:
+        """int32 ``[K]`` selected guide per clump (input curve index), or None in generation mode."""
+        if self.result.mode != "select":
+            return None
+        return self.result.guideid[_first_member(self.result.clumpid, self.result.clump_count)]
+
+
+@dataclass
+class FrameGuides:
+    """Guides of one frame: points float32 ``[G, 3]`` (scene space), ``clump_width`` float32 ``[G]``,
+    ``clump_radius`` float32 ``[K]``; the curve counts are the rest frame's guides'."""
+
+    time: float
+    points: np.ndarray
+    clump_width: np.ndarray
+    clump_radius: np.ndarray
+    seconds: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _first_member(clumpid: np.ndarray, clump_count: int) -> np.ndarray:
+    """Index of one curve of each clump (its smallest)."""
+    first = np.full(clump_count, clumpid.shape[0], dtype=np.int64)
+    np.minimum.at(first, clumpid.astype(np.int64), np.arange(clumpid.shape[0]))
+    return first
+
+
+def _pxr():
+    from pxr import Usd, UsdGeom
+
+    return Usd, UsdGeom
+
+
+def _open_stage(path: str):
+    Usd, _ = _pxr()
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as exc:  # pxr raises Tf.ErrorException
+        message = str(exc).strip().splitlines()[-1] if str(exc).strip() else str(exc)
+        raise GroomFileError(f"{path}: not a readable USD file: {message}") from None
+    if stage is None:
+        raise GroomFileError(f"{path}: not a readable USD file")
+    return stage
+
+
+def time_codes(path: str | os.PathLike, *, prim: str | None = None) -> list[float]:
+    """The time codes at which a USD groom's curve points are sampled.
+
+    Args:
+        path: A ``.usd``, ``.usda`` or ``.usdc`` file.
+        prim: Only this BasisCurves prim (default: all of them).
+
+    Returns:
+        The sorted union of the time samples of the ``points`` of the
+        BasisCurves prims; empty (or one code) for a groom that is not animated.
+
+    Raises:
+        GroomFileError: The file does not open.
+    """
+    _, UsdGeom = _pxr()
+    stage = _open_stage(os.fspath(path))
+    if prim is not None:
+        found = stage.GetPrimAtPath(prim)
+        prims = [found] if found and found.IsA(UsdGeom.BasisCurves) else []
+    else:
+        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+    codes: set[float] = set()
+    for p in prims:
+        codes.update(float(t) for t in UsdGeom.BasisCurves(p).GetPointsAttr().GetTimeSamples())
+    return sorted(codes)
+
+
+def is_animated(path: str | os.PathLike, *, prim: str | None = None) -> bool:
+    """True for a USD file whose curve points have more than one time sample."""
+    return os.fspath(path).lower().endswith((".usd", ".usda", ".usdc")) and len(time_codes(path, prim=prim)) > 1
+
+
+def decide_on_rest(path: str | os.PathLike, *, params: ClumpParams | None = None, rest_frame: float | None = None,
+                   prim: str | None = None, device: str = "cpu", clump_ids: Any = None,
+                   progress: ProgressCallback = None) -> RestDecision:
+    """Cluster an animated USD groom on its rest frame.
+
+    Args:
+        path: The USD file with time-sampled curve points.
+        params: Clustering and guide parameters.
+        rest_frame: Time code of the rest frame (default: the first time code).
+        prim: Only this BasisCurves prim.
+        device: Warp device.
+        clump_ids: As for :func:`warp_clumps.extract_clumps`.
+        progress: Optional ``callback(stage, fraction)`` for the rest frame's clustering.
+
+    Returns:
+        A :class:`RestDecision`.
+
+    Raises:
+        GroomFileError: The file does not open or holds no time-sampled curves.
+        GroomError: Bad parameters.
+    """
+    path = os.fspath(path)
+    times = time_codes(path, prim=prim)
+    if not times:
+        raise GroomFileError(f"{path}: the curve points have no time samples; it is not an animated groom")
+    rest = times[0] if rest_frame is None else float(rest_frame)
+    if not times[0] <= rest <= times[-1]:
+        raise GroomError(f"rest frame {rest:g} lies outside the groom's time codes {times[0]:g}..{times[-1]:g}")
+    groom = read_groom(path, prim=prim, time=rest)
+    result = extract_clumps(groom, device=device, params=params, clump_ids=clump_ids, progress=progress)
+    return RestDecision(path, rest, times, result, dict(groom.metadata), groom.curve_vertex_counts.copy())
+
+
+def read_frames(decision: RestDecision, times: Sequence[float]) -> list[tuple[float, np.ndarray]]:
+    """World-space points of the groom at each of ``times``, checked against the rest frame.
+
+    The prims are those the rest frame was read from, in the same order, each
+    with its local-to-world transform at that time.
+
+    Returns:
+        ``(time, points float32 [P, 3])`` per time code.
+
+    Raises:
+        GroomFileError: A frame's curve count or vertex counts differ from the
+            rest frame's (the message names the frame, the prim and the curve),
+            or its points are not finite.
+    """
+    Usd, UsdGeom = _pxr()
+    stage = _open_stage(decision.source)
+    rest_counts = decision.curve_vertex_counts
+    out = []
+    for t in times:
+        code = Usd.TimeCode(float(t))
+        cache = UsdGeom.XformCache(code)
+        chunks = []
+        where = f"{decision.source}: frame {float(t):g}"
+        for info in decision.metadata["prims"]:
+            p = stage.GetPrimAtPath(info["path"])
+            if not p or not p.IsA(UsdGeom.BasisCurves):
+                raise GroomFileError(f"{where}: prim {info['path']} is not a BasisCurves prim at this frame")
+            curves = UsdGeom.BasisCurves(p)
+            counts = curves.GetCurveVertexCountsAttr().Get(code)
+            counts = np.zeros(0, np.int64) if counts is None else np.asarray(counts, dtype=np.int64)
+            expected = rest_counts[info["curve_start"]:info["curve_start"] + info["curve_count"]]
+            if counts.size != expected.size:
+                raise GroomFileError(f"{where}: prim {info['path']} has {counts.size} curves; "
+                                     f"the rest frame {decision.rest_time:g} has {expected.size}")
+            differ = np.flatnonzero(counts != expected)
+            if differ.size:
+                c = int(differ[0])
+                raise GroomFileError(f"{where}: prim {info['path']} curve {c} has {int(counts[c])} vertices; "
+                                     f"at the rest frame {decision.rest_time:g} it has {int(expected[c])}")
+            pts = curves.GetPointsAttr().Get(code)
+            pts = np.zeros((0, 3)) if pts is None else np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+            if pts.shape[0] != info["point_count"]:
+                raise GroomFileError(f"{where}: prim {info['path']} has {pts.shape[0]} points; "
+                                     f"its vertex counts add up to {info['point_count']}")
+            matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
+            with np.errstate(over="ignore", invalid="ignore"):
+                world = pts @ matrix[:3, :3] + matrix[3, :3]
+            finite = np.isfinite(world).all(axis=1) & (np.abs(world) <= np.finfo(np.float32).max).all(axis=1)
+            if not finite.all():
+                bad = int(np.flatnonzero(~finite)[0])
+                raise GroomFileError(f"{where}: prim {info['path']} point {bad} is not finite in world space")
+            chunks.append(world.astype(np.float32))
+        out.append((float(t), np.concatenate(chunks)))
+    return out
+
+
+def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, device: str = "cpu") -> FrameGuides:
+    """Guides, clump widths and radii of one frame, from each clump's members at that frame.
+
+    The clump ids and (selection) the guide curves are the rest frame's.
+    Selection: the guide is the chosen curve at this frame. Generation: the
+    clump is binned and averaged again at this frame. Width and radius are
+    measured around this frame's guides. A few launches over all curves and
+    clumps; no loop over clumps.
+
+    Args:
+        decision: The rest frame's decision.
+        time: The frame's time code (carried into the result).
+        points: float32 ``[P, 3]`` the frame's points, in the rest frame's curve order.
+        device: Warp device.
+
+    Returns:
+        A :class:`FrameGuides`.
+    """
+    import time as clock
+
+    started = clock.perf_counter()
+    result = decision.result
+    params = result.params
+    groom = Groom(points, decision.curve_vertex_counts)
+    k = result.clump_count
+    with wp.ScopedDevice(device):
+        dg = upload_groom(groom, device)
+        dev = dg.device
+        label = gather(wp.array(result.clumpid, dtype=wp.int32, device=dev), dg.curve_order)
+        if params.mode == "select":
+            guide_curve = wp.array(decision.guide_curves.astype(np.int32), dtype=wp.int32, device=dev)
+            guides, _, guide_local, guide_offsets = _selected_guides(dg, guide_curve)
+            skip = gather(dg.curve_rank, guide_curve)
+            guide_points = guides.points
+        else:
+            resampled = resample(dg, params.samples)
+            slices = clump_slices(dg, label, k, resampled.length, params.samples)
+            generated = generate_guides(dg, groom, label, result.clumpid, k, slices, dg.point_curve, params)
+            guide_local = generated.points.flatten()
+            guide_points = (guide_local.numpy().astype(np.float64) + dg.origin).astype(np.float32)
+            guide_offsets = wp.array(result.guides.curve_offsets, dtype=wp.int32, device=dev)
+            skip = wp.full(k, -1, dtype=wp.int32, device=dev)
+        width, radius = measure_widths(dg, label, k, guide_local, guide_offsets, skip, params)
+        width_host, radius_host = width.numpy(), radius.numpy()
+    return FrameGuides(float(time), np.ascontiguousarray(guide_points, dtype=np.float32), width_host, radius_host,
+                       clock.perf_counter() - started)
+
+
+def frames_chunk(decision: RestDecision, times: Sequence[float], *, device: str = "cpu") -> list[FrameGuides]:
+    """:func:`read_frames` then :func:`frame_guides` for each of ``times`` (one task of a batch)."""
+    return [frame_guides(decision, t, pts, device=device) for t, pts in read_frames(decision, times)]
+
+
+def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: Sequence[FrameGuides]) -> None:
+    """Write the animated groom with its clumps, and time-sampled guides beside it.
+
+    The source stage is copied whole (its time-sampled points kept); its
+    curve prims get the rest frame's uniform primvars (``clumpid``,
+    ``guideid``, ``guide``, ``guide_curve_index``, ``displayColor``) as
+    :func:`warp_clumps.write_usd` writes them. The guides prim gets a time
+    sample of ``points``, ``extent``, ``clumpwidth`` and ``clumpradius`` at
+    every frame, and the rest frame's guides as default values. The file is
+    written beside the target and renamed over it.
+
+    Raises:
+        GroomError: The frames do not belong to the decision.
+        GroomFileError: The output cannot be written.
+    """
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    from .io.usd import _define_curves, _result_primvars, _set_primvar
+
+    path = os.fspath(path)
+    result = decision.result
+    guide_point_count = result.guides.point_count
+    for f in frames:
+        if f.points.shape != (guide_point_count, 3) or f.clump_radius.shape != (result.clump_count,):
+            raise GroomError(f"frame {f.time:g} has {f.points.shape[0]} guide points and {f.clump_radius.shape[0]} "
+                             f"radii; the rest frame has {guide_point_count} and {result.clump_count}")
+    directory, base = os.path.split(os.path.abspath(path))
+    stem, ext = os.path.splitext(base)
+    if ext.lower() not in (".usd", ".usda", ".usdc"):
+        raise GroomFileError(f"{path}: an animated groom is written as USD: the output must end in .usd, .usda or .usdc")
+    if not os.path.isdir(directory):
+        raise GroomFileError(f"{path}: the folder {directory} does not exist")
+    temp = os.path.join(directory, f".{stem}.{os.getpid()}.partial{ext}")
+    try:
+        _open_stage(decision.source).Flatten().Export(temp)
+        stage = Usd.Stage.Open(temp)
+        for info in decision.metadata["prims"]:
+            curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
+            _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
+        default = stage.GetDefaultPrim()
+        parent = str(default.GetPath()) if default else ""
+        guides_path = f"{parent}/guides"
+        n = 1
+        while stage.GetPrimAtPath(guides_path):
+            guides_path = f"{parent}/guides{n}"
+            n += 1
+        parent_prim = stage.GetPrimAtPath(parent) if parent else None
+
+        def world_to_local(code) -> np.ndarray | None:
+            if parent_prim is None:
+                return None
+            matrix = UsdGeom.XformCache(code).GetLocalToWorldTransform(parent_prim)
+            return np.asarray(matrix.GetInverse(), dtype=np.float64)
+
+        rest_code = Usd.TimeCode(decision.rest_time)
+        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local(rest_code))
+        _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
+        points_attr = guide_prim.GetPointsAttr()
+        extent_attr = guide_prim.GetExtentAttr()
+        primvars = UsdGeom.PrimvarsAPI(guide_prim.GetPrim())
+        width_pv = primvars.GetPrimvar("clumpwidth")
+        radius_pv = primvars.GetPrimvar("clumpradius")
+        if not width_pv:
+            width_pv = primvars.CreatePrimvar("clumpwidth", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+        if not radius_pv:
+            radius_pv = primvars.CreatePrimvar("clumpradius", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform)
+        for f in sorted(frames, key=lambda f: f.time):
+            code = Usd.TimeCode(f.time)
+            local = f.points
+            matrix = world_to_local(code)
+            if matrix is not None:
+                local = (local.astype(np.float64) @ matrix[:3, :3] + matrix[3, :3]).astype(np.float32)
+            local = np.ascontiguousarray(local, dtype=np.float32)
+            points_attr.Set(Vt.Vec3fArray.FromNumpy(local), code)
+            extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([local.min(axis=0), local.max(axis=0)])), code)
+            width_pv.Set(Vt.FloatArray.FromNumpy(f.clump_width.astype(np.float32)), code)
+            radius_pv.Set(Vt.FloatArray.FromNumpy(f.clump_radius.astype(np.float32)), code)
+        stage.GetRootLayer().Save()
+        del stage
+        os.replace(temp, path)
+    except (GroomFileError, GroomError):
+        raise
+    except Exception as exc:
+        raise GroomFileError(f"{path}: could not write USD: {exc}") from None
+    finally:
+        if os.path.exists(temp):
+            os.remove(temp)
+
+
+def extract_animated(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
+                     params: ClumpParams | None = None, rest_frame: float | None = None, prim: str | None = None,
+                     device: str = "cpu", clump_ids: Any = None,
+                     progress: ProgressCallback = None) -> tuple[RestDecision, list[FrameGuides]]:
+    """Clumps of an animated USD groom on its rest frame and guides on every frame, in this process.
+
+    :func:`warp_clumps.batch.run_batch` does the same with the frames spread
+    over Dask workers in chunks.
+
+    Args:
+        path: USD file with time-sampled curve points.
+        output: Optional USD file to write (see :func:`write_animated_usd`).
+        params: Clustering and guide parameters.
+        rest_frame: Time code the clumps are decided on (default: the first).
+        prim: Only this BasisCurves prim.
+        device: Warp device.
+        clump_ids: As for :func:`warp_clumps.extract_clumps`.
+        progress: Optional ``callback(stage, fraction)``; frames report as ``"frames"``.
+
+    Returns:
+        The rest frame's decision and the guides of every frame, in time order.
+
+    Raises:
+        GroomFileError: Unreadable file, or a frame whose counts differ from the rest frame's.
+        GroomError: Bad parameters.
+    """
+    decision = decide_on_rest(path, params=params, rest_frame=rest_frame, prim=prim, device=device,
+                              clump_ids=clump_ids, progress=progress)
+    frames: list[FrameGuides] = []
+    for i, t in enumerate(decision.times):
+        frames.extend(frames_chunk(decision, [t], device=device))
+        report(progress, "frames", (i + 1) / len(decision.times))
+    if output is not None:
+        write_animated_usd(output, decision, frames)
+    return decision, frames
