@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -30,8 +31,16 @@ from .labels import gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 
-__all__ = ["RestDecision", "FrameGuides", "time_codes", "decide_on_rest", "read_frames", "frame_guides",
-           "write_animated_usd", "extract_animated"]
+__all__ = [
+    "FrameGuides",
+    "RestDecision",
+    "decide_on_rest",
+    "extract_animated",
+    "frame_guides",
+    "read_frames",
+    "time_codes",
+    "write_animated_usd",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -94,7 +103,7 @@ def _open_stage(path: str):
     Usd, _ = _pxr()
     try:
         stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException
+    except Exception as exc:  # noqa: BLE001  (pxr raises Tf.ErrorException)
         message = str(exc).strip().splitlines()[-1] if str(exc).strip() else str(exc)
         raise GroomFileError(f"{path}: not a readable USD file: {message}") from None
     if stage is None:
@@ -358,7 +367,7 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
         os.replace(temp, path)
     except (GroomFileError, GroomError):
         raise
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001  (pxr raises Tf.ErrorException, OSError, ...)
         raise GroomFileError(f"{path}: could not write USD: {exc}") from None
     finally:
         if os.path.exists(temp):

@@ -25,13 +25,14 @@ import socket
 import time
 import uuid
 from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 from .errors import GroomError, GroomFileError
 from .params import ClumpParams
 
-__all__ = ["BatchItem", "BatchSummary", "collect_items", "run_batch", "start_cluster", "MANIFEST_NAME"]
+__all__ = ["MANIFEST_NAME", "BatchItem", "BatchSummary", "collect_items", "run_batch", "start_cluster"]
 
 _log = logging.getLogger(__name__)
 
@@ -416,7 +417,7 @@ def _cuda_device_count() -> int:
 
         wp.config.quiet = True
         return int(wp.get_cuda_device_count())
-    except Exception:  # no usable Warp CUDA runtime: CPU workers
+    except Exception:  # noqa: BLE001  (no usable Warp CUDA runtime: CPU workers)
         return 0
 
 
