@@ -104,7 +104,7 @@ def test_batch_of_twenty_then_resume_after_a_deleted_output(client, grooms, tmp_
     assert changed.count("ok") == 3 and changed.count("skipped") == 0
 
 
-def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path):
+def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path, capsys):
     source = tmp_path / "in"
     source.mkdir()
     for i in range(4):
@@ -125,9 +125,13 @@ def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path
     from warp_clumps.cli import main
 
     address = client.scheduler.address
+    capsys.readouterr()
     code = main(["batch", str(source / "*.npz"), str(source / "*.hair"), "-o", str(tmp_path / "cli"),
-                 "--scheduler", address, "--format", "npz", "-q"])
+                 "--scheduler", address, "--format", "npz"])
     assert code == 1
+    err = capsys.readouterr().err
+    assert "[6/6]" in err and "6 items: 4 ok, 2 failed, 0 skipped" in err
+    assert "failed: " + str(source / "bad_header.hair") in err
     assert len(glob.glob(str(tmp_path / "cli" / "groom_*.npz"))) == 4
 
 
@@ -180,6 +184,34 @@ def test_a_worker_killed_mid_item_leaves_nothing_partial(grooms, tmp_path):
     for name, entry in by_name.items():
         if entry["status"] == "ok":
             assert sha256(out / name) == entry["output_sha256"]
+
+
+def test_stale_temporaries_of_an_interrupted_run_are_removed(client, grooms, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = [out / ".groom_00.usd.wcbatch-0123456789ab.usd", out / "..groom_00.usd.wcbatch-0123456789ab.77.partial.usd"]
+    keep = [out / ".groom_00.usd.other", out / "notes.txt"]
+    for p in stale + keep:
+        p.write_text("x")
+    summary = run_batch([str(grooms / "groom_00.npz")], out, client=client)
+    assert summary.exit_code == 0
+    assert not any(p.exists() for p in stale) and all(p.exists() for p in keep)
+
+
+def test_one_worker_per_gpu_sees_only_its_card():
+    import dask
+
+    from warp_clumps.batch import per_gpu_cluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = per_gpu_cluster(2)
+    client = distributed.Client(cluster)
+    try:
+        seen = client.run(lambda: os.environ.get("CUDA_VISIBLE_DEVICES"))
+    finally:
+        client.close()
+        cluster.close()
+    assert sorted(seen.values()) == ["0", "1"]
 
 
 def test_bad_inputs_are_refused_before_anything_runs(grooms, tmp_path):

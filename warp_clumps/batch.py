@@ -32,7 +32,19 @@ from typing import Any
 from .errors import GroomError, GroomFileError
 from .params import ClumpParams
 
-__all__ = ["MANIFEST_NAME", "BatchItem", "BatchSummary", "collect_items", "run_batch", "start_cluster"]
+__all__ = [
+    "MANIFEST_NAME",
+    "BatchItem",
+    "BatchSummary",
+    "collect_items",
+    "file_digest",
+    "per_gpu_cluster",
+    "read_manifest",
+    "remove_stale_temporaries",
+    "remove_temporaries",
+    "run_batch",
+    "start_cluster",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -279,6 +291,28 @@ def remove_temporaries(output: str) -> int:
     return removed
 
 
+def remove_stale_temporaries(outputs: Iterable[str]) -> int:
+    """Delete the temporary files that earlier, interrupted runs left for any of ``outputs`` (one
+    listing per folder); returns how many files."""
+    folders: dict[str, set[str]] = {}
+    for output in outputs:
+        folders.setdefault(os.path.dirname(output), set()).add(os.path.basename(output))
+    removed = 0
+    for folder, bases in folders.items():
+        try:
+            names = os.listdir(folder)
+        except OSError:
+            continue
+        for name in names:
+            if _TEMP_TAG in name and name.lstrip(".").split(_TEMP_TAG)[0] in bases and name.startswith("."):
+                try:
+                    os.remove(os.path.join(folder, name))
+                    removed += 1
+                except OSError:
+                    pass
+    return removed
+
+
 def _commit_output(temp: str, output: str) -> None:
     """Move a finished temporary output over its target (atomic on one file system)."""
     os.replace(temp, output)
@@ -421,6 +455,17 @@ def _cuda_device_count() -> int:
         return 0
 
 
+def per_gpu_cluster(count: int):
+    """A local cluster of ``count`` single-threaded worker processes, worker ``i`` seeing only GPU ``i``
+    (``CUDA_VISIBLE_DEVICES=i``, set by its nanny before the worker starts), for machines without
+    dask-cuda. Call it inside :func:`start_cluster`'s configuration (or use that)."""
+    from distributed import Nanny, Scheduler, SpecCluster
+
+    specs = {f"gpu-{i}": {"cls": Nanny, "options": {"nthreads": 1, "env": {"CUDA_VISIBLE_DEVICES": str(i)}}}
+             for i in range(count)}
+    return SpecCluster(workers=specs, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}})
+
+
 def start_cluster(workers: int | None = None, *, device: str = "auto"):
     """An embedded Dask cluster of worker processes and a client to it.
 
@@ -437,7 +482,7 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
         ``(client, cluster)``; close both when done.
     """
     import dask
-    from distributed import Client, LocalCluster, Nanny, Scheduler, SpecCluster
+    from distributed import Client, LocalCluster
 
     config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
     gpus = 0 if device == "cpu" else _cuda_device_count()
@@ -451,9 +496,7 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
             if LocalCUDACluster is not None:
                 cluster = LocalCUDACluster(n_workers=count, threads_per_worker=1, dashboard_address=":0")
             else:
-                specs = {f"gpu-{i}": {"cls": Nanny, "options": {"nthreads": 1, "env": {"CUDA_VISIBLE_DEVICES": str(i)}}}
-                         for i in range(count)}
-                cluster = SpecCluster(workers=specs, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}})
+                cluster = per_gpu_cluster(count)
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                    dashboard_address=":0")
@@ -574,6 +617,7 @@ def run_batch(inputs: Iterable[str | os.PathLike] | Sequence[BatchItem], output_
         else:
             to_run.append(i)
 
+    remove_stale_temporaries(items[i].output for i in to_run)
     own_cluster = None
     if client is None:
         if scheduler:

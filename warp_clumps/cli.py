@@ -35,6 +35,8 @@ _HELP = {
     "smoothing_iterations": "generation: Laplacian smoothing passes",
     "smoothing_strength": "generation: step of each smoothing pass, in [0, 1]",
     "slab_fraction": "clump width: slab thickness as a fraction of the guide's arc length",
+    "clump_count": "guide budget: exactly this many clumps instead of the threshold cut; 0 = off",
+    "curves_per_guide": "guide budget as curves per clump (round(C / M) clumps); 0 = off",
 }
 
 
