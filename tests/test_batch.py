@@ -353,6 +353,54 @@ def test_animated_groom_on_the_cluster(client, animated_groom, tmp_path, mode):
         assert np.abs(g24.points[guide_clump == 0] - g12.points[guide_clump == 0]).max() > 1e-3 * scale
 
 
+def test_an_animated_groom_as_one_file_per_frame(client, animated_groom, tmp_path):
+    from pxr import Usd, UsdGeom, Vt
+
+    groom, _ = animated_groom
+    frames = tmp_path / "cache"
+    frames.mkdir()
+    for f in range(1, 7):  # one static file per frame, named with its number
+        stage = Usd.Stage.CreateNew(str(frames / f"walk.{f:04d}.usdc"))
+        root = UsdGeom.Xform.Define(stage, "/groom")
+        stage.SetDefaultPrim(root.GetPrim())
+        curves = UsdGeom.BasisCurves.Define(stage, "/groom/hair")
+        curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+        curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+        curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(frame_points(groom, f + 10).astype(np.float32)))
+        stage.GetRootLayer().Save()
+    manifest = tmp_path / "items.jsonl"
+    manifest.write_text(json.dumps({"frames": "cache/walk.*.usdc", "rest_frame": 3,
+                                    "parameters": {"mode": "generate"}}) + "\n")
+    out = tmp_path / "out"
+    summary = run_batch([str(manifest)], out, client=client, frames_per_task=4)
+    (entry,) = summary.entries
+    assert entry["status"] == "ok" and entry["frames"] == 6 and entry["rest_frame"] == 3.0, entry
+    assert entry["output"] == str(out / "walk.usd")
+    # the same frames as time samples of one file, in this process, give the same guides
+    sampled = tmp_path / "sampled.usdc"
+    stage = Usd.Stage.CreateNew(str(sampled))
+    curves = UsdGeom.BasisCurves.Define(stage, "/groom/hair")
+    curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    for f in range(1, 7):
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(frame_points(groom, f + 10).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+    decision, guides = animated.extract_animated(sampled, params=wc.ClumpParams(mode="generate"), rest_frame=3)
+    assert entry["clump_count"] == decision.result.clump_count
+    for frame in guides:
+        written = guides_at(out / "walk.usd", frame.time)
+        np.testing.assert_array_equal(written.points, frame.points)
+        np.testing.assert_array_equal(written.curve_attributes["clumpradius"], frame.clump_radius)
+    # resume: the frame files are the input; touching one of them runs the item again
+    assert run_batch([str(manifest)], out, client=client, resume=True).count("skipped") == 1
+    curves_file = frames / "walk.0002.usdc"
+    stage = Usd.Stage.Open(str(curves_file))
+    UsdGeom.BasisCurves(stage.GetPrimAtPath("/groom/hair")).GetPointsAttr().Set(
+        Vt.Vec3fArray.FromNumpy(frame_points(groom, 20).astype(np.float32)))
+    stage.GetRootLayer().Save()
+    assert run_batch([str(manifest)], out, client=client, resume=True).count("ok") == 1
+
+
 def test_a_frame_with_other_vertex_counts_is_named(animated_groom, tmp_path):
     groom, _ = animated_groom
     path = tmp_path / "broken.usda"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +37,7 @@ __all__ = [
     "RestDecision",
     "decide_on_rest",
     "extract_animated",
+    "frame_file_times",
     "frame_guides",
     "read_frames",
     "time_codes",
@@ -56,6 +58,8 @@ class RestDecision:
         result: The full result on the rest frame (clump ids, guide choices, colours).
         metadata: The rest groom's metadata (source prims and their curve ranges).
         curve_vertex_counts: int32 ``[C]`` vertex counts of the rest frame; every frame must match.
+        frame_files: One USD file per frame (``{time code: path}``), or None when the frames are
+            time samples of ``source``. ``source`` is then the rest frame's file.
     """
 
     source: str
@@ -64,6 +68,7 @@ class RestDecision:
     result: ClumpResult
     metadata: dict[str, Any]
     curve_vertex_counts: np.ndarray
+    frame_files: dict[float, str] | None = None
 
     @property
     def guide_curves(self) -> np.ndarray | None:
@@ -143,15 +148,39 @@ def is_animated(path: str | os.PathLike, *, prim: str | None = None) -> bool:
     return os.fspath(path).lower().endswith((".usd", ".usda", ".usdc")) and len(time_codes(path, prim=prim)) > 1
 
 
-def decide_on_rest(path: str | os.PathLike, *, params: ClumpParams | None = None, rest_frame: float | None = None,
-                   prim: str | None = None, device: str = "cpu", clump_ids: Any = None,
-                   progress: ProgressCallback = None) -> RestDecision:
+def frame_file_times(paths: Sequence[str | os.PathLike]) -> dict[float, str]:
+    """Time codes of a sequence of per-frame files: the last number in each file's name
+    (``walk.1001.usd`` is frame 1001).
+
+    Raises:
+        GroomError: A name holds no number, or two files name the same frame.
+    """
+    out: dict[float, str] = {}
+    for path in map(os.fspath, paths):
+        numbers = re.findall(r"\d+", os.path.splitext(os.path.basename(path))[0])
+        if not numbers:
+            raise GroomError(f"{path}: a per-frame file's name must end in its frame number (walk.1001.usd)")
+        t = float(numbers[-1])
+        if t in out:
+            raise GroomError(f"{path} and {out[t]} are both frame {t:g}")
+        out[t] = path
+    if not out:
+        raise GroomError("an animated groom given as one file per frame needs at least one file")
+    return dict(sorted(out.items()))
+
+
+def decide_on_rest(path: str | os.PathLike | None = None, *, frames: Sequence[str | os.PathLike] | None = None,
+                   params: ClumpParams | None = None, rest_frame: float | None = None, prim: str | None = None,
+                   device: str = "cpu", clump_ids: Any = None, progress: ProgressCallback = None) -> RestDecision:
     """Cluster an animated USD groom on its rest frame.
 
     Args:
         path: The USD file with time-sampled curve points.
+        frames: Instead of ``path``: one USD file per frame, each named with its
+            frame number (see :func:`frame_file_times`).
         params: Clustering and guide parameters.
         rest_frame: Time code of the rest frame (default: the first time code).
+            With per-frame files it must be one of their frame numbers.
         prim: Only this BasisCurves prim.
         device: Warp device.
         clump_ids: As for :func:`warp_clumps.extract_clumps`.
@@ -162,25 +191,40 @@ def decide_on_rest(path: str | os.PathLike, *, params: ClumpParams | None = None
 
     Raises:
         GroomFileError: The file does not open or holds no time-sampled curves.
-        GroomError: Bad parameters.
+        GroomError: Bad parameters, or a rest frame that is not one of the frames.
     """
-    path = os.fspath(path)
-    times = time_codes(path, prim=prim)
-    if not times:
-        raise GroomFileError(f"{path}: the curve points have no time samples; it is not an animated groom")
-    rest = times[0] if rest_frame is None else float(rest_frame)
-    if not times[0] <= rest <= times[-1]:
-        raise GroomError(f"rest frame {rest:g} lies outside the groom's time codes {times[0]:g}..{times[-1]:g}")
-    groom = read_groom(path, prim=prim, time=rest)
+    if frames is not None:
+        files = frame_file_times(frames)
+        times = list(files)
+        rest = times[0] if rest_frame is None else float(rest_frame)
+        if rest not in files:
+            raise GroomError(f"rest frame {rest:g} is not one of the frame files' numbers {times[0]:g}..{times[-1]:g}")
+        path = files[rest]
+        own = time_codes(path, prim=prim)
+        groom = read_groom(path, prim=prim, time=own[0] if own else None)
+    else:
+        if path is None:
+            raise GroomError("decide_on_rest needs a path or per-frame files")
+        files = None
+        path = os.fspath(path)
+        times = time_codes(path, prim=prim)
+        if not times:
+            raise GroomFileError(f"{path}: the curve points have no time samples; it is not an animated groom")
+        rest = times[0] if rest_frame is None else float(rest_frame)
+        if not times[0] <= rest <= times[-1]:
+            raise GroomError(f"rest frame {rest:g} lies outside the groom's time codes {times[0]:g}..{times[-1]:g}")
+        groom = read_groom(path, prim=prim, time=rest)
     result = extract_clumps(groom, device=device, params=params, clump_ids=clump_ids, progress=progress)
-    return RestDecision(path, rest, times, result, dict(groom.metadata), groom.curve_vertex_counts.copy())
+    return RestDecision(os.fspath(path), rest, times, result, dict(groom.metadata), groom.curve_vertex_counts.copy(),
+                        files)
 
 
 def read_frames(decision: RestDecision, times: Sequence[float]) -> list[tuple[float, np.ndarray]]:
     """World-space points of the groom at each of ``times``, checked against the rest frame.
 
     The prims are those the rest frame was read from, in the same order, each
-    with its local-to-world transform at that time.
+    with its local-to-world transform at that time; with per-frame files, each
+    frame is read from its own file.
 
     Returns:
         ``(time, points float32 [P, 3])`` per time code.
@@ -191,14 +235,21 @@ def read_frames(decision: RestDecision, times: Sequence[float]) -> list[tuple[fl
             or its points are not finite.
     """
     Usd, UsdGeom = _pxr()
-    stage = _open_stage(decision.source)
+    shared = _open_stage(decision.source) if decision.frame_files is None else None
     rest_counts = decision.curve_vertex_counts
     out = []
     for t in times:
-        code = Usd.TimeCode(float(t))
+        if shared is not None:
+            stage, code, name = shared, Usd.TimeCode(float(t)), decision.source
+        else:
+            if float(t) not in decision.frame_files:
+                raise GroomError(f"frame {float(t):g} is not one of the groom's frame files")
+            name = decision.frame_files[float(t)]
+            # a per-frame file holds its points as default values or as one time sample
+            stage, code = _open_stage(name), Usd.TimeCode.EarliestTime()
         cache = UsdGeom.XformCache(code)
         chunks = []
-        where = f"{decision.source}: frame {float(t):g}"
+        where = f"{name}: frame {float(t):g}"
         for info in decision.metadata["prims"]:
             p = stage.GetPrimAtPath(info["path"])
             if not p or not p.IsA(UsdGeom.BasisCurves):
@@ -288,7 +339,8 @@ def frames_chunk(decision: RestDecision, times: Sequence[float], *, device: str 
 def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: Sequence[FrameGuides]) -> None:
     """Write the animated groom with its clumps, and time-sampled guides beside it.
 
-    The source stage is copied whole (its time-sampled points kept); its
+    The source stage (with per-frame files, the rest frame's file) is copied
+    whole (time-sampled points kept); its
     curve prims get the rest frame's uniform primvars (``clumpid``,
     ``guideid``, ``guide``, ``guide_curve_index``, ``displayColor``) as
     :func:`warp_clumps.write_usd` writes them. The guides prim gets a time
@@ -374,8 +426,8 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
             os.remove(temp)
 
 
-def extract_animated(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
-                     params: ClumpParams | None = None, rest_frame: float | None = None, prim: str | None = None,
+def extract_animated(path: str | os.PathLike | None, output: str | os.PathLike | None = None, *,
+                     frames: Sequence[str | os.PathLike] | None = None, params: ClumpParams | None = None, rest_frame: float | None = None, prim: str | None = None,
                      device: str = "cpu", clump_ids: Any = None,
                      progress: ProgressCallback = None) -> tuple[RestDecision, list[FrameGuides]]:
     """Clumps of an animated USD groom on its rest frame and guides on every frame, in this process.
@@ -384,8 +436,9 @@ def extract_animated(path: str | os.PathLike, output: str | os.PathLike | None =
     over Dask workers in chunks.
 
     Args:
-        path: USD file with time-sampled curve points.
+        path: USD file with time-sampled curve points (None with ``frames``).
         output: Optional USD file to write (see :func:`write_animated_usd`).
+        frames: Instead of ``path``: one USD file per frame, named with its frame number.
         params: Clustering and guide parameters.
         rest_frame: Time code the clumps are decided on (default: the first).
         prim: Only this BasisCurves prim.
@@ -400,7 +453,7 @@ def extract_animated(path: str | os.PathLike, output: str | os.PathLike | None =
         GroomFileError: Unreadable file, or a frame whose counts differ from the rest frame's.
         GroomError: Bad parameters.
     """
-    decision = decide_on_rest(path, params=params, rest_frame=rest_frame, prim=prim, device=device,
+    decision = decide_on_rest(path, frames=frames, params=params, rest_frame=rest_frame, prim=prim, device=device,
                               clump_ids=clump_ids, progress=progress)
     frames: list[FrameGuides] = []
     for i, t in enumerate(decision.times):

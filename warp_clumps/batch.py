@@ -21,6 +21,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import socket
 import time
 import uuid
@@ -53,7 +54,7 @@ MANIFEST_NAME = "warp_clumps_manifest.jsonl"
 # marks the temporary files of an item's output (in the output folder, hidden)
 _TEMP_TAG = ".wcbatch-"
 _OUTPUT_FORMATS = ("usd", "usda", "usdc", "npz")
-_MANIFEST_KEYS = {"input", "output", "parameters", "rest_frame", "prim", "clump_attribute"}
+_MANIFEST_KEYS = {"input", "frames", "output", "parameters", "rest_frame", "prim", "clump_attribute"}
 _GLOB_CHARS = set("*?[")
 # Warp's log level for warnings and errors only (its module-load lines are info)
 _WARP_QUIET_LOG_LEVEL = 30
@@ -70,6 +71,8 @@ class BatchItem:
         rest_frame: Animated USD: the time code clumps are decided on (default the first).
         prim: USD: read only the BasisCurves prim at this path.
         clump_attribute: Use this curve attribute as external clump ids instead of clustering.
+        frames: An animated groom as one USD file per frame (absolute paths, each named with its
+            frame number); ``input`` is then the first of them.
     """
 
     input: str
@@ -78,11 +81,31 @@ class BatchItem:
     rest_frame: float | None = None
     prim: str | None = None
     clump_attribute: str | None = None
+    frames: list[str] | None = None
 
     def settings(self) -> dict[str, Any]:
         """Everything that decides the item's output, as recorded in the manifest."""
-        return {"parameters": self.parameters, "rest_frame": self.rest_frame, "prim": self.prim,
-                "clump_attribute": self.clump_attribute}
+        out = {"parameters": self.parameters, "rest_frame": self.rest_frame, "prim": self.prim,
+               "clump_attribute": self.clump_attribute}
+        if self.frames is not None:
+            out["frames"] = self.frames
+        return out
+
+    def input_digest(self) -> tuple[int, str]:
+        """Size and SHA-256 of the input; for per-frame files, their total size and the SHA-256 of
+        their names and hashes."""
+        if self.frames is None:
+            return file_digest(self.input)
+        total, h = 0, hashlib.sha256()
+        for path in self.frames:
+            size, digest = file_digest(path)
+            total += size
+            h.update(f"{os.path.basename(path)} {digest}\n".encode())
+        return total, h.hexdigest()
+
+    def inputs_exist(self) -> bool:
+        """Whether every input file is there."""
+        return all(os.path.isfile(p) for p in (self.frames or [self.input]))
 
 
 @dataclass
@@ -160,15 +183,20 @@ def _read_item_manifest(path: str, output_dir: str, output_format: str, base: Cl
             record = json.loads(line)
         except json.JSONDecodeError as exc:
             raise GroomFileError(f"{where}: not JSON: {exc.msg} at column {exc.colno}") from None
-        if not isinstance(record, dict) or not isinstance(record.get("input"), str):
-            raise GroomFileError(f"{where}: expected an object with an 'input' path")
+        if not isinstance(record, dict) or not (isinstance(record.get("input"), str) or "frames" in record):
+            raise GroomFileError(f"{where}: expected an object with an 'input' path (or 'frames')")
         unknown = sorted(set(record) - _MANIFEST_KEYS)
         if unknown:
             raise GroomFileError(f"{where}: unknown key '{unknown[0]}'; expected some of {', '.join(sorted(_MANIFEST_KEYS))}")
-        source = os.path.join(folder, record["input"])
+        frames = None
+        if "frames" in record:
+            frames = _frame_files(record["frames"], folder, where)
+            source = frames[0]
+        else:
+            source = os.path.join(folder, record["input"])
         output = record.get("output")
         if output is None:
-            output = _default_output(source, output_dir, output_format)
+            output = _default_output(source, output_dir, "usd" if frames else output_format, strip_frame=bool(frames))
         elif not isinstance(output, str) or not output.lower().endswith(tuple("." + x for x in _OUTPUT_FORMATS)):
             raise GroomFileError(f"{where}: 'output' must be a path ending in .usd, .usda, .usdc or .npz")
         rest = record.get("rest_frame")
@@ -179,12 +207,39 @@ def _read_item_manifest(path: str, output_dir: str, output_format: str, base: Cl
                 raise GroomFileError(f"{where}: '{key}' must be a string")
         items.append(BatchItem(os.path.abspath(source), os.path.abspath(os.path.join(output_dir, output)),
                                _full_parameters(base, record.get("parameters") or {}, where),
-                               None if rest is None else float(rest), record.get("prim"), record.get("clump_attribute")))
+                               None if rest is None else float(rest), record.get("prim"), record.get("clump_attribute"),
+                               frames))
     return items
 
 
-def _default_output(source: str, output_dir: str, output_format: str) -> str:
+def _frame_files(value: Any, folder: str, where: str) -> list[str]:
+    """Per-frame files of a manifest line: a glob pattern or a list of paths, relative to the manifest."""
+    if isinstance(value, str):
+        paths = sorted(p for p in glob.glob(os.path.join(folder, value)) if os.path.isfile(p))
+        if not paths:
+            raise GroomFileError(f"{where}: 'frames' pattern {value} matches no file")
+    elif isinstance(value, list) and value and all(isinstance(v, str) for v in value):
+        paths = [os.path.join(folder, v) for v in value]
+        missing = [p for p in paths if not os.path.isfile(p)]
+        if missing:
+            raise GroomFileError(f"{where}: frame file {missing[0]}: no such file")
+    else:
+        raise GroomFileError(f"{where}: 'frames' must be a glob pattern or a list of paths")
+    if not all(p.lower().endswith((".usd", ".usda", ".usdc")) for p in paths):
+        raise GroomFileError(f"{where}: per-frame files must be USD")
+    from .animated import frame_file_times
+
+    try:
+        ordered = list(frame_file_times(paths).values())
+    except GroomError as exc:
+        raise GroomFileError(f"{where}: {exc}") from None
+    return [os.path.abspath(p) for p in ordered]
+
+
+def _default_output(source: str, output_dir: str, output_format: str, strip_frame: bool = False) -> str:
     stem = os.path.splitext(os.path.basename(source))[0]
+    if strip_frame:  # walk.1001.usd -> walk
+        stem = re.sub(r"[._-]*\d+$", "", stem) or "frames"
     return os.path.join(output_dir, f"{stem}.{output_format}")
 
 
@@ -196,7 +251,11 @@ def collect_items(inputs: Iterable[str | os.PathLike], output_dir: str | os.Path
     A ``.jsonl`` input is a manifest: one JSON object per line with ``input``
     (relative to the manifest's folder) and optionally ``output`` (relative to
     ``output_dir``), ``parameters`` (``ClumpParams`` fields over ``params``),
-    ``rest_frame``, ``prim`` and ``clump_attribute``. Other inputs are files or
+    ``rest_frame``, ``prim`` and ``clump_attribute``; ``frames`` (a glob
+    pattern or a list of USD files named with their frame numbers) in place
+    of ``input`` makes one animated groom of one file per frame, written by
+    default to ``output_dir/NAME.usd`` (the first file's name less its
+    number). Other inputs are files or
     glob patterns (``**`` recurses); each becomes ``output_dir/STEM.FORMAT``.
 
     Raises:
@@ -340,11 +399,11 @@ def _up_to_date(item: BatchItem, entry: dict[str, Any] | None) -> bool:
     """Whether a manifest entry says the item's output on disk is the one this item would make."""
     if entry is None or entry.get("status") != "ok" or entry.get("input") != item.input:
         return False
-    if entry.get("settings") != item.settings() or not os.path.isfile(item.output) or not os.path.isfile(item.input):
+    if entry.get("settings") != item.settings() or not os.path.isfile(item.output) or not item.inputs_exist():
         return False
     if (entry.get("output_size"), entry.get("output_sha256")) != file_digest(item.output):
         return False
-    return (entry.get("input_size"), entry.get("input_sha256")) == file_digest(item.input)
+    return (entry.get("input_size"), entry.get("input_sha256")) == item.input_digest()
 
 
 # ---------------------------------------------------------------- worker side
@@ -389,15 +448,15 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
     from .io import read_groom, write_npz, write_usd
 
     started = time.perf_counter()
-    input_size, input_sha = file_digest(item.input)
+    input_size, input_sha = item.input_digest()
     clump_ids = item.clump_attribute if item.clump_attribute else None
     params = _params_of(item)
     out: dict[str, Any] = {"input_size": input_size, "input_sha256": input_sha, "device": device, "worker": _where()}
-    if is_animated(item.input, prim=item.prim):
+    if item.frames is not None or is_animated(item.input, prim=item.prim):
         if not item.output.lower().endswith((".usd", ".usda", ".usdc")):
             raise GroomError(f"{item.input} is an animated groom; its output must be USD, not {item.output}")
-        decision = decide_on_rest(item.input, params=params, rest_frame=item.rest_frame, prim=item.prim,
-                                  device=device, clump_ids=clump_ids)
+        decision = decide_on_rest(None if item.frames else item.input, frames=item.frames, params=params,
+                                  rest_frame=item.rest_frame, prim=item.prim, device=device, clump_ids=clump_ids)
         out.update(kind="animated", decision=decision, times=decision.times, rest_seconds=time.perf_counter() - started)
         return out
     groom = read_groom(item.input, prim=item.prim)
@@ -683,8 +742,8 @@ def _drive(client, items: list[BatchItem], to_run: list[int], entries: list, man
             for key in ("input_size", "input_sha256", "device", "worker"):
                 info.setdefault(key, state.rest_info.get(key))
         entry.update(info)
-        if "input_size" not in entry and os.path.isfile(item.input):
-            entry["input_size"], entry["input_sha256"] = file_digest(item.input)
+        if "input_size" not in entry and item.inputs_exist():
+            entry["input_size"], entry["input_sha256"] = item.input_digest()
         if error is not None:
             entry["error"] = error
         entry["started"] = state.started
