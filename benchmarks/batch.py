@@ -65,7 +65,7 @@ def main() -> None:
         for i in range(args.grooms):
             wc.write_npz(os.path.join(inputs, f"groom_{i:03d}.npz"),
                          wc.synthetic.make_groom("head_hair", args.curves, seed=i).groom)
-        patterns = [os.path.join(inputs, "*.npz")]
+        patterns = [os.path.join(inputs, "*.npz")] if args.grooms else []
         if args.frames:
             animated = os.path.join(inputs, "animated.usdc")
             write_animated(animated, wc.synthetic.make_groom("head_hair", args.animated_curves, seed=99).groom,
