@@ -232,6 +232,10 @@ def test_bad_inputs_are_refused_before_anything_runs(grooms, tmp_path):
     manifest.write_text("{not json\n")
     with pytest.raises(wc.GroomError, match="line 1: not JSON"):
         collect_items([str(manifest)], tmp_path / "out")
+    from warp_clumps.cli import main
+
+    assert main(["batch", str(manifest), "-o", str(tmp_path / "out"), "-q"]) == 2  # before any cluster starts
+    assert not (tmp_path / "out").exists()
     manifest.write_text(json.dumps({"input": "groom_03.npz", "output": "sub/three.usda",
                                     "parameters": {"mode": "generate"}, "rest_frame": 4}) + "\n")
     shutil.copy(grooms / "groom_03.npz", tmp_path)
