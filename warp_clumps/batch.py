@@ -410,9 +410,9 @@ def _up_to_date(item: BatchItem, entry: dict[str, Any] | None) -> bool:
 
 
 def _worker_device(device: str) -> str:
-    import warp as wp
+    from .quiet import start_warp
 
-    wp.config.quiet = True
+    wp = start_warp()  # Warp started without its banner and CUDA-driver warning
     wp.config.log_level = _WARP_QUIET_LOG_LEVEL
     if device == "auto":
         return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
@@ -506,10 +506,9 @@ def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list) -
 
 def _cuda_device_count() -> int:
     try:
-        import warp as wp
+        from .quiet import start_warp
 
-        wp.config.quiet = True
-        return int(wp.get_cuda_device_count())
+        return int(start_warp().get_cuda_device_count())
     except Exception:  # noqa: BLE001  (no usable Warp CUDA runtime: CPU workers)
         return 0
 
