@@ -92,11 +92,14 @@ def main() -> None:
             assert summary.exit_code == 0, summary.failed
             frames = sum(e.get("frames", 0) for e in summary.entries)
             per_item = float(np.mean([e["seconds"]["total"] for e in summary.entries]))
+            per_item_cpu = float(np.mean([e["seconds"]["cpu"] for e in summary.entries]))
             rows.append({"workers": count, "seconds": seconds, "items": len(summary.entries), "frames": frames,
                          "items_per_second": len(summary.entries) / seconds, "mean_item_seconds": per_item,
+                         "mean_item_cpu_seconds": per_item_cpu,
                          "load_before": load_before, "load_after": load_after})
             print(f"{count} workers: {len(summary.entries)} items ({frames} frames) in {seconds:.2f} s, "
-                  f"{len(summary.entries) / seconds:.2f} items/s; mean item {per_item:.2f} s on its worker; "
+                  f"{len(summary.entries) / seconds:.2f} items/s; mean item {per_item:.2f} s on its worker "
+                  f"({per_item_cpu:.2f} s of CPU); "
                   f"1-min load average {load_before:.1f} before, {load_after:.1f} after", flush=True)
         base = rows[0]["seconds"]
         for row in rows:

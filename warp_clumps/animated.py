@@ -332,8 +332,22 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
 
 
 def frames_chunk(decision: RestDecision, times: Sequence[float], *, device: str = "cpu") -> list[FrameGuides]:
-    """:func:`read_frames` then :func:`frame_guides` for each of ``times`` (one task of a batch)."""
-    return [frame_guides(decision, t, pts, device=device) for t, pts in read_frames(decision, times)]
+    """:func:`read_frames` then :func:`frame_guides` for each of ``times`` (one task of a batch); each
+    frame's ``seconds`` and ``extra["cpu_seconds"]`` include its share of the reading."""
+    import time as clock
+
+    started, cpu_started = clock.perf_counter(), clock.process_time()
+    read = read_frames(decision, times)
+    read_seconds = (clock.perf_counter() - started) / max(len(read), 1)
+    read_cpu = (clock.process_time() - cpu_started) / max(len(read), 1)
+    out = []
+    for t, pts in read:
+        cpu = clock.process_time()
+        frame = frame_guides(decision, t, pts, device=device)
+        frame.seconds += read_seconds
+        frame.extra["cpu_seconds"] = clock.process_time() - cpu + read_cpu
+        out.append(frame)
+    return out
 
 
 def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: Sequence[FrameGuides]) -> None:

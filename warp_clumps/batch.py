@@ -448,6 +448,7 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
     from .io import read_groom, write_npz, write_usd
 
     started = time.perf_counter()
+    cpu_started = time.process_time()
     input_size, input_sha = item.input_digest()
     clump_ids = item.clump_attribute if item.clump_attribute else None
     params = _params_of(item)
@@ -457,7 +458,8 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
             raise GroomError(f"{item.input} is an animated groom; its output must be USD, not {item.output}")
         decision = decide_on_rest(None if item.frames else item.input, frames=item.frames, params=params,
                                   rest_frame=item.rest_frame, prim=item.prim, device=device, clump_ids=clump_ids)
-        out.update(kind="animated", decision=decision, times=decision.times, rest_seconds=time.perf_counter() - started)
+        out.update(kind="animated", decision=decision, times=decision.times, rest_seconds=time.perf_counter() - started,
+                   rest_cpu_seconds=time.process_time() - cpu_started)
         return out
     groom = read_groom(item.input, prim=item.prim)
     read_done = time.perf_counter()
@@ -471,7 +473,8 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
     out.update(kind="done", curves=groom.curve_count, points=groom.point_count, clump_count=result.clump_count,
                frames=0, output_size=size, output_sha256=digest,
                seconds={"read": read_done - started, "extract": extract_done - read_done,
-                        "write": done - extract_done, "total": done - started})
+                        "write": done - extract_done, "total": done - started,
+                        "cpu": time.process_time() - cpu_started})
     return out
 
 
@@ -488,17 +491,21 @@ def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list) -
     from .animated import write_animated_usd
 
     started = time.perf_counter()
+    cpu_started = time.process_time()
     decision = rest["decision"]
     frames = [f for chunk in chunks for f in chunk]
     size, digest = _finish_output(lambda temp: write_animated_usd(temp, decision, frames), item.output)
     write_seconds = time.perf_counter() - started
+    write_cpu = time.process_time() - cpu_started
     frame_seconds = sum(f.seconds for f in frames)
+    frame_cpu = sum(f.extra.get("cpu_seconds", 0.0) for f in frames)
     result = decision.result
     return {"kind": "done", "curves": int(result.clumpid.shape[0]), "points": int(decision.curve_vertex_counts.sum()),
             "clump_count": result.clump_count, "frames": len(frames), "rest_frame": decision.rest_time,
             "output_size": size, "output_sha256": digest,
             "seconds": {"rest": rest["rest_seconds"], "frames": frame_seconds, "write": write_seconds,
-                        "total": rest["rest_seconds"] + frame_seconds + write_seconds}}
+                        "total": rest["rest_seconds"] + frame_seconds + write_seconds,
+                        "cpu": rest["rest_cpu_seconds"] + frame_cpu + write_cpu}}
 
 
 # ---------------------------------------------------------------- cluster
@@ -556,8 +563,9 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
             else:
                 cluster = per_gpu_cluster(count)
         else:
+            # one core per worker: usd-core's thread pool is held to one thread too
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")
+                                   dashboard_address=":0", env={"PXR_WORK_THREAD_LIMIT": "1"})
         client = Client(cluster)
     return client, cluster
 
@@ -735,7 +743,7 @@ def _drive(client, items: list[BatchItem], to_run: list[int], entries: list, man
         entry: dict[str, Any] = {"input": item.input, "output": item.output, "status": status,
                                  "settings": item.settings(), "attempts": max(state.attempts.values(), default=1)}
         info = dict(info or {})
-        for key in ("kind", "decision", "times", "rest_seconds"):
+        for key in ("kind", "decision", "times", "rest_seconds", "rest_cpu_seconds"):
             info.pop(key, None)
         if state.rest_info is not None:
             for key in ("input_size", "input_sha256", "device", "worker"):
