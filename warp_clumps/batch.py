@@ -410,8 +410,13 @@ def _up_to_date(item: BatchItem, entry: dict[str, Any] | None) -> bool:
 
 
 def _worker_device(device: str) -> str:
+    """Start Warp quietly in a worker, hold usd-core to this worker's one thread, resolve ``auto``."""
+    from pxr import Work
+
     from .quiet import start_warp
 
+    # one core per worker: usd-core's own thread pool would otherwise take every core in each worker
+    Work.SetConcurrencyLimit(1)
     wp = start_warp()  # Warp started without its banner and CUDA-driver warning
     wp.config.log_level = _WARP_QUIET_LOG_LEVEL
     if device == "auto":
@@ -537,7 +542,8 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
     One single-threaded worker process per core on the CPU; where CUDA
     devices exist (and ``device`` is not ``"cpu"``), one worker per GPU, each
     seeing only its card through ``CUDA_VISIBLE_DEVICES`` (dask-cuda's
-    ``LocalCUDACluster`` where installed). The scheduler gives up on a task
+    ``LocalCUDACluster`` where installed); each worker holds usd-core's
+    thread pool to one thread. The scheduler gives up on a task
     the first time its worker dies (``allowed-failures`` 0): :func:`run_batch`
     does the one retry itself. Tasks are handed to a worker only as it frees
     up (``worker-saturation`` 1.0), so a dying worker takes no queued item
@@ -563,9 +569,8 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
             else:
                 cluster = per_gpu_cluster(count)
         else:
-            # one core per worker: usd-core's thread pool is held to one thread too
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", env={"PXR_WORK_THREAD_LIMIT": "1"})
+                                   dashboard_address=":0")
         client = Client(cluster)
     return client, cluster
 
