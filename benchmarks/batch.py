@@ -93,14 +93,18 @@ def main() -> None:
             frames = sum(e.get("frames", 0) for e in summary.entries)
             per_item = float(np.mean([e["seconds"]["total"] for e in summary.entries]))
             per_item_cpu = float(np.mean([e["seconds"]["cpu"] for e in summary.entries]))
+            stages = {k: float(np.mean([e["seconds"].get(k, 0.0) for e in summary.entries]))
+                      for k in summary.entries[0]["seconds"]}
             rows.append({"workers": count, "seconds": seconds, "items": len(summary.entries), "frames": frames,
                          "items_per_second": len(summary.entries) / seconds, "mean_item_seconds": per_item,
                          "mean_item_cpu_seconds": per_item_cpu,
+                         "mean_item_stage_seconds": stages,
                          "load_before": load_before, "load_after": load_after})
             print(f"{count} workers: {len(summary.entries)} items ({frames} frames) in {seconds:.2f} s, "
                   f"{len(summary.entries) / seconds:.2f} items/s; mean item {per_item:.2f} s on its worker "
                   f"({per_item_cpu:.2f} s of CPU); "
-                  f"1-min load average {load_before:.1f} before, {load_after:.1f} after", flush=True)
+                  f"1-min load average {load_before:.1f} before, {load_after:.1f} after; stages "
+                  + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()), flush=True)
         base = rows[0]["seconds"]
         for row in rows:
             row["speedup_over_first"] = base / row["seconds"]
