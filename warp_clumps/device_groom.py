@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import warp as wp
 
 from .errors import GroomError
-from .groom import Groom
+from .groom import Groom, _as_attribute
+from .kernels import device_input as dk
 from .kernels import resample as rk
 from .quiet import with_quiet_warp
 
@@ -17,6 +21,12 @@ __all__ = ["DeviceGroom", "upload_groom"]
 
 # threads of the bounding reduction over all points; each keeps one partial box
 _PARTIAL_BOXES = 32768
+# threads of the checks of a groom handed over in device memory (each walks a grid stride)
+_CHECK_THREADS = 16384
+# staging of a host upload: two buffers of this size, filled in turn while the other one's copy
+# to the device runs; host threads that fill one (numpy's copy releases the GIL)
+_STAGING_BYTES = 16 << 20
+_STAGING_THREADS = max(1, min(8, os.cpu_count() or 1))
 
 
 @dataclass
@@ -32,10 +42,12 @@ class DeviceGroom:
     parameter sets on one upload.
 
     Attributes:
-        groom: The host groom it was made from (attributes and outputs stay on the host).
+        groom: The host groom it was made from (attributes and outputs stay on the host),
+            or None for a groom handed over in device memory (``upload_groom(points, ...)``).
         device: The Warp device.
         points: ``[P]`` wp.vec3, scene coordinates; kernels read them in local
-            coordinates (``points[i] - origin_vec``).
+            coordinates (``points[i] - origin_vec``). For a groom handed over in device
+            memory, a view of the caller's buffer (not a copy).
         origin_vec: The translation as a wp.vec3.
         curve_offsets: ``[C + 1]`` int32, in the groom's curve order.
         curve_order: ``[C]`` int32: row ``t`` of every per-curve device array
@@ -53,9 +65,12 @@ class DeviceGroom:
         inv_quantum: Scale for order-independent fixed-point sums of positions.
         curve_count: C.
         point_count: P.
+        curve_attributes: Host curve attributes ``{name: [C, ...]}`` (the groom's own dict).
+        point_attributes: Host point attributes ``{name: [P, ...]}`` (empty for a groom
+            handed over in device memory).
     """
 
-    groom: Groom
+    groom: Groom | None
     device: wp.context.Device
     points: wp.array
     curve_offsets: wp.array
@@ -68,6 +83,8 @@ class DeviceGroom:
     inv_quantum: float
     curve_count: int
     point_count: int
+    curve_attributes: dict[str, np.ndarray] = field(default_factory=dict)
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
     @functools.cached_property
     def curve_order_host(self) -> np.ndarray:
@@ -89,32 +106,265 @@ class DeviceGroom:
         return self.roots.numpy()
 
 
+def _get_device(device: Any) -> wp.context.Device:
+    try:
+        return wp.get_device(device)
+    except Exception as exc:  # noqa: BLE001 - Warp raises RuntimeError or ValueError for unknown devices
+        raise GroomError(f"device {device!r} is not available: {exc}") from None
+
+
+def _dtype_name(dtype: Any) -> str:
+    return getattr(dtype, "__name__", str(dtype))
+
+
+def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
+    """A Warp array over ``value``'s memory, with no copy: a Warp array as it is, anything with
+    ``__dlpack__`` (PyTorch, CuPy, JAX, numpy) through ``wp.from_dlpack``, anything with only
+    ``__cuda_array_interface__`` (Numba) on ``device`` or the current CUDA device."""
+    if isinstance(value, wp.array):
+        return value
+    try:
+        if hasattr(value, "__dlpack__"):
+            return wp.from_dlpack(value)
+        if hasattr(value, "__cuda_array_interface__"):
+            dev = _get_device("cuda" if device is None else device)
+            if not dev.is_cuda:
+                raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), but device {device!r} was asked "
+                                 f"for")
+            return wp.array(value, device=dev)
+    except GroomError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the exporter or Warp refused the buffer (dtype, layout, device)
+        raise GroomError(f"{name} could not be read as a device array: {exc}") from None
+    raise GroomError(f"{name} is a {type(value).__name__}; expected a Warp array or an array with __dlpack__ or "
+                     f"__cuda_array_interface__ (or pass a warp_clumps.Groom to copy from host memory)")
+
+
+def _device_points(value: Any, device: Any) -> wp.array:
+    """``[P]`` wp.vec3 over the caller's ``[P, 3]`` float32 buffer (or ``[P]`` vec3), on its device."""
+    raw = _as_warp_array(value, "points", device)
+    if raw.dtype == wp.vec3 and raw.ndim == 1:
+        points = raw
+    elif raw.dtype == wp.float32 and raw.ndim == 2 and raw.shape[1] == 3 and raw.strides[1] == 4:
+        points = wp.from_dlpack(raw, dtype=wp.vec3)
+    else:
+        raise GroomError(f"points have shape {tuple(raw.shape)} and dtype {_dtype_name(raw.dtype)}; expected [P, 3] float32 "
+                         f"(the last axis contiguous) or [P] vec3")
+    if device is not None and _get_device(device) != points.device:
+        raise GroomError(f"points live on {points.device}, but device {device!r} was asked for; pass a "
+                         f"warp_clumps.Groom to copy from host memory, or the arrays on that device")
+    if points.shape[0] == 0:
+        raise GroomError("the groom has no points")
+    if points.shape[0] >= 2**31:
+        raise GroomError(f"the groom has {points.shape[0]} points; at most 2**31 - 1 are supported")
+    # a strided view (every other row of a bigger tensor, say) is made contiguous on the device
+    return points.contiguous()
+
+
+def _checked_offsets(points: wp.array, counts: Any, offsets: Any) -> wp.array:
+    """int32 ``[C + 1]`` curve offsets on the points' device, from vertex counts or offsets there,
+    checked (every curve has a vertex, they add up to the points, every point is finite) by
+    device reductions and one read of three int64 values."""
+    if (counts is None) == (offsets is None):
+        raise GroomError("give the curves as exactly one of curve_vertex_counts [C] or curve_offsets [C + 1]")
+    dev = points.device
+    name = "curve_vertex_counts" if counts is not None else "curve_offsets"
+    raw = _as_warp_array(counts if counts is not None else offsets, name, dev)
+    if raw.device != dev:
+        raise GroomError(f"{name} lives on {raw.device} but the points on {dev}; put both on one device")
+    if raw.ndim != 1 or raw.dtype not in (wp.int32, wp.int64):
+        raise GroomError(f"{name} has shape {tuple(raw.shape)} and dtype {_dtype_name(raw.dtype)}; "
+                         f"expected a 1-d array of int32 or int64")
+    curves = raw.shape[0] - (offsets is not None)
+    if curves < 1:
+        raise GroomError(f"the groom has no curves ({name} has length {raw.shape[0]})")
+    point_count = points.shape[0]
+    summary = wp.array(np.array([0, curves, point_count], dtype=np.int64), dtype=wp.int64, device=dev)
+    check = dk.check_vertex_counts if counts is not None else dk.check_curve_offsets
+    threads = min(curves, _CHECK_THREADS)
+    wp.launch(check, dim=threads, inputs=[raw, threads], outputs=[summary], device=dev)
+    threads = min(point_count, _CHECK_THREADS)
+    wp.launch(dk.find_nonfinite_point, dim=threads, inputs=[points, threads], outputs=[summary], device=dev)
+    total, bad_curve, bad_point = (int(v) for v in summary.numpy())  # the one read of the checks
+    if bad_curve < curves:
+        if counts is not None:
+            count = int(raw[bad_curve:bad_curve + 1].numpy()[0])
+            raise GroomError(f"curve {bad_curve} has {count} vertices; every curve needs at least 1")
+        pair = raw[bad_curve:bad_curve + 2].numpy().tolist()
+        if bad_curve == 0 and pair[0] != 0:
+            raise GroomError(f"curve_offsets[0] is {pair[0]}; expected 0")
+        raise GroomError(f"curve {bad_curve} has {pair[1] - pair[0]} vertices (curve_offsets {pair[0]} to "
+                         f"{pair[1]}); every curve needs at least 1")
+    if total != point_count:
+        what = "curve_vertex_counts add up to" if counts is not None else "curve_offsets end at"
+        raise GroomError(f"{what} {total} points but {point_count} points were given")
+    if raw.dtype == wp.int64:
+        narrowed = wp.empty(raw.shape[0], dtype=wp.int32, device=dev)
+        wp.launch(dk.narrow_to_int32, dim=raw.shape[0], inputs=[raw.contiguous()], outputs=[narrowed], device=dev)
+        raw = narrowed
+    if offsets is not None:
+        curve_offsets = raw.contiguous()
+    else:
+        curve_offsets = wp.zeros(curves + 1, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(raw.contiguous(), curve_offsets[1:], inclusive=True)
+    if bad_point < point_count:
+        host_offsets = curve_offsets.numpy()  # only on the way to the error
+        bad = int(np.searchsorted(host_offsets, bad_point, side="right") - 1)
+        value = points[bad_point:bad_point + 1].numpy()[0].tolist()
+        raise GroomError(f"curve {bad} has a non-finite point (point {bad_point}: {value})")
+    return curve_offsets
+
+
+class _Staging:
+    """Two host buffers (pinned on CUDA) and a copy stream of one device, kept between uploads."""
+
+    def __init__(self, dev: wp.context.Device, rows: int):
+        self.rows = rows
+        self.buffers = [wp.empty(rows, dtype=wp.vec3, device="cpu", pinned=dev.is_cuda) for _ in range(2)]
+        self.views = [buffer.numpy() for buffer in self.buffers]
+        self.stream = wp.Stream(dev) if dev.is_cuda else None
+        self.pending: list[Any] = [None, None]
+
+
+_staging: dict[str, _Staging] = {}
+_fill_pool: ThreadPoolExecutor | None = None
+
+
+def _fill(dest: np.ndarray, source: np.ndarray) -> None:
+    """``dest[:] = source``, in slices on a few host threads when it is large."""
+    global _fill_pool
+    pieces = min(_STAGING_THREADS, max(1, dest.nbytes >> 21))  # at least 2 MiB a thread
+    if pieces == 1:
+        np.copyto(dest, source)
+        return
+    if _fill_pool is None:
+        _fill_pool = ThreadPoolExecutor(_STAGING_THREADS, thread_name_prefix="warp-clumps-staging")
+    bounds = np.linspace(0, dest.shape[0], pieces + 1).astype(np.int64)
+    list(_fill_pool.map(lambda k: np.copyto(dest[bounds[k]:bounds[k + 1]], source[bounds[k]:bounds[k + 1]]),
+                        range(pieces)))
+
+
+def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None) -> None:
+    """Copy host points ``source`` ``[P, 3]`` float32 into ``dest`` ``[P]`` vec3 in chunks,
+    through two staging buffers taken in turn: while one chunk's copy to the device runs on a
+    second stream, the host fills the other buffer. Work queued afterwards on the device's
+    stream waits for the last chunk (an event, not a host sync). On the CPU the buffers are plain
+    memory and each copy finishes before the next fill, the same bytes as a plain copy."""
+    dev = dest.device
+    rows = source.shape[0]
+    chunk = max(1, min(rows, chunk_rows or _STAGING_BYTES // 12))
+    key = str(dev)
+    staging = _staging.get(key)
+    if staging is None or staging.rows < chunk:
+        if staging is not None:  # a buffer may still feed an earlier upload's copy
+            for event in staging.pending:
+                if event is not None:
+                    wp.synchronize_event(event)
+        staging = _staging[key] = _Staging(dev, chunk)
+    stream = staging.stream
+    if stream is not None:
+        stream.wait_stream(dev.stream)  # dest was allocated in the device's stream order
+    for k, start in enumerate(range(0, rows, chunk)):
+        slot = k % 2
+        if staging.pending[slot] is not None:  # the buffer's previous copy must be done
+            wp.synchronize_event(staging.pending[slot])
+            staging.pending[slot] = None
+        stop = min(rows, start + chunk)
+        _fill(staging.views[slot][: stop - start], source[start:stop])
+        wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
+        if stream is not None:
+            staging.pending[slot] = stream.record_event()
+    if stream is not None:
+        dev.stream.wait_stream(stream)
+
+
+def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | None) -> wp.array:
+    """A host groom's points on ``dev``: shared with the groom on the CPU; through pinned
+    staging on CUDA (``staged=None`` or True); by one plain copy from pageable memory with
+    ``staged=False``. ``staged=True`` on the CPU runs the chunked path with plain buffers."""
+    if staged is None:
+        staged = dev.is_cuda
+    if not staged:
+        # on the CPU the device array shares the groom's buffer instead of copying it
+        return wp.array(points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
+    dest = wp.empty(points.shape[0], dtype=wp.vec3, device=dev)
+    _staged_copy(points, dest)
+    return dest
+
+
 @with_quiet_warp
-def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> DeviceGroom:
-    """Copy a groom's geometry to ``device`` in local coordinates, curves in root order.
+def upload_groom(
+    groom: Any,
+    device: str | wp.context.Device | None = None,
+    *,
+    curve_vertex_counts: Any = None,
+    curve_offsets: Any = None,
+    curve_attributes: dict[str, Any] | None = None,
+    staged: bool | None = None,
+) -> DeviceGroom:
+    """Put a groom's geometry on a device, in local coordinates, curves in root order.
+
+    Two kinds of input:
+
+    * a :class:`Groom` in host memory: its points are copied to ``device`` (default ``"cpu"``,
+      where the device array shares the groom's buffer instead), from CUDA through pinned
+      staging buffers in chunks, the host filling one while the other's copy runs;
+    * a groom already in device memory: ``groom`` is the points ``[P, 3]`` float32 (or ``[P]``
+      vec3) as a Warp array, anything with ``__dlpack__`` (a PyTorch tensor, CuPy or JAX array;
+      numpy arrays too, on the CPU) or with ``__cuda_array_interface__``, and the curves are
+      ``curve_vertex_counts`` ``[C]`` or ``curve_offsets`` ``[C + 1]`` (int32 or int64) on the
+      same device. Nothing is copied to the host: the points are a view of the caller's buffer
+      (do not change it while the ``DeviceGroom`` is in use), and the checks (every curve has a
+      vertex, the curves add up to the points, every point is finite) run as device reductions
+      with one read of three integers. Curve attributes (for external clump ids) are host
+      arrays; point attributes are not taken.
 
     Args:
-        groom: The groom.
-        device: Warp device, ``"cpu"`` or ``"cuda:0"``. On the CPU the points
-            are not copied: the device array shares the groom's buffer.
+        groom: A Groom, or the points of a groom in device memory.
+        device: Warp device, ``"cpu"`` or ``"cuda:0"``. Default: ``"cpu"`` for a Groom, the
+            points' own device for device arrays (another device is refused).
+        curve_vertex_counts: Device input only: vertices per curve ``[C]``.
+        curve_offsets: Device input only: offsets ``[C + 1]`` (0, then the running sum).
+        curve_attributes: Device input only: host curve attributes ``{name: [C, ...]}``.
+        staged: Host input only: None (default) stages through pinned memory on CUDA and shares
+            the buffer on the CPU; False copies from pageable memory in one piece; True forces the
+            chunked path (on the CPU, with plain buffers). The device arrays are the same bytes
+            whichever is used.
 
     Returns:
         A :class:`DeviceGroom`, which ``extract_clumps`` accepts in place of
         the groom (the upload is then skipped).
 
     Raises:
-        GroomError: If ``groom`` is not a Groom or the device is not available.
+        GroomError: If the input is neither a Groom nor a device array, an array has the wrong
+            shape, dtype or device, a curve has no vertex, the counts do not add up to the
+            points, a point is not finite, or the device is not available.
     """
-    if not isinstance(groom, Groom):
-        raise GroomError(f"upload_groom expects a warp_clumps.Groom, got {type(groom).__name__}")
-    try:
-        dev = wp.get_device(device)
-    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
-        raise GroomError(f"device {device!r} is not available: {exc}") from None
-    count = groom.curve_count
-    # on the CPU the device array shares the groom's buffer instead of copying it
-    points = wp.array(groom.points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
-    curve_offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
+    if isinstance(groom, Groom):
+        if curve_vertex_counts is not None or curve_offsets is not None or curve_attributes is not None:
+            raise GroomError("curve_vertex_counts, curve_offsets and curve_attributes are for points in device "
+                             "memory; a Groom carries its own")
+        dev = _get_device("cpu" if device is None else device)
+        points = _host_points_on(groom.points, dev, staged)
+        offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
+        return _place(groom, dev, points, offsets, groom.curve_attributes, groom.point_attributes)
+    if (isinstance(groom, (DeviceGroom, list, tuple)) or np.isscalar(groom) or groom is None
+            or (curve_vertex_counts is None and curve_offsets is None)):
+        raise GroomError(f"upload_groom expects a warp_clumps.Groom, or device points [P, 3] with "
+                         f"curve_vertex_counts or curve_offsets; got {type(groom).__name__}")
+    if staged is not None:
+        raise GroomError("staged is for a Groom in host memory; device arrays are not copied")
+    points = _device_points(groom, device)
+    offsets = _checked_offsets(points, curve_vertex_counts, curve_offsets)
+    count = offsets.shape[0] - 1
+    attributes = {str(k): _as_attribute(str(k), v, count, "curve") for k, v in (curve_attributes or {}).items()}
+    return _place(None, points.device, points, offsets, attributes, {})
+
+
+def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_offsets: wp.array,
+           curve_attributes: dict, point_attributes: dict) -> DeviceGroom:
+    """The device groom over ``points`` and ``curve_offsets``: local frame, scales, root order."""
+    count = curve_offsets.shape[0] - 1
     # one read back for the origin, the roots' extent and the fixed-point scale
     partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
     wp.launch(rk.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
@@ -156,6 +406,8 @@ def upload_groom(groom: Groom, device: str | wp.context.Device = "cpu") -> Devic
         roots_extent=roots_extent,
         origin=origin,
         inv_quantum=inv_quantum,
-        curve_count=groom.curve_count,
-        point_count=groom.point_count,
+        curve_count=count,
+        point_count=points.shape[0],
+        curve_attributes=curve_attributes,
+        point_attributes=point_attributes,
     )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -14,20 +14,30 @@ from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
 from .groom import Groom
 from .guides import clump_colors, generate_guides, measure_widths, select_guides
+from .kernels import device_input as dk
 from .kernels import resample as rk
 from .labels import clump_sizes, dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
 
-__all__ = ["ClumpResult", "extract_clumps", "external_clump_labels"]
+__all__ = ["ClumpResult", "external_clump_labels", "extract_clumps"]
 
 _log = logging.getLogger(__name__)
+
+# threads of the partial sums behind the member-distance statistics of device results
+_PARTIAL_SUMS = 4096
 
 
 @dataclass
 class ClumpResult:
     """Clumps and guides of a groom.
+
+    With ``extract_clumps(..., device_arrays=True)`` the array fields (``clumpid``, ``guideid``,
+    ``is_guide``, ``clump_width``, ``clump_radius``, ``clump_color``, ``member_distance`` and
+    ``stats["clump_sizes"]``) are Warp arrays on the device the job ran on, with the same values
+    (``.numpy()`` gives the host arrays; :meth:`to_host` all of them at once); ``guides`` is a host
+    ``Groom`` either way.
 
     Attributes:
         clumpid: int32 ``[C]`` clump per curve, ``0..clump_count-1``, numbered in
@@ -65,12 +75,28 @@ class ClumpResult:
     device: str
     stats: dict[str, Any] = field(default_factory=dict)
 
+    _ARRAY_FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "clump_color",
+                     "member_distance")
 
-def external_clump_labels(groom: Groom, clump_ids: Any, attribute: str) -> np.ndarray:
+    @property
+    def on_device(self) -> bool:
+        """Whether the array fields are Warp arrays (``device_arrays=True``)."""
+        return isinstance(self.clumpid, wp.array)
+
+    def to_host(self) -> ClumpResult:
+        """This result with every array field as a numpy array (itself if they already are)."""
+        if not self.on_device:
+            return self
+        stats = dict(self.stats)
+        stats["clump_sizes"] = stats["clump_sizes"].numpy()
+        return replace(self, stats=stats, **{name: getattr(self, name).numpy() for name in self._ARRAY_FIELDS})
+
+
+def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute: str) -> np.ndarray:
     """Clump ids given from outside (spec: External Clump IDs), relabelled ``0..K-1``.
 
     Args:
-        groom: The groom.
+        groom: The groom (or a DeviceGroom: its curve attributes are read).
         clump_ids: ``True`` or an attribute name to read a curve attribute of
             the groom, or an integer array ``[C]``.
         attribute: The attribute name used when ``clump_ids`` is ``True``.
@@ -118,7 +144,14 @@ def _selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> tuple[Groom, np.
     groom's), their curve indices, and on the device their local points and curve offsets."""
     groom = dg.groom
     source = guide_curve.numpy()
-    offsets = np.concatenate([[0], np.cumsum(groom.curve_vertex_counts[source])]).astype(np.int32)
+    if groom is not None:
+        counts = groom.curve_vertex_counts[source]
+    else:  # a groom handed over in device memory: the guides' vertex counts from its offsets
+        device_counts = wp.empty(guide_curve.shape[0], dtype=wp.int32, device=dg.device)
+        wp.launch(dk.curve_lengths_in_points, dim=guide_curve.shape[0], inputs=[dg.curve_offsets, guide_curve],
+                  outputs=[device_counts], device=dg.device)
+        counts = device_counts.numpy()
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     guide_offsets = wp.array(offsets, dtype=wp.int32, device=dg.device)
     local = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
     scene = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
@@ -126,7 +159,11 @@ def _selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> tuple[Groom, np.
         wp.launch(rk.gather_curves, dim=guide_curve.shape[0],
                   inputs=[dg.points, origin, dg.curve_offsets, guide_curve, guide_offsets], outputs=[out],
                   device=dg.device)
-    guides = groom._subset(source, offsets, scene.numpy().reshape(-1, 3), None)
+    scene_host = scene.numpy().reshape(-1, 3)
+    if groom is not None:
+        guides = groom._subset(source, offsets, scene_host, None)
+    else:
+        guides = Groom(scene_host, counts, curve_attributes={k: v[source] for k, v in dg.curve_attributes.items()})
     return guides, source, local, guide_offsets
 
 
@@ -146,6 +183,17 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     return warnings
 
 
+def _mean_and_max(values: wp.array) -> tuple[float, float]:
+    """Mean and largest value of a float32 device array, from per-thread partials (float64 sums
+    in a fixed order, so the same on every run and device): one launch, two small reads."""
+    threads = min(values.shape[0], _PARTIAL_SUMS)
+    partial_sum = wp.empty(threads, dtype=wp.float64, device=values.device)
+    partial_max = wp.empty(threads, dtype=wp.float32, device=values.device)
+    wp.launch(dk.sum_and_max_partials, dim=threads, inputs=[values, threads], outputs=[partial_sum, partial_max],
+              device=values.device)
+    return float(partial_sum.numpy().sum() / values.shape[0]), float(partial_max.numpy().max())
+
+
 @with_quiet_warp
 def extract_clumps(
     groom: Groom | DeviceGroom,
@@ -154,6 +202,7 @@ def extract_clumps(
     params: ClumpParams | None = None,
     clump_ids: Any = None,
     progress: ProgressCallback = None,
+    device_arrays: bool = False,
     **parameters: Any,
 ) -> ClumpResult:
     """Cluster a groom into clumps and pick or make one guide per clump.
@@ -174,6 +223,11 @@ def extract_clumps(
             an integer array ``[C]``. Negative ids put a curve in a clump of
             its own. Clustering is skipped when ids are given.
         progress: Optional ``callback(stage, fraction)``.
+        device_arrays: Keep the result's arrays on the device as Warp arrays (see
+            :class:`ClumpResult`): nothing per curve is read back to the host, only per-clump
+            figures (the guides, their widths and radii, the clump sizes) and two small partial
+            sums for the member-distance statistics (whose mean is then summed in float64, so
+            it may differ from the host path's float32 mean in the last digits).
 
     Returns:
         A :class:`ClumpResult`.
@@ -183,15 +237,15 @@ def extract_clumps(
     """
     resident = groom if isinstance(groom, DeviceGroom) else None
     if resident is not None:
-        groom = resident.groom
-    if not isinstance(groom, Groom):
+        groom = resident.groom  # None for a groom handed over in device memory
+    elif not isinstance(groom, Groom):
         raise GroomError(f"extract_clumps expects a warp_clumps.Groom or DeviceGroom, got {type(groom).__name__}")
     params = (params or ClumpParams()).replace(**parameters) if parameters else (params or ClumpParams())
     if device is None:
         device = resident.device if resident is not None else "cpu"
     try:
         dev = wp.get_device(device)
-    except Exception as exc:  # Warp raises RuntimeError or ValueError for unknown devices
+    except Exception as exc:  # noqa: BLE001 - Warp raises RuntimeError or ValueError for unknown devices
         raise GroomError(f"device {device!r} is not available: {exc}") from None
     if resident is not None and resident.device != dev:
         raise GroomError(f"the DeviceGroom lives on {resident.device}, but device {device!r} was asked for; "
@@ -200,7 +254,7 @@ def extract_clumps(
         dg = resident if resident is not None else upload_groom(groom, dev)
         # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
         if clump_ids is not None:
-            ids = wp.array(external_clump_labels(groom, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
+            ids = wp.array(external_clump_labels(dg, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
             label_groom, clump_count = dense_labels(ids)
             resampled = resample(dg, params.samples)
             report(progress, "external ids", 1.0)
@@ -209,7 +263,10 @@ def extract_clumps(
             label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank))
             resampled = clustering.resampled
         label = gather(label_groom, dg.curve_order)
-        label_host = label_groom.numpy()
+        # guide generation reads the labels on the host only for integer and string attributes
+        needs_labels = not device_arrays or (params.mode == "generate" and any(
+            v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values())))
+        label_host = label_groom.numpy() if needs_labels else None
         # centroid trajectories of the final clumps serve the guides and the member distances
         if clump_ids is None and clustering.slices is not None:
             slices = renumber_slices(clustering.slices, clustering.label, label, clump_count)
@@ -219,19 +276,29 @@ def extract_clumps(
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
             guides, guide_host, guide_local, guide_offsets = _selected_guides(dg, guide_curve)
-            guideid = gather(guide_curve, label_groom).numpy()
-            is_guide = np.zeros(groom.curve_count, dtype=bool)
-            is_guide[guide_host] = True
+            guideid = gather(guide_curve, label_groom)
+            if device_arrays:
+                is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
+                wp.launch(dk.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide], device=dev)
+            else:
+                guideid = guideid.numpy()
+                is_guide = np.zeros(dg.curve_count, dtype=bool)
+                is_guide[guide_host] = True
             skip = guide_row
         else:
-            generated = generate_guides(dg, groom, label, label_host, clump_count, slices, dg.point_curve, params)
+            generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
+                                        slices, dg.point_curve, params)
             guide_local = generated.points.flatten()
             local = guide_local.numpy()
             guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
                            np.full(clump_count, params.guide_points, np.int32),
                            generated.point_attributes, generated.curve_attributes)
-            guideid = label_host.astype(np.int32)
-            is_guide = np.zeros(groom.curve_count, dtype=bool)
+            if device_arrays:
+                guideid = wp.clone(label_groom)
+                is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
+            else:
+                guideid = label_host.astype(np.int32)
+                is_guide = np.zeros(dg.curve_count, dtype=bool)
             guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
         report(progress, "guides", 1.0)
@@ -239,37 +306,46 @@ def extract_clumps(
         report(progress, "width", 1.0)
         spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
         width_host, radius_host = width.numpy(), radius.numpy()
-        spread_host = gather(spread, dg.curve_rank).numpy()
-        sizes = clump_sizes(label_groom, clump_count).numpy()
+        spread_groom = gather(spread, dg.curve_rank)
+        sizes_device = clump_sizes(label_groom, clump_count)
+        sizes = sizes_device.numpy()
+        if device_arrays:
+            spread_mean, spread_max = _mean_and_max(spread_groom)
+        else:
+            spread_host = spread_groom.numpy()
+            spread_mean, spread_max = float(spread_host.mean()), float(spread_host.max())
     guides.point_attributes["clumpwidth"] = width_host
     guides.curve_attributes["clumpradius"] = radius_host
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
     stats = {
         "clump_count": clump_count,
-        "clump_sizes": sizes,
+        "clump_sizes": sizes_device if device_arrays else sizes,
         "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
         "smallest_clump": int(sizes.min()) if clump_count else 0,
         "largest_clump": int(sizes.max()) if clump_count else 0,
         "clumps_under_min_size": int(np.count_nonzero(sizes < params.min_clump_size)),
-        "mean_member_distance": float(spread_host.mean()),
-        "max_member_distance": float(spread_host.max()),
+        "mean_member_distance": spread_mean,
+        "max_member_distance": spread_max,
     }
     if clump_ids is None:
         stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing, rounds=clustering.rounds)
-    stats["warnings"] = _quality_warnings(groom.curve_count, clump_count, stats, params,
+    stats["warnings"] = _quality_warnings(dg.curve_count, clump_count, stats, params,
                                           clustering.budget_met if clump_ids is None else True)
     for message in stats["warnings"]:
         _log.warning(message)
+    colors = clump_colors(clump_count)
+    if device_arrays:
+        colors = wp.array(colors, dtype=wp.float32, device=dev)
     return ClumpResult(
-        clumpid=label_host,
+        clumpid=label_groom if device_arrays else label_host,
         clump_count=clump_count,
-        guideid=guideid.astype(np.int32, copy=False),
+        guideid=guideid if device_arrays else guideid.astype(np.int32, copy=False),
         is_guide=is_guide,
         guides=guides,
-        clump_width=width_host,
-        clump_radius=radius_host,
-        clump_color=clump_colors(clump_count),
-        member_distance=spread_host,
+        clump_width=width if device_arrays else width_host,
+        clump_radius=radius if device_arrays else radius_host,
+        clump_color=colors,
+        member_distance=spread_groom if device_arrays else spread_host,
         mode=params.mode,
         params=params,
         device=str(dev),
