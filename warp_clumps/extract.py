@@ -25,8 +25,8 @@ __all__ = ["ClumpResult", "external_clump_labels", "extract_clumps"]
 
 _log = logging.getLogger(__name__)
 
-# threads of the partial sums behind the member-distance statistics of device results
-_PARTIAL_SUMS = 4096
+# threads of the reductions behind the member-distance statistics of device results
+_PARTIAL_SUMS = 16384
 
 
 @dataclass
@@ -184,14 +184,18 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
 
 
 def _mean_and_max(values: wp.array) -> tuple[float, float]:
-    """Mean and largest value of a float32 device array, from per-thread partials (float64 sums
-    in a fixed order, so the same on every run and device): one launch, two small reads."""
+    """Mean and largest of a non-negative float32 device array: the largest by an exact max, the
+    sum in 64-bit fixed point (the same on every run and device), three launches, one read."""
+    dev = values.device
     threads = min(values.shape[0], _PARTIAL_SUMS)
-    partial_sum = wp.empty(threads, dtype=wp.float64, device=values.device)
-    partial_max = wp.empty(threads, dtype=wp.float32, device=values.device)
-    wp.launch(dk.sum_and_max_partials, dim=threads, inputs=[values, threads], outputs=[partial_sum, partial_max],
-              device=values.device)
-    return float(partial_sum.numpy().sum() / values.shape[0]), float(partial_max.numpy().max())
+    largest = wp.zeros(1, dtype=wp.float32, device=dev)
+    total = wp.zeros(1, dtype=wp.int64, device=dev)
+    out = wp.empty(2, dtype=wp.float64, device=dev)
+    wp.launch(dk.largest_value, dim=threads, inputs=[values, threads], outputs=[largest], device=dev)
+    wp.launch(dk.fixed_point_sum, dim=threads, inputs=[values, threads, largest], outputs=[total], device=dev)
+    wp.launch(dk.finish_mean_and_max, dim=1, inputs=[total, largest, values.shape[0]], outputs=[out], device=dev)
+    mean, largest_value = out.numpy().tolist()
+    return mean, largest_value
 
 
 @with_quiet_warp
@@ -225,9 +229,9 @@ def extract_clumps(
         progress: Optional ``callback(stage, fraction)``.
         device_arrays: Keep the result's arrays on the device as Warp arrays (see
             :class:`ClumpResult`): nothing per curve is read back to the host, only per-clump
-            figures (the guides, their widths and radii, the clump sizes) and two small partial
-            sums for the member-distance statistics (whose mean is then summed in float64, so
-            it may differ from the host path's float32 mean in the last digits).
+            figures (the guides, their widths and radii, the clump sizes) and the member-distance
+            statistics (whose mean is then summed on the device in 64-bit fixed point, so it may
+            differ from the host path's float32 mean in the last digits).
 
     Returns:
         A :class:`ClumpResult`.
