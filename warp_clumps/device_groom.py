@@ -127,6 +127,9 @@ def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
         if hasattr(value, "__dlpack__"):
             return wp.from_dlpack(value)
         if hasattr(value, "__cuda_array_interface__"):
+            if wp.get_cuda_device_count() == 0:
+                raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), but no CUDA device is "
+                                 f"available")
             dev = _get_device("cuda" if device is None else device)
             if not dev.is_cuda:
                 raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), but device {device!r} was asked "
@@ -143,6 +146,8 @@ def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
 def _device_points(value: Any, device: Any) -> wp.array:
     """``[P]`` wp.vec3 over the caller's ``[P, 3]`` float32 buffer (or ``[P]`` vec3), on its device."""
     raw = _as_warp_array(value, "points", device)
+    if raw.size == 0:
+        raise GroomError(f"the groom has no points (points have shape {tuple(raw.shape)})")
     if raw.dtype == wp.vec3 and raw.ndim == 1:
         points = raw
     elif raw.dtype == wp.float32 and raw.ndim == 2 and raw.shape[1] == 3 and raw.strides[1] == 4:
@@ -153,8 +158,6 @@ def _device_points(value: Any, device: Any) -> wp.array:
     if device is not None and _get_device(device) != points.device:
         raise GroomError(f"points live on {points.device}, but device {device!r} was asked for; pass a "
                          f"warp_clumps.Groom to copy from host memory, or the arrays on that device")
-    if points.shape[0] == 0:
-        raise GroomError("the groom has no points")
     if points.shape[0] >= 2**31:
         raise GroomError(f"the groom has {points.shape[0]} points; at most 2**31 - 1 are supported")
     # a strided view (every other row of a bigger tensor, say) is made contiguous on the device

@@ -1,0 +1,281 @@
+"""Grooms handed over in device memory, results kept there, staged host uploads, and the counter
+of launches and host reads. The host path (a ``Groom``, numpy results) is the oracle: the device
+paths must give the same bytes."""
+
+import numpy as np
+import pytest
+import warp as wp
+from warp_clumps.kernels import resample as rk
+
+import warp_clumps as wc
+from warp_clumps import device_groom, synthetic
+from warp_clumps.instrument import count_device_work
+
+ARRAY_FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "clump_color", "member_distance")
+
+
+class DLPackOnly:
+    """Exposes a numpy array through ``__dlpack__`` alone, as a foreign library's tensor would."""
+
+    def __init__(self, array):
+        self._array = array
+
+    def __dlpack__(self, **kwargs):
+        return self._array.__dlpack__(**kwargs)
+
+    def __dlpack_device__(self):
+        return self._array.__dlpack_device__()
+
+
+class CudaInterfaceOnly:
+    """Claims to be in CUDA memory through ``__cuda_array_interface__`` alone."""
+
+    @property
+    def __cuda_array_interface__(self):
+        return {"shape": (4, 3), "typestr": "<f4", "data": (0, False), "version": 3}
+
+
+@pytest.fixture(scope="module")
+def groom():
+    sg = synthetic.head_hair(600, seed=4)
+    g = sg.groom
+    ids = np.arange(g.curve_count, dtype=np.int64) // 40
+    return wc.Groom(g.points, g.curve_vertex_counts, curve_attributes={"clumpid": ids, "density": ids * 0.5})
+
+
+@pytest.fixture(scope="module")
+def host_results(groom):
+    return {mode: wc.extract_clumps(groom, mode=mode) for mode in ("select", "generate")}
+
+
+def assert_same_result(got, want):
+    got = got.to_host()
+    assert got.clump_count == want.clump_count
+    for name in ARRAY_FIELDS:
+        a, b = getattr(got, name), getattr(want, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(got.guides.points, want.guides.points)
+    np.testing.assert_array_equal(got.guides.curve_vertex_counts, want.guides.curve_vertex_counts)
+    for name, values in want.guides.point_attributes.items():
+        np.testing.assert_array_equal(got.guides.point_attributes[name], values, err_msg=name)
+    np.testing.assert_array_equal(got.stats["clump_sizes"], want.stats["clump_sizes"])
+    for key in ("smallest_clump", "largest_clump", "mean_clump_size", "clumps_under_min_size", "max_member_distance",
+                "threshold_used", "root_spacing", "warnings"):
+        assert got.stats.get(key) == want.stats.get(key), key
+    assert got.stats["mean_member_distance"] == pytest.approx(want.stats["mean_member_distance"], rel=1e-6)
+
+
+def assert_same_device_groom(got, want):
+    for name in ("points", "curve_offsets", "curve_order", "curve_rank", "roots"):
+        np.testing.assert_array_equal(getattr(got, name).numpy(), getattr(want, name).numpy(), err_msg=name)
+    np.testing.assert_array_equal(got.origin, want.origin)
+    np.testing.assert_array_equal(got.roots_extent, want.roots_extent)
+    assert got.inv_quantum == want.inv_quantum
+    assert (got.curve_count, got.point_count) == (want.curve_count, want.point_count)
+
+
+def device_inputs(groom):
+    """The groom's points and curves in the shapes a pipeline may hold them, on the CPU device."""
+    points, counts, offsets = groom.points, groom.curve_vertex_counts, groom.curve_offsets
+    yield "warp [P,3] + int32 counts", wp.array(points, dtype=wp.float32), {
+        "curve_vertex_counts": wp.array(counts, dtype=wp.int32)}
+    yield "warp vec3 + int64 offsets", wp.array(points, dtype=wp.vec3), {
+        "curve_offsets": wp.array(offsets.astype(np.int64), dtype=wp.int64)}
+    yield "numpy via __dlpack__ + int64 counts", points.copy(), {"curve_vertex_counts": counts.astype(np.int64)}
+    yield "__dlpack__ only + int32 offsets", DLPackOnly(points.copy()), {"curve_offsets": DLPackOnly(offsets.copy())}
+
+
+def test_device_input_gives_the_host_paths_device_groom(groom):
+    want = wc.upload_groom(groom, "cpu")
+    for label, points, curves in device_inputs(groom):
+        got = wc.upload_groom(points, **curves)
+        assert got.groom is None, label
+        assert_same_device_groom(got, want)
+
+
+def test_device_points_are_not_copied(groom):
+    points = groom.points.copy()
+    got = wc.upload_groom(points, curve_vertex_counts=groom.curve_vertex_counts)
+    assert got.points.ptr == points.ctypes.data
+    warp_points = wp.array(groom.points, dtype=wp.vec3)
+    assert wc.upload_groom(warp_points, curve_offsets=groom.curve_offsets).points.ptr == warp_points.ptr
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+@pytest.mark.parametrize("device_arrays", [False, True])
+def test_device_input_gives_the_host_paths_result(groom, host_results, mode, device_arrays):
+    want = host_results[mode]
+    resident = wc.upload_groom(wp.array(groom.points, dtype=wp.vec3),
+                               curve_vertex_counts=wp.array(groom.curve_vertex_counts, dtype=wp.int32))
+    got = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
+    assert got.on_device == device_arrays
+    if device_arrays:
+        for name in ARRAY_FIELDS:
+            assert isinstance(getattr(got, name), wp.array), name
+            assert getattr(got, name).device == resident.device
+    assert_same_result(got, want)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_device_results_from_a_host_groom(groom, host_results, mode):
+    got = wc.extract_clumps(groom, mode=mode, device_arrays=True)
+    assert isinstance(got.clumpid, wp.array) and isinstance(got.stats["clump_sizes"], wp.array)
+    assert_same_result(got, host_results[mode])
+    assert got.to_host().to_host().clumpid is not None  # a host result converts to itself
+
+
+def test_device_groom_with_host_curve_attributes(groom):
+    resident = wc.upload_groom(groom.points.copy(), curve_vertex_counts=groom.curve_vertex_counts,
+                               curve_attributes=groom.curve_attributes)
+    for ids in (True, "clumpid"):
+        assert_same_result(wc.extract_clumps(resident, clump_ids=ids, device_arrays=True),
+                           wc.extract_clumps(groom, clump_ids=ids))
+    # generate mode averages the float curve attribute and takes the most common integer id
+    got = wc.extract_clumps(resident, mode="generate", device_arrays=True)
+    want = wc.extract_clumps(groom, mode="generate")
+    for name in ("density", "clumpid", "clumpradius"):
+        np.testing.assert_array_equal(got.guides.curve_attributes[name], want.guides.curve_attributes[name])
+    np.testing.assert_array_equal(got.guides.curve_attributes["density"],
+                                  want.guides.curve_attributes["density"])
+    with pytest.raises(wc.GroomError, match="curve attribute 'bad' has length 3"):
+        wc.upload_groom(groom.points, curve_vertex_counts=groom.curve_vertex_counts, curve_attributes={"bad": [1, 2, 3]})
+
+
+def test_strided_device_points_are_read_as_their_rows():
+    # every other row of a bigger buffer: the view is made contiguous on the device
+    g = synthetic.head_hair(200, seed=2, points_per_curve=(8, 8)).groom
+    wide = np.zeros((2 * g.point_count, 3), np.float32)
+    wide[::2] = g.points
+    got = wc.upload_groom(wide[::2], curve_vertex_counts=g.curve_vertex_counts)
+    assert_same_device_groom(got, wc.upload_groom(g))
+    np.testing.assert_array_equal(wc.extract_clumps(got).clumpid, wc.extract_clumps(g).clumpid)
+
+
+def host_error(points, counts):
+    with pytest.raises(wc.GroomError) as info:
+        wc.Groom(points, counts)
+    return str(info.value)
+
+
+def test_bad_device_input_is_refused_with_the_host_paths_message():
+    points, counts = synthetic.head_hair(30, seed=1, points_per_curve=(5, 5)).groom.points, np.full(30, 5)
+    cases = []
+    zero = counts.copy()
+    zero[7], zero[8] = 0, 10  # curve 7 has no vertex
+    cases.append((points, zero))
+    cases.append((points, counts[:-1]))  # the counts do not add up
+    nan = points.copy()
+    nan[23, 1] = np.nan  # point 23 is on curve 4
+    cases.append((nan, counts))
+    inf = points.copy()
+    inf[-1, 2] = -np.inf  # the very last point
+    cases.append((inf, counts))
+    for pts, cts in cases:
+        want = host_error(pts, cts)
+        for wrap in (lambda a: a, lambda a: wp.from_dlpack(a)):
+            with pytest.raises(wc.GroomError) as info:
+                wc.upload_groom(wrap(pts.astype(np.float32)), curve_vertex_counts=wrap(cts.astype(np.int32)))
+            assert str(info.value) == want
+
+
+@pytest.mark.parametrize("offsets, message", [
+    ([1, 5, 10], r"curve_offsets\[0\] is 1; expected 0"),
+    ([0, 5, 5, 10], "curve 1 has 0 vertices"),
+    ([0, 7, 5, 10], "curve 1 has -2 vertices"),
+    ([0, 5, 9], "curve_offsets end at 9 points but 10 points were given"),
+    ([0], "no curves"),
+])
+def test_bad_device_offsets_name_the_curve(offsets, message):
+    points = np.zeros((10, 3), np.float32)
+    for dtype in (np.int32, np.int64):
+        with pytest.raises(wc.GroomError, match=message):
+            wc.upload_groom(points, curve_offsets=np.array(offsets, dtype))
+
+
+def test_device_input_of_the_wrong_kind_is_refused():
+    points, counts = np.zeros((4, 3), np.float32), np.array([2, 2], np.int32)
+    refusals = [
+        ((points.astype(np.float64),), {"curve_vertex_counts": counts}, "dtype float64; expected"),
+        ((points[:, :2].copy(),), {"curve_vertex_counts": counts}, r"shape \(4, 2\)"),
+        ((points,), {"curve_vertex_counts": counts.astype(np.float32)}, "expected a 1-d array of int32 or int64"),
+        ((points,), {"curve_vertex_counts": counts, "curve_offsets": [0, 2, 4]}, "exactly one of"),
+        ((points,), {}, "expects a warp_clumps.Groom"),
+        (([[0.0, 0.0, 0.0]],), {"curve_vertex_counts": [1]}, "expects a warp_clumps.Groom"),
+        (("points",), {"curve_vertex_counts": counts}, "expects a warp_clumps.Groom"),
+        ((object(),), {"curve_vertex_counts": counts}, "object; expected a Warp array"),
+        ((points,), {"curve_vertex_counts": [2, 2]}, "list; expected a Warp array"),
+        ((np.zeros((0, 3), np.float32),), {"curve_vertex_counts": counts}, "no points"),
+        ((points, "cuda:7"), {"curve_vertex_counts": counts}, "not available"),
+        ((points,), {"curve_vertex_counts": counts, "staged": True}, "staged is for a Groom"),
+        ((CudaInterfaceOnly(),), {"curve_vertex_counts": counts}, "not available|CUDA memory"),
+    ]
+    for args, kwargs, message in refusals:
+        with pytest.raises(wc.GroomError, match=message):
+            wc.upload_groom(*args, **kwargs)
+    g = wc.Groom(points, counts)
+    with pytest.raises(wc.GroomError, match="a Groom carries its own"):
+        wc.upload_groom(g, curve_vertex_counts=counts)
+
+
+def test_staged_copy_moves_every_byte(monkeypatch):
+    rng = np.random.default_rng(0)
+    source = rng.standard_normal((1001, 3)).astype(np.float32)
+    source[5] = [-0.0, np.finfo(np.float32).tiny / 2, np.finfo(np.float32).max]  # signed zero, subnormal
+    for chunk_rows in (1, 7, 1000, 1001, 5000):
+        dest = wp.empty(source.shape[0], dtype=wp.vec3, device="cpu")
+        device_groom._staged_copy(source, dest, chunk_rows)
+        np.testing.assert_array_equal(dest.numpy().view(np.uint32), source.view(np.uint32))
+    # a chunk large enough to be filled by several host threads
+    big = rng.standard_normal((700_000, 3)).astype(np.float32)
+    monkeypatch.setattr(device_groom, "_STAGING_THREADS", 2)
+    dest = wp.empty(big.shape[0], dtype=wp.vec3, device="cpu")
+    device_groom._staged_copy(big, dest)
+    np.testing.assert_array_equal(dest.numpy().view(np.uint32), big.view(np.uint32))
+
+
+def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch):
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)  # many chunks and a short last one
+    staged = wc.upload_groom(groom, "cpu", staged=True)
+    assert staged.points.ptr != groom.points.ctypes.data  # copied, not shared
+    assert_same_device_groom(staged, wc.upload_groom(groom, "cpu"))
+    assert_same_result(wc.extract_clumps(staged), host_results["select"])
+    plain = wc.upload_groom(groom, "cpu", staged=False)
+    assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
+
+
+def test_counter_counts_launches_and_reads():
+    values = wp.array(np.array([2, 0, 1], np.int32))
+    rank = wp.empty(3, dtype=wp.int32)
+    original_launch, original_numpy = wp.launch, wp.array.numpy
+    with count_device_work() as work:
+        wp.launch(rk.invert_order, dim=3, inputs=[values, rank])
+        assert work.launches == 1 and work.reads == 0
+        np.testing.assert_array_equal(rank.numpy(), [1, 2, 0])
+        assert work.reads == 1 and work.read_bytes == 12
+        wp.utils.array_scan(values, rank)
+        assert work.library_calls == 1
+    assert work.kernels[rk.invert_order.key] == 1
+    assert [site.split(":")[0] for site in work.read_sites] == ["test_device_input.py"]
+    assert wp.launch is original_launch and wp.array.numpy is original_numpy  # patches undone
+    rank.numpy()
+    assert work.reads == 1  # nothing counted outside the block
+
+
+def test_reads_and_launches_of_one_warm_call(record_property):
+    """The number of host reads and launches of one warm call on a 2k-curve groom, for the report
+    (printed with ``-s``); only that the counter sees them is asserted, not how many."""
+    g = synthetic.head_hair(2000, seed=1).groom
+    resident = wc.upload_groom(g)
+    counts = {}
+    for device_arrays in (False, True):
+        wc.extract_clumps(resident, device_arrays=device_arrays)  # warm: kernels compiled, caches made
+        with count_device_work() as work:
+            wc.extract_clumps(resident, device_arrays=device_arrays)
+        counts[device_arrays] = work
+        assert 0 < work.reads < 10_000 and 0 < work.launches < 100_000
+        assert sum(work.read_sites.values()) == work.reads and sum(work.kernels.values()) == work.launches
+        record_property(f"device_arrays={device_arrays}", work.summary())
+        print(f"\n2000 curves, warm, device_arrays={device_arrays}: {work.summary()}")
+    # keeping the results on the device reads fewer bytes: nothing per curve comes back after the clustering
+    assert counts[True].read_bytes < counts[False].read_bytes
