@@ -104,10 +104,12 @@ def test_device_points_are_not_copied(groom):
 
 @pytest.mark.parametrize("mode", ["select", "generate"])
 @pytest.mark.parametrize("device_arrays", [False, True])
-def test_device_input_gives_the_host_paths_result(groom, host_results, mode, device_arrays):
+def test_device_input_gives_the_host_paths_result(groom, host_results, mode, device_arrays, device):
+    # the host path on the CPU is the oracle on every device (decisions are the same on CUDA)
     want = host_results[mode]
-    resident = wc.upload_groom(wp.array(groom.points, dtype=wp.vec3),
-                               curve_vertex_counts=wp.array(groom.curve_vertex_counts, dtype=wp.int32))
+    resident = wc.upload_groom(wp.array(groom.points, dtype=wp.vec3, device=device),
+                               curve_vertex_counts=wp.array(groom.curve_vertex_counts, dtype=wp.int32, device=device))
+    assert str(resident.device) == device
     got = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
     assert got.on_device == device_arrays
     if device_arrays:
@@ -122,7 +124,8 @@ def test_device_results_from_a_host_groom(groom, host_results, mode):
     got = wc.extract_clumps(groom, mode=mode, device_arrays=True)
     assert isinstance(got.clumpid, wp.array) and isinstance(got.stats["clump_sizes"], wp.array)
     assert_same_result(got, host_results[mode])
-    assert got.to_host().to_host().clumpid is not None  # a host result converts to itself
+    host = got.to_host()
+    assert host.to_host() is host  # a host result converts to itself
 
 
 def test_device_groom_with_host_curve_attributes(groom):
@@ -234,14 +237,17 @@ def test_staged_copy_moves_every_byte(monkeypatch):
     np.testing.assert_array_equal(dest.numpy().view(np.uint32), big.view(np.uint32))
 
 
-def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch):
+def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch, device):
     monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)  # many chunks and a short last one
-    staged = wc.upload_groom(groom, "cpu", staged=True)
+    staged = wc.upload_groom(groom, device, staged=True)
     assert staged.points.ptr != groom.points.ctypes.data  # copied, not shared
-    assert_same_device_groom(staged, wc.upload_groom(groom, "cpu"))
+    assert_same_device_groom(staged, wc.upload_groom(groom, device, staged=False))
     assert_same_result(wc.extract_clumps(staged), host_results["select"])
-    plain = wc.upload_groom(groom, "cpu", staged=False)
-    assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
+    # again, with the staging buffers kept from the first upload
+    assert_same_device_groom(wc.upload_groom(groom, device), staged)
+    if device == "cpu":
+        plain = wc.upload_groom(groom, "cpu", staged=False)
+        assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
 
 
 def test_counter_counts_launches_and_reads():
@@ -279,3 +285,20 @@ def test_reads_and_launches_of_one_warm_call(record_property):
         print(f"\n2000 curves, warm, device_arrays={device_arrays}: {work.summary()}")
     # keeping the results on the device reads fewer bytes: nothing per curve comes back after the clustering
     assert counts[True].read_bytes < counts[False].read_bytes
+
+
+@pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
+def test_torch_tensors_on_cuda(groom, host_results):
+    torch = pytest.importorskip("torch")
+    points = torch.from_numpy(groom.points).to("cuda:0")
+    counts = torch.from_numpy(groom.curve_vertex_counts.astype(np.int64)).to("cuda:0")  # torch's default int
+    resident = wc.upload_groom(points, curve_vertex_counts=counts)
+    assert str(resident.device) == "cuda:0" and resident.points.ptr == points.data_ptr()
+    assert_same_result(wc.extract_clumps(resident, device_arrays=True), host_results["select"])
+
+    class CudaArray:  # __cuda_array_interface__ alone, as Numba's device arrays
+        def __init__(self, tensor):
+            self.__cuda_array_interface__ = tensor.__cuda_array_interface__
+
+    resident = wc.upload_groom(CudaArray(points), curve_offsets=CudaArray(torch.from_numpy(groom.curve_offsets).cuda()))
+    assert_same_result(wc.extract_clumps(resident), host_results["select"])
