@@ -9,8 +9,9 @@ fails there instead of taking the machine). Each worker mutates a seed file of i
 (truncation, overwritten header words and byte runs, count words set to 0xffffffff, appended
 junk, spliced chunks, random bytes; for .usda also characters and non-UTF-8 bytes), reads it
 with ``read_groom`` and counts the outcomes: read, ``GroomFileError``, or anything else (saved
-beside the report for a look). It reports the worker's peak RSS (and its reader children's). ``roots`` times the neighbour
-search and the whole job on grooms whose roots all coincide, are duplicated, or are random.
+beside the report for a look). It reports the worker's peak RSS (and its reader children's).
+``roots`` times the neighbour search and the whole job on grooms whose roots all coincide, are
+duplicated, or are random.
 """
 
 from __future__ import annotations

@@ -251,7 +251,8 @@ def extract_clumps(
     elif not isinstance(groom, Groom):
         raise GroomError(f"extract_clumps expects a warp_clumps.Groom or DeviceGroom, got {type(groom).__name__}")
     if params is not None and not isinstance(params, ClumpParams):
-        raise GroomError(f"params must be a warp_clumps.ClumpParams, got {type(params).__name__}: pass fields as keywords")
+        raise GroomError(f"params must be a warp_clumps.ClumpParams, got {type(params).__name__}: "
+                         "pass fields as keywords")
     params = (params or ClumpParams()).replace(**parameters) if parameters else (params or ClumpParams())
     if device is None:
         device = resident.device if resident is not None else "cpu"

@@ -164,8 +164,12 @@ def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str
 
 def _run_reader(path: str, prim: str | None, time: float | None, out: str) -> int:
     """Exit code of a reader child (negative: the signal that ended it)."""
+    import multiprocessing
+
     context = _reader_context()
-    if context is not None:
+    # a daemonic process (a Dask or multiprocessing pool worker) may not have multiprocessing
+    # children: it reads in a fresh interpreter instead
+    if context is not None and not multiprocessing.current_process().daemon:
         try:
             child = context.Process(target=usd_stage.child_entry, args=(path, prim, time, out), daemon=True)
             child.start()
