@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 import warp as wp
-
 from oracles import relative_distance, resample_exact
+from warp_clumps.kernels import neighbours as nk
+
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
-from warp_clumps.kernels import neighbours as nk
 from warp_clumps.labels import connected_components, dense_labels
 from warp_clumps.params import ClumpParams
 

@@ -53,7 +53,8 @@ class _Bar:
         if not self.show_bar:
             return
         filled = int(fraction * 20)
-        sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {time.perf_counter() - self.start:6.1f}s")
+        elapsed = time.perf_counter() - self.start
+        sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {elapsed:6.1f}s")
         if fraction >= 1.0:
             sys.stderr.write("\n")
         sys.stderr.flush()
@@ -74,7 +75,8 @@ def _add_parameters(parser: argparse.ArgumentParser) -> None:
             group.add_argument("--generate-binning", choices=BINNINGS, default=value,
                                help=f"{_HELP[f.name]} (default {value})")
             continue
-        group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value, metavar="N" if isinstance(value, int) else "X",
+        group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value,
+                           metavar="N" if isinstance(value, int) else "X",
                            help=f"{_HELP[f.name]} (default {value})")
 
 
@@ -84,7 +86,8 @@ def _params(args: argparse.Namespace) -> ClumpParams:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warp-clumps", description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
+    parser = argparse.ArgumentParser(prog="warp-clumps",
+                                     description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,7 +107,8 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"],
                            help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
                                 "patch) or curly_hair (helical curls) (default head_hair)")
-        p.add_argument("--mode", choices=MODES, default="select", help="select an existing curve or generate one per clump")
+        p.add_argument("--mode", choices=MODES, default="select",
+                       help="select an existing curve or generate one per clump")
         p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
         p.add_argument("--preview", metavar="PNG", help="write a preview image")
         p.add_argument("--report", metavar="JSON", help="write clump statistics as JSON")
@@ -389,7 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # any other failure is still one line unless --debug
         if debug:
             raise
-        print(f"warp-clumps: internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)", file=sys.stderr)
+        print(f"warp-clumps: internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)",
+              file=sys.stderr)
         return 1
 
 

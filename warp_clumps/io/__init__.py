@@ -67,7 +67,8 @@ def _read_npz(path: str) -> Groom:
     try:
         with np.load(path, allow_pickle=False) as data:
             if "points" not in data or "curve_vertex_counts" not in data:
-                raise GroomFileError(f"{path}: expected arrays 'points' and 'curve_vertex_counts'; found {sorted(data.files)}")
+                raise GroomFileError(f"{path}: expected arrays 'points' and 'curve_vertex_counts'; "
+                                     f"found {sorted(data.files)}")
             point_attrs = {k[len("point:"):]: data[k] for k in data.files if k.startswith("point:")}
             curve_attrs = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
             return Groom(data["points"], data["curve_vertex_counts"], point_attrs, curve_attrs,

@@ -30,7 +30,8 @@ class ByteReader:
 
     def require(self, size: int, what: str) -> None:
         if size < 0 or size > self.remaining:
-            raise self.fail(f"{what} needs {size} bytes but only {self.remaining} remain (file is {len(self.data)} bytes)")
+            raise self.fail(f"{what} needs {size} bytes but only {self.remaining} remain "
+                            f"(file is {len(self.data)} bytes)")
 
     def array(self, dtype: str, count: int, what: str) -> np.ndarray:
         dt = np.dtype(dtype)

@@ -114,10 +114,13 @@ def read_hair(data: bytes, name: str) -> Groom:
         raise r.fail(f"strand point counts add up to {int(counts.sum())}, the header says {point_count} points", 8)
     points = r.array("<f4", point_count * 3, "points array").reshape(point_count, 3)
     attributes = {}
-    attributes["width"] = r.array("<f4", point_count, "thickness array") if flags & 4 else np.full(point_count, default_thickness, np.float32)
-    opacity = 1.0 - (r.array("<f4", point_count, "transparency array") if flags & 8 else np.full(point_count, default_transparency, np.float32))
+    attributes["width"] = (r.array("<f4", point_count, "thickness array") if flags & 4
+                           else np.full(point_count, default_thickness, np.float32))
+    opacity = 1.0 - (r.array("<f4", point_count, "transparency array") if flags & 8
+                     else np.full(point_count, default_transparency, np.float32))
     attributes["opacity"] = opacity.astype(np.float32)
-    attributes["Cd"] = r.array("<f4", point_count * 3, "colour array").reshape(point_count, 3) if flags & 16 else np.tile(default_color, (point_count, 1))
+    attributes["Cd"] = (r.array("<f4", point_count * 3, "colour array").reshape(point_count, 3) if flags & 16
+                        else np.tile(default_color, (point_count, 1)))
     r.expect_end()
     return Groom(points, counts, attributes)
 
@@ -166,7 +169,8 @@ def read_tfx(data: bytes, name: str) -> Groom:
     if strands == 0 or per_strand == 0:
         raise r.fail(f"{strands} strands of {per_strand} vertices: the file holds no curve", 4)
     if vertex_offset < header:
-        raise r.fail(f"vertex offset {vertex_offset} lies inside the {header}-byte header", 12 if version == 4.0 else 144)
+        raise r.fail(f"vertex offset {vertex_offset} lies inside the {header}-byte header",
+                     12 if version == 4.0 else 144)
     r.seek(vertex_offset, "the vertex offset")
     needed = strands * per_strand * stride * 4
     if needed > r.remaining:
@@ -432,13 +436,16 @@ def read_ply(data: bytes, name: str) -> Groom:
             r.offset += count * dtype.itemsize
         r.expect_end()
     vertex, strand = tables.get("vertex"), tables.get("strand")
-    if vertex is None or strand is None or not {"x", "y", "z"} <= set(vertex.dtype.names) or "nsegs" not in strand.dtype.names:
+    if (vertex is None or strand is None or not {"x", "y", "z"} <= set(vertex.dtype.names)
+            or "nsegs" not in strand.dtype.names):
         raise GroomFileError(f"{name}: expected a 'vertex' element with x, y, z and a 'strand' element with nsegs")
     points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float32)
     counts = strand["nsegs"].astype(np.int64) + 1
     if int(counts.sum()) != points.shape[0]:
-        raise GroomFileError(f"{name}: strand nsegs add up to {int(counts.sum())} points; the file has {points.shape[0]}")
+        raise GroomFileError(f"{name}: strand nsegs add up to {int(counts.sum())} points; "
+                             f"the file has {points.shape[0]}")
     attributes = {}
     if {"red", "green", "blue"} <= set(vertex.dtype.names):
-        attributes["Cd"] = (np.stack([vertex["red"], vertex["green"], vertex["blue"]], axis=1) / 255.0).astype(np.float32)
+        rgb = np.stack([vertex["red"], vertex["green"], vertex["blue"]], axis=1)
+        attributes["Cd"] = (rgb / 255.0).astype(np.float32)
     return Groom(points, counts, attributes)
