@@ -257,46 +257,19 @@ def same_slice_distance(
 
 
 @wp.kernel
-def nearest_upper_bounds(
+def same_slice_costs(
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
     longest: wp.array(dtype=wp.float32),
     sample_start: float,
-    # outputs
-    bound: wp.array(dtype=wp.float32),
-):
-    """Per clump, an upper bound of its nearest edge's cost (a min of floats: the same in any order)."""
-    e = wp.tid()
-    a = edge_u[e]
-    b = edge_v[e]
-    d = same_slice_distance(centroid, reach, longest, a, b, sample_start)
-    wp.atomic_min(bound, a, d)
-    wp.atomic_min(bound, b, d)
-
-
-@wp.kernel
-def nearest_edge_costs(
-    edge_u: wp.array(dtype=wp.int32),
-    edge_v: wp.array(dtype=wp.int32),
-    centroid: wp.array2d(dtype=wp.vec3),
-    reach: wp.array(dtype=wp.int32),
-    longest: wp.array(dtype=wp.float32),
-    sample_start: float,
-    window: int,
-    bound: wp.array(dtype=wp.float32),
     # outputs
     cost: wp.array(dtype=wp.float32),
 ):
-    """Edge costs exact where an edge may be the nearest of one of its clumps, and some value above
-    both clumps' bound elsewhere (such an edge is no clump's proposal; it is costed in full once a
-    clump at its end changes). For the first graph, where every curve is its own clump."""
+    """Edge costs judged slice to slice (the first round over single curves)."""
     e = wp.tid()
-    a = edge_u[e]
-    b = edge_v[e]
-    cost[e] = centroid_distance_under(centroid, reach, longest, a, b, sample_start, window,
-                                      wp.max(bound[a], bound[b]), 0)
+    cost[e] = same_slice_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start)
 
 
 @wp.kernel

@@ -244,13 +244,11 @@ class ClumpGraph:
     def _cost_edges(self) -> None:
         self.lowest.fill_(_NO_KEY)
         if self.edge_count and self.nearest_only and self.all_changed:
-            bound = wp.full(self.count, 3.4e38, dtype=wp.float32, device=self.device)
-            wp.launch(ak.nearest_upper_bounds, dim=self.edge_count,
+            # the first graph, every curve alone: its first round needs only each curve's nearest,
+            # judged slice to slice (an upper bound of the full cost, a tenth of its work)
+            wp.launch(ak.same_slice_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start],
-                      outputs=[bound], device=self.device)
-            wp.launch(ak.nearest_edge_costs, dim=self.edge_count,
-                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, bound], outputs=[self.cost], device=self.device)
+                      outputs=[self.cost], device=self.device)
             # inexact costs must not be carried: the next costing recomputes every edge
             self.nearest_only = False
             self.changed.fill_(1)
