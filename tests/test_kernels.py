@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 import warp as wp
-
 from oracles import relative_distance, resample_exact
+from warp_clumps.kernels import neighbours as nk
+
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
-from warp_clumps.kernels import neighbours as nk
 from warp_clumps.labels import connected_components, dense_labels
 from warp_clumps.params import ClumpParams
 
@@ -251,3 +251,42 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
         np.testing.assert_array_equal(boxes[:, 1].max(0), groom.roots.max(0))
         np.testing.assert_array_equal(boxes[:, 2].min(0), pts.min(0))
         np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
+
+
+@pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
+def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout):
+    """Roots on an integer lattice (exact squared distances, many ties), all at one point, every
+    root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly,
+    coincident roots giving the rows that follow in row order."""
+    rng = np.random.default_rng(5)
+    n, k = 600, 9
+    if layout == "lattice":
+        roots = rng.integers(0, 6, (n, 3)).astype(np.float64)
+    elif layout == "one_point":
+        roots = np.full((n, 3), 2.0)
+    elif layout == "duplicated":
+        roots = np.repeat(rng.integers(0, 40, (n // 2, 3)), 2, axis=0).astype(np.float64)
+    else:  # a dense patch of distinct roots (1/1024 units apart) in a sparse lattice
+        roots = np.concatenate([rng.integers(0, 64, (n // 2, 3)).astype(np.float64),
+                                rng.integers(0, 8, (n - n // 2, 3)) / 1024.0 + 30.0])
+    pts = np.repeat(roots, 2, axis=0)
+    pts[1::2] += [0, 0, 1]
+    dg = upload_groom(Groom(pts.astype(np.float32), np.full(n, 2)), device)
+    index, dist2 = nearest_roots(dg, k)
+    local = dg.roots_host.astype(np.float64)
+    d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    rows = np.arange(n)
+    want = np.empty((n, k), np.int64)
+    for r in range(n):
+        # coincident rows: those after r in row order, wrapping; then the rest by (distance, row)
+        same = rows[(local == local[r]).all(axis=1)]
+        ring = np.roll(same, -int(np.flatnonzero(same == r)[0]))[1:k + 1]
+        rest = [j for j in np.lexsort((rows, d2[r])) if not (local[j] == local[r]).all()]
+        want[r] = np.concatenate([ring, rest])[:k]
+    got = index.numpy()
+    # the list is sorted by (distance, row): coincident rows first, in row order
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    np.testing.assert_array_equal(got, np.array([np.array(w)[np.lexsort((w, d2[r, w]))] for r, w in enumerate(want)]))
+    # float32 squared distances (exact on the lattices, rounded in the dense patch)
+    np.testing.assert_allclose(dist2.numpy(), np.take_along_axis(d2, want, axis=1), rtol=1e-6)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
 import os
+import re
 import sys
 import time
 from typing import Sequence
@@ -51,7 +53,8 @@ class _Bar:
         if not self.show_bar:
             return
         filled = int(fraction * 20)
-        sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {time.perf_counter() - self.start:6.1f}s")
+        elapsed = time.perf_counter() - self.start
+        sys.stderr.write(f"\r{stage:<14} [{'#' * filled}{'.' * (20 - filled)}] {elapsed:6.1f}s")
         if fraction >= 1.0:
             sys.stderr.write("\n")
         sys.stderr.flush()
@@ -72,7 +75,8 @@ def _add_parameters(parser: argparse.ArgumentParser) -> None:
             group.add_argument("--generate-binning", choices=BINNINGS, default=value,
                                help=f"{_HELP[f.name]} (default {value})")
             continue
-        group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value, metavar="N" if isinstance(value, int) else "X",
+        group.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value,
+                           metavar="N" if isinstance(value, int) else "X",
                            help=f"{_HELP[f.name]} (default {value})")
 
 
@@ -82,7 +86,8 @@ def _params(args: argparse.Namespace) -> ClumpParams:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warp-clumps", description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
+    parser = argparse.ArgumentParser(prog="warp-clumps",
+                                     description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
@@ -102,7 +107,8 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"],
                            help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
                                 "patch) or curly_hair (helical curls) (default head_hair)")
-        p.add_argument("--mode", choices=MODES, default="select", help="select an existing curve or generate one per clump")
+        p.add_argument("--mode", choices=MODES, default="select",
+                       help="select an existing curve or generate one per clump")
         p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
         p.add_argument("--preview", metavar="PNG", help="write a preview image")
         p.add_argument("--report", metavar="JSON", help="write clump statistics as JSON")
@@ -113,6 +119,55 @@ def _parser() -> argparse.ArgumentParser:
         _add_parameters(p)
     _add_batch_parser(sub)
     return parser
+
+
+def _remove_stale_partials(path: str) -> None:
+    """Remove partial files of ours beside ``path`` left by a process that no longer runs
+    (``.NAME.PID.partial.EXT`` and ``NAME.PID.partial.EXT``)."""
+    directory, base = os.path.split(path)
+    stem = os.path.splitext(base)[0]
+    pattern = re.compile(rf"^(?:\.{re.escape(stem)}|\.?{re.escape(base)})\.(\d+)\.partial(?:\.\w+)?$")
+    try:
+        names = os.listdir(directory or ".")
+    except OSError:
+        return
+    for name in names:
+        match = pattern.match(name)
+        if not match or int(match.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(match.group(1)), 0)
+            continue  # that process still runs: its file is not stale
+        except ProcessLookupError:
+            pass
+        except (PermissionError, OverflowError, OSError):
+            continue
+        with contextlib.suppress(OSError):
+            os.remove(os.path.join(directory, name))
+
+
+def _check_outputs(outputs: dict[str, str], inputs: list[str], make_folder: str | None = None) -> None:
+    """Every output resolved and checked before the job: not an input, not another output, its
+    folder existing (or ``make_folder``, made later) and writable."""
+    seen: dict[str, str] = {}
+    resolved_inputs = [os.path.realpath(i) for i in inputs]
+    for label, path in outputs.items():
+        real = os.path.realpath(path)
+        if real in resolved_inputs or any(os.path.exists(i) and os.path.exists(real) and os.path.samefile(i, real)
+                                          for i in inputs):
+            raise GroomError(f"{path}: the {label} would overwrite the input")
+        if real in seen:
+            raise GroomError(f"{path}: the {label} and the {seen[real]} are the same file")
+        seen[real] = label
+        if os.path.isdir(real):
+            raise GroomError(f"{path}: the {label} is a folder")
+        folder = os.path.dirname(real)
+        if make_folder is not None and folder == os.path.realpath(make_folder) and not os.path.exists(folder):
+            folder = os.path.dirname(folder)
+        if not os.path.isdir(folder):
+            raise GroomError(f"{path}: the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise GroomError(f"{path}: the folder {folder} is not writable")
 
 
 def _version() -> str:
@@ -140,15 +195,6 @@ def _check_device(device: str, verbose: bool) -> None:
         if str(device).startswith("cuda") and wp.get_cuda_device_count() == 0:
             hint = "; Warp finds no CUDA device on this machine (no NVIDIA driver or GPU): use --device cpu"
         raise GroomError(f"device {device!r} is not available: {exc}{hint}") from None
-
-
-def _check_folders(paths: list[str | None]) -> None:
-    """Refuse, before the groom is read, an output whose folder does not exist."""
-    for path in paths:
-        if path:
-            folder = os.path.dirname(os.path.abspath(path))
-            if not os.path.isdir(folder):
-                raise GroomError(f"{path}: the folder {folder} does not exist")
 
 
 def _size_histogram(sizes) -> dict[str, list[int]]:
@@ -193,34 +239,72 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     clump_attribute = getattr(args, "clump_attribute", None)
     args.clump_attribute = clump_attribute or "clumpid"
     params = _params(args)
-    _check_folders([getattr(args, "output", None), args.preview, args.report])
-    _check_device(args.device, args.verbose)
+    make_folder = None
     if args.command == "demo":
-        os.makedirs(args.output_dir, exist_ok=True)
-        groom = make_groom(args.kind, args.curves).groom
+        if args.curves < 1:
+            raise GroomError(f"--curves {args.curves}: the demo needs at least one curve")
+        make_folder = args.output_dir
         output = os.path.join(args.output_dir, "demo.usda")
         preview = args.preview or os.path.join(args.output_dir, "demo.png")
+        inputs: list[str] = []
     else:
         output = args.output
         if not output.lower().endswith((".usd", ".usda", ".usdc", ".npz")):
             raise GroomError(f"{output}: the output must end in .usd, .usda, .usdc or .npz")
-        if os.path.abspath(output) == os.path.abspath(args.input):
-            raise GroomError(f"{output}: the output would overwrite the input")
-        groom = read_groom(args.input, prim=args.prim, time=args.time)
+        usd_input = args.input.lower().endswith((".usd", ".usda", ".usdc"))
+        if not usd_input and (args.prim is not None or args.time is not None):
+            raise GroomError(f"{args.input}: --prim and --time apply to USD input only")
         preview = args.preview
+        inputs = [args.input]
+    outputs = {"output": output}
+    if preview:
+        outputs["preview"] = preview
+    if args.report:
+        outputs["report"] = args.report
+    _check_outputs(outputs, inputs, make_folder)
+    _check_device(args.device, args.verbose)
+    bar("read", 0.0)
+    if args.command == "demo":
+        groom = make_groom(args.kind, args.curves).groom
+    else:
+        groom = read_groom(args.input, prim=args.prim, time=args.time)
+    bar("read", 1.0)
     bar.say(f"{groom.curve_count} curves, {groom.point_count} points on {args.device}")
     started = time.perf_counter()
     result = extract_clumps(groom, device=args.device, params=params,
                             clump_ids=True if clump_attribute else None, progress=bar)
     elapsed = time.perf_counter() - started
-    if output.lower().endswith(".npz"):
-        write_npz(output, groom, result)
-    else:
-        write_usd(output, groom, result)
-    if preview:
-        write_preview(preview, groom, result)
-    if args.report:
-        _write_report(args.report, result, params, elapsed, groom.curve_count)
+    if make_folder is not None:
+        os.makedirs(make_folder, exist_ok=True)
+    for path in outputs.values():
+        _remove_stale_partials(path)
+    # every file is written beside its target under a partial name, and renamed over the targets
+    # only once all of them were written: a failure leaves none of them
+    partial = {label: os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.{os.getpid()}.partial"
+                                   f"{os.path.splitext(path)[1]}") for label, path in outputs.items()}
+    try:
+        bar("write", 0.0)
+        if output.lower().endswith(".npz"):
+            write_npz(partial["output"], groom, result)
+        else:
+            write_usd(partial["output"], groom, result)
+        if preview:
+            bar("write", 0.5)
+            write_preview(partial["preview"], groom, result)
+        if args.report:
+            try:
+                _write_report(partial["report"], result, params, elapsed, groom.curve_count)
+            except OSError as exc:
+                raise GroomError(f"{args.report}: could not write the report: {exc}") from None
+        for label, path in outputs.items():
+            os.replace(partial[label], path)
+        bar("write", 1.0)
+    except OSError as exc:
+        raise GroomError(f"could not write the outputs: {exc}") from None
+    finally:
+        for temp in partial.values():
+            with contextlib.suppress(OSError):
+                os.remove(temp)
     bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {output}"
             + (f" and {preview}" if preview else ""))
     return 0
@@ -309,7 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # any other failure is still one line unless --debug
         if debug:
             raise
-        print(f"warp-clumps: internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)", file=sys.stderr)
+        print(f"warp-clumps: internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)",
+              file=sys.stderr)
         return 1
 
 

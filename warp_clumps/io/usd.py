@@ -3,76 +3,65 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+import struct
 
 import numpy as np
 
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
+from . import usd_stage
+from .usd_stage import GUIDES_ROLE_KEY, READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
 
 __all__ = ["GUIDES_ROLE_KEY", "read_usd", "write_usd"]
 
-# customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
-# such prims unless one is named with prim=, so reading an output gives back the groom alone
-GUIDES_ROLE_KEY = "warp_clumps:role"
 # primvars that describe input curves (their guide): not carried onto the guides prim when a groom
 # read from an earlier output brings them along as curve attributes
 _INPUT_CURVE_RESULTS = ("guideid", "guide", "guide_curve_index")
+
+
+def _check_layer_file(path: str) -> bool:
+    """What can be checked before usd-core opens the file: text layers must be UTF-8, and a crate
+    file's table of contents and sections must lie inside the file. Returns whether it is text."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(88)
+        if head.startswith(b"PXR-USDC"):
+            if size < 24:
+                raise GroomFileError(f"{path}: byte 0: a USD crate file needs a 24-byte header; "
+                                     f"the file is {size} bytes")
+            (toc,) = struct.unpack_from("<Q", head, 16)
+            if toc + 8 > size:
+                raise GroomFileError(f"{path}: byte 16: table of contents at byte {toc} lies outside the "
+                                     f"{size}-byte file")
+            f.seek(toc)
+            (sections,) = struct.unpack("<Q", f.read(8))
+            if sections * 32 > size - toc - 8:
+                raise GroomFileError(f"{path}: byte {toc}: {sections} sections do not fit in the file")
+            table = f.read(32 * sections)
+            for i in range(sections):
+                name = table[32 * i:32 * i + 16].split(b"\0")[0].decode("ascii", "replace")
+                start, length = struct.unpack_from("<qq", table, 32 * i + 16)
+                if start < 0 or length < 0 or start + length > size:
+                    raise GroomFileError(f"{path}: byte {toc + 8 + 32 * i}: section {name!r} ({length} bytes at "
+                                         f"byte {start}) lies outside the {size}-byte file")
+        elif head.startswith(b"#usda"):
+            f.seek(0)
+            try:
+                f.read().decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise GroomFileError(f"{path}: byte {exc.start}: a .usda text layer must be UTF-8; "
+                                     f"found byte 0x{exc.object[exc.start]:02x}") from None
+            return True
+        elif not head.startswith(b"PK\x03\x04"):
+            raise GroomFileError(f"{path}: byte 0: expected a USD layer ('#usda' text, 'PXR-USDC' crate or a .usdz "
+                                 f"zip), found {head[:8]!r}")
+    return False
 
 
 def _pxr():
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # imported lazily: usd-core is heavy to import
 
     return Gf, Sdf, Usd, UsdGeom, Vt
-
-
-def _read_prim(UsdGeom, cache, code, p):
-    """Points in world space, counts and primvars of one BasisCurves prim (None if it is empty)."""
-    constants: dict[str, Any] = {}
-    curves = UsdGeom.BasisCurves(p)
-    pts = curves.GetPointsAttr().Get(code)
-    counts = curves.GetCurveVertexCountsAttr().Get(code)
-    if pts is None or counts is None or len(counts) == 0:
-        return None
-    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
-    counts = np.asarray(counts, dtype=np.int64)
-    if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
-        raise GroomFileError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
-                             f"but it has {pts.shape[0]} points")
-    if not np.isfinite(pts).all():
-        bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
-        raise GroomFileError(f"prim {p.GetPath()}: point {bad} is not finite ({pts[bad].tolist()})")
-    matrix = np.asarray(cache.GetLocalToWorldTransform(p), dtype=np.float64)
-    if not np.isfinite(matrix).all():
-        raise GroomFileError(f"prim {p.GetPath()}: its local-to-world transform is not finite")
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            world = pts @ matrix[:3, :3] + matrix[3, :3]
-        except FloatingPointError:
-            world = None
-    if world is None or np.abs(world).max() > np.finfo(np.float32).max:
-        raise GroomFileError(f"prim {p.GetPath()}: its points overflow float32 once transformed to world space")
-    pa: dict[str, np.ndarray] = {}
-    ca: dict[str, np.ndarray] = {}
-    widths = curves.GetWidthsAttr().Get(code)
-    if widths is not None and len(widths) == pts.shape[0]:
-        pa["width"] = np.asarray(widths, dtype=np.float32)
-    for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
-        name = pv.GetPrimvarName()
-        value = pv.ComputeFlattened(code)
-        if value is None:
-            continue
-        array = np.asarray(value)
-        if array.dtype == object:
-            array = np.asarray([str(v) for v in value])
-        interp = pv.GetInterpolation()
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
-            pa[name] = array
-        elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
-            ca[name] = array
-        elif interp == UsdGeom.Tokens.constant:
-            constants[name] = array.tolist() if array.ndim else array.item()
-    return world, counts, pa, ca, constants
 
 
 def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -> Groom:
@@ -82,8 +71,8 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
     ``warp_clumps:role = "guides"``) is skipped unless ``prim`` names it, so an
     output reads back as the groom it was made from, with the result's
     primvars (``clumpid``, ``guideid``, ``guide``, ``guide_curve_index``,
-    ``displayColor``) as curve attributes. Points are taken in world space (each prim's local-to-world transform
-    applied) at ``time`` (default: the default time code). Vertex and varying
+    ``displayColor``) as curve attributes. Points are taken in world space
+    (each prim's local-to-world transform applied) at ``time`` (default: the default time code). Vertex and varying
     primvars become point attributes, uniform primvars curve attributes
     (kept where every prim has them with the same shape); ``widths`` becomes
     ``width``. Cubic curves are read as their control points. The groom's
@@ -91,85 +80,111 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
     curves came from which prim, so :func:`write_usd` writes results back onto
     the same prims.
 
+    A text layer is read in this process; a crate (binary) layer, whose
+    corrupt counts usd-core trusts, in a child process of its own (forked from
+    a server that imported usd-core once) under an address-space cap of
+    ``READ_MEMORY_PER_FILE_BYTE`` bytes per byte of file (at least 512 MiB).
+
     Raises:
         GroomFileError: The file does not open, holds no curves, or a prim's
-            counts do not match its points.
+            counts do not match its points; a crate file that crashes usd-core
+            or needs more memory than the cap.
     """
-    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise GroomFileError(f"{path}: not a readable USD file: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}") from None
-    if stage is None:
-        raise GroomFileError(f"{path}: not a readable USD file")
-    code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
-    if prim is not None:
-        found = stage.GetPrimAtPath(prim)
-        if not found or not found.IsA(UsdGeom.BasisCurves):
-            raise GroomFileError(f"{path}: no BasisCurves prim at {prim}")
-        prims = [found]
-    else:
-        curve_prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
-        prims = [p for p in curve_prims if p.GetCustomDataByKey(GUIDES_ROLE_KEY) != "guides"]
-        if curve_prims and not prims:
-            names = ", ".join(str(p.GetPath()) for p in curve_prims)
-            raise GroomFileError(f"{path}: its only BasisCurves prims are guides written by warp-clumps "
-                                 f"({names}); name one with prim= to read it")
-    if not prims:
-        raise GroomFileError(f"{path}: the stage has no BasisCurves prim")
-    cache = UsdGeom.XformCache(code)
-    all_points, all_counts, sources = [], [], []
-    point_attrs: list[dict[str, np.ndarray]] = []
-    curve_attrs: list[dict[str, np.ndarray]] = []
-    constants: dict[str, Any] = {}
-    curve_start = point_start = 0
-    for p in prims:
+    path = os.fspath(path)
+    is_text = _check_layer_file(path)
+    too_big = (f"{path}: reading it needs more memory than a file of its size can describe "
+               f"({READ_MEMORY_PER_FILE_BYTE} bytes per byte): a count in it is corrupt")
+    if is_text:
         try:
-            prim_data = _read_prim(UsdGeom, cache, code, p)
-        except GroomFileError as exc:
-            raise GroomFileError(f"{path}: {exc}") from None
-        except Exception as exc:  # a prim whose attributes have unexpected types or shapes
-            raise GroomFileError(f"{path}: prim {p.GetPath()}: unreadable curves: {exc}") from None
-        if prim_data is None:
-            continue
-        world, counts, pa, ca, prim_constants = prim_data
-        constants.update(prim_constants)
-        all_points.append(world)
-        all_counts.append(counts)
-        point_attrs.append(pa)
-        curve_attrs.append(ca)
-        sources.append({"path": str(p.GetPath()), "curve_start": curve_start, "curve_count": int(counts.size),
-                        "point_start": point_start, "point_count": int(world.shape[0])})
-        curve_start += int(counts.size)
-        point_start += int(world.shape[0])
-    if not all_points:
-        raise GroomFileError(f"{path}: the stage's BasisCurves prims hold no curves")
-
-    def merged(dicts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        names = set(dicts[0]).intersection(*dicts[1:]) if dicts else set()
-        out = {}
-        for name in sorted(names):
-            shapes = {d[name].shape[1:] for d in dicts}
-            kinds = {d[name].dtype.kind for d in dicts}
-            if len(shapes) == 1 and len(kinds) == 1:
-                out[name] = np.concatenate([d[name] for d in dicts])
-        return out
-
-    metadata = {
-        "source": str(path),
-        "source_format": "usd",
-        "prims": sources,
-        "up_axis": str(UsdGeom.GetStageUpAxis(stage)),
-        "meters_per_unit": float(UsdGeom.GetStageMetersPerUnit(stage)),
-        "constants": constants,
-    }
+            points, counts, pa, ca, metadata = read_stage(path, prim, time)
+        except StageError as exc:
+            raise GroomFileError(str(exc)) from None
+        except MemoryError:
+            raise GroomFileError(too_big) from None
+    else:
+        points, counts, pa, ca, metadata = _read_in_child(path, prim, time, too_big)
     try:
-        return Groom(np.concatenate(all_points).astype(np.float32), np.concatenate(all_counts),
-                     merged(point_attrs), merged(curve_attrs), metadata)
+        return Groom(points, counts, pa, ca, metadata)
     except GroomFileError:
         raise
     except GroomError as exc:
         raise GroomFileError(f"{path}: {exc}") from None
+
+
+_forkserver = None
+# peak RSS in bytes of the last reader child (where it could say), for benchmarks/attack.py
+last_reader_peak_rss = 0
+
+
+def _reader_context():
+    """A multiprocessing forkserver that has imported usd-core once, so each read forks in a few
+    milliseconds; None where there is none (then a fresh interpreter reads)."""
+    global _forkserver
+    if _forkserver is None:
+        try:
+            import multiprocessing
+
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(["warp_clumps.io.usd_stage", "pxr.Usd", "pxr.UsdGeom", "pxr.Work"])
+            _forkserver = context
+        except ValueError:  # no forkserver on this platform
+            _forkserver = False
+    return _forkserver or None
+
+
+def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str):
+    """Crate (binary) and other non-text layers are read in a child process of their own, under a
+    memory cap: usd-core trusts counts in them and can crash on a corrupt one."""
+    import json
+    import tempfile
+
+    global last_reader_peak_rss
+    with tempfile.TemporaryDirectory(prefix="warp_clumps_usd_") as tmp:
+        out = os.path.join(tmp, "stage.npz")
+        code = _run_reader(path, prim, time, out)
+        try:
+            with open(out + ".rss") as f:
+                last_reader_peak_rss = int(f.read())
+        except (OSError, ValueError):
+            last_reader_peak_rss = 0
+        if code == usd_stage.EXIT_STAGE_ERROR:
+            with open(out + ".txt") as f:
+                raise GroomFileError(f.read().strip())
+        if code == usd_stage.EXIT_MEMORY:
+            raise GroomFileError(too_big)
+        if code != 0 or not os.path.isfile(out):
+            how = f"signal {-code}" if code < 0 else f"exit {code}"
+            raise GroomFileError(f"{path}: usd-core failed reading it ({how}): the file is corrupt")
+        with np.load(out, allow_pickle=False) as data:
+            pa = {k[len("point:"):]: data[k] for k in data.files if k.startswith("point:")}
+            ca = {k[len("curve:"):]: data[k] for k in data.files if k.startswith("curve:")}
+            metadata = json.loads(bytes(data["metadata_json"]).decode())
+            return data["points"], data["counts"], pa, ca, metadata
+
+
+def _run_reader(path: str, prim: str | None, time: float | None, out: str) -> int:
+    """Exit code of a reader child (negative: the signal that ended it)."""
+    import multiprocessing
+
+    context = _reader_context()
+    # a daemonic process (a Dask or multiprocessing pool worker) may not have multiprocessing
+    # children: it reads in a fresh interpreter instead
+    if context is not None and not multiprocessing.current_process().daemon:
+        try:
+            child = context.Process(target=usd_stage.child_entry, args=(path, prim, time, out), daemon=True)
+            child.start()
+            child.join()
+            return child.exitcode
+        except (OSError, RuntimeError):  # the server could not start: read in a fresh interpreter
+            pass
+    import subprocess
+    import sys
+
+    command = [sys.executable, usd_stage.__file__, path, prim or "", "" if time is None else repr(float(time)), out]
+    try:
+        return subprocess.run(command, capture_output=True, check=False).returncode
+    except OSError as exc:
+        raise GroomFileError(f"{path}: could not start the USD reader process: {exc}") from None
 
 
 def _vt_array(values: np.ndarray):
@@ -250,6 +265,26 @@ def _result_primvars(curves, result, start: int, stop: int) -> None:
     _set_primvar(curves, "displayColor", result.clump_color[clump], UsdGeom.Tokens.uniform)
 
 
+def check_result(groom: Groom, result) -> None:
+    """Raise GroomError unless ``groom`` is a Groom and ``result`` a ClumpResult of as many curves."""
+    if not isinstance(groom, Groom):
+        raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
+    missing = [name for name in ("clumpid", "guideid", "is_guide", "guides", "clump_color", "params")
+               if not hasattr(result, name)]
+    if result is None or missing:
+        raise GroomError(f"expected a warp_clumps.ClumpResult to write, got {type(result).__name__}")
+    if np.shape(result.clumpid) != (groom.curve_count,):
+        raise GroomError(f"the result has {np.shape(result.clumpid)} clump ids but the groom has "
+                         f"{groom.curve_count} curves: it belongs to another groom")
+
+
+def refuse_source(path: str, groom: Groom) -> None:
+    """Raise GroomFileError if ``path`` is the file ``groom`` was read from: it is never replaced."""
+    source = groom.metadata.get("source")
+    if isinstance(source, str) and os.path.exists(source) and os.path.exists(path) and os.path.samefile(path, source):
+        raise GroomFileError(f"{path}: is the file the groom was read from; the input is never replaced")
+
+
 def write_usd(path: str, groom: Groom, result) -> None:
     """Write the groom with its clumps, and the guides beside it, as USD.
 
@@ -268,11 +303,15 @@ def write_usd(path: str, groom: Groom, result) -> None:
     so a failure leaves no partial file and the input is never touched.
 
     Raises:
-        GroomError: The result does not belong to the groom.
-        GroomFileError: The output cannot be written.
+        GroomError: The groom is not a Groom, the result not a ClumpResult, or
+            it does not belong to the groom.
+        GroomFileError: The output cannot be written, or it is the file the
+            groom was read from.
     """
-    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     path = os.fspath(path)
+    check_result(groom, result)
+    refuse_source(path, groom)
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     if result.clumpid.shape[0] != groom.curve_count:
         raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
                          f"{groom.curve_count} curves: it belongs to another groom")
