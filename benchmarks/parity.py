@@ -19,7 +19,6 @@ import os
 import sys
 
 import numpy as np
-
 from common import DATA, device_name, quiet_warp
 
 

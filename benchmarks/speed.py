@@ -23,7 +23,6 @@ import tempfile
 import time
 
 import numpy as np
-
 from common import DATA, commit, device_name, quiet_warp, stamp
 
 HERE = os.path.dirname(os.path.abspath(__file__))

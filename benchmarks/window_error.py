@@ -13,7 +13,6 @@ import argparse
 import sys
 
 import numpy as np
-
 from common import quiet_warp
 
 

@@ -5,7 +5,6 @@ import pytest
 import warp as wp
 
 import warp_clumps as wc
-
 from warp_clumps import Groom, GroomError, extract_clumps, synthetic
 from warp_clumps.metrics import adjusted_rand_index
 
