@@ -50,7 +50,8 @@ def main() -> None:
     parser.add_argument("--grooms", type=int, default=20)
     parser.add_argument("--curves", type=int, default=20000)
     parser.add_argument("--workers", default="1,2")
-    parser.add_argument("--frames", type=int, default=0, help="frames of an animated groom added to the batch (0: none)")
+    parser.add_argument("--frames", type=int, default=0,
+                        help="frames of an animated groom added to the batch (0: none)")
     parser.add_argument("--animated-curves", type=int, default=20000)
     parser.add_argument("--json")
     args = parser.parse_args()

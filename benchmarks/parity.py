@@ -86,7 +86,8 @@ def main() -> int:
         same_ids = np.array_equal(got["clumpid"], other["clumpid"])
         same_guides = np.array_equal(got["guideid"], other["guideid"])
         same_generated = np.array_equal(got["generated_clumpid"], other["generated_clumpid"])
-        point_gap = float(np.abs(got["generated_points"] - other["generated_points"]).max()) if same_generated else float("nan")
+        point_gap = (float(np.abs(got["generated_points"] - other["generated_points"]).max())
+                     if same_generated else float("nan"))
         width_gap = float(np.abs(got["clump_width"] - other["clump_width"]).max()) if same_guides else float("nan")
         radius_gap = float(np.abs(got["clump_radius"] - other["clump_radius"]).max()) if same_guides else float("nan")
         spread_gap = (float(np.abs(got["member_distance"] - other["member_distance"]).max())
@@ -94,7 +95,8 @@ def main() -> int:
         ok = same_ids and same_guides and same_generated
         failures += not ok
         print(f"{name}: clump ids {'identical' if same_ids else 'DIFFER'}, selected guides "
-              f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids {'identical' if same_generated else 'DIFFER'}; "
+              f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids "
+              f"{'identical' if same_generated else 'DIFFER'}; "
               f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}, radius max gap "
               f"{radius_gap:.2e}, member distance max gap {spread_gap:.2e}")
     if args.save:

@@ -35,7 +35,8 @@ def main() -> int:
         for peer, marker in (("quickbundles", "s--"), ("dbscan", "^--")):
             points = [(r["curves"], r["peers"][peer]["seconds"]) for r in rows if r.get("peers", {}).get(peer)]
             if points:
-                ax.plot(*zip(*points), marker, label=f"{'DIPY QuickBundles' if peer == 'quickbundles' else 'scikit-learn DBSCAN'} (CPU)")
+                ax.plot(*zip(*points), marker,
+                        label=f"{'DIPY QuickBundles' if peer == 'quickbundles' else 'scikit-learn DBSCAN'} (CPU)")
     top = max(max(line.get_xdata()) for line in ax.get_lines())
     low = min(min(line.get_xdata()) for line in ax.get_lines())
     ax.set_xscale("log")

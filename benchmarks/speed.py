@@ -195,7 +195,8 @@ def main() -> int:
     parser.add_argument("--sizes", default="10000,100000,1000000")
     parser.add_argument("--points", type=int, default=32, help="points per synthetic curve")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--peers", action="store_true", help="also run QuickBundles and DBSCAN (CPU, up to 100k curves)")
+    parser.add_argument("--peers", action="store_true",
+                        help="also run QuickBundles and DBSCAN (CPU, up to 100k curves)")
     parser.add_argument("--cold", action="store_true", help="measure cold start in subprocesses")
     parser.add_argument("--json", help="write the figures here")
     args = parser.parse_args()
@@ -233,7 +234,8 @@ def main() -> int:
         resident_text = " ".join(f"{k}={v:.4f}" for k, v in resident_stages.items())
         print(f"{name:<22} {groom.curve_count:>8} {groom.point_count:>9} {seconds:>8.4f} "
               f"{seconds / groom.curve_count * 1e6:>8.2f} {resident:>10.4f} {peak / input_bytes:>7.2f} "
-              f"{'' if ari is None else f'{ari:.3f}':>6}  {stage_text}\n{'':>22}   resident: {resident_text}", flush=True)
+              f"{'' if ari is None else f'{ari:.3f}':>6}  {stage_text}\n{'':>22}   resident: {resident_text}",
+              flush=True)
         if args.peers and truth is not None and groom.curve_count <= 100000:
             peers = run_peers(groom, truth, adjusted_rand_index)
             row["peers"] = peers

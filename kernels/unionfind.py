@@ -55,7 +55,8 @@ def mark_smallest_member(label: wp.array(dtype=wp.int32), smallest_member: wp.ar
 
 
 @wp.kernel
-def flag_heads(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32), head: wp.array(dtype=wp.int32)):
+def flag_heads(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32),
+               head: wp.array(dtype=wp.int32)):
     i = wp.tid()
     head[i] = wp.where(smallest_member[label[i]] == i, 1, 0)
 

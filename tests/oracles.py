@@ -12,7 +12,8 @@ def resample_exact(points, counts, samples):
         seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
         arc = np.concatenate([[0], np.cumsum(seg)])
         target = np.linspace(0, arc[-1], samples)
-        out.append(np.stack([np.interp(target, arc, p[:, i]) for i in range(3)], axis=1) if len(p) > 1 else np.repeat(p, samples, 0))
+        out.append(np.stack([np.interp(target, arc, p[:, i]) for i in range(3)], axis=1)
+                   if len(p) > 1 else np.repeat(p, samples, 0))
         lengths.append(arc[-1])
     return np.array(out), np.array(lengths)
 

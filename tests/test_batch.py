@@ -73,7 +73,8 @@ def test_batch_of_twenty_then_resume_after_a_deleted_output(client, grooms, tmp_
     assert len(lines) == GROOMS
     for entry in lines:
         assert entry["status"] == "ok" and entry["attempts"] == 1
-        assert entry["input_size"] == os.path.getsize(entry["input"]) and entry["input_sha256"] == sha256(entry["input"])
+        assert (entry["input_size"] == os.path.getsize(entry["input"])
+                and entry["input_sha256"] == sha256(entry["input"]))
         assert entry["output_sha256"] == sha256(entry["output"])
         assert entry["settings"]["parameters"] == dataclasses.asdict(wc.ClumpParams())
     # the batch's results are what a direct call gives, item for item (checked on three of them)
@@ -336,7 +337,8 @@ def test_animated_groom_on_the_cluster(client, animated_groom, tmp_path, mode):
     moved = g1.points.astype(np.float64) @ rotation_z(0.04 * 8).T + np.array([2.4, 0.8, 0.0])
     np.testing.assert_allclose(g9.points, moved, atol=1e-5 * scale)
     np.testing.assert_allclose(g9.point_attributes["clumpwidth"], g1.point_attributes["clumpwidth"], atol=1e-5 * scale)
-    np.testing.assert_allclose(g9.curve_attributes["clumpradius"], g1.curve_attributes["clumpradius"], atol=1e-5 * scale)
+    np.testing.assert_allclose(g9.curve_attributes["clumpradius"], g1.curve_attributes["clumpradius"],
+                               atol=1e-5 * scale)
     # a bent frame: the guides follow their members
     g24 = guides_at(out, 24)
     bent = frame_points(groom, 24)

@@ -142,7 +142,8 @@ def test_device_groom_with_host_curve_attributes(groom):
     np.testing.assert_array_equal(got.guides.curve_attributes["density"],
                                   want.guides.curve_attributes["density"])
     with pytest.raises(wc.GroomError, match="curve attribute 'bad' has length 3"):
-        wc.upload_groom(groom.points, curve_vertex_counts=groom.curve_vertex_counts, curve_attributes={"bad": [1, 2, 3]})
+        wc.upload_groom(groom.points, curve_vertex_counts=groom.curve_vertex_counts,
+                        curve_attributes={"bad": [1, 2, 3]})
 
 
 def test_strided_device_points_are_read_as_their_rows():

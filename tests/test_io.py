@@ -106,7 +106,8 @@ def test_npz_round_trip(tmp_path):
 
 @pytest.mark.parametrize("payload, match", [
     (b"HAIX" + bytes(124), "magic"),
-    (b"HAIR" + (100).to_bytes(4, "little") + (10**9).to_bytes(4, "little") + (2).to_bytes(4, "little") + bytes(112), "need"),
+    (b"HAIR" + (100).to_bytes(4, "little") + (10**9).to_bytes(4, "little") + (2).to_bytes(4, "little")
+     + bytes(112), "need"),
     (b"HAIR" + bytes(20), "128-byte header"),
 ])
 def test_bad_hair_files_raise_groom_file_error(tmp_path, payload, match):
@@ -236,7 +237,8 @@ def test_subset_keeps_curves_and_attributes_in_the_given_order():
     np.testing.assert_array_equal(sub.curve_vertex_counts, counts[pick])
     np.testing.assert_array_equal(sub.curve_offsets, np.concatenate([[0], np.cumsum(counts[pick])]))
     np.testing.assert_array_equal(sub.point_attributes["width"],
-                                  np.concatenate([groom.point_attributes["width"][offsets[c]:offsets[c + 1]] for c in pick]))
+                                  np.concatenate([groom.point_attributes["width"][offsets[c]:offsets[c + 1]]
+                                                  for c in pick]))
     np.testing.assert_array_equal(sub.curve_attributes["clumpid"], pick * 7)
     np.testing.assert_array_equal(groom.subset(np.arange(30) == 4).points, points[offsets[4]:offsets[5]])
     np.testing.assert_array_equal(groom.subset([-1, -30]).points, groom.subset([29, 0]).points)

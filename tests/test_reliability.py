@@ -81,7 +81,8 @@ def test_huge_and_tiny_coordinates_give_the_same_partition(scale, offset):
 
     sg = synthetic.head_hair(800, seed=4)
     base = extract_clumps(sg.groom).clumpid
-    moved = Groom((sg.groom.points.astype(np.float64) * scale + offset).astype(np.float32), sg.groom.curve_vertex_counts)
+    moved = Groom((sg.groom.points.astype(np.float64) * scale + offset).astype(np.float32),
+                  sg.groom.curve_vertex_counts)
     got = extract_clumps(moved).clumpid
     # float32 keeps about 7 digits: at 1e6 offsets, positions are quantised to 0.06 units
     assert adjusted_rand_index(base, got) > (0.999 if abs(offset) < 1e5 else 0.9)

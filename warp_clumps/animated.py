@@ -380,7 +380,8 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
     directory, base = os.path.split(os.path.abspath(path))
     stem, ext = os.path.splitext(base)
     if ext.lower() not in (".usd", ".usda", ".usdc"):
-        raise GroomFileError(f"{path}: an animated groom is written as USD: the output must end in .usd, .usda or .usdc")
+        raise GroomFileError(f"{path}: an animated groom is written as USD: "
+                             f"the output must end in .usd, .usda or .usdc")
     if not os.path.isdir(directory):
         raise GroomFileError(f"{path}: the folder {directory} does not exist")
     temp = os.path.join(directory, f".{stem}.{os.getpid()}.partial{ext}")
@@ -441,7 +442,8 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
 
 
 def extract_animated(path: str | os.PathLike | None, output: str | os.PathLike | None = None, *,
-                     frames: Sequence[str | os.PathLike] | None = None, params: ClumpParams | None = None, rest_frame: float | None = None, prim: str | None = None,
+                     frames: Sequence[str | os.PathLike] | None = None, params: ClumpParams | None = None,
+                     rest_frame: float | None = None, prim: str | None = None,
                      device: str = "cpu", clump_ids: Any = None,
                      progress: ProgressCallback = None) -> tuple[RestDecision, list[FrameGuides]]:
     """Clumps of an animated USD groom on its rest frame and guides on every frame, in this process.

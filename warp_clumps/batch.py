@@ -187,7 +187,8 @@ def _read_item_manifest(path: str, output_dir: str, output_format: str, base: Cl
             raise GroomFileError(f"{where}: expected an object with an 'input' path (or 'frames')")
         unknown = sorted(set(record) - _MANIFEST_KEYS)
         if unknown:
-            raise GroomFileError(f"{where}: unknown key '{unknown[0]}'; expected some of {', '.join(sorted(_MANIFEST_KEYS))}")
+            raise GroomFileError(f"{where}: unknown key '{unknown[0]}'; "
+                                 f"expected some of {', '.join(sorted(_MANIFEST_KEYS))}")
         frames = None
         if "frames" in record:
             frames = _frame_files(record["frames"], folder, where)

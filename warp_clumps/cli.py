@@ -320,15 +320,18 @@ def _add_batch_parser(sub) -> None:
     p.add_argument("-o", "--output-dir", required=True, help="folder for the outputs and the manifest")
     p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler (tcp://host:8786); "
                                                          "default: an embedded cluster on this machine")
-    p.add_argument("--workers", type=int, metavar="N", help="embedded cluster: workers (default one per core, or per GPU)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="embedded cluster: workers (default one per core, or per GPU)")
     p.add_argument("--device", default="auto", help="Warp device on each worker: auto (cuda:0 where the worker "
                                                     "sees a GPU, else cpu), cpu or cuda:0 (default auto)")
     p.add_argument("--resume", action="store_true", help="skip items whose output and manifest entry match")
-    p.add_argument("--format", default="usd", choices=["usd", "usda", "usdc", "npz"], help="output format (default usd)")
+    p.add_argument("--format", default="usd", choices=["usd", "usda", "usdc", "npz"],
+                   help="output format (default usd)")
     p.add_argument("--manifest", metavar="JSONL", help="manifest path (default OUTPUT_DIR/warp_clumps_manifest.jsonl)")
     p.add_argument("--rest-frame", type=float, metavar="T", help="animated grooms: time code the clumps are "
                                                                  "decided on (default each groom's first)")
-    p.add_argument("--frames-per-task", type=int, default=8, metavar="N", help="animated grooms: frames per task (default 8)")
+    p.add_argument("--frames-per-task", type=int, default=8, metavar="N",
+                   help="animated grooms: frames per task (default 8)")
     p.add_argument("--prim", help="USD inputs: read only the BasisCurves prim at this path")
     p.add_argument("--clump-attribute", default=None, metavar="NAME",
                    help="use this curve attribute as external clump ids instead of clustering")

@@ -132,8 +132,8 @@ def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
                                  f"available")
             dev = _get_device("cuda" if device is None else device)
             if not dev.is_cuda:
-                raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), but device {device!r} was asked "
-                                 f"for")
+                raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), "
+                                 f"but device {device!r} was asked for")
             return wp.array(value, device=dev)
     except GroomError:
         raise
@@ -153,8 +153,8 @@ def _device_points(value: Any, device: Any) -> wp.array:
     elif raw.dtype == wp.float32 and raw.ndim == 2 and raw.shape[1] == 3 and raw.strides[1] == 4:
         points = wp.from_dlpack(raw, dtype=wp.vec3)
     else:
-        raise GroomError(f"points have shape {tuple(raw.shape)} and dtype {_dtype_name(raw.dtype)}; expected [P, 3] float32 "
-                         f"(the last axis contiguous) or [P] vec3")
+        raise GroomError(f"points have shape {tuple(raw.shape)} and dtype {_dtype_name(raw.dtype)}; "
+                         f"expected [P, 3] float32 (the last axis contiguous) or [P] vec3")
     if device is not None and _get_device(device) != points.device:
         raise GroomError(f"points live on {points.device}, but device {device!r} was asked for; pass a "
                          f"warp_clumps.Groom to copy from host memory, or the arrays on that device")
@@ -378,7 +378,8 @@ def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_
     # float32 difference is the correctly rounded exact difference, as it would be in float64;
     # rounding is monotonic, so the extremes of the differences are the differences of the extremes
     roots_extent = boxes[:, 1].max(axis=0) - origin32
-    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(), np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
+    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(),
+                        np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
     origin = origin32.astype(np.float64)
     origin_vec = wp.vec3(*origin32.tolist())
     # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow

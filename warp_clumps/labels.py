@@ -59,7 +59,8 @@ def dense_labels(label: wp.array) -> tuple[wp.array, int]:
     head_scan = wp.empty(curve_count, dtype=wp.int32, device=device)
     wp.utils.array_scan(head, head_scan, inclusive=True)
     dense = wp.empty(curve_count, dtype=wp.int32, device=device)
-    wp.launch(uf.apply_dense_labels, dim=curve_count, inputs=[label, smallest, head_scan], outputs=[dense], device=device)
+    wp.launch(uf.apply_dense_labels, dim=curve_count, inputs=[label, smallest, head_scan], outputs=[dense],
+              device=device)
     count = int(head_scan[curve_count - 1 : curve_count].numpy()[0])
     return dense, count
 

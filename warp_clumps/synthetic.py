@@ -267,7 +267,8 @@ def curly_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0)
     kk = truth[curve]
     angle = phase[kk] + 2 * np.pi * turns[kk] * s
     ramp = np.clip(s / 0.15, 0, 1)[:, None]
-    axis = centre[kk] + normal[kk] * (length * 0.25 * (1 - np.exp(-5 * s)))[:, None] + down * (length * 0.8 * s)[:, None]
+    axis = (centre[kk] + normal[kk] * (length * 0.25 * (1 - np.exp(-5 * s)))[:, None]
+            + down * (length * 0.8 * s)[:, None])
     helix = helix_r * ramp * (np.cos(angle)[:, None] * e1[kk] + np.sin(angle)[:, None] * e2[kk])
     # members wind around the clump's centre path, closing in on it
     m_angle = member_phase[curve] + 2 * np.pi * turns[kk] * s
