@@ -104,7 +104,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     """
     graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                        nearest_only=min_size > 1)
-    min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=target is not None)
+    min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=target is not None, progress=progress)
     if graph.nearest_only or min_rounds == 0:
         graph.all_changed = True
         graph.nearest_only = False
@@ -339,7 +339,8 @@ class ClumpGraph:
                       outputs=[self.keys, self.key_values], device=device)
         self._rebuild_edges(n)
 
-    def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False) -> int:
+    def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
+                         progress: ProgressCallback = None) -> int:
         """Borůvka rounds until no live clump is under ``min_size`` (or one clump is left). A small
         clump joining a large one from further than ``attach_cost`` is attached (counted, not in the
         centroid). ``pair_first``: small clumps pair among themselves before any joins a large one.
@@ -348,7 +349,11 @@ class ClumpGraph:
         jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
+        start = self.live
         while self.live > 1 and min_size > 1 and rounds < _MAX_ROUNDS:
+            if progress is not None:
+                # the live count falls from every curve towards a minimum-size share of them
+                report(progress, "min size", min(0.99, (start - self.live) / max(start - start / min_size, 1.0)))
             if pair_first:
                 # small clumps pair up among themselves while they can (a budget needs clumps near
                 # the minimum size, not large ones that absorbed their small neighbours)

@@ -257,7 +257,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     device = dg.device
     resampled = resample(dg, params.samples)
     report(progress, "resample", 1.0)
-    neighbour_index, neighbour_dist2 = nearest_roots(dg, params.neighbours)
+    neighbour_index, neighbour_dist2 = nearest_roots(dg, params.neighbours, progress=progress)
     report(progress, "neighbours", 1.0)
     spacing = root_spacing(neighbour_dist2, resampled.length)
     floor = SPACING_FLOOR * spacing
