@@ -314,9 +314,7 @@ def test_mutated_usd_only_raises_groom_file_error(tmp_path, small, ext):
 
 @pytest.fixture()
 def hair_file(tmp_path):
-    data = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ct2hair_samples" / "Bangs_100.hair"
-    if not data.is_file():
-        pytest.skip("shared/data not beside the checkout")
+    data = Path(__file__).resolve().parent / "data" / "ct2hair_samples" / "Bangs_100.hair"
     path = tmp_path / "in.hair"
     path.write_bytes(data.read_bytes())
     return path
