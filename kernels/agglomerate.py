@@ -823,3 +823,14 @@ def apply_reassignment(
     if target != own and size[own] - leaving[own] >= min_size:
         assigned[c] = target
         wp.atomic_add(moved, 0, 1)
+
+
+@wp.kernel
+def round_status(counts: wp.array(dtype=wp.int32), lowest: wp.array(dtype=wp.int64),
+                 status: wp.array(dtype=wp.int64)):
+    """A round's hook counts and the next round's cheapest edge key in one buffer, so the host
+    reads them in one transfer."""
+    status[0] = wp.int64(counts[0])
+    status[1] = wp.int64(counts[1])
+    status[2] = wp.int64(counts[2])
+    status[3] = lowest[0]

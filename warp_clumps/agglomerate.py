@@ -41,6 +41,8 @@ LADDER_STEPS = 8
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
+# edge costs are quantised into keys at this scale (kernels/agglomerate.py COST_SCALE)
+_COST_SCALE = 1.0e7
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
@@ -178,6 +180,7 @@ class ClumpGraph:
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
         self.counts = wp.zeros(3, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
+        self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
         c_count = label.shape[0]
@@ -290,19 +293,23 @@ class ClumpGraph:
                               float(level), float(spread_bound)],
                       outputs=[self.best], device=self.device)
 
-    def _hook(self, mode: int, key_cutoff: int, min_size: int = 0) -> tuple[int, int, int]:
+    def _hook(self, mode: int, key_cutoff: int, min_size: int = 0, read: bool = True) -> tuple[int, int, int]:
         """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs,
-        live clumps under ``min_size`` with no edge to propose along)."""
+        live clumps under ``min_size`` with no edge to propose along), or, with ``read=False``,
+        leaves them on the device (``counts``)."""
         wp.copy(self.parent_before, self.parent)
         self.counts.zero_()
         wp.launch(ak.hook_clumps, dim=self.count,
                   inputs=[self.best, self.edge_u, self.edge_v, self.size, mode, wp.int64(key_cutoff), int(min_size)],
                   outputs=[self.parent, self.mutual_key, self.counts], device=self.device)
+        if not read:
+            return -1, -1, -1
         hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
         return hooks, mutual, stranded
 
-    def _apply(self, mode: int, hooks: int, jumps: int) -> None:
-        """Fold the clumps that hooked into their new clumps and rebuild the graph."""
+    def _apply(self, mode: int, hooks: int | None, jumps: int) -> None:
+        """Fold the clumps that hooked into their new clumps and rebuild the graph (``hooks``: how
+        many hooked, or None when the caller counts them itself)."""
         device = self.device
         for _ in range(jumps):
             wp.launch(ak.jump_parents, dim=self.count, inputs=[self.parent, self.parent_scratch], device=device)
@@ -327,7 +334,8 @@ class ClumpGraph:
                       inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
                               self.spread_before], outputs=[self.spread], device=device)
         self._finish_centroids()
-        self.live -= hooks
+        if hooks is not None:
+            self.live -= hooks
         n = self.edge_count
         self.applied += 1
         if n and mode == 1 and self.applied % _ROUNDS_PER_REBUILD != 0:
@@ -389,36 +397,31 @@ class ClumpGraph:
         wp.launch(ak.finish_spreads, dim=self.count, inputs=[total, self.size, self.parent, inv_quantum],
                   outputs=[self.spread], device=device)
 
-    def lowest_cost(self) -> float | None:
-        """The cheapest edge's cost, or None when no edge is left."""
-        if self.edge_count == 0:
-            return None
-        key = int(self.lowest.numpy()[0])
-        if key == _NO_KEY:
-            return None
-        e = key & 0xFFFFFFFF
-        return float(self.cost[e : e + 1].numpy()[0])
-
     def merge_to(self, threshold: float | None, target: int | None, spread_bound: float,
                  progress: ProgressCallback = None) -> tuple[int, float]:
         """Mutual-nearest rounds up the level ladder: stop once the level passes ``threshold``, or
         (with ``target``, ignoring threshold and guard) once ``target`` clumps are left.
-        Returns (rounds, last level)."""
+        Returns (rounds, last level).
+
+        One host read a round (between sorted rebuilds of the edge list): the round's hook count
+        and the next round's cheapest edge come back together, and the level is read from that
+        edge's key (its cost to 1e-7 of a length)."""
         rounds = 0
         level = 0.0
         start = self.live
         bound = spread_bound if target is None else 3.4e38
+        lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
         while self.live > 1 and (target is None or self.live > target) and rounds < _MAX_ROUNDS:
-            cost = self.lowest_cost()
-            if cost is None:
+            if lowest == _NO_KEY:
                 if target is None:
                     break
                 before = self.edge_count
                 self.add_isolated_edges(0, all_live=True)
                 if self.edge_count == before:
                     break
+                lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
                 continue
-            level = max(level, ladder_level(cost))
+            level = max(level, ladder_level((lowest >> 32) / _COST_SCALE))
             if threshold is not None and level > threshold:
                 break
             self._propose(1, 0, level, bound)
@@ -431,11 +434,14 @@ class ClumpGraph:
                     need = self.live - target
                     cutoff = int(self.keys[need - 1 : need].numpy()[0])
                 wp.copy(self.parent, self.parent_before)
-            hooks, _, _ = self._hook(1, cutoff)
+            self._hook(1, cutoff, read=False)
+            # merges are applied before their count is known (a round with none changes nothing)
+            self._apply(1, None, 1)
+            wp.launch(ak.round_status, dim=1, inputs=[self.counts, self.lowest, self.status], device=self.device)
+            hooks, _, _, lowest = (int(v) for v in self.status.numpy())
+            self.live -= hooks
             rounds += 1
-            if hooks:
-                self._apply(1, hooks, 1)
-            else:
+            if hooks == 0:
                 # every pair within the level broke the guard: go up one rung
                 level = 2.0 ** (1.0 / LADDER_STEPS) * level
                 if threshold is not None and level > threshold:
