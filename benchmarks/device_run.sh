@@ -13,8 +13,9 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu
 # since at most 8 files come back from $OUT
 timeout 300 python3 device_input.py --device cuda:0 --sizes "${RESIDENT_SIZES:-10000,100000,1000000}" --host-sizes "${HOST_SIZES:-1000000}" --repeats 5 > "$OUT/device_input.txt" 2>&1
 # from outside the tree: at the repository root the source warp_clumps/ (with no kernels subpackage,
-# which only the install maps) would shadow the installed package
-(repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider "$repo/tests/test_device_input.py" "$repo/tests/test_cuda.py" >> "$OUT/device_input.txt" 2>&1)
+# which only the install maps) would shadow the installed package; -k cuda: that Warp has no CPU
+# compiler
+(repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k cuda "$repo/tests/test_device_input.py" "$repo/tests/test_cuda.py" >> "$OUT/device_input.txt" 2>&1)
 timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
 timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 for curves in ${PROFILE_SIZES:-1000000 100000}; do
