@@ -124,39 +124,22 @@ def finish_clump_centroids(
 
 
 @wp.func
-def mean_distance_to_centroid_line(
-    centroid: wp.array2d(dtype=wp.vec3),
-    reach: wp.array(dtype=wp.int32),
-    a: int,
-    b: int,
-    extent: int,
-    sample_start: float,
-    window: int,
-) -> float:
-    """Mean distance from clump ``a``'s first ``extent`` centroid slices (from ``sample_start`` of that
-    extent on) to
-    clump ``b``'s centroid polyline, searching ``b``'s segments within ``window`` slices of the same
-    index (0: all), so paths that wind or stretch a little still match."""
-    na = extent
-    nb = reach[b]
-    first = wp.clamp(int(wp.ceil(sample_start * float(na - 1) - 1.0e-6)), 0, na - 1)
-    total = float(0.0)
-    for j in range(first, na):
-        p = centroid[a, j]
-        best = float(3.4e38)
-        if nb == 1:
-            best = wp.length_sq(p - centroid[b, 0])
-        else:
-            lo = int(0)
-            hi = nb - 2
-            if window > 0:
-                centre = wp.min(j, nb - 2)
-                lo = wp.max(0, centre - window)
-                hi = wp.min(nb - 2, centre + window)
-            for s in range(lo, hi + 1):
-                best = wp.min(best, point_segment_dist2(p, centroid[b, s], centroid[b, s + 1]))
-        total += wp.sqrt(best)
-    return total / float(na - first)
+def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, count: int, j: int, window: int) -> float:
+    """Distance from ``p`` to the polyline ``path[row, :count]``, searching the segments within
+    ``window`` of index ``j`` (0: all), so paths that wind or stretch a little still match."""
+    best = float(3.4e38)
+    if count == 1:
+        best = wp.length_sq(p - path[row, 0])
+    else:
+        lo = int(0)
+        hi = count - 2
+        if window > 0:
+            centre = wp.min(j, count - 2)
+            lo = wp.max(0, centre - window)
+            hi = wp.min(count - 2, centre + window)
+        for s in range(lo, hi + 1):
+            best = wp.min(best, point_segment_dist2(p, path[row, s], path[row, s + 1]))
+    return wp.sqrt(best)
 
 
 @wp.func
@@ -205,20 +188,7 @@ def centroid_distance_under(
         for j in range(first, n):
             if total > budget:
                 return total / norm
-            p = centroid[p_clump, j]
-            best = float(3.4e38)
-            if nq == 1:
-                best = wp.length_sq(p - centroid[q_clump, 0])
-            else:
-                lo = int(0)
-                hi = nq - 2
-                if window > 0:
-                    centre = wp.min(j, nq - 2)
-                    lo = wp.max(0, centre - window)
-                    hi = wp.min(nq - 2, centre + window)
-                for s in range(lo, hi + 1):
-                    best = wp.min(best, point_segment_dist2(p, centroid[q_clump, s], centroid[q_clump, s + 1]))
-            total += wp.sqrt(best)
+            total += distance_to_path(centroid[p_clump, j], centroid, q_clump, nq, j, window)
     return total / norm
 
 
@@ -722,20 +692,7 @@ def member_distance_to_clump(
     first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
     total = float(0.0)
     for j in range(first, n):
-        p = slice_samples[c, j]
-        best = float(3.4e38)
-        if nq == 1:
-            best = wp.length_sq(p - centroid[k, 0])
-        else:
-            lo = int(0)
-            hi = nq - 2
-            if window > 0:
-                centre = wp.min(j, nq - 2)
-                lo = wp.max(0, centre - window)
-                hi = wp.min(nq - 2, centre + window)
-            for s in range(lo, hi + 1):
-                best = wp.min(best, point_segment_dist2(p, centroid[k, s], centroid[k, s + 1]))
-        total += wp.sqrt(best)
+        total += distance_to_path(slice_samples[c, j], centroid, k, nq, j, window)
     forward = total / float(n - first)
     if full_extent == 0:
         return forward / wp.max(longest[k], 1.0e-30)
@@ -744,20 +701,7 @@ def member_distance_to_clump(
     first_k = wp.clamp(int(wp.ceil(sample_start * float(nq - 1) - 1.0e-6)), 0, nq - 1)
     back = float(0.0)
     for j in range(first_k, nq):
-        p = centroid[k, j]
-        best = float(3.4e38)
-        if n == 1:
-            best = wp.length_sq(p - slice_samples[c, 0])
-        else:
-            lo = int(0)
-            hi = n - 2
-            if window > 0:
-                centre = wp.min(j, n - 2)
-                lo = wp.max(0, centre - window)
-                hi = wp.min(n - 2, centre + window)
-            for s in range(lo, hi + 1):
-                best = wp.min(best, point_segment_dist2(p, slice_samples[c, s], slice_samples[c, s + 1]))
-        back += wp.sqrt(best)
+        back += distance_to_path(centroid[k, j], slice_samples, c, n, j, window)
     return 0.5 * (forward + back / float(nq - first_k)) / wp.max(longest[k], 1.0e-30)
 
 
