@@ -13,6 +13,7 @@ import sys
 import time
 from typing import Sequence
 
+from . import synthetic
 from .errors import GroomError
 from .params import BINNINGS, MODES, ClumpParams
 
@@ -104,9 +105,10 @@ def _parser() -> argparse.ArgumentParser:
         else:
             p.add_argument("-o", "--output-dir", default="warp_clumps_demo", help="folder for demo.usda and demo.png")
             p.add_argument("--curves", type=int, default=20000, help="curves in the demo groom (default 20000)")
-            p.add_argument("--kind", default="head_hair", choices=["head_hair", "flat_fur", "curly_hair"],
+            p.add_argument("--kind", default="head_hair", choices=list(synthetic.KINDS),
                            help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
-                                "patch) or curly_hair (helical curls) (default head_hair)")
+                                "patch), curly_hair (helical curls), partial_fur (fur whose tips close in only "
+                                "partly) or sparse_guides (a few hundred guide-like strands) (default head_hair)")
         p.add_argument("--mode", choices=MODES, default="select",
                        help="select an existing curve or generate one per clump")
         p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
