@@ -778,3 +778,103 @@ def round_status(counts: wp.array(dtype=wp.int32), lowest: wp.array(dtype=wp.int
     status[1] = wp.int64(counts[1])
     status[2] = wp.int64(counts[2])
     status[3] = lowest[0]
+
+
+# -- the merge rounds as one device loop (wp.capture_while): every decision read on the device --
+
+
+@wp.func
+def quantize_cost(cost: float) -> wp.int64:
+    q = wp.int64(LARGEST_COST_Q)
+    if cost * COST_SCALE < 2147483647.0:
+        q = wp.int64(cost * COST_SCALE)
+    return q
+
+
+@wp.kernel
+def fill_int64(values: wp.array(dtype=wp.int64), value: wp.int64):
+    values[wp.tid()] = value
+
+
+@wp.kernel
+def fill_int32(values: wp.array(dtype=wp.int32), value: int):
+    values[wp.tid()] = value
+
+
+@wp.kernel
+def copy_int32(source: wp.array(dtype=wp.int32), target: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    target[i] = source[i]
+
+
+@wp.kernel
+def copy_float32(source: wp.array(dtype=wp.float32), target: wp.array(dtype=wp.float32)):
+    i = wp.tid()
+    target[i] = source[i]
+
+
+@wp.kernel
+def propose_merges_at_rung(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    rung_q: wp.array(dtype=wp.int64),
+    level: wp.array(dtype=wp.int32),
+    spread_bound: float,
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Mode 1 of :func:`propose_merges` with the level read on the device: an edge is eligible when
+    its quantised cost is at most the current rung's."""
+    e = wp.tid()
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    d = cost[e]
+    if quantize_cost(d) > rung_q[level[0]]:
+        return
+    if merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound:
+        return
+    key = pack_edge_key(d, e)
+    wp.atomic_min(best, a, key)
+    wp.atomic_min(best, b, key)
+
+
+@wp.kernel
+def finish_merge_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
+                       rounds: wp.array(dtype=wp.int32), level: wp.array(dtype=wp.int32)):
+    """Count the round's merges; a round with none (every eligible pair broke the guard) goes up a rung."""
+    live[0] = live[0] - counts[0]
+    rounds[0] = rounds[0] + 1
+    if counts[0] == 0:
+        level[0] = level[0] + 1
+
+
+@wp.kernel
+def choose_rung(
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    max_rounds: int,
+    # outputs
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+):
+    """The next round's rung: the first, from the current one up, at or above the cheapest edge; no
+    next round when no edge is left, one clump is left, or the rung passes the threshold (the table
+    ends at the threshold's rung)."""
+    go[0] = 0
+    if lowest[0] == NO_KEY or live[0] <= 1 or rounds[0] >= max_rounds:
+        return
+    q = lowest[0] >> wp.int64(32)
+    k = level[0]
+    n = rung_q.shape[0]
+    while k < n and rung_q[k] < q:
+        k += 1
+    level[0] = k
+    if k < n:
+        go[0] = 1

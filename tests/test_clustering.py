@@ -184,3 +184,27 @@ def test_uploaded_groom_on_another_device_is_refused():
         wc.extract_clumps(resident, device=other)
     with pytest.raises(wc.GroomError, match="expects a warp_clumps.Groom"):
         wc.upload_groom(np.zeros((4, 3)))
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "partial_fur", "curly_hair"])
+def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
+    # the threshold's merge rounds recorded into one graph (capture_while on a device flag) and
+    # replayed give the decisions of the same rounds run from the host, on every device
+    from warp_clumps.instrument import count_device_work
+
+    groom = synthetic.make_groom(kind, 2500, seed=11).groom
+    looped = extract_clumps(groom, device=device, capture=False)
+    with count_device_work() as work:
+        captured = extract_clumps(groom, device=device, capture=True)
+    np.testing.assert_array_equal(looped.clumpid, captured.clumpid)
+    np.testing.assert_array_equal(looped.guideid, captured.guideid)
+    np.testing.assert_array_equal(looped.member_distance, captured.member_distance)
+    assert looped.stats["rounds"] == captured.stats["rounds"]
+    assert captured.stats["rounds"]["merge"] > 5
+    # the merge rounds ran as one graph launch: the host issued none of their kernels (run from the
+    # host, Warp's capture_while reads the flag each round and launches every round's kernels)
+    assert work.graph_launches == 1
+    with count_device_work() as host_loop:
+        extract_clumps(groom, device=device, capture=False)
+    assert host_loop.graph_launches == 0
+    assert host_loop.launches - work.launches >= 10 * captured.stats["rounds"]["merge"]

@@ -80,7 +80,7 @@ class Agglomeration:
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
                 spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
-                progress: ProgressCallback = None) -> Agglomeration:
+                capture: bool = False, progress: ProgressCallback = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
     Args:
@@ -99,6 +99,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
         refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
+        capture: Record the threshold's merge rounds into one graph and replay it
+            (:meth:`ClumpGraph.merge_rounds`); the same decisions either way.
         progress: Optional progress callback.
 
     Returns:
@@ -121,7 +123,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                            core=graph.core)
     if target is None:
         graph.exact_spreads()
-        rounds, level = graph.merge_to(threshold, None, spread_bound, progress)
+        rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture)
     else:
         graph.ward = True
         graph.all_changed = True
@@ -449,6 +451,85 @@ class ClumpGraph:
             if progress is not None and target is not None and start > target:
                 report(progress, "merge", min(1.0, (start - self.live) / (start - target)))
         return rounds, level
+
+    def merge_rounds(self, threshold: float, spread_bound: float, capture: bool = False) -> tuple[int, float]:
+        """The threshold's merge rounds as one device loop (``wp.capture_while`` on a device flag):
+        the rung, the stop and the counts are decided on the device, edges are relabelled in place,
+        and the host reads once at the end. With ``capture``, the loop is recorded into a graph and
+        replayed (on the CPU too); without, Warp runs the same body from the host, reading the flag
+        each round. Both give the same decisions. Returns (rounds, last level)."""
+        device = self.device
+        k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
+        k_high = math.floor(math.log2(threshold) * LADDER_STEPS + 1e-9) if threshold > 0.0 else k_low - 1
+        if k_high < k_low or self.live <= 1 or self.edge_count == 0:
+            return 0, 0.0
+        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
+        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs], dtype=np.int64), device=device)
+        level = wp.zeros(1, dtype=wp.int32, device=device)
+        rounds = wp.zeros(1, dtype=wp.int32, device=device)
+        live = wp.array(np.array([self.live], dtype=np.int32), device=device)
+        go = wp.zeros(1, dtype=wp.int32, device=device)
+        n = self.edge_count
+        k0 = self.count
+        slices = self.slice_hits.shape[1]
+
+        def choose():
+            wp.launch(ak.choose_rung, dim=1, inputs=[self.lowest, rung_q, live, rounds, _MAX_ROUNDS],
+                      outputs=[level, go], device=device)
+
+        def round_body():
+            wp.launch(ak.fill_int64, dim=k0, inputs=[self.best, wp.int64(_NO_KEY)], device=device)
+            wp.launch(ak.propose_merges_at_rung, dim=n,
+                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, rung_q, level,
+                              float(spread_bound)], outputs=[self.best], device=device)
+            wp.launch(ak.fill_int32, dim=3, inputs=[self.counts, 0], device=device)
+            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent, self.parent_before], device=device)
+            wp.launch(ak.hook_clumps, dim=k0,
+                      inputs=[self.best, self.edge_u, self.edge_v, self.size, 1, wp.int64(_NO_KEY), 0],
+                      outputs=[self.parent, self.mutual_key, self.counts], device=device)
+            wp.launch(ak.jump_parents, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
+            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
+            wp.launch(ak.flag_hooked, dim=k0, inputs=[self.parent_before, self.parent, self.merged_now],
+                      device=device)
+            wp.launch(ak.copy_int32, dim=k0, inputs=[self.size, self.size_before], device=device)
+            wp.launch(ak.copy_float32, dim=k0, inputs=[self.spread, self.spread_before], device=device)
+            wp.launch(ak.merge_into_parents, dim=(k0, slices),
+                      inputs=[self.parent, self.merged_now, self.size_before, 0, self.best, self.cost, 3.4e38],
+                      outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
+                               self.attached], device=device)
+            wp.launch(ak.update_spread_bounds, dim=k0,
+                      inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
+                              self.spread_before], outputs=[self.spread], device=device)
+            wp.launch(ak.finish_clump_centroids, dim=k0,
+                      inputs=[self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty],
+                      outputs=[self.centroid, self.reach], device=device)
+            wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
+            wp.launch(ak.fill_int64, dim=1, inputs=[self.lowest, wp.int64(_NO_KEY)], device=device)
+            wp.launch(ak.edge_costs, dim=n,
+                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
+                              self.window, self.changed, 0, self.size, 0, 0],
+                      outputs=[self.cost, self.lowest], device=device)
+            wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+            wp.launch(ak.finish_merge_round, dim=1, inputs=[self.counts, live, rounds, level], device=device)
+            choose()
+
+        choose()
+        recorded = None
+        if capture:
+            try:
+                with wp.ScopedCapture(device=device) as recorded:
+                    wp.capture_while(go, round_body)
+            except Exception as exc:  # a driver without conditional graph nodes: run from the host
+                _log.warning("graph capture of the merge rounds failed (%s); running them from the host", exc)
+                recorded = None
+        if recorded is not None:
+            wp.capture_launch(recorded.graph)
+        else:
+            wp.capture_while(go, round_body)
+        live_host, rounds_host, level_host = (int(live.numpy()[0]), int(rounds.numpy()[0]), int(level.numpy()[0]))
+        self.live = live_host
+        last = rungs[min(level_host, len(rungs) - 1)]
+        return rounds_host, last
 
     def _sortable_mutual_keys(self) -> wp.array:
         """The round's mutual-pair keys copied into the front of the sort buffer."""

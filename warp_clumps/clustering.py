@@ -239,7 +239,8 @@ def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
     return float(np.median(np.sqrt(dist2[ok]) / length[ok]) * 0.5)
 
 
-def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None) -> Clustering:
+def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None,
+            capture: bool = True) -> Clustering:
     """Cluster curves by trajectory.
 
     1. Resample every curve at ``params.samples`` arc fractions and find each curve's
@@ -290,7 +291,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
                          spread_bound=guard, target=target,
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
-                         refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
+                         refine_passes=0 if target is None else BUDGET_REFINE_PASSES, capture=capture,
                          progress=progress)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}

@@ -213,6 +213,7 @@ def extract_clumps(
     clump_ids: Any = None,
     progress: ProgressCallback = None,
     device_arrays: bool = False,
+    capture: bool = True,
     **parameters: Any,
 ) -> ClumpResult:
     """Cluster a groom into clumps and pick or make one guide per clump.
@@ -238,6 +239,10 @@ def extract_clumps(
             figures (the guides, their widths and radii, the clump sizes) and the member-distance
             statistics (whose mean is then summed on the device in 64-bit fixed point, so it may
             differ from the host path's float32 mean in the last digits).
+        capture: Record the threshold's merge rounds into one Warp graph and replay it (on CUDA
+            and on the CPU), so the rounds run with no host read between them; ``False`` runs the
+            same rounds from the host, reading a device flag each round (for debugging). Both give
+            the same decisions.
 
     Returns:
         A :class:`ClumpResult`.
@@ -272,7 +277,7 @@ def extract_clumps(
             resampled = resample(dg, params.samples)
             report(progress, "external ids", 1.0)
         else:
-            clustering = cluster(dg, params, progress)
+            clustering = cluster(dg, params, progress, capture=capture)
             label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank))
             resampled = clustering.resampled
         label = gather(label_groom, dg.curve_order)
