@@ -1,0 +1,42 @@
+"""Host launches and reads of one warm call, with the merge rounds captured into one graph and
+run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom.
+
+Usage: python capture_reads.py [--device cpu|cuda:0] [--sizes 2000,100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from common import commit, device_name, quiet_warp, stamp
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--sizes", default="2000,100000")
+    args = parser.parse_args()
+    quiet_warp()
+    import warp_clumps as wc
+    from warp_clumps import synthetic
+    from warp_clumps.instrument import count_device_work
+
+    print(f"# capture, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
+    for curves in (int(s) for s in args.sizes.split(",")):
+        resident = wc.upload_groom(synthetic.make_groom("head_hair", curves, seed=0).groom, args.device)
+        for capture in (False, True):
+            wc.extract_clumps(resident, capture=capture)  # warm: kernels loaded, graph path exercised
+            start = time.perf_counter()
+            result = wc.extract_clumps(resident, capture=capture)
+            seconds = time.perf_counter() - start
+            with count_device_work() as work:
+                wc.extract_clumps(resident, capture=capture)
+            print(f"{curves:>8} {'captured' if capture else 'host loop':<9} {seconds:.3f} s  "
+                  f"merge rounds {result.stats['rounds']['merge']}  {work.summary()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
