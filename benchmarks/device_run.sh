@@ -7,6 +7,8 @@ set -uo pipefail
 export PYTHONPATH=$HOME/site PYTHONUNBUFFERED=1
 cd benchmarks
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu.txt" 2>&1
+# the captured merge rounds against the same rounds run from the host (never yet run on CUDA)
+timeout 120 python3 capture_reads.py --device cuda:0 --sizes "${CAPTURE_SIZES:-10000,100000,1000000}" > "$OUT/capture_cuda.txt" 2>&1
 # issue 15 first: warm calls on a resident groom, calls from host memory (pinned staging against
 # pageable), a groom as PyTorch tensors through DLPack, host reads and launches of a warm call; then
 # the device-input tests on CUDA (staged copies, DLPack, __cuda_array_interface__), in the same file
