@@ -128,7 +128,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph.ward = True
         graph.all_changed = True
         graph._cost_edges()
-        rounds, level = graph.merge_to(None, target, spread_bound, progress)
+        rounds, level = graph.merge_to(target, progress)
     if refine_passes:
         moved = graph.refine(neighbour_index, refine_passes, min_size)
         _log.debug("refinement: %d curves moved in the last pass", moved)
@@ -399,10 +399,9 @@ class ClumpGraph:
         wp.launch(ak.finish_spreads, dim=self.count, inputs=[total, self.size, self.parent, inv_quantum],
                   outputs=[self.spread], device=device)
 
-    def merge_to(self, threshold: float | None, target: int | None, spread_bound: float,
-                 progress: ProgressCallback = None) -> tuple[int, float]:
-        """Mutual-nearest rounds up the level ladder: stop once the level passes ``threshold``, or
-        (with ``target``, ignoring threshold and guard) once ``target`` clumps are left.
+    def merge_to(self, target: int, progress: ProgressCallback = None) -> tuple[int, float]:
+        """The budget's mutual-nearest rounds up the level ladder (no threshold, no guard) until
+        ``target`` clumps are left; the last round merges only the cheapest pairs that land on it.
         Returns (rounds, last level).
 
         One host read a round (between sorted rebuilds of the edge list): the round's hook count
@@ -411,12 +410,10 @@ class ClumpGraph:
         rounds = 0
         level = 0.0
         start = self.live
-        bound = spread_bound if target is None else 3.4e38
+        bound = 3.4e38
         lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
-        while self.live > 1 and (target is None or self.live > target) and rounds < _MAX_ROUNDS:
+        while self.live > target and rounds < _MAX_ROUNDS:
             if lowest == _NO_KEY:
-                if target is None:
-                    break
                 before = self.edge_count
                 self.add_isolated_edges(0, all_live=True)
                 if self.edge_count == before:
@@ -424,18 +421,15 @@ class ClumpGraph:
                 lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
                 continue
             level = max(level, ladder_level((lowest >> 32) / _COST_SCALE))
-            if threshold is not None and level > threshold:
-                break
             self._propose(1, 0, level, bound)
             cutoff = _NO_KEY
-            if target is not None:
-                _, mutual, _ = self._hook(1, -1)
-                if self.live - mutual < target:
-                    # the last round: only the cheapest pairs that land exactly on the target
-                    wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
-                    need = self.live - target
-                    cutoff = int(self.keys[need - 1 : need].numpy()[0])
-                wp.copy(self.parent, self.parent_before)
+            _, mutual, _ = self._hook(1, -1)
+            if self.live - mutual < target:
+                # the last round: only the cheapest pairs that land exactly on the target
+                wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
+                need = self.live - target
+                cutoff = int(self.keys[need - 1 : need].numpy()[0])
+            wp.copy(self.parent, self.parent_before)
             self._hook(1, cutoff, read=False)
             # merges are applied before their count is known (a round with none changes nothing)
             self._apply(1, None, 1)
@@ -443,12 +437,7 @@ class ClumpGraph:
             hooks, _, _, lowest = (int(v) for v in self.status.numpy())
             self.live -= hooks
             rounds += 1
-            if hooks == 0:
-                # every pair within the level broke the guard: go up one rung
-                level = 2.0 ** (1.0 / LADDER_STEPS) * level
-                if threshold is not None and level > threshold:
-                    break
-            if progress is not None and target is not None and start > target:
+            if progress is not None and start > target:
                 report(progress, "merge", min(1.0, (start - self.live) / (start - target)))
         return rounds, level
 
