@@ -146,9 +146,13 @@ class ClumpGraph:
         label: int32 ``[C]`` starting clump per curve row, dense ``0..K0-1``.
         clump_count: K0.
         neighbour_index: int32 ``[C, K]`` root neighbours, -1 padded.
-        sliced: Curve slices (``samples [C, S]`` vec3 and ``valid [C]``) at each curve's local spacing.
+        sliced: Curve slices (``samples [C, S]`` vec3 and ``valid [C]``), one arc step for all.
         curve_length: float32 ``[C]``.
         sample_start: Arc fraction before which slices are not compared.
+        window: Slices searched either side when matching centroid paths (0: all).
+        nearest_only: Cost edges slice to slice (the minimum-size rounds over single curves).
+        core: int32 ``[C]``, 1 for curves that count in their clump's centroid (default all);
+            attached curves (see :meth:`enforce_min_size`) are 0.
     """
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
