@@ -150,7 +150,8 @@ class ClumpGraph:
         curve_length: float32 ``[C]``.
         sample_start: Arc fraction before which slices are not compared.
         window: Slices searched either side when matching centroid paths (0: all).
-        nearest_only: Cost edges slice to slice (the minimum-size rounds over single curves).
+        nearest_only: The first costing is slice to slice (the first minimum-size round, over single
+            curves, needs only each curve's nearest); every later one is in full.
         core: int32 ``[C]``, 1 for curves that count in their clump's centroid (default all);
             attached curves (see :meth:`enforce_min_size`) are 0.
     """
