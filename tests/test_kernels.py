@@ -222,7 +222,7 @@ def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
     graph = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
                        params.sample_start, params.search_window)
     graph.enforce_min_size(params.min_clump_size, attach_cost=0.03)
-    graph.merge_to(0.06, None, 1.0)
+    graph.merge_rounds(0.06, 1.0, capture=True)
     final = graph.final_label().numpy()
     live, dense = np.unique(final, return_inverse=True)
     fresh = ClumpGraph(dg, wp.array(dense.astype(np.int32), device=device), live.size, neighbours, sliced,
