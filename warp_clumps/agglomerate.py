@@ -314,19 +314,21 @@ class ClumpGraph:
         hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
         return hooks, mutual, stranded
 
-    def _apply(self, mode: int, hooks: int | None, jumps: int) -> None:
-        """Fold the clumps that hooked into their new clumps and rebuild the graph (``hooks``: how
-        many hooked, or None when the caller counts them itself)."""
+    def _fold_hooked(self, mode: int, jumps: int) -> None:
+        """Point every clump at its new clump (``jumps`` rounds of pointer jumping, copied back so
+        the same arrays serve every round of a captured loop) and fold the sums, sizes and spread
+        bounds of the clumps that hooked into them; the changed clumps' centroids are remade.
+        Kernel launches only, so it can be captured."""
         device = self.device
+        k0 = self.count
         for _ in range(jumps):
-            wp.launch(ak.jump_parents, dim=self.count, inputs=[self.parent, self.parent_scratch], device=device)
-            self.parent, self.parent_scratch = self.parent_scratch, self.parent
-        wp.launch(ak.flag_hooked, dim=self.count, inputs=[self.parent_before, self.parent, self.merged_now],
-                  device=device)
-        wp.copy(self.size_before, self.size)
+            wp.launch(ak.jump_parents, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
+            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
+        wp.launch(ak.flag_hooked, dim=k0, inputs=[self.parent_before, self.parent, self.merged_now], device=device)
+        wp.launch(ak.copy_int32, dim=k0, inputs=[self.size, self.size_before], device=device)
         if mode == 1:
-            wp.copy(self.spread_before, self.spread)
-        wp.launch(ak.merge_into_parents, dim=(self.count, self.slice_hits.shape[1]),
+            wp.launch(ak.copy_float32, dim=k0, inputs=[self.spread, self.spread_before], device=device)
+        wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
                           self.best, self.cost, self.attach_cost],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
@@ -336,11 +338,17 @@ class ClumpGraph:
             wp.launch(ak.follow_curves, dim=self.label.shape[0],
                       inputs=[self.merged_now, self.attached, self.parent], outputs=[self.current, self.core],
                       device=device)
-        if mode == 1:
-            wp.launch(ak.update_spread_bounds, dim=self.count,
+        else:
+            wp.launch(ak.update_spread_bounds, dim=k0,
                       inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
                               self.spread_before], outputs=[self.spread], device=device)
         self._finish_centroids()
+
+    def _apply(self, mode: int, hooks: int | None, jumps: int) -> None:
+        """Fold the clumps that hooked into their new clumps and rebuild the graph (``hooks``: how
+        many hooked, or None when the caller counts them itself)."""
+        device = self.device
+        self._fold_hooked(mode, jumps)
         if hooks is not None:
             self.live -= hooks
         n = self.edge_count
@@ -465,7 +473,6 @@ class ClumpGraph:
         go = wp.zeros(1, dtype=wp.int32, device=device)
         n = self.edge_count
         k0 = self.count
-        slices = self.slice_hits.shape[1]
 
         def choose():
             wp.launch(ak.choose_rung, dim=1, inputs=[self.lowest, rung_q, live, rounds, _MAX_ROUNDS],
@@ -481,22 +488,7 @@ class ClumpGraph:
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.edge_u, self.edge_v, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
-            wp.launch(ak.jump_parents, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
-            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
-            wp.launch(ak.flag_hooked, dim=k0, inputs=[self.parent_before, self.parent, self.merged_now],
-                      device=device)
-            wp.launch(ak.copy_int32, dim=k0, inputs=[self.size, self.size_before], device=device)
-            wp.launch(ak.copy_float32, dim=k0, inputs=[self.spread, self.spread_before], device=device)
-            wp.launch(ak.merge_into_parents, dim=(k0, slices),
-                      inputs=[self.parent, self.merged_now, self.size_before, 0, self.best, self.cost, 3.4e38],
-                      outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
-                               self.attached], device=device)
-            wp.launch(ak.update_spread_bounds, dim=k0,
-                      inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
-                              self.spread_before], outputs=[self.spread], device=device)
-            wp.launch(ak.finish_clump_centroids, dim=k0,
-                      inputs=[self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty],
-                      outputs=[self.centroid, self.reach], device=device)
+            self._fold_hooked(1, 1)
             wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
             wp.launch(ak.fill_int64, dim=1, inputs=[self.lowest, wp.int64(_NO_KEY)], device=device)
             wp.launch(ak.edge_costs, dim=n,
