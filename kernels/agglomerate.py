@@ -23,11 +23,17 @@ LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
 
 
 @wp.func
-def pack_edge_key(cost: float, edge: int) -> wp.int64:
+def quantize_cost(cost: float) -> wp.int64:
+    """An edge cost as an integer multiple of ``1 / COST_SCALE`` (capped)."""
     q = wp.int64(LARGEST_COST_Q)
     if cost * COST_SCALE < 2147483647.0:
         q = wp.int64(cost * COST_SCALE)
-    return (q << wp.int64(32)) | wp.int64(edge)
+    return q
+
+
+@wp.func
+def pack_edge_key(cost: float, edge: int) -> wp.int64:
+    return (quantize_cost(cost) << wp.int64(32)) | wp.int64(edge)
 
 
 @wp.func
@@ -40,26 +46,6 @@ def pair_key(a: int, b: int) -> wp.int64:
     lo = wp.min(a, b)
     hi = wp.max(a, b)
     return (wp.int64(lo) << wp.int64(32)) | wp.int64(hi)
-
-
-@wp.kernel
-def local_slice_spacing(
-    neighbour_index: wp.array2d(dtype=wp.int32),
-    curve_length: wp.array(dtype=wp.float32),
-    slice_count: int,
-    # outputs
-    spacing: wp.array(dtype=wp.float32),
-):
-    """Arc step of a curve's slices: the longest of it and its root neighbours in ``slice_count - 1``
-    steps, so neighbours share slice positions and a member cut short stops early instead of being
-    stretched over the clump."""
-    c = wp.tid()
-    longest = curve_length[c]
-    for n in range(neighbour_index.shape[1]):
-        o = neighbour_index[c, n]
-        if o >= 0:
-            longest = wp.max(longest, curve_length[o])
-    spacing[c] = wp.max(longest, 1.0e-30) / float(slice_count - 1)
 
 
 @wp.kernel
@@ -143,53 +129,9 @@ def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, coun
 
 
 @wp.func
-def centroid_distance_under(
-    centroid: wp.array2d(dtype=wp.vec3),
-    reach: wp.array(dtype=wp.int32),
-    longest: wp.array(dtype=wp.float32),
-    a: int,
-    b: int,
-    sample_start: float,
-    window: int,
-    limit: float,
-    full_extent: int,
-) -> float:
-    """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
-    nearest distance, relative to the longer clump's longest member. Over the slices both reach
-    (so a clump of members cut short is compared along the part it shares with a long one), or
-    with ``full_extent`` over each clump's own slices (so clumps of different lengths differ).
-
-    The walk stops once the result must exceed ``limit``, returning a value above it."""
-    common = wp.min(reach[a], reach[b])
-    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
-    count = float(0.0)
-    for direction in range(2):
-        n = common
-        if full_extent != 0:
-            n = reach[a]
-            if direction == 1:
-                n = reach[b]
-        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
-        count += float(n - first)
-    norm = count * scale
-    budget = limit * norm
-    total = float(0.0)
-    for direction in range(2):
-        p_clump = a
-        q_clump = b
-        if direction == 1:
-            p_clump = b
-            q_clump = a
-        nq = reach[q_clump]
-        n = common
-        if full_extent != 0:
-            n = reach[p_clump]
-        first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
-        for j in range(first, n):
-            if total > budget:
-                return total / norm
-            total += distance_to_path(centroid[p_clump, j], centroid, q_clump, nq, j, window)
-    return total / norm
+def first_compared_slice(n: int, sample_start: float) -> int:
+    """The first of ``n`` slices at or past ``sample_start`` of their extent."""
+    return wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
 
 
 @wp.func
@@ -203,8 +145,28 @@ def centroid_distance(
     window: int,
     full_extent: int,
 ) -> float:
-    """:func:`centroid_distance_under` in full."""
-    return centroid_distance_under(centroid, reach, longest, a, b, sample_start, window, 3.4e38, full_extent)
+    """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
+    nearest distance, relative to the longer clump's longest member. Over the slices both reach
+    (so a clump of members cut short is compared along the part it shares with a long one), or
+    with ``full_extent`` over each clump's own slices (so clumps of different lengths differ)."""
+    common = wp.min(reach[a], reach[b])
+    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    count = float(0.0)
+    total = float(0.0)
+    for direction in range(2):
+        p_clump = a
+        q_clump = b
+        if direction == 1:
+            p_clump = b
+            q_clump = a
+        n = common
+        if full_extent != 0:
+            n = reach[p_clump]
+        first = first_compared_slice(n, sample_start)
+        count += float(n - first)
+        for j in range(first, n):
+            total += distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+    return total / (count * scale)
 
 
 @wp.func
@@ -219,7 +181,7 @@ def same_slice_distance(
     """An upper bound of :func:`centroid_distance`: slice j to slice j (an end of a segment that
     the windowed search looks at)."""
     n = wp.min(reach[a], reach[b])
-    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for j in range(first, n):
         total += wp.length(centroid[a, j] - centroid[b, j])
@@ -432,6 +394,15 @@ def merged_spread(na: float, sa: float, nb: float, sb: float, d: float) -> float
     return (na * (sa + d * nb / n) + nb * (sb + d * na / n)) / n
 
 
+@wp.func
+def propose_within_guard(a: int, b: int, d: float, key: wp.int64, size: wp.array(dtype=wp.int32),
+                         spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64)):
+    """Both ends of an eligible edge propose it, unless the merged clump's spread bound breaks the guard."""
+    if not (merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound):
+        wp.atomic_min(best, a, key)
+        wp.atomic_min(best, b, key)
+
+
 @wp.kernel
 def propose_merges(
     edge_u: wp.array(dtype=wp.int32),
@@ -468,12 +439,8 @@ def propose_merges(
             wp.atomic_min(best, a, key)
             wp.atomic_min(best, b, key)
         return
-    if d > level:
-        return
-    if merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound:
-        return
-    wp.atomic_min(best, a, key)
-    wp.atomic_min(best, b, key)
+    if not (d > level):
+        propose_within_guard(a, b, d, key, size, spread, spread_bound, best)
 
 
 @wp.kernel
@@ -622,7 +589,7 @@ def member_spread_sums(
     c = wp.tid()
     k = parent[label[c]]
     n = valid_samples[c]
-    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for j in range(first, n):
         total += wp.length(slice_samples[c, j] - centroid[k, j])
@@ -689,7 +656,7 @@ def member_distance_to_clump(
     ``k``'s centroid path (nearest segment within ``window`` slices), over the clump's longest."""
     n = valid_samples[c]
     nq = reach[k]
-    first = wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
+    first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for j in range(first, n):
         total += distance_to_path(slice_samples[c, j], centroid, k, nq, j, window)
@@ -698,7 +665,7 @@ def member_distance_to_clump(
         return forward / wp.max(longest[k], 1.0e-30)
     # and back: the clump's path to the curve, so a curve much shorter or longer than its clump
     # is not near it
-    first_k = wp.clamp(int(wp.ceil(sample_start * float(nq - 1) - 1.0e-6)), 0, nq - 1)
+    first_k = first_compared_slice(nq, sample_start)
     back = float(0.0)
     for j in range(first_k, nq):
         back += distance_to_path(centroid[k, j], slice_samples, c, n, j, window)
@@ -783,14 +750,6 @@ def round_status(counts: wp.array(dtype=wp.int32), lowest: wp.array(dtype=wp.int
 # -- the merge rounds as one device loop (wp.capture_while): every decision read on the device --
 
 
-@wp.func
-def quantize_cost(cost: float) -> wp.int64:
-    q = wp.int64(LARGEST_COST_Q)
-    if cost * COST_SCALE < 2147483647.0:
-        q = wp.int64(cost * COST_SCALE)
-    return q
-
-
 @wp.kernel
 def fill_int64(values: wp.array(dtype=wp.int64), value: wp.int64):
     values[wp.tid()] = value
@@ -834,13 +793,8 @@ def propose_merges_at_rung(
         return
     b = edge_v[e]
     d = cost[e]
-    if quantize_cost(d) > rung_q[level[0]]:
-        return
-    if merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound:
-        return
-    key = pack_edge_key(d, e)
-    wp.atomic_min(best, a, key)
-    wp.atomic_min(best, b, key)
+    if not (quantize_cost(d) > rung_q[level[0]]):
+        propose_within_guard(a, b, d, pack_edge_key(d, e), size, spread, spread_bound, best)
 
 
 @wp.kernel
