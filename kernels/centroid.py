@@ -57,22 +57,6 @@ def accumulate_slices(
 
 
 @wp.kernel
-def clear_dirty_sums(
-    dirty_clump: wp.array(dtype=wp.int32),
-    # outputs
-    slice_sum: wp.array3d(dtype=wp.int64),
-    slice_count: wp.array2d(dtype=wp.int32),
-):
-    k, j = wp.tid()
-    if dirty_clump[k] == 0:
-        return
-    slice_sum[k, j, 0] = wp.int64(0)
-    slice_sum[k, j, 1] = wp.int64(0)
-    slice_sum[k, j, 2] = wp.int64(0)
-    slice_count[k, j] = 0
-
-
-@wp.kernel
 def finish_centroids(
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
@@ -145,37 +129,3 @@ def member_spread(
     value = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, k, first_sample, window)
     spread[c] = value
     wp.atomic_max(clump_spread, k, value)
-
-
-@wp.kernel
-def map_clump_ids(old_label: wp.array(dtype=wp.int32), new_label: wp.array(dtype=wp.int32),
-                  new_id: wp.array(dtype=wp.int32)):
-    """``new_id[old] = new`` for a renumbering of clumps (every member writes the same value)."""
-    c = wp.tid()
-    new_id[old_label[c]] = new_label[c]
-
-
-@wp.kernel
-def renumber_clumps(
-    new_id: wp.array(dtype=wp.int32),
-    clump_length: wp.array(dtype=wp.float32),
-    centroid: wp.array2d(dtype=wp.vec3),
-    slice_sum: wp.array3d(dtype=wp.int64),
-    slice_count: wp.array2d(dtype=wp.int32),
-    # outputs
-    new_clump_length: wp.array(dtype=wp.float32),
-    new_centroid: wp.array2d(dtype=wp.vec3),
-    new_slice_sum: wp.array3d(dtype=wp.int64),
-    new_slice_count: wp.array2d(dtype=wp.int32),
-):
-    """Moves each clump's centroid data to its new id; ids no curve carries any more are dropped."""
-    k = wp.tid()
-    m = new_id[k]
-    if m < 0:
-        return
-    new_clump_length[m] = clump_length[k]
-    for j in range(centroid.shape[1]):
-        new_centroid[m, j] = centroid[k, j]
-        new_slice_count[m, j] = slice_count[k, j]
-        for a in range(3):
-            new_slice_sum[m, j, a] = slice_sum[k, j, a]

@@ -43,37 +43,29 @@ class Resampled:
 
 
 def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None,
-             previous: tuple[Resampled, wp.array] | None = None,
              known_length: wp.array | None = None) -> Resampled:
     """Sample every curve at ``sample_count`` regular arc fractions, or at ``j * spacing[c]``.
 
-    One launch over all curves. ``previous`` (an earlier result and its
-    spacing) is updated in place, recomputing only the curves whose spacing
-    changed. ``known_length`` (the ``length`` of an earlier result) skips the
-    pass that measures the curves; the result then carries that array as its
-    length and no straightness.
+    One launch over all curves. ``known_length`` (the ``length`` of an earlier result) skips the
+    pass that measures the curves; the result then carries that array as its length and no
+    straightness.
     """
     device = dg.device
     c = dg.curve_count
     none = wp.empty(0, dtype=wp.float32, device=device)
-    if previous is not None:
-        out, previous_spacing = previous
-    else:
-        out = Resampled(
-            samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
-            valid=wp.empty(c, dtype=wp.int32, device=device),
-            length=known_length if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
-            straightness=none if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
-        )
+    out = Resampled(
+        samples=wp.empty((c, sample_count), dtype=wp.vec3, device=device),
+        valid=wp.empty(c, dtype=wp.int32, device=device),
+        length=known_length if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
+        straightness=none if known_length is not None else wp.empty(c, dtype=wp.float32, device=device),
+    )
     use_fractions = 1 if spacing is None else 0
     if spacing is None:
         spacing = wp.zeros(c, dtype=wp.float32, device=device)
-    if previous is None:
-        previous_spacing = spacing
+    # the kernel can keep curves whose spacing did not change (reuse = 0: every curve is sampled)
     wp.launch(rk.resample_curves, dim=c,
               inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, spacing, use_fractions,
-                      previous_spacing, int(previous is not None),
-                      known_length if known_length is not None else none],
+                      spacing, 0, known_length if known_length is not None else none],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
 
@@ -97,78 +89,39 @@ class ClumpSlices:
 
 
 def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
-                 slice_count: int, previous: ClumpSlices | None = None,
-                 dirty_clump: wp.array | None = None) -> ClumpSlices:
+                 slice_count: int) -> ClumpSlices:
     """Centroid trajectories of all clumps: members resampled at their clump's arc slices and
-    averaged per slice in order-independent fixed point.
-
-    With ``previous`` (same curves), members whose clump kept its longest length are not
-    resampled again. With ``dirty_clump`` as well (same clump ids as ``previous``), only the
-    flagged clumps' sums and centroids are rebuilt; the rest are kept bit for bit.
-    """
+    averaged per slice in order-independent fixed point."""
     device = dg.device
     c = dg.curve_count
     clump_length = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(ck.clump_longest_length, dim=c, inputs=[label, curve_length, clump_length], device=device)
     spacing = wp.empty(c, dtype=wp.float32, device=device)
     wp.launch(ck.slice_spacing, dim=c, inputs=[label, clump_length, slice_count], outputs=[spacing], device=device)
-    sliced = resample(dg, slice_count, spacing, None if previous is None else (previous.sliced, previous.spacing),
-                      known_length=curve_length)
-    if dirty_clump is not None and previous is not None:
-        slice_sum, slice_hits, centroid = previous.slice_sum, previous.slice_hits, previous.centroid
-        wp.launch(ck.clear_dirty_sums, dim=(clump_count, slice_count), inputs=[dirty_clump],
-                  outputs=[slice_sum, slice_hits], device=device)
-    else:
-        dirty_clump = wp.full(clump_count, 1, dtype=wp.int32, device=device)
-        slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
-        slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
-        centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
+    sliced = resample(dg, slice_count, spacing, known_length=curve_length)
+    every_clump = wp.full(clump_count, 1, dtype=wp.int32, device=device)
+    slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
+    slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
+    centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
     wp.launch(ck.accumulate_slices, dim=(c, slice_count),
-              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum, dirty_clump],
+              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum, every_clump],
               outputs=[slice_sum, slice_hits], device=device)
-    wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum, dirty_clump],
+    wp.launch(ck.finish_centroids, dim=clump_count, inputs=[slice_sum, slice_hits, dg.inv_quantum, every_clump],
               outputs=[centroid], device=device)
     return ClumpSlices(clump_length, centroid, sliced, spacing, slice_sum, slice_hits)
 
 
-def renumber_slices(slices: ClumpSlices, old_label: wp.array, new_label: wp.array, new_count: int) -> ClumpSlices:
-    """The same centroid trajectories under new clump ids (``new_label`` renumbers ``old_label``
-    clump for clump), without recomputing them: bit for bit what :func:`clump_slices` would give."""
-    device = old_label.device
-    old_count = slices.clump_length.shape[0]
-    slice_count = slices.centroid.shape[1]
-    new_id = wp.full(old_count, -1, dtype=wp.int32, device=device)
-    wp.launch(ck.map_clump_ids, dim=old_label.shape[0], inputs=[old_label, new_label, new_id], device=device)
-    out = ClumpSlices(
-        clump_length=wp.empty(new_count, dtype=wp.float32, device=device),
-        centroid=wp.empty((new_count, slice_count), dtype=wp.vec3, device=device),
-        sliced=slices.sliced,
-        spacing=slices.spacing,
-        slice_sum=wp.empty((new_count, slice_count, 3), dtype=wp.int64, device=device),
-        slice_hits=wp.empty((new_count, slice_count), dtype=wp.int32, device=device),
-    )
-    wp.launch(ck.renumber_clumps, dim=old_count,
-              inputs=[new_id, slices.clump_length, slices.centroid, slices.slice_sum, slices.slice_hits],
-              outputs=[out.clump_length, out.centroid, out.slice_sum, out.slice_hits], device=device)
-    return out
-
-
 def member_spread(dg: DeviceGroom, label: wp.array, clump_count: int, slices: ClumpSlices,
-                  resampled: Resampled, first_sample: int, window: int = 0,
-                  previous: tuple[wp.array, wp.array] | None = None) -> tuple[wp.array, wp.array]:
+                  resampled: Resampled, first_sample: int, window: int = 0) -> tuple[wp.array, wp.array]:
     """Per curve, the mean distance of its samples to its clump's centroid trajectory relative
-    to the clump's longest curve; per clump, the largest of its members'. ``previous`` (the
-    per-curve spreads of the last call and a dirty flag per curve) recomputes only dirty curves."""
+    to the clump's longest curve; per clump, the largest of its members'."""
     device = dg.device
-    if previous is None:
-        spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
-        dirty = wp.full(dg.curve_count, 1, dtype=wp.int32, device=device)
-    else:
-        spread, dirty = previous
+    spread = wp.empty(dg.curve_count, dtype=wp.float32, device=device)
+    every_curve = wp.full(dg.curve_count, 1, dtype=wp.int32, device=device)
     clump_spread = wp.zeros(clump_count, dtype=wp.float32, device=device)
     wp.launch(ck.member_spread, dim=dg.curve_count,
               inputs=[label, resampled.samples, resampled.length, slices.centroid, slices.clump_length, first_sample,
-                      window, dirty],
+                      window, every_curve],
               outputs=[spread, clump_spread], device=device)
     return spread, clump_spread
 
@@ -184,7 +137,6 @@ class Clustering:
         resampled: The curves at regular arc fractions.
         neighbour_index: int32 ``[C, neighbours]``, -1 padded.
         pair_distance: float32 ``[C, neighbours]`` relative trajectory distance.
-        slices: The clumps' centroid trajectories, when the last stage left them valid, else None.
     """
 
     label: wp.array
@@ -192,7 +144,6 @@ class Clustering:
     resampled: Resampled
     neighbour_index: wp.array
     pair_distance: wp.array
-    slices: ClumpSlices | None = None
     threshold: float = 0.0
     spacing: float = 0.0
     budget_met: bool = True
@@ -295,5 +246,5 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          progress=progress)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
-    return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance, None,
+    return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,
                       threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds)

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .clustering import clump_slices, cluster, member_spread, renumber_slices, resample
+from .clustering import clump_slices, cluster, member_spread, resample
 from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
 from .groom import Groom
@@ -286,10 +286,7 @@ def extract_clumps(
             v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values())))
         label_host = label_groom.numpy() if needs_labels else None
         # centroid trajectories of the final clumps serve the guides and the member distances
-        if clump_ids is None and clustering.slices is not None:
-            slices = renumber_slices(clustering.slices, clustering.label, label, clump_count)
-        else:
-            slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
         if params.mode == "select":
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
