@@ -342,6 +342,7 @@ def edge_costs(
     size: wp.array(dtype=wp.int32),
     ward: int,
     full_extent: int,
+    small_below: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -350,12 +351,16 @@ def edge_costs(
     it was computed), and the smallest packed key of all. With ``ward``, the distance is weighted
     by ``sqrt(2 na nb / (na + nb))`` (Ward's criterion in distance units: the same for two single
     curves, larger for two large clumps), so a budget merges small clumps first and ends with
-    clumps of even spread, as k-means does."""
+    clumps of even spread, as k-means does. With ``small_below`` > 0 (minimum-size rounds, where
+    only clumps under that size propose), edges between two clumps of that size or more are not
+    costed: no round reads them before the graph is rebuilt."""
     e = wp.tid()
     a = edge_u[e]
     if a < 0:
         return
     b = edge_v[e]
+    if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
+        return
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
         d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
         if ward != 0:

@@ -197,6 +197,8 @@ class ClumpGraph:
         self.current = wp.clone(label)
         self.attached = wp.zeros(k0, dtype=wp.int32, device=device)
         self.min_size = 0
+        # while the minimum-size rounds run: only edges with an end under this size are costed
+        self.small_below = 0
         self.attach_cost = 3.4e38
         wp.launch(ak.accumulate_members, dim=sliced.samples.shape,
                   inputs=[label, sliced.samples, sliced.valid, curve_length, self.core, dg.inv_quantum],
@@ -267,7 +269,7 @@ class ClumpGraph:
             wp.launch(ak.edge_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
                               self.window, self.changed, int(self.all_changed), self.size, int(self.ward),
-                              int(self.ward)],
+                              int(self.ward), self.small_below],
                       outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
@@ -372,6 +374,7 @@ class ClumpGraph:
         jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
+        self.small_below = self.min_size if min_size > 1 else 0
         start = self.live
         while self.live > 1 and min_size > 1 and rounds < _MAX_ROUNDS:
             if progress is not None:
@@ -399,6 +402,8 @@ class ClumpGraph:
             self.add_isolated_edges(min_size, all_live=False)
             if self.edge_count == before:
                 break
+        # edges between large clumps were left uncosted: whoever merges on this graph recosts all
+        self.small_below = 0
         return rounds
 
     def exact_spreads(self) -> None:
@@ -493,7 +498,7 @@ class ClumpGraph:
             wp.launch(ak.fill_int64, dim=1, inputs=[self.lowest, wp.int64(_NO_KEY)], device=device)
             wp.launch(ak.edge_costs, dim=n,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, self.changed, 0, self.size, 0, 0],
+                              self.window, self.changed, 0, self.size, 0, 0, 0],
                       outputs=[self.cost, self.lowest], device=device)
             wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
             wp.launch(ak.finish_merge_round, dim=1, inputs=[self.counts, live, rounds, level], device=device)
