@@ -42,6 +42,24 @@ def key_edge(key: wp.int64) -> int:
 
 
 @wp.func
+def pack_partner_key(cost: float, partner: int) -> wp.int64:
+    """A clump's proposal: the quantised cost, then the partner's id, so equal costs go to the
+    lower partner whatever the order the edges are stored in."""
+    return (quantize_cost(cost) << wp.int64(32)) | wp.int64(partner)
+
+
+@wp.func
+def key_partner(key: wp.int64) -> int:
+    return int(key & wp.int64(4294967295))
+
+
+@wp.func
+def key_cost(key: wp.int64) -> float:
+    """The cost a proposal was made at (to ``1 / COST_SCALE``)."""
+    return float(key >> wp.int64(32)) / COST_SCALE
+
+
+@wp.func
 def pair_key(a: int, b: int) -> wp.int64:
     lo = wp.min(a, b)
     hi = wp.max(a, b)
@@ -400,12 +418,12 @@ def merged_spread(na: float, sa: float, nb: float, sb: float, d: float) -> float
 
 
 @wp.func
-def propose_within_guard(a: int, b: int, d: float, key: wp.int64, size: wp.array(dtype=wp.int32),
+def propose_within_guard(a: int, b: int, d: float, size: wp.array(dtype=wp.int32),
                          spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64)):
     """Both ends of an eligible edge propose it, unless the merged clump's spread bound breaks the guard."""
     if not (merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound):
-        wp.atomic_min(best, a, key)
-        wp.atomic_min(best, b, key)
+        wp.atomic_min(best, a, pack_partner_key(d, b))
+        wp.atomic_min(best, b, pack_partner_key(d, a))
 
 
 @wp.kernel
@@ -432,27 +450,24 @@ def propose_merges(
         return
     b = edge_v[e]
     d = cost[e]
-    key = pack_edge_key(d, e)
     if mode == 0:
         if size[a] < min_size:
-            wp.atomic_min(best, a, key)
+            wp.atomic_min(best, a, pack_partner_key(d, b))
         if size[b] < min_size:
-            wp.atomic_min(best, b, key)
+            wp.atomic_min(best, b, pack_partner_key(d, a))
         return
     if mode == 2:
         if size[a] < min_size and size[b] < min_size:
-            wp.atomic_min(best, a, key)
-            wp.atomic_min(best, b, key)
+            wp.atomic_min(best, a, pack_partner_key(d, b))
+            wp.atomic_min(best, b, pack_partner_key(d, a))
         return
     if not (d > level):
-        propose_within_guard(a, b, d, key, size, spread, spread_bound, best)
+        propose_within_guard(a, b, d, size, spread, spread_bound, best)
 
 
 @wp.kernel
 def hook_clumps(
     best: wp.array(dtype=wp.int64),
-    edge_u: wp.array(dtype=wp.int32),
-    edge_v: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     mode: int,
     key_cutoff: wp.int64,
@@ -466,7 +481,8 @@ def hook_clumps(
     partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
     Mode 1: only mutual pairs
     merge, the higher id into the lower, and only those whose key is at most ``key_cutoff``.
-    ``mutual_key`` gets the key of each mutual pair at its lower id (for a budget's last round);
+    ``mutual_key`` gets each mutual pair's key at its lower id (the higher's proposal, which the
+    cutoff is compared with; for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
     ``min_size`` with no proposal (no edge left)."""
     k = wp.tid()
@@ -476,13 +492,11 @@ def hook_clumps(
         if parent[k] == k and size[k] < min_size:
             wp.atomic_add(counts, 2, 1)
         return
-    e = key_edge(key)
-    partner = edge_u[e]
-    if partner == k:
-        partner = edge_v[e]
-    mutual = best[partner] == key
+    partner = key_partner(key)
+    back = best[partner]
+    mutual = key_partner(back) == k and (back >> wp.int64(32)) == (key >> wp.int64(32))
     if mutual and k < partner:
-        mutual_key[k] = key
+        mutual_key[k] = back
         wp.atomic_add(counts, 1, 1)
     if mode == 0:
         # a small clump joins its nearest clump if that one is large; two small clumps join only
@@ -498,9 +512,17 @@ def hook_clumps(
 
 
 @wp.kernel
-def jump_parents(parent: wp.array(dtype=wp.int32), parent_next: wp.array(dtype=wp.int32)):
+def find_roots(parent: wp.array(dtype=wp.int32), root: wp.array(dtype=wp.int32)):
+    """Each clump's root: parents followed until one points at itself (hooks form no cycles; a
+    round's hooks leave chains at most two long, the loop's bound only guards against bugs)."""
     k = wp.tid()
-    parent_next[k] = parent[parent[k]]
+    r = parent[k]
+    for _ in range(64):
+        up = parent[r]
+        if up == r:
+            break
+        r = up
+    root[k] = r
 
 
 @wp.kernel
@@ -510,7 +532,6 @@ def merge_into_parents(
     size_start: wp.array(dtype=wp.int32),
     attach_min_size: int,
     best: wp.array(dtype=wp.int64),
-    cost: wp.array(dtype=wp.float32),
     attach_cost: float,
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
@@ -530,10 +551,12 @@ def merge_into_parents(
     if merged_now[k] == 0:
         return
     r = parent[k]
-    if attach_min_size > 0 and size_start[r] >= attach_min_size and cost[key_edge(best[k])] > attach_cost:
+    if attach_min_size > 0 and size_start[r] >= attach_min_size and key_cost(best[k]) > attach_cost:
         if j == 0:
             wp.atomic_add(size, r, size[k])
             attached[k] = 1
+            # its centroid is unchanged, but the attached clump's edges now end at it: recost them
+            changed[r] = 1
         return
     wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
     wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
@@ -561,7 +584,6 @@ def update_spread_bounds(
     parent: wp.array(dtype=wp.int32),
     merged_now: wp.array(dtype=wp.int32),
     best: wp.array(dtype=wp.int64),
-    cost: wp.array(dtype=wp.float32),
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
     # outputs
@@ -572,7 +594,7 @@ def update_spread_bounds(
     if merged_now[k] == 0:
         return
     r = parent[k]
-    d = cost[key_edge(best[k])]
+    d = key_cost(best[k])
     spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]), spread_before[k], d)
 
 
@@ -799,7 +821,7 @@ def propose_merges_at_rung(
     b = edge_v[e]
     d = cost[e]
     if not (quantize_cost(d) > rung_q[level[0]]):
-        propose_within_guard(a, b, d, pack_edge_key(d, e), size, spread, spread_bound, best)
+        propose_within_guard(a, b, d, size, spread, spread_bound, best)
 
 
 @wp.kernel
@@ -810,6 +832,99 @@ def finish_merge_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp
     rounds[0] = rounds[0] + 1
     if counts[0] == 0:
         level[0] = level[0] + 1
+
+
+@wp.kernel
+def finish_min_size_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
+                          rounds: wp.array(dtype=wp.int32), max_rounds: int, go: wp.array(dtype=wp.int32),
+                          status: wp.array(dtype=wp.int32)):
+    """Count a minimum-size round's hooks; go on while it hooked any and more than one clump is
+    left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end."""
+    hooks = counts[0]
+    live[0] = live[0] - hooks
+    if hooks > 0:
+        rounds[0] = rounds[0] + 1
+    go[0] = 0
+    if hooks > 0 and live[0] > 1 and rounds[0] < max_rounds:
+        go[0] = 1
+    status[0] = live[0]
+    status[1] = rounds[0]
+    status[2] = counts[2]
+
+
+@wp.func
+def pair_slot(key: wp.int64, mask: int) -> int:
+    """A clump pair's home slot in the pair table (Fibonacci hashing of its key)."""
+    h = wp.uint64(key) * wp.uint64(11400714819323198485)
+    return int(h >> wp.uint64(32)) & mask
+
+
+@wp.kernel
+def claim_pair_slots(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+):
+    """Every live edge with an end that changed this round (only those can have become duplicates)
+    finds its pair's slot in the open-addressed pair table, and the lowest such edge owns it. The
+    table holds at least twice the edges, so probing ends."""
+    e = wp.tid()
+    edge_slot[e] = -1
+    u = edge_u[e]
+    if u < 0:
+        return
+    v = edge_v[e]
+    if changed[u] == 0 and changed[v] == 0:
+        return
+    key = pair_key(u, v)
+    mask = table_key.shape[0] - 1
+    slot = pair_slot(key, mask)
+    for _ in range(table_key.shape[0]):
+        old = wp.atomic_cas(table_key, slot, NO_KEY, key)
+        if old == NO_KEY or old == key:
+            wp.atomic_min(table_owner, slot, e)
+            edge_slot[e] = slot
+            return
+        slot = (slot + 1) & mask
+
+
+@wp.kernel
+def drop_duplicate_edges(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+):
+    """Of the edges of one clump pair, all but the lowest die (they carry the same cost, so this
+    changes no decision: the lowest is the one every proposal along the pair would pick)."""
+    e = wp.tid()
+    slot = edge_slot[e]
+    if slot >= 0 and table_owner[slot] != e:
+        edge_u[e] = -1
+        edge_v[e] = -1
+
+
+@wp.kernel
+def release_pair_slots(edge_slot: wp.array(dtype=wp.int32), table_key: wp.array(dtype=wp.int64),
+                       table_owner: wp.array(dtype=wp.int32)):
+    """Empty the slots this round used (every edge of a pair writes the same values), so the table
+    is clean for the next round without a pass over all of it."""
+    slot = edge_slot[wp.tid()]
+    if slot >= 0:
+        table_key[slot] = NO_KEY
+        table_owner[slot] = 2147483647
+
+
+@wp.kernel
+def gather_loop_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp.int32),
+                       level: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32)):
+    """The merge loop's live clumps, rounds and last rung in one buffer, for one read."""
+    status[0] = live[0]
+    status[1] = rounds[0]
+    status[2] = level[0]
 
 
 @wp.kernel

@@ -99,8 +99,9 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
         refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
-        capture: Record the threshold's merge rounds into one graph and replay it
-            (:meth:`ClumpGraph.merge_rounds`); the same decisions either way.
+        capture: Record the threshold mode's minimum-size rounds and its merge rounds each into one
+            graph and replay it (:meth:`ClumpGraph.settle_min_size`, :meth:`ClumpGraph.merge_rounds`);
+            the same decisions either way.
         progress: Optional progress callback.
 
     Returns:
@@ -108,7 +109,10 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     """
     graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                        nearest_only=min_size > 1)
-    min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=target is not None, progress=progress)
+    if target is None:
+        min_rounds = graph.settle_min_size(min_size, attach_cost, capture=capture, progress=progress)
+    else:
+        min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=True, progress=progress)
     if graph.nearest_only or min_rounds == 0:
         graph.all_changed = True
         graph.nearest_only = False
@@ -224,6 +228,10 @@ class ClumpGraph:
         # Ward-weighted costs (a budget's merges): set before the merge rounds
         self.ward = False
         self.edge_count = 0
+        # the pair table of in-place relabelling, allocated before the first captured loop uses it
+        self.pair_table_key = None
+        self.pair_table_owner = None
+        self.edge_slot = None
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
         self.key_values.zero_()
@@ -309,30 +317,29 @@ class ClumpGraph:
         wp.copy(self.parent_before, self.parent)
         self.counts.zero_()
         wp.launch(ak.hook_clumps, dim=self.count,
-                  inputs=[self.best, self.edge_u, self.edge_v, self.size, mode, wp.int64(key_cutoff), int(min_size)],
+                  inputs=[self.best, self.size, mode, wp.int64(key_cutoff), int(min_size)],
                   outputs=[self.parent, self.mutual_key, self.counts], device=self.device)
         if not read:
             return -1, -1, -1
         hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
         return hooks, mutual, stranded
 
-    def _fold_hooked(self, mode: int, jumps: int) -> None:
-        """Point every clump at its new clump (``jumps`` rounds of pointer jumping, copied back so
-        the same arrays serve every round of a captured loop) and fold the sums, sizes and spread
-        bounds of the clumps that hooked into them; the changed clumps' centroids are remade.
-        Kernel launches only, so it can be captured."""
+    def _fold_hooked(self, mode: int) -> None:
+        """Point every clump at its new root (written aside and copied back, so the same arrays
+        serve every round of a captured loop) and fold the sums, sizes and spread bounds of the
+        clumps that hooked into them; the changed clumps' centroids are remade. Kernel launches
+        only, so it can be captured."""
         device = self.device
         k0 = self.count
-        for _ in range(jumps):
-            wp.launch(ak.jump_parents, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
-            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
+        wp.launch(ak.find_roots, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
+        wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
         wp.launch(ak.flag_hooked, dim=k0, inputs=[self.parent_before, self.parent, self.merged_now], device=device)
         wp.launch(ak.copy_int32, dim=k0, inputs=[self.size, self.size_before], device=device)
         if mode == 1:
             wp.launch(ak.copy_float32, dim=k0, inputs=[self.spread, self.spread_before], device=device)
         wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
-                          self.best, self.cost, self.attach_cost],
+                          self.best, self.attach_cost],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
                            self.attached],
                   device=device)
@@ -342,27 +349,52 @@ class ClumpGraph:
                       device=device)
         else:
             wp.launch(ak.update_spread_bounds, dim=k0,
-                      inputs=[self.parent, self.merged_now, self.best, self.cost, self.size_before,
+                      inputs=[self.parent, self.merged_now, self.best, self.size_before,
                               self.spread_before], outputs=[self.spread], device=device)
         self._finish_centroids()
 
-    def _apply(self, mode: int, hooks: int | None, jumps: int) -> None:
+    def _apply(self, mode: int, hooks: int | None) -> None:
         """Fold the clumps that hooked into their new clumps and rebuild the graph (``hooks``: how
         many hooked, or None when the caller counts them itself)."""
         device = self.device
-        self._fold_hooked(mode, jumps)
+        self._fold_hooked(mode)
         if hooks is not None:
             self.live -= hooks
         n = self.edge_count
         self.applied += 1
         if n and mode == 1 and self.applied % _ROUNDS_PER_REBUILD != 0:
-            wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
+            self._allocate_pair_table(n)
+            self._relabel_in_place(n)
             self._cost_edges()
             return
         if n:
             wp.launch(ak.relabel_edge_keys, dim=n, inputs=[self.edge_u, self.edge_v, n, self.parent],
                       outputs=[self.keys, self.key_values], device=device)
         self._rebuild_edges(n)
+
+    def _allocate_pair_table(self, n: int) -> None:
+        """The pair table of :meth:`_relabel_in_place` for up to ``n`` edges (before any capture)."""
+        size = 1 << max(4, (2 * n - 1).bit_length())
+        if self.pair_table_key is None or self.pair_table_key.shape[0] < size:
+            self.pair_table_key = wp.full(size, _NO_KEY, dtype=wp.int64, device=self.device)
+            self.pair_table_owner = wp.full(size, 2147483647, dtype=wp.int32, device=self.device)
+            self.edge_slot = wp.empty(self.capacity, dtype=wp.int32, device=self.device)
+
+    def _relabel_in_place(self, n: int) -> None:
+        """Relabel the first ``n`` edges after a round's merges without a sorted rebuild: merged
+        pairs die and, of the edges that became one pair, the lowest is kept (a hash table over
+        clump pairs), so no pair is costed twice. Kernel launches only, so it can be captured once
+        :meth:`_allocate_pair_table` has run."""
+        device = self.device
+        slot = self.edge_slot[:n]
+        wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
+        wp.launch(ak.claim_pair_slots, dim=n,
+                  inputs=[self.edge_u, self.edge_v, self.changed, self.pair_table_key, self.pair_table_owner, slot],
+                  device=device)
+        wp.launch(ak.drop_duplicate_edges, dim=n, inputs=[self.edge_u, self.edge_v, self.pair_table_owner, slot],
+                  device=device)
+        wp.launch(ak.release_pair_slots, dim=n, inputs=[slot, self.pair_table_key, self.pair_table_owner],
+                  device=device)
 
     def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
                          progress: ProgressCallback = None) -> int:
@@ -371,7 +403,6 @@ class ClumpGraph:
         centroid). ``pair_first``: small clumps pair among themselves before any joins a large one.
         Returns the number of rounds."""
         rounds = 0
-        jumps = max(1, int(math.ceil(math.log2(max(self.count, 2)))) + 1)
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
         self.small_below = self.min_size if min_size > 1 else 0
@@ -387,13 +418,13 @@ class ClumpGraph:
                 hooks, _, _ = self._hook(1, _NO_KEY)
                 if hooks:
                     rounds += 1
-                    self._apply(0, hooks, jumps)
+                    self._apply(0, hooks)
                     continue
             self._propose(0, min_size, 0.0, 0.0)
             hooks, _, stranded = self._hook(0, _NO_KEY, min_size)
             if hooks:
                 rounds += 1
-                self._apply(0, hooks, jumps)
+                self._apply(0, hooks)
                 continue
             if stranded == 0:
                 break
@@ -405,6 +436,57 @@ class ClumpGraph:
         # edges between large clumps were left uncosted: whoever merges on this graph recosts all
         self.small_below = 0
         return rounds
+
+    def settle_min_size(self, min_size: int, attach_cost: float = 3.4e38, capture: bool = False,
+                        progress: ProgressCallback = None) -> int:
+        """The minimum-size rounds of :meth:`enforce_min_size` (without pairing first) as one device
+        loop (``wp.capture_while`` on a device flag), recorded into a graph and replayed with
+        ``capture``; edges are relabelled in place (merged pairs die, duplicates keep one cost) and
+        the host reads once at the end. Small clumps that the root neighbours leave isolated, which
+        the loop cannot give edges, are finished by :meth:`enforce_min_size`. Returns the rounds."""
+        if self.live <= 1 or min_size <= 1 or self.edge_count == 0:
+            return self.enforce_min_size(min_size, attach_cost, progress=progress)
+        device = self.device
+        self.min_size = int(min_size)
+        self.attach_cost = float(attach_cost)
+        self.small_below = self.min_size
+        n = self.edge_count
+        k0 = self.count
+        live = wp.array(np.array([self.live], dtype=np.int32), device=device)
+        rounds = wp.zeros(1, dtype=wp.int32, device=device)
+        go = wp.ones(1, dtype=wp.int32, device=device)
+        status = wp.zeros(3, dtype=wp.int32, device=device)
+
+        def round_body():
+            wp.launch(ak.fill_int64, dim=k0, inputs=[self.best, wp.int64(_NO_KEY)], device=device)
+            wp.launch(ak.propose_merges, dim=n,
+                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, 0, self.min_size, 0.0,
+                              0.0], outputs=[self.best], device=device)
+            wp.launch(ak.fill_int32, dim=3, inputs=[self.counts, 0], device=device)
+            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent, self.parent_before], device=device)
+            wp.launch(ak.hook_clumps, dim=k0,
+                      inputs=[self.best, self.size, 0, wp.int64(_NO_KEY), self.min_size],
+                      outputs=[self.parent, self.mutual_key, self.counts], device=device)
+            self._fold_hooked(0)
+            self._relabel_in_place(n)
+            wp.launch(ak.edge_costs, dim=n,
+                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
+                              self.window, self.changed, 0, self.size, 0, 0, self.small_below],
+                      outputs=[self.cost, self.lowest], device=device)
+            wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+            wp.launch(ak.finish_min_size_round, dim=1, inputs=[self.counts, live, rounds, _MAX_ROUNDS, go, status],
+                      device=device)
+
+        self._allocate_pair_table(n)
+        report(progress, "min size", 0.0)
+        _run_loop(device, go, round_body, capture, "minimum-size rounds")
+        self.live, done, stranded = (int(v) for v in status.numpy())
+        self.small_below = 0
+        if stranded and self.live > 1:
+            # isolated small clumps: the host-driven rounds give them edges (this rebuilds the edge list)
+            self.add_isolated_edges(min_size, all_live=False)
+            done += self.enforce_min_size(min_size, attach_cost, progress=progress)
+        return done
 
     def exact_spreads(self) -> None:
         """Each live clump's mean member distance to its centroid (the start of the spread bounds)."""
@@ -450,7 +532,7 @@ class ClumpGraph:
             wp.copy(self.parent, self.parent_before)
             self._hook(1, cutoff, read=False)
             # merges are applied before their count is known (a round with none changes nothing)
-            self._apply(1, None, 1)
+            self._apply(1, None)
             wp.launch(ak.round_status, dim=1, inputs=[self.counts, self.lowest, self.status], device=self.device)
             hooks, _, _, lowest = (int(v) for v in self.status.numpy())
             self.live -= hooks
@@ -476,6 +558,7 @@ class ClumpGraph:
         rounds = wp.zeros(1, dtype=wp.int32, device=device)
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
         go = wp.zeros(1, dtype=wp.int32, device=device)
+        status = wp.zeros(3, dtype=wp.int32, device=device)
         n = self.edge_count
         k0 = self.count
 
@@ -491,10 +574,10 @@ class ClumpGraph:
             wp.launch(ak.fill_int32, dim=3, inputs=[self.counts, 0], device=device)
             wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent, self.parent_before], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
-                      inputs=[self.best, self.edge_u, self.edge_v, self.size, 1, wp.int64(_NO_KEY), 0],
+                      inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
-            self._fold_hooked(1, 1)
-            wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
+            self._fold_hooked(1)
+            self._relabel_in_place(n)
             wp.launch(ak.fill_int64, dim=1, inputs=[self.lowest, wp.int64(_NO_KEY)], device=device)
             wp.launch(ak.edge_costs, dim=n,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
@@ -504,20 +587,11 @@ class ClumpGraph:
             wp.launch(ak.finish_merge_round, dim=1, inputs=[self.counts, live, rounds, level], device=device)
             choose()
 
+        self._allocate_pair_table(n)
         choose()
-        recorded = None
-        if capture:
-            try:
-                with wp.ScopedCapture(device=device) as recorded:
-                    wp.capture_while(go, round_body)
-            except Exception as exc:  # a driver without conditional graph nodes: run from the host
-                _log.warning("graph capture of the merge rounds failed (%s); running them from the host", exc)
-                recorded = None
-        if recorded is not None:
-            wp.capture_launch(recorded.graph)
-        else:
-            wp.capture_while(go, round_body)
-        live_host, rounds_host, level_host = (int(live.numpy()[0]), int(rounds.numpy()[0]), int(level.numpy()[0]))
+        _run_loop(device, go, round_body, capture, "merge rounds")
+        wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
+        live_host, rounds_host, level_host = (int(v) for v in status.numpy())
         self.live = live_host
         last = rungs[min(level_host, len(rungs) - 1)]
         return rounds_host, last
@@ -568,3 +642,19 @@ class ClumpGraph:
         return out
 
 
+def _run_loop(device, go: wp.array, body, capture: bool, what: str) -> None:
+    """Run ``body`` while ``go[0]`` is non-zero: recorded into a graph and replayed with ``capture``
+    (on the CPU too), else from the host, which reads the flag each round. If the capture raises
+    (a driver without conditional graph nodes), the loop runs from the host."""
+    recorded = None
+    if capture:
+        try:
+            with wp.ScopedCapture(device=device) as recorded:
+                wp.capture_while(go, body)
+        except Exception as exc:
+            _log.warning("graph capture of the %s failed (%s); running them from the host", what, exc)
+            recorded = None
+    if recorded is not None:
+        wp.capture_launch(recorded.graph)
+    else:
+        wp.capture_while(go, body)
