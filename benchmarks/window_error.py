@@ -29,10 +29,10 @@ def main() -> int:
     print(f"{'groom':<12} {'window':>6} {'max err':>8} {'p99 err':>8} {'links changed':>14}")
     for kind in wc.synthetic.KINDS:
         dg = upload_groom(wc.synthetic.make_groom(kind, args.curves).groom, "cpu")
-        exact = neighbour_distances(dg, wc.ClumpParams(search_window=0), exact=True)[2].numpy()
+        exact = neighbour_distances(dg, wc.ClumpParams(search_window=0), exact=True).distance.numpy()
         close = exact < 2 * threshold
         for window in (1, 2, 3, 4):
-            got = neighbour_distances(dg, wc.ClumpParams(search_window=window), exact=True)[2].numpy()
+            got = neighbour_distances(dg, wc.ClumpParams(search_window=window), exact=True).distance.numpy()
             err = (got - exact)[close]
             changed = int(((got < threshold) != (exact < threshold)).sum())
             print(f"{kind:<12} {window:>6} {err.max():>8.5f} {np.percentile(err, 99):>8.5f} "

@@ -1,4 +1,5 @@
-"""Clump centroid trajectories and member spreads (guide selection scores: select.py)."""
+"""Clump centroid trajectories at arc slices and member spreads, shared by selection, generation and
+the member-distance figures (orchestrator: ``warp_clumps/centroid.py``)."""
 
 import warp as wp
 

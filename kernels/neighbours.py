@@ -1,4 +1,4 @@
-"""K nearest roots per curve through a wp.HashGrid."""
+"""Neighbours stage: K nearest roots per curve through a wp.HashGrid over groups of coincident roots."""
 
 import warp as wp
 

@@ -1,4 +1,4 @@
-"""Guide selection: each member's centroid distance, weighted by straightness and length penalties.
+"""Select stage: each member's centroid distance, weighted by straightness and length penalties.
 
 The score of a member is its mean distance to the clump's centroid trajectory (relative to the
 clump's longest curve), multiplied by ``1 + straightness_bias * p_s`` and ``1 + length_bias * p_l``.
@@ -13,18 +13,14 @@ which do not depend on order; the winner is decided by equal scores and the lowe
 
 import warp as wp
 
+from .resample import local_point
+from .trajectory import length_ratio
+
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 # score of a member that is not eligible (shorter than min_length_ratio x longest)
 NOT_ELIGIBLE = wp.constant(3.0e38)
-
-
-@wp.func
-def member_length_ratio(curve_length: float, longest: float) -> float:
-    if longest > 0.0:
-        return curve_length / longest
-    return 1.0
 
 
 @wp.kernel
@@ -60,7 +56,7 @@ def measure_members(
     if longest > 0.0:
         value = total / (float(slices - first_slice) * longest)
     distance[c] = value
-    ratio = member_length_ratio(curve_length[c], longest)
+    ratio = length_ratio(curve_length[c], longest)
     if ratio < min_length_ratio:
         eligible[c] = 0
         return
@@ -104,7 +100,7 @@ def score_members(
     value = NOT_ELIGIBLE
     if eligible[c] != 0:
         p_s = spread_penalty(1.0 - straightness[c], bend_low[k], bend_high[k])
-        p_l = spread_penalty(1.0 - member_length_ratio(curve_length[c], clump_length[k]), 0.0, short_high[k])
+        p_l = spread_penalty(1.0 - length_ratio(curve_length[c], clump_length[k]), 0.0, short_high[k])
         value = distance[c] * (1.0 + straightness_bias * p_s) * (1.0 + length_bias * p_l)
     score[c] = value
     wp.atomic_min(best_score, k, value)
@@ -123,3 +119,35 @@ def pick_best_member(
     k = label[c]
     if score[c] == best_score[k]:
         wp.atomic_min(guide, k, c)
+
+
+@wp.kernel
+def curve_lengths_in_points(
+    curve_offsets: wp.array(dtype=wp.int32),
+    curves: wp.array(dtype=wp.int32),
+    # outputs
+    counts: wp.array(dtype=wp.int32),
+):
+    """Vertex count of each curve in ``curves`` (the guide curves, say)."""
+    k = wp.tid()
+    c = curves[k]
+    counts[k] = curve_offsets[c + 1] - curve_offsets[c]
+
+
+@wp.kernel
+def gather_curves(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    source_curve: wp.array(dtype=wp.int32),
+    out_offsets: wp.array(dtype=wp.int32),
+    # outputs
+    out_points: wp.array(dtype=wp.vec3),
+):
+    """Copies groom curve ``source_curve[k]`` to ``out_points[out_offsets[k]:]``, in local coordinates."""
+    k = wp.tid()
+    source = source_curve[k]
+    start = curve_offsets[source]
+    first = out_offsets[k]
+    for i in range(curve_offsets[source + 1] - start):
+        out_points[first + i] = local_point(points, start + i, origin)

@@ -389,7 +389,7 @@ def test_a_million_curves_at_one_root_match_the_oracle_rows():
     pts = np.zeros((2 * n, 3), np.float32)
     pts[1::2, 2] = 1.0
     dg = upload_groom(Groom(pts, np.full(n, 2)))
-    index = nearest_roots(dg, 16)[0].numpy()
+    index = nearest_roots(dg, 16).index.numpy()
     # all at distance 0: the 16 rows that follow, wrapping around, listed in row order
     want = np.sort((np.arange(n)[:, None] + np.arange(1, 17)[None, :]) % n, axis=1)
     np.testing.assert_array_equal(index, want)

@@ -5,7 +5,7 @@ paths must give the same bytes."""
 import numpy as np
 import pytest
 import warp as wp
-from warp_clumps.kernels import resample as rk
+from warp_clumps.kernels import device_groom as upload_kernels
 
 import warp_clumps as wc
 from warp_clumps import device_groom, synthetic
@@ -256,13 +256,13 @@ def test_counter_counts_launches_and_reads():
     rank = wp.empty(3, dtype=wp.int32)
     original_launch, original_numpy = wp.launch, wp.array.numpy
     with count_device_work() as work:
-        wp.launch(rk.invert_order, dim=3, inputs=[values, rank])
+        wp.launch(upload_kernels.invert_order, dim=3, inputs=[values, rank])
         assert work.launches == 1 and work.reads == 0
         np.testing.assert_array_equal(rank.numpy(), [1, 2, 0])
         assert work.reads == 1 and work.read_bytes == 12
         wp.utils.array_scan(values, rank)
         assert work.library_calls == 1
-    assert work.kernels[rk.invert_order.key] == 1
+    assert work.kernels[upload_kernels.invert_order.key] == 1
     assert [site.split(":")[0] for site in work.read_sites] == ["test_device_input.py"]
     assert wp.launch is original_launch and wp.array.numpy is original_numpy  # patches undone
     rank.numpy()

@@ -9,7 +9,8 @@ from warp_clumps.kernels import neighbours as nk
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
-from warp_clumps.labels import connected_components, dense_labels
+from warp_clumps.labels import dense_labels
+from warp_clumps.link import connected_components
 from warp_clumps.params import ClumpParams
 
 
@@ -57,7 +58,7 @@ def test_nearest_roots_match_brute_force(device, offset):
     pts[1::2] += [0, 0, 0.1]
     groom = Groom(pts.astype(np.float32), np.full(500, 2))
     dg = upload_groom(groom, device)
-    index, _ = nearest_roots(dg, 12)
+    index = nearest_roots(dg, 12).index
     local = dg.roots_host.astype(np.float64)
     d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)
@@ -89,7 +90,7 @@ def test_subset_kth_distance_matches_brute_force(device, k):
 def test_nearest_roots_with_fewer_curves_than_k(device):
     groom = Groom(np.array([[0, 0, 0], [1, 0, 0], [5, 0, 0]], np.float32), [1, 1, 1])
     dg = upload_groom(groom, device)
-    index, _ = nearest_roots(dg, 4)
+    index = nearest_roots(dg, 4).index
     rows = dg.curve_order_host
     as_curves = np.where(index.numpy() >= 0, rows[np.maximum(index.numpy(), 0)], -1)
     want = {0: [1, 2, -1, -1], 1: [0, 2, -1, -1], 2: [1, 0, -1, -1]}
@@ -114,7 +115,8 @@ def test_pair_distances_match_numpy(device):
     groom = random_groom(rng, curves=40)
     params = ClumpParams(neighbours=6, samples=7, sample_start=0.3, search_window=0)
     dg = upload_groom(groom, device)
-    resampled, index, dist = neighbour_distances(dg, params, exact=True)
+    pairs = neighbour_distances(dg, params, exact=True)
+    resampled, index, dist = pairs.resampled, pairs.neighbours.index, pairs.distance
     s = resampled.samples.numpy().astype(np.float64)
     length = resampled.length.numpy()
     got, idx = dist.numpy(), index.numpy()
@@ -160,8 +162,8 @@ def test_windowed_search_never_underestimates_and_keeps_links(device):
     from warp_clumps import synthetic
 
     dg = upload_groom(synthetic.curly_hair(1500, seed=4).groom, device)
-    exact = neighbour_distances(dg, ClumpParams(search_window=0), exact=True)[2].numpy()
-    windowed = neighbour_distances(dg, ClumpParams(search_window=3), exact=True)[2].numpy()
+    exact = neighbour_distances(dg, ClumpParams(search_window=0), exact=True).distance.numpy()
+    windowed = neighbour_distances(dg, ClumpParams(search_window=3), exact=True).distance.numpy()
     assert (windowed >= exact - 1e-7).all()
     threshold = ClumpParams().threshold
     assert ((windowed < threshold) != (exact < threshold)).mean() < 1e-3
@@ -172,8 +174,8 @@ def test_early_stop_is_exact_under_the_threshold_and_bounded_above_it(device):
 
     dg = upload_groom(synthetic.head_hair(1500, seed=2).groom, device)
     params = ClumpParams()
-    exact = neighbour_distances(dg, params, exact=True)[2].numpy()
-    fast = neighbour_distances(dg, params)[2].numpy()
+    exact = neighbour_distances(dg, params, exact=True).distance.numpy()
+    fast = neighbour_distances(dg, params).distance.numpy()
     under = exact < params.threshold
     np.testing.assert_array_equal(fast[under], exact[under])
     assert (fast[~under] >= params.threshold).all()
@@ -215,7 +217,7 @@ def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
     dg = upload_groom(synthetic.make_groom(kind, 1500, seed=5).groom, device)
     params = ClumpParams()
     resampled = resample(dg, params.samples)
-    neighbours, _ = nearest_roots(dg, params.neighbours)
+    neighbours = nearest_roots(dg, params.neighbours).index
     step = float(np.quantile(resampled.length.numpy(), 0.95)) / (params.samples - 1)
     sliced = resample(dg, params.samples, wp.full(dg.curve_count, step, dtype=wp.float32, device=device),
                       known_length=resampled.length)
@@ -235,7 +237,7 @@ def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
 @pytest.mark.parametrize("contiguous", [0, 1])
 def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
     # both read orders (grid stride, as on CUDA, and contiguous runs, as on the CPU) on every device
-    from warp_clumps.kernels import resample as rk
+    from warp_clumps.kernels import device_groom as upload_kernels
 
     rng = np.random.default_rng(3)
     counts = rng.integers(1, 7, 5000)
@@ -245,7 +247,8 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
     offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=device)
     for threads in (1, 7, 4096, 5000):
         partial = wp.empty((threads, 4), dtype=wp.vec3, device=device)
-        wp.launch(rk.groom_bounds, dim=threads, inputs=[points, offsets, contiguous], outputs=[partial], device=device)
+        wp.launch(upload_kernels.groom_bounds, dim=threads, inputs=[points, offsets, contiguous], outputs=[partial],
+                  device=device)
         boxes = partial.numpy()
         np.testing.assert_array_equal(boxes[:, 0].min(0), groom.roots.min(0))
         np.testing.assert_array_equal(boxes[:, 1].max(0), groom.roots.max(0))
@@ -272,7 +275,8 @@ def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, l
     pts = np.repeat(roots, 2, axis=0)
     pts[1::2] += [0, 0, 1]
     dg = upload_groom(Groom(pts.astype(np.float32), np.full(n, 2)), device)
-    index, dist2 = nearest_roots(dg, k)
+    neighbours = nearest_roots(dg, k)
+    index, dist2 = neighbours.index, neighbours.dist2
     local = dg.roots_host.astype(np.float64)
     d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)

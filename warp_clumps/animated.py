@@ -21,16 +21,19 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .clustering import clump_slices, resample
+from .centroid import clump_slices
 from .device_groom import upload_groom
 from .errors import GroomError, GroomFileError
-from .extract import ClumpResult, _selected_guides, extract_clumps
+from .extract import ClumpResult, extract_clumps
+from .generate import generate_guides
 from .groom import Groom
-from .guides import generate_guides, measure_widths
 from .io import read_groom
 from .labels import gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
+from .resample import resample
+from .select import selected_guides
+from .width import measure_widths
 
 __all__ = [
     "FrameGuides",
@@ -314,9 +317,10 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
         label = gather(wp.array(result.clumpid, dtype=wp.int32, device=dev), dg.curve_order)
         if params.mode == "select":
             guide_curve = wp.array(decision.guide_curves.astype(np.int32), dtype=wp.int32, device=dev)
-            guides, _, guide_local, guide_offsets = _selected_guides(dg, guide_curve)
+            selected = selected_guides(dg, guide_curve)
+            guide_local, guide_offsets = selected.points, selected.offsets
             skip = gather(dg.curve_rank, guide_curve)
-            guide_points = guides.points
+            guide_points = selected.groom.points
         else:
             resampled = resample(dg, params.samples)
             slices = clump_slices(dg, label, k, resampled.length, params.samples)
@@ -325,8 +329,8 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
             guide_points = (guide_local.numpy().astype(np.float64) + dg.origin).astype(np.float32)
             guide_offsets = wp.array(result.guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(k, -1, dtype=wp.int32, device=dev)
-        width, radius = measure_widths(dg, label, k, guide_local, guide_offsets, skip, params)
-        width_host, radius_host = width.numpy(), radius.numpy()
+        widths = measure_widths(dg, label, k, guide_local, guide_offsets, skip, params)
+        width_host, radius_host = widths.width.numpy(), widths.radius.numpy()
     return FrameGuides(float(time), np.ascontiguousarray(guide_points, dtype=np.float32), width_host, radius_host,
                        clock.perf_counter() - started)
 

@@ -1,4 +1,5 @@
-"""A groom uploaded to a Warp device, in local coordinates."""
+"""Upload stage: a groom on a Warp device, checked, in local coordinates, its curves in the roots'
+Morton order (kernels: ``kernels/device_groom.py``)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,7 @@ import warp as wp
 
 from .errors import GroomError
 from .groom import Groom, _as_attribute
-from .kernels import device_input as dk
-from .kernels import resample as rk
+from .kernels import device_groom as upload_kernels
 from .quiet import with_quiet_warp
 
 __all__ = ["DeviceGroom", "upload_groom"]
@@ -97,7 +97,7 @@ class DeviceGroom:
     @functools.cached_property
     def point_curve(self) -> wp.array:
         out = wp.empty(self.point_count, dtype=wp.int32, device=self.device)
-        wp.launch(rk.label_points, dim=self.curve_count, inputs=[self.curve_offsets, self.curve_rank],
+        wp.launch(upload_kernels.label_points, dim=self.curve_count, inputs=[self.curve_offsets, self.curve_rank],
                   outputs=[out], device=self.device)
         return out
 
@@ -183,11 +183,11 @@ def _checked_offsets(points: wp.array, counts: Any, offsets: Any) -> wp.array:
         raise GroomError(f"the groom has no curves ({name} has length {raw.shape[0]})")
     point_count = points.shape[0]
     summary = wp.array(np.array([0, curves, point_count], dtype=np.int64), dtype=wp.int64, device=dev)
-    check = dk.check_vertex_counts if counts is not None else dk.check_curve_offsets
+    check = upload_kernels.check_vertex_counts if counts is not None else upload_kernels.check_curve_offsets
     threads = min(curves, _CHECK_THREADS)
     wp.launch(check, dim=threads, inputs=[raw, threads], outputs=[summary], device=dev)
     threads = min(point_count, _CHECK_THREADS)
-    wp.launch(dk.find_nonfinite_point, dim=threads, inputs=[points, threads], outputs=[summary], device=dev)
+    wp.launch(upload_kernels.find_nonfinite_point, dim=threads, inputs=[points, threads], outputs=[summary], device=dev)
     total, bad_curve, bad_point = (int(v) for v in summary.numpy())  # the one read of the checks
     if bad_curve < curves:
         if counts is not None:
@@ -203,7 +203,8 @@ def _checked_offsets(points: wp.array, counts: Any, offsets: Any) -> wp.array:
         raise GroomError(f"{what} {total} points but {point_count} points were given")
     if raw.dtype == wp.int64:
         narrowed = wp.empty(raw.shape[0], dtype=wp.int32, device=dev)
-        wp.launch(dk.narrow_to_int32, dim=raw.shape[0], inputs=[raw.contiguous()], outputs=[narrowed], device=dev)
+        wp.launch(upload_kernels.narrow_to_int32, dim=raw.shape[0], inputs=[raw.contiguous()], outputs=[narrowed],
+                  device=dev)
         raw = narrowed
     if offsets is not None:
         curve_offsets = raw.contiguous()
@@ -370,7 +371,7 @@ def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_
     count = curve_offsets.shape[0] - 1
     # one read back for the origin, the roots' extent and the fixed-point scale
     partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
-    wp.launch(rk.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
+    wp.launch(upload_kernels.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
               outputs=[partial], device=dev)
     boxes = partial.numpy()
     origin32 = boxes[:, 0].min(axis=0)
@@ -388,16 +389,16 @@ def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_
     extent = float(roots_extent.max())
     codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
     order = wp.empty(2 * count, dtype=wp.int32, device=dev)
-    wp.launch(rk.morton_codes, dim=count,
+    wp.launch(upload_kernels.morton_codes, dim=count,
               inputs=[points, origin_vec, curve_offsets, 1023.0 / extent if extent > 0.0 else 0.0],
               outputs=[codes, order], device=dev)
     wp.utils.radix_sort_pairs(codes, order, count)
     curve_order = wp.clone(order[:count])
     curve_rank = wp.empty(count, dtype=wp.int32, device=dev)
-    wp.launch(rk.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
+    wp.launch(upload_kernels.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
     roots = wp.empty(count, dtype=wp.vec3, device=dev)
-    wp.launch(rk.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order], outputs=[roots],
-              device=dev)
+    wp.launch(upload_kernels.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order],
+              outputs=[roots], device=dev)
     return DeviceGroom(
         groom=groom,
         device=dev,

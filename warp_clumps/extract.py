@@ -9,17 +9,21 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .clustering import clump_slices, cluster, member_spread, resample
+from .centroid import clump_slices, member_spread
+from .clustering import cluster
 from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
+from .generate import generate_guides
 from .groom import Groom
-from .guides import clump_colors, generate_guides, measure_widths, select_guides
-from .kernels import device_input as dk
-from .kernels import resample as rk
+from .guides import clump_colors
+from .kernels import extract as extract_kernels
 from .labels import clump_sizes, dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
+from .resample import resample
+from .select import select_guides, selected_guides
+from .width import measure_widths
 
 __all__ = ["ClumpResult", "external_clump_labels", "extract_clumps"]
 
@@ -145,34 +149,6 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
     return label.astype(np.int32)
 
 
-def _selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> tuple[Groom, np.ndarray, wp.array, wp.array]:
-    """The selected guide curves as a groom (points copied on the device, so bit for bit the
-    groom's), their curve indices, and on the device their local points and curve offsets."""
-    groom = dg.groom
-    source = guide_curve.numpy()
-    if groom is not None:
-        counts = groom.curve_vertex_counts[source]
-    else:  # a groom handed over in device memory: the guides' vertex counts from its offsets
-        device_counts = wp.empty(guide_curve.shape[0], dtype=wp.int32, device=dg.device)
-        wp.launch(dk.curve_lengths_in_points, dim=guide_curve.shape[0], inputs=[dg.curve_offsets, guide_curve],
-                  outputs=[device_counts], device=dg.device)
-        counts = device_counts.numpy()
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    guide_offsets = wp.array(offsets, dtype=wp.int32, device=dg.device)
-    local = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
-    scene = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
-    for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):
-        wp.launch(rk.gather_curves, dim=guide_curve.shape[0],
-                  inputs=[dg.points, origin, dg.curve_offsets, guide_curve, guide_offsets], outputs=[out],
-                  device=dg.device)
-    scene_host = scene.numpy().reshape(-1, 3)
-    if groom is not None:
-        guides = groom._subset(source, offsets, scene_host, None)
-    else:
-        guides = Groom(scene_host, counts, curve_attributes={k: v[source] for k, v in dg.curve_attributes.items()})
-    return guides, source, local, guide_offsets
-
-
 def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: ClumpParams,
                       budget_met: bool) -> list[str]:
     """Say when clumping did little or a budget could not be met, with the parameter to change."""
@@ -197,9 +173,11 @@ def _mean_and_max(values: wp.array) -> tuple[float, float]:
     largest = wp.zeros(1, dtype=wp.float32, device=dev)
     total = wp.zeros(1, dtype=wp.int64, device=dev)
     out = wp.empty(2, dtype=wp.float64, device=dev)
-    wp.launch(dk.largest_value, dim=threads, inputs=[values, threads], outputs=[largest], device=dev)
-    wp.launch(dk.fixed_point_sum, dim=threads, inputs=[values, threads, largest], outputs=[total], device=dev)
-    wp.launch(dk.finish_mean_and_max, dim=1, inputs=[total, largest, values.shape[0]], outputs=[out], device=dev)
+    wp.launch(extract_kernels.largest_value, dim=threads, inputs=[values, threads], outputs=[largest], device=dev)
+    wp.launch(extract_kernels.fixed_point_sum, dim=threads, inputs=[values, threads, largest], outputs=[total],
+              device=dev)
+    wp.launch(extract_kernels.finish_mean_and_max, dim=1, inputs=[total, largest, values.shape[0]], outputs=[out],
+              device=dev)
     mean, largest_value = out.numpy().tolist()
     return mean, largest_value
 
@@ -290,15 +268,17 @@ def extract_clumps(
         if params.mode == "select":
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
-            guides, guide_host, guide_local, guide_offsets = _selected_guides(dg, guide_curve)
+            selected = selected_guides(dg, guide_curve)
+            guides, guide_local, guide_offsets = selected.groom, selected.points, selected.offsets
             guideid = gather(guide_curve, label_groom)
             if device_arrays:
                 is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
-                wp.launch(dk.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide], device=dev)
+                wp.launch(extract_kernels.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide],
+                          device=dev)
             else:
                 guideid = guideid.numpy()
                 is_guide = np.zeros(dg.curve_count, dtype=bool)
-                is_guide[guide_host] = True
+                is_guide[selected.curve] = True
             skip = guide_row
         else:
             generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
@@ -317,9 +297,10 @@ def extract_clumps(
             guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
         report(progress, "guides", 1.0)
-        width, radius = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
+        widths = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
+        width, radius = widths.width, widths.radius
         report(progress, "width", 1.0)
-        spread, _ = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample)
+        spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve
         width_host, radius_host = width.numpy(), radius.numpy()
         spread_groom = gather(spread, dg.curve_rank)
         sizes_device = clump_sizes(label_groom, clump_count)

@@ -1,19 +1,21 @@
-"""K nearest roots of every curve: a hash grid over groups of coincident roots, radius per curve."""
+"""Neighbours stage: the K nearest roots of every curve, by a hash grid over groups of coincident roots
+with a radius per curve (kernels: ``kernels/neighbours.py``); the groom's root spacing from them."""
 
 from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 from .device_groom import DeviceGroom
-from .kernels import neighbours as nk
+from .kernels import neighbours as neighbour_kernels
 from .labels import iota
 from .progress import ProgressCallback, report
 
-__all__ = ["nearest_roots", "RootGroups", "group_roots"]
+__all__ = ["RootNeighbours", "nearest_roots", "root_spacing", "RootGroups", "group_roots"]
 
 _log = logging.getLogger(__name__)
 
@@ -48,11 +50,13 @@ class RootGroups:
         wp.copy(order, iota(count, device), count=count)
         # three stable sorts, least significant axis first: (x, y, z) order, ties by row
         for axis in (2, 1, 0):
-            wp.launch(nk.sort_keys_by_axis, dim=count, inputs=[dg.roots, order, axis], outputs=[keys], device=device)
+            wp.launch(neighbour_kernels.sort_keys_by_axis, dim=count, inputs=[dg.roots, order, axis], outputs=[keys],
+                      device=device)
             wp.utils.radix_sort_pairs(keys, order, count)
         members = wp.clone(order[:count])
         starts = wp.empty(count, dtype=wp.int32, device=device)
-        wp.launch(nk.mark_position_starts, dim=count, inputs=[dg.roots, members], outputs=[starts], device=device)
+        wp.launch(neighbour_kernels.mark_position_starts, dim=count, inputs=[dg.roots, members], outputs=[starts],
+                  device=device)
         number = wp.empty(count, dtype=wp.int32, device=device)
         wp.utils.array_scan(starts, number, inclusive=True)
         self.group_count = int(number[count - 1:].numpy()[0])
@@ -60,7 +64,7 @@ class RootGroups:
         self.place_of_row = wp.empty(count, dtype=wp.int32, device=device)
         self.group_start = wp.empty(self.group_count + 1, dtype=wp.int32, device=device)
         self.position = wp.empty(self.group_count, dtype=wp.vec3, device=device)
-        wp.launch(nk.write_position_groups, dim=count, inputs=[dg.roots, members, starts, number],
+        wp.launch(neighbour_kernels.write_position_groups, dim=count, inputs=[dg.roots, members, starts, number],
                   outputs=[self.group_of_row, self.place_of_row, self.group_start, self.position], device=device)
         self.members = members
 
@@ -89,8 +93,8 @@ def _initial_radius(positions: wp.array, k: int) -> float:
     nearest_index = wp.empty((take, k), dtype=wp.int32, device=positions.device)
     nearest_dist2 = wp.empty((take, k), dtype=wp.float32, device=positions.device)
     kth = wp.empty(take, dtype=wp.float32, device=positions.device)
-    wp.launch(nk.subset_kth_distance, dim=take, inputs=[positions, rows], outputs=[nearest_index, nearest_dist2, kth],
-              device=positions.device)
+    wp.launch(neighbour_kernels.subset_kth_distance, dim=take, inputs=[positions, rows],
+              outputs=[nearest_index, nearest_dist2, kth], device=positions.device)
     kth = kth.numpy().astype(np.float64)
     return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
 
@@ -104,7 +108,20 @@ def _concatenate(parts: list[wp.array], device) -> wp.array:
     return out
 
 
-def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) -> tuple[wp.array, wp.array]:
+@dataclass
+class RootNeighbours:
+    """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index).
+
+    Attributes:
+        index: int32 ``[C, k]`` rows of the neighbours, -1 padded.
+        dist2: float32 ``[C, k]`` their squared root distances, 3e38 for padding.
+    """
+
+    index: wp.array
+    dist2: wp.array
+
+
+def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) -> RootNeighbours:
     """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index).
 
     Coincident roots are grouped first, and a ``wp.HashGrid`` holds one point per group, so
@@ -125,7 +142,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             the fraction of curves answered (below 1: the caller reports the end).
 
     Returns:
-        ``neighbour_index`` int32 ``[C, k]`` and ``neighbour_dist2`` float32 ``[C, k]``.
+        A :class:`RootNeighbours`: ``index`` int32 ``[C, k]`` and ``dist2`` float32 ``[C, k]``.
     """
     device = dg.device
     count = dg.curve_count
@@ -133,7 +150,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     dist2 = wp.full((count, k), 3.0e38, dtype=wp.float32, device=device)
     wanted = min(k, count - 1)
     if wanted <= 0:
-        return index, dist2
+        return RootNeighbours(index, dist2)
     groups = RootGroups(dg)
     # the radius that covers every root: local roots start at the origin of their bounding box
     diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
@@ -166,12 +183,12 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             if built != radius:
                 grid.build(groups.position, radius)
                 built = radius
-            wp.launch(nk.nearest_grouped_roots, dim=query.shape[0],
+            wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
                               groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget],
                       outputs=[index, dist2, found], device=device)
             next_count.zero_()
-            wp.launch(nk.route_queries, dim=query.shape[0],
+            wp.launch(neighbour_kernels.route_queries, dim=query.shape[0],
                       inputs=[query, found, wanted, level, lowest_level, int(level >= top_level)],
                       outputs=[short_at, dense_at, next_curves, next_count], device=device)
             routed = next_count.numpy()
@@ -187,4 +204,20 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
         left = sum(part.shape[0] for parts in pending.values() for part in parts)
         if pending:
             report(progress, "neighbours", min(0.99, 1.0 - left / count))
-    return index, dist2
+    return RootNeighbours(index, dist2)
+
+
+def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
+    """The groom's root spacing relative to its curves' length: the median over curves of the
+    distance to the 4th nearest root (half of it: about the gap between neighbouring roots) over
+    the curve's length. Medians keep outlier points and duplicated roots from moving it."""
+    k = neighbour_dist2.shape[1]
+    if k == 0 or neighbour_dist2.shape[0] < 2:
+        return 0.0
+    column = min(3, k - 1)
+    dist2 = neighbour_dist2.numpy()[:, column].astype(np.float64)
+    length = curve_length.numpy().astype(np.float64)
+    ok = (dist2 < 1.0e38) & (length > 0.0)
+    if not np.any(ok):
+        return 0.0
+    return float(np.median(np.sqrt(dist2[ok]) / length[ok]) * 0.5)

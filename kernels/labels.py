@@ -1,7 +1,6 @@
-"""Union-find over neighbour edges, dissolution and relabelling, as data-parallel passes.
+"""Label bookkeeping: dense relabelling, clump sizes, gathers (orchestrator: ``warp_clumps/labels.py``).
 
-Every decision here is made on integers or by exact float comparisons
-(``min``), so the result does not depend on thread order.
+Every decision here is made on integers, so the result does not depend on thread order.
 """
 
 from typing import Any
@@ -10,42 +9,6 @@ import warp as wp
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
-
-
-@wp.func
-def find_root(parent: wp.array(dtype=wp.int32), i: int) -> int:
-    # parent[i] <= i always holds, so the walk ends
-    while parent[i] != i:
-        i = parent[i]
-    return i
-
-
-@wp.kernel
-def hook_edges(
-    neighbour_index: wp.array2d(dtype=wp.int32),
-    pair_distance: wp.array2d(dtype=wp.float32),
-    threshold: float,
-    # outputs
-    parent: wp.array(dtype=wp.int32),
-    changed: wp.array(dtype=wp.int32),
-):
-    """Links the roots of both ends of every edge under ``threshold``, the larger root under the smaller."""
-    c, k = wp.tid()
-    n = neighbour_index[c, k]
-    if n < 0 or not (pair_distance[c, k] < threshold):
-        return
-    rc = find_root(parent, c)
-    rn = find_root(parent, n)
-    if rc == rn:
-        return
-    wp.atomic_min(parent, wp.max(rc, rn), wp.min(rc, rn))
-    changed[0] = 1
-
-
-@wp.kernel
-def compress_paths(parent: wp.array(dtype=wp.int32)):
-    i = wp.tid()
-    parent[i] = find_root(parent, i)
 
 
 @wp.kernel

@@ -1,4 +1,5 @@
-"""Guide generation: bin each clump by arc length (or by planes along its direction), average per bin, smooth."""
+"""Generate stage: guides made per clump: bin each clump by arc length (or by planes along its
+direction), average positions and attributes per bin, smooth."""
 
 import warp as wp
 

@@ -1,4 +1,4 @@
-"""Clump width along each guide, from slabs perpendicular to the guide's local tangent."""
+"""Width stage: clump width along each guide, from slabs perpendicular to the guide's local tangent."""
 
 import warp as wp
 

@@ -1,4 +1,6 @@
-"""Checks of a groom handed over in device memory, and small gathers for results kept there.
+"""Upload stage: the checks of a groom handed over in device memory, the bounds of the roots and
+points, the roots' Morton order and the per-point curve rows (orchestrator:
+``warp_clumps/device_groom.py``).
 
 The checks reduce on the device into a three-slot int64 summary (slots named below) with integer
 atomics only, so they give the same answer in any thread order; the host reads its 24 bytes once.
@@ -9,6 +11,8 @@ make a few thousand atomics, not a million on one address.
 from typing import Any
 
 import warp as wp
+
+from .resample import local_point
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -103,83 +107,106 @@ def narrow_to_int32(
 
 
 @wp.kernel
-def curve_lengths_in_points(
+def groom_bounds(
+    points: wp.array(dtype=wp.vec3),
     curve_offsets: wp.array(dtype=wp.int32),
-    curves: wp.array(dtype=wp.int32),
+    contiguous: int,
     # outputs
-    counts: wp.array(dtype=wp.int32),
+    partial: wp.array2d(dtype=wp.vec3),
 ):
-    """Vertex count of each curve in ``curves`` (the guide curves, say)."""
-    k = wp.tid()
-    c = curves[k]
-    counts[k] = curve_offsets[c + 1] - curve_offsets[c]
-
-
-@wp.kernel
-def mark_curves(
-    curves: wp.array(dtype=wp.int32),
-    # outputs
-    marked: wp.array(dtype=wp.bool),
-):
-    """``marked[curves[k]] = True`` (``marked`` zeroed before)."""
-    k = wp.tid()
-    marked[curves[k]] = True
-
-
-@wp.kernel
-def largest_value(
-    values: wp.array(dtype=wp.float32),
-    stride: int,
-    # outputs
-    largest: wp.array(dtype=wp.float32),
-):
-    """``largest[0]`` = the largest of ``values`` (zeroed before; max is exact in any order)."""
+    """Bounding boxes of the roots and of all points (scene coordinates), one partial box of each
+    per thread, ``partial[t] = (root low, root high, point low, point high)``; the host merges the
+    partials (min and max are exact in any order, and no single-address atomics queue thousands
+    of threads). Each thread reads a contiguous run of points with ``contiguous`` (cache lines on
+    the CPU), else a grid stride (coalesced reads on a GPU); roots always by a grid stride."""
     t = wp.tid()
-    local = values[t]
-    i = t + stride
-    while i < values.shape[0]:
-        local = wp.max(local, values[i])
-        i += stride
-    wp.atomic_max(largest, 0, local)
-
-
-@wp.kernel
-def fixed_point_sum(
-    values: wp.array(dtype=wp.float32),
-    stride: int,
-    largest: wp.array(dtype=wp.float32),
-    # outputs
-    total: wp.array(dtype=wp.int64),
-):
-    """``total[0]`` = the sum of non-negative ``values`` in 64-bit fixed point (zeroed before):
-    the scale maps ``values.shape[0]`` times the largest to 2**62, so the sum cannot overflow,
-    and integer addition gives the same total in any order."""
-    t = wp.tid()
-    scale = fixed_point_scale(largest[0], values.shape[0])
-    local = wp.int64(0)
-    i = t
-    while i < values.shape[0]:
-        local += wp.int64(wp.float64(values[i]) * scale)
-        i += stride
-    wp.atomic_add(total, 0, local)
+    threads = partial.shape[0]
+    curves = curve_offsets.shape[0] - 1
+    root_low = points[curve_offsets[t]]
+    root_high = root_low
+    c = t + threads
+    while c < curves:
+        root = points[curve_offsets[c]]
+        root_low = wp.min(root_low, root)
+        root_high = wp.max(root_high, root)
+        c += threads
+    count = points.shape[0]
+    run = (count + threads - 1) / threads
+    low = root_low
+    high = root_high
+    for j in range(run):
+        i = t + j * threads
+        if contiguous != 0:
+            i = t * run + j
+        if i < count:
+            low = wp.min(low, points[i])
+            high = wp.max(high, points[i])
+    partial[t, 0] = root_low
+    partial[t, 1] = root_high
+    partial[t, 2] = low
+    partial[t, 3] = high
 
 
 @wp.func
-def fixed_point_scale(largest: wp.float32, count: int) -> wp.float64:
-    if largest > wp.float32(0.0):
-        return wp.float64(4.611686018427387904e18) / (wp.float64(largest) * wp.float64(count))
-    return wp.float64(1.0)
+def spread_bits(x: int) -> int:
+    """Put the 10 low bits of ``x`` three apart (one axis of a Morton code)."""
+    x = x & 0x3FF
+    x = (x | (x << 16)) & 0x30000FF
+    x = (x | (x << 8)) & 0x300F00F
+    x = (x | (x << 4)) & 0x30C30C3
+    x = (x | (x << 2)) & 0x9249249
+    return x
 
 
 @wp.kernel
-def finish_mean_and_max(
-    total: wp.array(dtype=wp.int64),
-    largest: wp.array(dtype=wp.float32),
-    count: int,
+def morton_codes(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    cells_per_unit: float,
     # outputs
-    mean_and_max: wp.array(dtype=wp.float64),
+    codes: wp.array(dtype=wp.int32),
+    curve: wp.array(dtype=wp.int32),
 ):
-    """``mean_and_max = (total / scale / count, largest)``, one thread, for a single read."""
-    scale = fixed_point_scale(largest[0], count)
-    mean_and_max[0] = wp.float64(total[0]) / scale / wp.float64(count)
-    mean_and_max[1] = wp.float64(largest[0])
+    """30-bit Morton code of each root on a 1024^3 grid over the roots' bounding box."""
+    c = wp.tid()
+    p = local_point(points, curve_offsets[c], origin) * cells_per_unit
+    x = wp.clamp(int(p[0]), 0, 1023)
+    y = wp.clamp(int(p[1]), 0, 1023)
+    z = wp.clamp(int(p[2]), 0, 1023)
+    codes[c] = spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+    curve[c] = c
+
+
+@wp.kernel
+def invert_order(curve_order: wp.array(dtype=wp.int32), curve_rank: wp.array(dtype=wp.int32)):
+    t = wp.tid()
+    curve_rank[curve_order[t]] = t
+
+
+@wp.kernel
+def gather_roots(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
+    # outputs
+    sorted_roots: wp.array(dtype=wp.vec3),
+):
+    """Local root of curve ``curve_order[t]`` into row ``t``."""
+    t = wp.tid()
+    sorted_roots[t] = local_point(points, curve_offsets[curve_order[t]], origin)
+
+
+@wp.kernel
+def label_points(
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_rank: wp.array(dtype=wp.int32),
+    # outputs
+    point_curve: wp.array(dtype=wp.int32),
+):
+    """For each point, the root-order row of its curve."""
+    c = wp.tid()
+    row = curve_rank[c]
+    for i in range(curve_offsets[c], curve_offsets[c + 1]):
+        point_curve[i] = row

@@ -1,0 +1,81 @@
+"""Width stage: clump width at every guide point and a radius per clump, from slabs across the guide
+(kernels: ``kernels/width.py``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+from .device_groom import DeviceGroom
+from .kernels import width as width_kernels
+from .params import ClumpParams
+
+__all__ = ["ClumpWidths", "measure_widths", "distance_scale", "squared_distance_scale"]
+
+
+@dataclass
+class ClumpWidths:
+    """Clump width at every guide point, ``width`` float32 ``[guide points]``, and ``radius``
+    float32 ``[K]`` per clump, both on the device, scene units."""
+
+    width: wp.array
+    radius: wp.array
+
+
+def _largest_distance(dg: DeviceGroom) -> float:
+    """A bound on the distance between any two points of the groom, from its fixed-point scale."""
+    return 2.0**31 / dg.inv_quantum * 3.5
+
+
+def distance_scale(dg: DeviceGroom) -> float:
+    """Fixed-point scale for sums of distances between points of the groom: the largest distance
+    maps to 2**31, so 2**32 terms fit an int64."""
+    return float(2.0**31 / _largest_distance(dg))
+
+
+def squared_distance_scale(dg: DeviceGroom) -> float:
+    """Fixed-point scale for sums of squared distances between points of the groom: the largest
+    square maps to 2**31, so 2**32 terms fit an int64."""
+    largest = _largest_distance(dg)
+    return float(2.0**31 / (largest * largest))
+
+
+def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
+                   guide_points: wp.array, guide_offsets: wp.array, skip_curve: wp.array,
+                   params: ClumpParams) -> ClumpWidths:
+    """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
+
+    Width at a guide point: the mean distance to that point, measured in the
+    slab's plane (perpendicular to the tangent), of the clump's points inside
+    the slab through it, perpendicular to the local tangent and
+    ``slab_fraction`` x the guide's arc length thick; 0 where the slab holds
+    none. Radius: sqrt(2) x the slab's RMS distance (the radius of a uniformly
+    filled tube with that spread), averaged over the guide points whose slab
+    holds points.
+
+    Returns:
+        A :class:`ClumpWidths`: ``width`` float32 ``[guide points]``, ``radius`` float32 ``[clump_count]``.
+    """
+    device = dg.device
+    n = guide_points.shape[0]
+    tangent = wp.empty(n, dtype=wp.vec3, device=device)
+    half = wp.empty(n, dtype=wp.float32, device=device)
+    wp.launch(width_kernels.guide_tangents, dim=clump_count,
+              inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[tangent, half], device=device)
+    inv_q = distance_scale(dg)
+    inv_q_sq = squared_distance_scale(dg)
+    dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    hits = wp.zeros(n, dtype=wp.int32, device=device)
+    wp.launch(width_kernels.accumulate_slabs, dim=dg.curve_count,
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, skip_curve, guide_points,
+                      guide_offsets, tangent, half,
+                      inv_q, inv_q_sq],
+              outputs=[dist_sum, dist_sq_sum, hits], device=device)
+    width = wp.empty(n, dtype=wp.float32, device=device)
+    radius = wp.empty(clump_count, dtype=wp.float32, device=device)
+    wp.launch(width_kernels.finish_widths, dim=clump_count,
+              inputs=[guide_offsets, dist_sum, dist_sq_sum, hits, inv_q, inv_q_sq],
+              outputs=[width, radius], device=device)
+    return ClumpWidths(width, radius)
