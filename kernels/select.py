@@ -9,6 +9,8 @@ spread of straightness: at the defaults the distance decides among members of li
 picks the most central eligible member, and as a bias grows the straightest (longest) member wins,
 its factor staying 1 while every other's grows without bound. Minima and maxima are float atomics,
 which do not depend on order; the winner is decided by equal scores and the lowest curve index.
+
+The chosen curves are then gathered, bit for bit, into the guides (``gather_curves``).
 """
 
 import warp as wp

@@ -66,7 +66,7 @@ class SelectedGuides:
 
     Attributes:
         groom: The guides as a host groom, with the groom's curve attributes.
-        curve: int64 ``[K]`` on the host: each guide's curve index in the groom.
+        curve: int32 ``[K]`` on the host: each guide's curve index in the groom.
         points: ``[guide points]`` wp.vec3 on the device, local coordinates.
         offsets: int32 ``[K + 1]`` on the device, the guides' curve offsets.
     """
