@@ -57,3 +57,13 @@ def iota(count: int, device) -> wp.array:
     out = wp.empty(count, dtype=wp.int32, device=device)
     wp.launch(label_kernels.iota, dim=count, inputs=[out], device=device)
     return out
+
+
+def __getattr__(name: str):
+    # the union-find moved to the link stage; its old import path still works (imported late:
+    # warp_clumps.link itself imports this module)
+    if name == "connected_components":
+        from .link import connected_components
+
+        return connected_components
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
