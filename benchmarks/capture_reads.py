@@ -1,4 +1,4 @@
-"""Host launches and reads of one warm call, with the merge rounds captured into one graph and
+"""Warm-call time, host launches and reads, with the minimum-size and merge rounds captured into graphs and
 run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom.
 
 Usage: python capture_reads.py [--device cpu|cuda:0] [--sizes 2000,100000]
@@ -17,6 +17,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--sizes", default="2000,100000")
+    parser.add_argument("--repeats", type=int, default=3, help="timed warm calls per size and mode (best kept)")
     args = parser.parse_args()
     quiet_warp()
     import warp_clumps as wc
@@ -28,12 +29,15 @@ def main() -> int:
         resident = wc.upload_groom(synthetic.make_groom("head_hair", curves, seed=0).groom, args.device)
         for capture in (False, True):
             wc.extract_clumps(resident, capture=capture)  # warm: kernels loaded, graph path exercised
-            start = time.perf_counter()
-            result = wc.extract_clumps(resident, capture=capture)
-            seconds = time.perf_counter() - start
+            times = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                result = wc.extract_clumps(resident, capture=capture)
+                times.append(time.perf_counter() - start)
+            seconds = min(times)
             with count_device_work() as work:
                 wc.extract_clumps(resident, capture=capture)
-            print(f"{curves:>8} {'captured' if capture else 'host loop':<9} {seconds:.3f} s  "
+            print(f"{curves:>8} {'captured' if capture else 'host loop':<9} {seconds * 1000:8.2f} ms  "
                   f"merge rounds {result.stats['rounds']['merge']}  {work.summary()}")
     return 0
 

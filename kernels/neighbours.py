@@ -225,3 +225,24 @@ def subset_kth_distance(
         if other != t:
             n = insert_nearest(nearest_index, nearest_dist2, t, n, wp.length_sq(roots[rows[other]] - p), other)
     kth_dist2[t] = nearest_dist2[t, nearest_dist2.shape[1] - 1]
+
+
+@wp.kernel
+def spacing_ratios(
+    neighbour_dist2: wp.array2d(dtype=wp.float32),
+    curve_length: wp.array(dtype=wp.float32),
+    column: int,
+    # outputs
+    scales: wp.array2d(dtype=wp.float64),
+):
+    """Per curve, in float64 as the host would compute them: the distance to its ``column``-th
+    nearest root over its length (NaN where there is none or the curve has no length), and its
+    length; one array, so the host reads both in one transfer."""
+    c = wp.tid()
+    d2 = wp.float64(neighbour_dist2[c, column])
+    length = wp.float64(curve_length[c])
+    ratio = wp.float64(wp.nan)
+    if d2 < wp.float64(1.0e38) and length > wp.float64(0.0):
+        ratio = wp.sqrt(d2) / length
+    scales[0, c] = ratio
+    scales[1, c] = length

@@ -188,8 +188,9 @@ def test_uploaded_groom_on_another_device_is_refused():
 
 @pytest.mark.parametrize("kind", ["head_hair", "partial_fur", "curly_hair"])
 def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
-    # the threshold's merge rounds recorded into one graph (capture_while on a device flag) and
-    # replayed give the decisions of the same rounds run from the host, on every device
+    # the threshold mode's minimum-size rounds and merge rounds, each recorded into one graph
+    # (capture_while on a device flag) and replayed, give the decisions of the same rounds run
+    # from the host, on every device
     from warp_clumps.instrument import count_device_work
 
     groom = synthetic.make_groom(kind, 2500, seed=11).groom
@@ -200,11 +201,12 @@ def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
     np.testing.assert_array_equal(looped.guideid, captured.guideid)
     np.testing.assert_array_equal(looped.member_distance, captured.member_distance)
     assert looped.stats["rounds"] == captured.stats["rounds"]
-    assert captured.stats["rounds"]["merge"] > 5
-    # the merge rounds ran as one graph launch: the host issued none of their kernels (run from the
-    # host, Warp's capture_while reads the flag each round and launches every round's kernels)
-    assert work.graph_launches == 1
+    assert captured.stats["rounds"]["merge"] > 5 and captured.stats["rounds"]["min_size"] > 2
+    # each loop ran as one graph launch: the host issued none of their kernels (run from the host,
+    # Warp's capture_while reads the flag each round and launches every round's kernels)
+    assert work.graph_launches == 2
     with count_device_work() as host_loop:
         extract_clumps(groom, device=device, capture=False)
     assert host_loop.graph_launches == 0
-    assert host_loop.launches - work.launches >= 10 * captured.stats["rounds"]["merge"]
+    rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
+    assert host_loop.launches - work.launches >= 10 * rounds

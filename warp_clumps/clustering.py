@@ -21,7 +21,7 @@ from .device_groom import DeviceGroom
 from .kernels import link as link_kernels
 from .labels import dense_labels, iota
 from .link import PairDistances, connected_components, neighbour_distances
-from .neighbours import RootNeighbours, nearest_roots, root_spacing
+from .neighbours import RootNeighbours, groom_scales, nearest_roots, root_spacing
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .resample import Resampled, resample
@@ -84,7 +84,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     neighbours = nearest_roots(dg, params.neighbours, progress=progress)
     neighbour_index, neighbour_dist2 = neighbours.index, neighbours.dist2
     report(progress, "neighbours", 1.0)
-    spacing = root_spacing(neighbour_dist2, resampled.length)
+    spacing, lengths = groom_scales(neighbour_dist2, resampled.length)
     floor = SPACING_FLOOR * spacing
     threshold = max(params.threshold, floor)
     # the guard widens with the floor, by how far the floor lies above the default threshold; it
@@ -105,8 +105,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
         start, start_count = iota(dg.curve_count, device), dg.curve_count
     # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
     # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length
-    lengths = resampled.length.numpy()
-    step = float(np.quantile(lengths, 0.95)) / (params.samples - 1) if lengths.size else 1.0
+    step = float(np.quantile(lengths.astype(np.float32), 0.95)) / (params.samples - 1) if lengths.size else 1.0
     local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
     sliced = resample(dg, params.samples, local_spacing, known_length=resampled.length)
     target = params.target_clump_count(dg.curve_count)

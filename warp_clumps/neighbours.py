@@ -207,17 +207,25 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     return RootNeighbours(index, dist2)
 
 
+def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array) -> tuple[float, np.ndarray]:
+    """The groom's root spacing relative to its curves' length (see :func:`root_spacing`) and the
+    curve lengths on the host, from one read."""
+    c, k = neighbour_dist2.shape
+    if c == 0 or k == 0:
+        return 0.0, curve_length.numpy().astype(np.float64)
+    scales = wp.empty((2, c), dtype=wp.float64, device=curve_length.device)
+    wp.launch(neighbour_kernels.spacing_ratios, dim=c, inputs=[neighbour_dist2, curve_length, min(3, k - 1)],
+              outputs=[scales], device=curve_length.device)
+    host = scales.numpy()
+    ratio = host[0]
+    ok = ~np.isnan(ratio)
+    if c < 2 or not np.any(ok):
+        return 0.0, host[1]
+    return float(np.median(ratio[ok]) * 0.5), host[1]
+
+
 def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
     """The groom's root spacing relative to its curves' length: the median over curves of the
     distance to the 4th nearest root (half of it: about the gap between neighbouring roots) over
     the curve's length. Medians keep outlier points and duplicated roots from moving it."""
-    k = neighbour_dist2.shape[1]
-    if k == 0 or neighbour_dist2.shape[0] < 2:
-        return 0.0
-    column = min(3, k - 1)
-    dist2 = neighbour_dist2.numpy()[:, column].astype(np.float64)
-    length = curve_length.numpy().astype(np.float64)
-    ok = (dist2 < 1.0e38) & (length > 0.0)
-    if not np.any(ok):
-        return 0.0
-    return float(np.median(np.sqrt(dist2[ok]) / length[ok]) * 0.5)
+    return groom_scales(neighbour_dist2, curve_length)[0]
