@@ -389,26 +389,6 @@ def edge_costs(
     wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
 
 
-@wp.kernel
-def relabel_edges_in_place(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.int32),
-                           parent: wp.array(dtype=wp.int32)):
-    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1); duplicates of
-    a pair may remain until the next sorted rebuild (they carry the same cost, so they change no
-    decision: ties go to the lower edge index from both ends)."""
-    e = wp.tid()
-    u = edge_u[e]
-    if u < 0:
-        return
-    a = parent[u]
-    b = parent[edge_v[e]]
-    if a == b:
-        edge_u[e] = -1
-        edge_v[e] = -1
-    else:
-        edge_u[e] = wp.min(a, b)
-        edge_v[e] = wp.max(a, b)
-
-
 @wp.func
 def merged_spread(na: float, sa: float, nb: float, sb: float, d: float) -> float:
     """Upper bound of the mean member distance to the centroid of two merged clumps (the triangle
@@ -533,6 +513,8 @@ def merge_into_parents(
     attach_min_size: int,
     best: wp.array(dtype=wp.int64),
     attach_cost: float,
+    spread_before: wp.array(dtype=wp.float32),
+    update_spread: int,
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_hits: wp.array2d(dtype=wp.int32),
@@ -541,9 +523,11 @@ def merge_into_parents(
     dirty: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
     attached: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
 ):
     """Add the sums of every clump that hooked this round into the clump it now belongs to
-    (integer atomics: the same totals in any order). A small clump that hooked, further than
+    (integer atomics: the same totals in any order); with ``update_spread`` (merge rounds: one
+    giver per receiver), the receiver's spread bound becomes the merged pair's. A small clump that hooked, further than
     ``attach_cost``, onto a clump already of ``attach_min_size`` or more (minimum-size rounds) is
     attached: it adds its members to the size but not to the centroid, so strays brought in to
     reach the minimum do not pull the centroid that later merges are judged by."""
@@ -567,35 +551,54 @@ def merge_into_parents(
         wp.atomic_max(longest, r, longest[k])
         dirty[r] = 1
         changed[r] = 1
+        if update_spread != 0:
+            spread[r] = merged_spread(float(size_start[r]), spread_before[r], float(size_start[k]), spread_before[k],
+                                      key_cost(best[k]))
 
 
 @wp.kernel
-def flag_hooked(parent_before: wp.array(dtype=wp.int32), parent: wp.array(dtype=wp.int32),
-                merged_now: wp.array(dtype=wp.int32)):
-    """Clumps that were live before this round and hooked onto another during it."""
-    k = wp.tid()
-    merged_now[k] = 0
-    if parent_before[k] == k and parent[k] != k:
-        merged_now[k] = 1
-
-
-@wp.kernel
-def update_spread_bounds(
+def settle_hooked(
+    root: wp.array(dtype=wp.int32),
+    parent_before: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    # outputs
     parent: wp.array(dtype=wp.int32),
     merged_now: wp.array(dtype=wp.int32),
-    best: wp.array(dtype=wp.int64),
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
-    # outputs
-    spread: wp.array(dtype=wp.float32),
 ):
-    """Spread bound of the clumps a mutual pair merged into (mode 1: one giver per receiver)."""
+    """After a round's hooks: every clump points at its root, the clumps that were live before the
+    round and hooked during it are flagged, and sizes and spread bounds are kept as they were
+    before the fold adds to them."""
     k = wp.tid()
-    if merged_now[k] == 0:
-        return
-    r = parent[k]
-    d = key_cost(best[k])
-    spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]), spread_before[k], d)
+    r = root[k]
+    parent[k] = r
+    merged_now[k] = 0
+    if parent_before[k] == k and r != k:
+        merged_now[k] = 1
+    size_before[k] = size[k]
+    spread_before[k] = spread[k]
+
+
+@wp.kernel
+def start_round(
+    parent: wp.array(dtype=wp.int32),
+    # outputs
+    best: wp.array(dtype=wp.int64),
+    parent_before: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """A device loop's round starts: no proposals, parents kept, counts zero and no cheapest edge
+    yet (the last round's was read when it ended)."""
+    k = wp.tid()
+    best[k] = NO_KEY
+    parent_before[k] = parent[k]
+    if k < 3:
+        counts[k] = 0
+    if k == 0:
+        lowest[0] = NO_KEY
 
 
 @wp.kernel
@@ -825,16 +828,6 @@ def propose_merges_at_rung(
 
 
 @wp.kernel
-def finish_merge_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
-                       rounds: wp.array(dtype=wp.int32), level: wp.array(dtype=wp.int32)):
-    """Count the round's merges; a round with none (every eligible pair broke the guard) goes up a rung."""
-    live[0] = live[0] - counts[0]
-    rounds[0] = rounds[0] + 1
-    if counts[0] == 0:
-        level[0] = level[0] + 1
-
-
-@wp.kernel
 def finish_min_size_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
                           rounds: wp.array(dtype=wp.int32), max_rounds: int, go: wp.array(dtype=wp.int32),
                           status: wp.array(dtype=wp.int32)):
@@ -860,23 +853,34 @@ def pair_slot(key: wp.int64, mask: int) -> int:
 
 
 @wp.kernel
-def claim_pair_slots(
+def relabel_and_claim_pairs(
+    parent: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
-    changed: wp.array(dtype=wp.int32),
     table_key: wp.array(dtype=wp.int64),
     table_owner: wp.array(dtype=wp.int32),
     edge_slot: wp.array(dtype=wp.int32),
 ):
-    """Every live edge with an end that changed this round (only those can have become duplicates)
-    finds its pair's slot in the open-addressed pair table, and the lowest such edge owns it. The
-    table holds at least twice the edges, so probing ends."""
+    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1). Every live
+    edge with an end that changed this round (only those can have become duplicates) finds its
+    pair's slot in the open-addressed pair table, and the lowest such edge owns it. The table
+    holds at least twice the edges, so probing ends."""
     e = wp.tid()
     edge_slot[e] = -1
-    u = edge_u[e]
-    if u < 0:
+    u0 = edge_u[e]
+    if u0 < 0:
         return
-    v = edge_v[e]
+    a = parent[u0]
+    b = parent[edge_v[e]]
+    if a == b:
+        edge_u[e] = -1
+        edge_v[e] = -1
+        return
+    u = wp.min(a, b)
+    v = wp.max(a, b)
+    edge_u[e] = u
+    edge_v[e] = v
     if changed[u] == 0 and changed[v] == 0:
         return
     key = pair_key(u, v)
@@ -927,14 +931,13 @@ def gather_loop_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp
     status[2] = level[0]
 
 
-@wp.kernel
-def choose_rung(
+@wp.func
+def next_rung(
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
     max_rounds: int,
-    # outputs
     level: wp.array(dtype=wp.int32),
     go: wp.array(dtype=wp.int32),
 ):
@@ -952,3 +955,39 @@ def choose_rung(
     level[0] = k
     if k < n:
         go[0] = 1
+
+
+@wp.kernel
+def choose_rung(
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    max_rounds: int,
+    # outputs
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+):
+    """The first round's rung (see :func:`next_rung`)."""
+    next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)
+
+
+@wp.kernel
+def end_merge_round(
+    counts: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    max_rounds: int,
+    # outputs
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+):
+    """Count the round's merges (a round with none, every eligible pair having broken the guard,
+    goes up a rung) and choose the next round's rung."""
+    live[0] = live[0] - counts[0]
+    rounds[0] = rounds[0] + 1
+    if counts[0] == 0:
+        level[0] = level[0] + 1
+    next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)

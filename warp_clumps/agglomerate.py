@@ -325,32 +325,24 @@ class ClumpGraph:
         return hooks, mutual, stranded
 
     def _fold_hooked(self, mode: int) -> None:
-        """Point every clump at its new root (written aside and copied back, so the same arrays
-        serve every round of a captured loop) and fold the sums, sizes and spread bounds of the
-        clumps that hooked into them; the changed clumps' centroids are remade. Kernel launches
-        only, so it can be captured."""
+        """Point every clump at its new root (found aside, so the same arrays serve every round of
+        a captured loop) and fold the sums, sizes and spread bounds of the clumps that hooked into
+        them; the changed clumps' centroids are remade. Kernel launches only, so it can be captured."""
         device = self.device
         k0 = self.count
         wp.launch(ak.find_roots, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
-        wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent_scratch, self.parent], device=device)
-        wp.launch(ak.flag_hooked, dim=k0, inputs=[self.parent_before, self.parent, self.merged_now], device=device)
-        wp.launch(ak.copy_int32, dim=k0, inputs=[self.size, self.size_before], device=device)
-        if mode == 1:
-            wp.launch(ak.copy_float32, dim=k0, inputs=[self.spread, self.spread_before], device=device)
+        wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_scratch, self.parent_before, self.size, self.spread],
+                  outputs=[self.parent, self.merged_now, self.size_before, self.spread_before], device=device)
         wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
-                          self.best, self.attach_cost],
+                          self.best, self.attach_cost, self.spread_before, int(mode == 1)],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
-                           self.attached],
+                           self.attached, self.spread],
                   device=device)
         if mode == 0:
             wp.launch(ak.follow_curves, dim=self.label.shape[0],
                       inputs=[self.merged_now, self.attached, self.parent], outputs=[self.current, self.core],
                       device=device)
-        else:
-            wp.launch(ak.update_spread_bounds, dim=k0,
-                      inputs=[self.parent, self.merged_now, self.best, self.size_before,
-                              self.spread_before], outputs=[self.spread], device=device)
         self._finish_centroids()
 
     def _apply(self, mode: int, hooks: int | None) -> None:
@@ -372,6 +364,11 @@ class ClumpGraph:
                       outputs=[self.keys, self.key_values], device=device)
         self._rebuild_edges(n)
 
+    def _start_round(self) -> None:
+        """A device loop's round starts (see ``start_round``): one launch over clumps."""
+        wp.launch(ak.start_round, dim=self.count, inputs=[self.parent],
+                  outputs=[self.best, self.parent_before, self.counts, self.lowest], device=self.device)
+
     def _allocate_pair_table(self, n: int) -> None:
         """The pair table of :meth:`_relabel_in_place` for up to ``n`` edges (before any capture)."""
         size = 1 << max(4, (2 * n - 1).bit_length())
@@ -387,10 +384,9 @@ class ClumpGraph:
         :meth:`_allocate_pair_table` has run."""
         device = self.device
         slot = self.edge_slot[:n]
-        wp.launch(ak.relabel_edges_in_place, dim=n, inputs=[self.edge_u, self.edge_v, self.parent], device=device)
-        wp.launch(ak.claim_pair_slots, dim=n,
-                  inputs=[self.edge_u, self.edge_v, self.changed, self.pair_table_key, self.pair_table_owner, slot],
-                  device=device)
+        wp.launch(ak.relabel_and_claim_pairs, dim=n,
+                  inputs=[self.parent, self.changed, self.edge_u, self.edge_v, self.pair_table_key,
+                          self.pair_table_owner, slot], device=device)
         wp.launch(ak.drop_duplicate_edges, dim=n, inputs=[self.edge_u, self.edge_v, self.pair_table_owner, slot],
                   device=device)
         wp.launch(ak.release_pair_slots, dim=n, inputs=[slot, self.pair_table_key, self.pair_table_owner],
@@ -458,12 +454,10 @@ class ClumpGraph:
         status = wp.zeros(3, dtype=wp.int32, device=device)
 
         def round_body():
-            wp.launch(ak.fill_int64, dim=k0, inputs=[self.best, wp.int64(_NO_KEY)], device=device)
+            self._start_round()
             wp.launch(ak.propose_merges, dim=n,
                       inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, 0, self.min_size, 0.0,
                               0.0], outputs=[self.best], device=device)
-            wp.launch(ak.fill_int32, dim=3, inputs=[self.counts, 0], device=device)
-            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent, self.parent_before], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, 0, wp.int64(_NO_KEY), self.min_size],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
@@ -567,25 +561,22 @@ class ClumpGraph:
                       outputs=[level, go], device=device)
 
         def round_body():
-            wp.launch(ak.fill_int64, dim=k0, inputs=[self.best, wp.int64(_NO_KEY)], device=device)
+            self._start_round()
             wp.launch(ak.propose_merges_at_rung, dim=n,
                       inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, rung_q, level,
                               float(spread_bound)], outputs=[self.best], device=device)
-            wp.launch(ak.fill_int32, dim=3, inputs=[self.counts, 0], device=device)
-            wp.launch(ak.copy_int32, dim=k0, inputs=[self.parent, self.parent_before], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
             self._fold_hooked(1)
             self._relabel_in_place(n)
-            wp.launch(ak.fill_int64, dim=1, inputs=[self.lowest, wp.int64(_NO_KEY)], device=device)
             wp.launch(ak.edge_costs, dim=n,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
                               self.window, self.changed, 0, self.size, 0, 0, 0],
                       outputs=[self.cost, self.lowest], device=device)
             wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
-            wp.launch(ak.finish_merge_round, dim=1, inputs=[self.counts, live, rounds, level], device=device)
-            choose()
+            wp.launch(ak.end_merge_round, dim=1, inputs=[self.counts, self.lowest, rung_q, _MAX_ROUNDS],
+                      outputs=[live, rounds, level, go], device=device)
 
         self._allocate_pair_table(n)
         choose()
