@@ -433,7 +433,9 @@ class ClumpGraph:
                     break
                 lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
                 continue
-            level = max(level, ladder_level((lowest >> 32) / _COST_SCALE))
+            # the key's cost is truncated to 1e-7: the rung is taken above the next quantum, so the
+            # cheapest edge is never left just above it (a round that merges nothing, forever)
+            level = max(level, ladder_level(((lowest >> 32) + 1) / _COST_SCALE))
             self._propose(1, 0, level, bound)
             cutoff = _NO_KEY
             _, mutual, _ = self._hook(1, -1)
