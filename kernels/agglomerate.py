@@ -832,3 +832,405 @@ def choose_rung(
     level[0] = k
     if k < n:
         go[0] = 1
+
+
+# -- a budget's splits: when the minimum-size rounds leave fewer clumps than asked for, the largest
+# clumps are cut in two along their trajectories (a 2-means on their members' slices) --
+
+
+@wp.kernel
+def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32)):
+    wp.atomic_add(size, label[wp.tid()], 1)
+
+
+@wp.kernel
+def split_candidate_keys(
+    size: wp.array(dtype=wp.int32),
+    min_size: int,
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+    values: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """A clump with more than ``min_size`` members (one that can give members to a new clump) gets a
+    key ordering it largest first, ties to the lower id; the rest NO_KEY. ``counts[0]`` counts them."""
+    k = wp.tid()
+    values[k] = k
+    keys[k] = NO_KEY
+    if size[k] > wp.max(min_size, 1):
+        keys[k] = ((wp.int64(2147483647) - wp.int64(size[k])) << wp.int64(32)) | wp.int64(k)
+        wp.atomic_add(counts, 0, 1)
+
+
+@wp.kernel
+def mark_split_slots(keys: wp.array(dtype=wp.int64), slot: wp.array(dtype=wp.int32)):
+    """The first ``take`` sorted candidates (one thread each) get split slots 0..take-1."""
+    i = wp.tid()
+    slot[key_edge(keys[i])] = i
+
+
+@wp.kernel
+def split_longest(label: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32),
+                  curve_length: wp.array(dtype=wp.float32), longest: wp.array(dtype=wp.float32)):
+    c = wp.tid()
+    s = slot[label[c]]
+    if s >= 0:
+        wp.atomic_max(longest, s, curve_length[c])
+
+
+@wp.kernel
+def split_half_sums(
+    label: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    half: wp.array(dtype=wp.int32),
+    inv_quantum: float,
+    # outputs
+    half_sum: wp.array3d(dtype=wp.int64),
+    half_hits: wp.array2d(dtype=wp.int32),
+    half_size: wp.array(dtype=wp.int32),
+):
+    """Fixed-point sums of the slices of each half (row ``2 slot + half``) of the clumps being cut."""
+    c, j = wp.tid()
+    s = slot[label[c]]
+    if s < 0:
+        return
+    row = 2 * s + half[c]
+    if j == 0:
+        wp.atomic_add(half_size, row, 1)
+    if j >= valid_samples[c]:
+        return
+    p = slice_samples[c, j]
+    wp.atomic_add(half_sum, row, j, 0, to_fixed(p[0], inv_quantum))
+    wp.atomic_add(half_sum, row, j, 1, to_fixed(p[1], inv_quantum))
+    wp.atomic_add(half_sum, row, j, 2, to_fixed(p[2], inv_quantum))
+    wp.atomic_add(half_hits, row, j, 1)
+
+
+@wp.kernel
+def finish_half_centres(half_sum: wp.array3d(dtype=wp.int64), half_hits: wp.array2d(dtype=wp.int32),
+                        inv_quantum: float, centre: wp.array2d(dtype=wp.vec3)):
+    """Mean slice positions of each half (a slice no member of the half reaches keeps its centre)."""
+    r, j = wp.tid()
+    h = half_hits[r, j]
+    if h > 0:
+        centre[r, j] = wp.vec3(from_fixed(half_sum[r, j, 0], h, inv_quantum),
+                               from_fixed(half_sum[r, j, 1], h, inv_quantum),
+                               from_fixed(half_sum[r, j, 2], h, inv_quantum))
+
+
+@wp.func
+def slice_gap(slice_samples: wp.array2d(dtype=wp.vec3), valid_samples: wp.array(dtype=wp.int32), c: int,
+              centre: wp.array2d(dtype=wp.vec3), row: int) -> float:
+    """Mean distance of curve ``c``'s slices to a centre path, slice j to slice j."""
+    n = valid_samples[c]
+    total = float(0.0)
+    for j in range(n):
+        total += wp.length(slice_samples[c, j] - centre[row, j])
+    return total / float(wp.max(n, 1))
+
+
+@wp.kernel
+def farthest_member(
+    label: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centre: wp.array2d(dtype=wp.vec3),
+    which: int,
+    longest: wp.array(dtype=wp.float32),
+    # outputs
+    farthest: wp.array(dtype=wp.int64),
+):
+    """Per clump being cut, the member farthest from centre row ``2 slot + which`` (its distance
+    quantised relative to the clump's longest member; ties to the lower curve index)."""
+    c = wp.tid()
+    s = slot[label[c]]
+    if s < 0:
+        return
+    d = slice_gap(slice_samples, valid_samples, c, centre, 2 * s + which) / wp.max(longest[s], 1.0e-30)
+    wp.atomic_max(farthest, s, (quantize_cost(d) << wp.int64(32)) | (wp.int64(2147483647) - wp.int64(c)))
+
+
+@wp.kernel
+def seed_centre(
+    farthest: wp.array(dtype=wp.int64),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    which: int,
+    # outputs
+    centre: wp.array2d(dtype=wp.vec3),
+):
+    """Centre row ``2 slot + which`` becomes the slices of the slot's farthest member."""
+    s, j = wp.tid()
+    c = int(wp.int64(2147483647) - (farthest[s] & wp.int64(4294967295)))
+    centre[2 * s + which, j] = slice_samples[c, j]
+
+
+@wp.kernel
+def assign_halves(
+    label: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centre: wp.array2d(dtype=wp.vec3),
+    longest: wp.array(dtype=wp.float32),
+    # outputs
+    half: wp.array(dtype=wp.int32),
+    lean: wp.array(dtype=wp.int64),
+):
+    """Each member of a clump being cut joins the nearer of its two centres (ties to the first);
+    ``lean`` orders the members from the first centre's side to the second's (quantised
+    ``d0 - d1`` relative to the longest member, the slot in the high half, NO_KEY elsewhere)."""
+    c = wp.tid()
+    lean[c] = NO_KEY
+    half[c] = 0
+    s = slot[label[c]]
+    if s < 0:
+        return
+    d0 = slice_gap(slice_samples, valid_samples, c, centre, 2 * s)
+    d1 = slice_gap(slice_samples, valid_samples, c, centre, 2 * s + 1)
+    if d1 < d0:
+        half[c] = 1
+    rel = wp.clamp((d0 - d1) / wp.max(longest[s], 1.0e-30), -60.0, 60.0)
+    q = wp.int64(rel * 16777216.0) + wp.int64(1073741824)
+    lean[c] = (wp.int64(s) << wp.int64(32)) | q
+
+
+@wp.kernel
+def segment_starts(keys: wp.array(dtype=wp.int64), count: int, start: wp.array(dtype=wp.int32)):
+    """First position of each slot in the sorted ``lean`` keys."""
+    i = wp.tid()
+    if i >= count or keys[i] == NO_KEY:
+        return
+    wp.atomic_min(start, int(keys[i] >> wp.int64(32)), i)
+
+
+@wp.kernel
+def balance_halves(
+    keys: wp.array(dtype=wp.int64),
+    order: wp.array(dtype=wp.int32),
+    count: int,
+    start: wp.array(dtype=wp.int32),
+    half_size: wp.array(dtype=wp.int32),
+    min_size: int,
+    # outputs
+    half: wp.array(dtype=wp.int32),
+):
+    """Where the 2-means left a half under ``min_size``, the halves are taken by rank along the lean
+    instead: the first ``max(min, min(n0, n - min))`` members stay (a clump of fewer than twice the
+    minimum keeps the minimum, and its second half is topped up from its neighbours)."""
+    i = wp.tid()
+    if i >= count or keys[i] == NO_KEY:
+        return
+    s = int(keys[i] >> wp.int64(32))
+    n0 = half_size[2 * s]
+    n = n0 + half_size[2 * s + 1]
+    m = wp.max(min_size, 1)
+    if n0 >= m and n - n0 >= m:
+        return
+    keep = wp.max(m, wp.min(n0, n - m))
+    c = order[i]
+    half[c] = 0
+    if i - start[s] >= keep:
+        half[c] = 1
+
+
+@wp.kernel
+def apply_split(
+    label: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    half: wp.array(dtype=wp.int32),
+    first_new: int,
+    # outputs
+    out: wp.array(dtype=wp.int32),
+):
+    """The second half of each cut clump becomes clump ``first_new + slot``."""
+    c = wp.tid()
+    k = label[c]
+    out[c] = k
+    s = slot[k]
+    if s >= 0 and half[c] == 1:
+        out[c] = first_new + s
+
+
+@wp.kernel
+def slot_of_clumps(keys: wp.array(dtype=wp.int64), chosen: wp.array(dtype=wp.int32), first_new: int,
+                   slot_of: wp.array(dtype=wp.int32)):
+    """Both the clump being cut and its new clump ``first_new + slot`` map to the slot."""
+    i = wp.tid()
+    if chosen[i] != 0:
+        slot_of[key_edge(keys[i])] = i
+        slot_of[first_new + i] = i
+
+
+@wp.kernel
+def fill_offers(
+    label: wp.array(dtype=wp.int32),
+    slot_of: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    missing: wp.array(dtype=wp.int32),
+    min_size: int,
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    centre: wp.array2d(dtype=wp.vec3),
+    longest: wp.array(dtype=wp.float32),
+    # outputs
+    offer_slot: wp.array(dtype=wp.int32),
+    keys: wp.array(dtype=wp.int64),
+):
+    """A curve of a clump with members to spare (not one being cut) offers itself to the nearest new
+    clump still short of the minimum among its root neighbours' clumps (ties to the lower slot);
+    ``keys`` orders the offers within each giving clump, nearest first."""
+    c = wp.tid()
+    offer_slot[c] = -1
+    keys[c] = NO_KEY
+    d_clump = label[c]
+    if slot_of[d_clump] >= 0 or size[d_clump] <= min_size:
+        return
+    best = float(3.4e38)
+    best_s = int(-1)
+    for n in range(neighbour_index.shape[1]):
+        o = neighbour_index[c, n]
+        if o < 0:
+            continue
+        s = slot_of[label[o]]
+        if s < 0 or missing[s] <= 0:
+            continue
+        d = slice_gap(slice_samples, valid_samples, c, centre, 2 * s + 1) / wp.max(longest[s], 1.0e-30)
+        if d < best or (d == best and s < best_s):
+            best = d
+            best_s = s
+    if best_s < 0:
+        return
+    offer_slot[c] = best_s
+    keys[c] = (wp.int64(d_clump) << wp.int64(32)) | quantize_cost(best)
+
+
+@wp.kernel
+def spare_offers(
+    keys: wp.array(dtype=wp.int64),
+    order: wp.array(dtype=wp.int32),
+    count: int,
+    start: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    min_size: int,
+    offer_slot: wp.array(dtype=wp.int32),
+    # outputs
+    slot_keys: wp.array(dtype=wp.int64),
+    slot_order: wp.array(dtype=wp.int32),
+):
+    """Offers a giving clump can spare (its nearest ``size - min_size``), keyed by slot then distance."""
+    i = wp.tid()
+    slot_keys[i] = NO_KEY
+    slot_order[i] = -1
+    if i >= count or keys[i] == NO_KEY:
+        return
+    d_clump = int(keys[i] >> wp.int64(32))
+    c = order[i]
+    slot_order[i] = c
+    if i - start[d_clump] < size[d_clump] - min_size:
+        slot_keys[i] = (wp.int64(offer_slot[c]) << wp.int64(32)) | (keys[i] & wp.int64(4294967295))
+
+
+@wp.kernel
+def take_offers(
+    keys: wp.array(dtype=wp.int64),
+    order: wp.array(dtype=wp.int32),
+    count: int,
+    start: wp.array(dtype=wp.int32),
+    missing: wp.array(dtype=wp.int32),
+    first_new: int,
+    # outputs
+    label: wp.array(dtype=wp.int32),
+):
+    """Each short new clump takes the nearest offers it still needs."""
+    i = wp.tid()
+    if i >= count or keys[i] == NO_KEY:
+        return
+    s = int(keys[i] >> wp.int64(32))
+    if i - start[s] < missing[s]:
+        label[order[i]] = first_new + s
+
+
+@wp.kernel
+def shortfall(size: wp.array(dtype=wp.int32), first_new: int, min_size: int, chosen: wp.array(dtype=wp.int32),
+              missing: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+    """Members each new clump still needs; ``counts[0]`` counts the short ones."""
+    s = wp.tid()
+    missing[s] = 0
+    if chosen[s] != 0:
+        missing[s] = wp.max(0, min_size - size[first_new + s])
+    if missing[s] > 0:
+        wp.atomic_add(counts, 0, 1)
+
+
+@wp.kernel
+def undo_short(label: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int64), missing: wp.array(dtype=wp.int32),
+               first_new: int):
+    """A new clump left short of the minimum goes back into the clump it was cut from."""
+    c = wp.tid()
+    s = label[c] - first_new
+    if s >= 0 and missing[s] > 0:
+        label[c] = key_edge(keys[s])
+
+
+@wp.kernel
+def split_gain_sums(
+    label: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    mean: wp.array2d(dtype=wp.vec3),
+    centre: wp.array2d(dtype=wp.vec3),
+    half: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    inv_quantum: float,
+    # outputs
+    gain: wp.array(dtype=wp.int64),
+):
+    """Per clump that could be cut: how much nearer its members lie to their half's centre than to
+    the clump's mean (relative to the longest member), summed in fixed point."""
+    c = wp.tid()
+    s = slot[label[c]]
+    if s < 0:
+        return
+    scale = wp.max(longest[s], 1.0e-30)
+    before = slice_gap(slice_samples, valid_samples, c, mean, s) / scale
+    after = slice_gap(slice_samples, valid_samples, c, centre, 2 * s + half[c]) / scale
+    wp.atomic_add(gain, s, to_fixed(wp.clamp(before - after, -1.0e3, 1.0e3), inv_quantum))
+
+
+@wp.kernel
+def split_choice_keys(gain: wp.array(dtype=wp.int64), inv_quantum: float, keys: wp.array(dtype=wp.int64),
+                      values: wp.array(dtype=wp.int32)):
+    """Candidates ordered by their cut's gain, largest first, ties to the lower slot."""
+    s = wp.tid()
+    g = float(wp.float64(gain[s]) / wp.float64(inv_quantum))
+    q = wp.max(quantize_cost(wp.max(g, 0.0)), wp.int64(0))
+    keys[s] = ((wp.int64(2147483647) - q) << wp.int64(32)) | wp.int64(s)
+    values[s] = s
+
+
+@wp.kernel
+def keep_chosen(choice_keys: wp.array(dtype=wp.int64), take: int, chosen: wp.array(dtype=wp.int32)):
+    """The first ``take`` candidates by gain are cut; ``chosen`` per slot."""
+    i = wp.tid()
+    s = key_edge(choice_keys[i])
+    chosen[s] = 0
+    if i < take:
+        chosen[s] = 1
+
+
+@wp.kernel
+def drop_unchosen(keys: wp.array(dtype=wp.int64), chosen: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32)):
+    s = wp.tid()
+    if chosen[s] == 0:
+        slot[key_edge(keys[s])] = -1
+
+
+@wp.kernel
+def copy_mean(centre: wp.array2d(dtype=wp.vec3), mean: wp.array2d(dtype=wp.vec3)):
+    s, j = wp.tid()
+    mean[s, j] = centre[2 * s, j]

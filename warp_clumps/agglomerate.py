@@ -13,7 +13,10 @@ clump pairs that the K nearest roots connect:
    stop, so a larger threshold never gives more clumps.
 3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs over each
    clump's whole path, until the count is reached; the last round merges only the cheapest pairs
-   needed to land on it exactly. A few passes of member reassignment (each curve to the nearest
+   needed to land on it exactly. Where the minimum-size rounds already left fewer clumps than the
+   budget, clumps are cut in two along their trajectories instead (:func:`split_clumps`), so the
+   count is exact whenever the groom has ``target x min_clump_size`` curves or more (and a clump
+   with members to spare). A few passes of member reassignment (each curve to the nearest
    centroid among its own and its root neighbours' clumps, keeping every clump at the minimum
    size) then even the clumps out.
 """
@@ -32,7 +35,7 @@ from .kernels import agglomerate as ak
 from .labels import dense_labels
 from .progress import ProgressCallback, report
 
-__all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "ladder_level"]
+__all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "ladder_level", "split_clumps"]
 
 _log = logging.getLogger(__name__)
 
@@ -43,6 +46,10 @@ _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
 # edge costs are quantised into keys at this scale (kernels/agglomerate.py COST_SCALE)
 _COST_SCALE = 1.0e7
+# 2-means passes of a budget's splits
+_SPLIT_PASSES = 8
+# passes that top up a new clump cut from a clump of under twice the minimum size
+_FILL_PASSES = 4
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
@@ -129,12 +136,180 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph.all_changed = True
         graph._cost_edges()
         rounds, level = graph.merge_to(target, progress)
+        if graph.live < target:
+            # the minimum-size rounds overshot: cut clumps in two along their trajectories until the
+            # count is met
+            label, clump_count = dense_labels(graph.final_label())
+            label, clump_count, splits = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length,
+                                                       target, min_size)
+            _log.debug("splits: %d clumps after %d rounds", clump_count, splits)
+            graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
+                               core=graph.core)
+            graph.ward = True
     if refine_passes:
         moved = graph.refine(neighbour_index, refine_passes, min_size)
         _log.debug("refinement: %d curves moved in the last pass", moved)
     _log.debug("merges: %d clumps after %d rounds (level %g)", graph.live, rounds, level)
     return Agglomeration(graph.final_label(), graph.live, min_rounds, rounds, level,
                          target is None or graph.live == target)
+
+
+def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
+                 curve_length: wp.array, target: int, min_size: int,
+                 passes: int = _SPLIT_PASSES) -> tuple[wp.array, int, int]:
+    """Cut clumps in two until ``target`` clumps are left, every clump keeping ``min_size`` members
+    (a budget's minimum-size rounds can leave fewer clumps than it asks for).
+
+    Each round, every clump with more than ``min_size`` members is cut by a 2-means on its members'
+    slices (slice j to slice j), seeded by the member farthest from the clump's mean and the member
+    farthest from that one (ties to the lower curve index). Where a half ends under ``min_size``, the
+    members are ranked by how much nearer the first centre they lie and the halves taken by rank (a
+    clump of under ``2 x min_size`` keeps ``min_size``). The cuts that bring the members nearest
+    their centres (the summed fall of their distance from the clump's mean to their half's centre),
+    as many as are still missing, are made; a new clump still under ``min_size`` is topped up from
+    the clumps of its members' root neighbours, each giving only the members it has over the minimum,
+    nearest first, and one that stays short goes back. Every launch is over all curves or the
+    candidate clumps; sums are fixed point and every choice an integer key (ties to the lower index),
+    so the cuts are the same on any device.
+
+    Args:
+        label: int32 ``[C]`` dense clump per curve.
+        clump_count: Clumps in ``label``.
+        neighbour_index: int32 ``[C, K]`` root neighbours.
+        sliced: Curve slices (``samples [C, S]``, ``valid [C]``).
+        curve_length: float32 ``[C]``.
+        target: Clumps wanted.
+        min_size: No clump ends smaller.
+        passes: 2-means passes.
+
+    Returns:
+        (dense labels, clump count, rounds).
+    """
+    device = dg.device
+    c = label.shape[0]
+    s = sliced.samples.shape[1]
+    rounds = 0
+    counts = wp.zeros(1, dtype=wp.int32, device=device)
+    lean = wp.empty(2 * c, dtype=wp.int64, device=device)
+    order = wp.empty(2 * c, dtype=wp.int32, device=device)
+    half = wp.zeros(c, dtype=wp.int32, device=device)
+    inv_quantum = dg.inv_quantum
+    while clump_count < target and rounds < _MAX_ROUNDS:
+        size = wp.zeros(clump_count, dtype=wp.int32, device=device)
+        wp.launch(ak.count_members, dim=c, inputs=[label, size], device=device)
+        keys = wp.empty(2 * clump_count, dtype=wp.int64, device=device)
+        values = wp.empty(2 * clump_count, dtype=wp.int32, device=device)
+        counts.zero_()
+        wp.launch(ak.split_candidate_keys, dim=clump_count, inputs=[size, int(min_size)],
+                  outputs=[keys, values, counts], device=device)
+        take = int(counts.numpy()[0])
+        need = target - clump_count
+        if take <= 0:
+            break
+        wp.utils.radix_sort_pairs(keys, values, clump_count)
+        slot = wp.full(clump_count, -1, dtype=wp.int32, device=device)
+        wp.launch(ak.mark_split_slots, dim=take, inputs=[keys, slot], device=device)
+        longest = wp.zeros(take, dtype=wp.float32, device=device)
+        wp.launch(ak.split_longest, dim=c, inputs=[label, slot, curve_length, longest], device=device)
+        half_sum = wp.zeros((2 * take, s, 3), dtype=wp.int64, device=device)
+        half_hits = wp.zeros((2 * take, s), dtype=wp.int32, device=device)
+        half_size = wp.zeros(2 * take, dtype=wp.int32, device=device)
+        centre = wp.zeros((2 * take, s), dtype=wp.vec3, device=device)
+        half.zero_()
+        # the clump's mean, the member farthest from it, and the member farthest from that one
+        wp.launch(ak.split_half_sums, dim=(c, s), inputs=[label, slot, sliced.samples, sliced.valid, half, inv_quantum],
+                  outputs=[half_sum, half_hits, half_size], device=device)
+        wp.launch(ak.finish_half_centres, dim=(2 * take, s), inputs=[half_sum, half_hits, inv_quantum, centre],
+                  device=device)
+        mean = wp.empty((take, s), dtype=wp.vec3, device=device)
+        wp.launch(ak.copy_mean, dim=(take, s), inputs=[centre, mean], device=device)
+        farthest = wp.full(take, -1, dtype=wp.int64, device=device)
+        wp.launch(ak.farthest_member, dim=c, inputs=[label, slot, sliced.samples, sliced.valid, centre, 0, longest],
+                  outputs=[farthest], device=device)
+        wp.launch(ak.seed_centre, dim=(take, s), inputs=[farthest, sliced.samples, 1], outputs=[centre], device=device)
+        farthest.fill_(-1)
+        wp.launch(ak.farthest_member, dim=c, inputs=[label, slot, sliced.samples, sliced.valid, centre, 1, longest],
+                  outputs=[farthest], device=device)
+        wp.launch(ak.seed_centre, dim=(take, s), inputs=[farthest, sliced.samples, 0], outputs=[centre], device=device)
+        for step in range(passes):
+            wp.launch(ak.assign_halves, dim=c, inputs=[label, slot, sliced.samples, sliced.valid, centre, longest],
+                      outputs=[half, lean], device=device)
+            half_sum.zero_()
+            half_hits.zero_()
+            half_size.zero_()
+            wp.launch(ak.split_half_sums, dim=(c, s),
+                      inputs=[label, slot, sliced.samples, sliced.valid, half, inv_quantum],
+                      outputs=[half_sum, half_hits, half_size], device=device)
+            if step + 1 < passes:
+                wp.launch(ak.finish_half_centres, dim=(2 * take, s), inputs=[half_sum, half_hits, inv_quantum, centre],
+                          device=device)
+        # halves under the minimum size are taken by rank along the lean instead
+        wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
+        wp.utils.radix_sort_pairs(lean, order, c)
+        start = wp.full(take, c, dtype=wp.int32, device=device)
+        wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, start], device=device)
+        wp.launch(ak.balance_halves, dim=c, inputs=[lean, order, c, start, half_size, int(min_size)], outputs=[half],
+                  device=device)
+        # the cuts that bring members nearest their centre are made, as many as are missing
+        half_sum.zero_()
+        half_hits.zero_()
+        half_size.zero_()
+        wp.launch(ak.split_half_sums, dim=(c, s), inputs=[label, slot, sliced.samples, sliced.valid, half, inv_quantum],
+                  outputs=[half_sum, half_hits, half_size], device=device)
+        wp.launch(ak.finish_half_centres, dim=(2 * take, s), inputs=[half_sum, half_hits, inv_quantum, centre],
+                  device=device)
+        gain = wp.zeros(take, dtype=wp.int64, device=device)
+        gain_quantum = float(2.0**40 / max(c, 1))
+        wp.launch(ak.split_gain_sums, dim=c,
+                  inputs=[label, slot, sliced.samples, sliced.valid, mean, centre, half, longest, gain_quantum],
+                  outputs=[gain], device=device)
+        choice = wp.empty(2 * take, dtype=wp.int64, device=device)
+        choice_values = wp.empty(2 * take, dtype=wp.int32, device=device)
+        wp.launch(ak.split_choice_keys, dim=take, inputs=[gain, gain_quantum, choice, choice_values], device=device)
+        wp.utils.radix_sort_pairs(choice, choice_values, take)
+        chosen = wp.zeros(take, dtype=wp.int32, device=device)
+        wp.launch(ak.keep_chosen, dim=take, inputs=[choice, min(need, take), chosen], device=device)
+        wp.launch(ak.drop_unchosen, dim=take, inputs=[keys, chosen, slot], device=device)
+        out = wp.empty_like(label)
+        wp.launch(ak.apply_split, dim=c, inputs=[label, slot, half, clump_count], outputs=[out], device=device)
+        # a new clump cut from a clump of under twice the minimum is topped up from its neighbours
+        # (each giving clump gives only its members over the minimum, nearest first)
+        missing = wp.zeros(take, dtype=wp.int32, device=device)
+        slot_of = wp.full(clump_count + take, -1, dtype=wp.int32, device=device)
+        wp.launch(ak.slot_of_clumps, dim=take, inputs=[keys, chosen, clump_count, slot_of], device=device)
+        offer_slot = wp.empty(c, dtype=wp.int32, device=device)
+        slot_keys = wp.empty(2 * c, dtype=wp.int64, device=device)
+        slot_order = wp.empty(2 * c, dtype=wp.int32, device=device)
+        for fill in range(_FILL_PASSES + 1):
+            size = wp.zeros(clump_count + take, dtype=wp.int32, device=device)
+            wp.launch(ak.count_members, dim=c, inputs=[out, size], device=device)
+            counts.zero_()
+            wp.launch(ak.shortfall, dim=take, inputs=[size, clump_count, int(min_size), chosen, missing, counts],
+                      device=device)
+            if int(counts.numpy()[0]) == 0 or fill == _FILL_PASSES:
+                break
+            wp.launch(ak.fill_offers, dim=c,
+                      inputs=[out, slot_of, size, missing, int(min_size), neighbour_index, sliced.samples, sliced.valid,
+                              centre, longest], outputs=[offer_slot, lean], device=device)
+            wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
+            wp.utils.radix_sort_pairs(lean, order, c)
+            donor_start = wp.full(clump_count + take, c, dtype=wp.int32, device=device)
+            wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, donor_start], device=device)
+            wp.launch(ak.spare_offers, dim=c,
+                      inputs=[lean, order, c, donor_start, size, int(min_size), offer_slot],
+                      outputs=[slot_keys, slot_order], device=device)
+            wp.utils.radix_sort_pairs(slot_keys, slot_order, c)
+            start = wp.full(take, c, dtype=wp.int32, device=device)
+            wp.launch(ak.segment_starts, dim=c, inputs=[slot_keys, c, start], device=device)
+            wp.launch(ak.take_offers, dim=c, inputs=[slot_keys, slot_order, c, start, missing, clump_count],
+                      outputs=[out], device=device)
+        wp.launch(ak.undo_short, dim=c, inputs=[out, keys, missing, clump_count], device=device)
+        label, new_count = dense_labels(out)
+        rounds += 1
+        if new_count == clump_count:
+            break
+        clump_count = new_count
+    return label, clump_count, rounds
 
 
 class ClumpGraph:
