@@ -1076,13 +1076,15 @@ def fill_offers(
     valid_samples: wp.array(dtype=wp.int32),
     centre: wp.array2d(dtype=wp.vec3),
     longest: wp.array(dtype=wp.float32),
+    anywhere: int,
     # outputs
     offer_slot: wp.array(dtype=wp.int32),
     keys: wp.array(dtype=wp.int64),
 ):
     """A curve of a clump with members to spare (not one being cut) offers itself to the nearest new
-    clump still short of the minimum among its root neighbours' clumps (ties to the lower slot);
-    ``keys`` orders the offers within each giving clump, nearest first."""
+    clump still short of the minimum among its root neighbours' clumps, or with ``anywhere`` among
+    all of them (ties to the lower slot); ``keys`` orders the offers within each giving clump,
+    nearest first."""
     c = wp.tid()
     offer_slot[c] = -1
     keys[c] = NO_KEY
@@ -1091,11 +1093,16 @@ def fill_offers(
         return
     best = float(3.4e38)
     best_s = int(-1)
-    for n in range(neighbour_index.shape[1]):
-        o = neighbour_index[c, n]
-        if o < 0:
-            continue
-        s = slot_of[label[o]]
+    tries = neighbour_index.shape[1]
+    if anywhere != 0:
+        tries = missing.shape[0]
+    for n in range(tries):
+        s = int(n)
+        if anywhere == 0:
+            o = neighbour_index[c, n]
+            if o < 0:
+                continue
+            s = slot_of[label[o]]
         if s < 0 or missing[s] <= 0:
             continue
         d = slice_gap(slice_samples, valid_samples, c, centre, 2 * s + 1) / wp.max(longest[s], 1.0e-30)

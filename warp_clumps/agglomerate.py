@@ -167,10 +167,11 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
     clump of under ``2 x min_size`` keeps ``min_size``). The cuts that bring the members nearest
     their centres (the summed fall of their distance from the clump's mean to their half's centre),
     as many as are still missing, are made; a new clump still under ``min_size`` is topped up from
-    the clumps of its members' root neighbours, each giving only the members it has over the minimum,
-    nearest first, and one that stays short goes back. Every launch is over all curves or the
-    candidate clumps; sums are fixed point and every choice an integer key (ties to the lower index),
-    so the cuts are the same on any device.
+    other clumps, each giving only the members it has over the minimum, nearest first (from the
+    clumps of its members' root neighbours, then from any clump), and one that stays short goes
+    back (a round that makes no clump is tried again one cut at a time). Every launch is over all
+    curves or the candidate clumps; sums are fixed point and every choice an integer key (ties to
+    the lower index), so the cuts are the same on any device.
 
     Args:
         label: int32 ``[C]`` dense clump per curve.
@@ -194,6 +195,8 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
     order = wp.empty(2 * c, dtype=wp.int32, device=device)
     half = wp.zeros(c, dtype=wp.int32, device=device)
     inv_quantum = dg.inv_quantum
+    # cuts per round at most (one, after a round whose new clumps all stayed short)
+    limit = target
     while clump_count < target and rounds < _MAX_ROUNDS:
         size = wp.zeros(clump_count, dtype=wp.int32, device=device)
         wp.launch(ak.count_members, dim=c, inputs=[label, size], device=device)
@@ -268,29 +271,30 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
         wp.launch(ak.split_choice_keys, dim=take, inputs=[gain, gain_quantum, choice, choice_values], device=device)
         wp.utils.radix_sort_pairs(choice, choice_values, take)
         chosen = wp.zeros(take, dtype=wp.int32, device=device)
-        wp.launch(ak.keep_chosen, dim=take, inputs=[choice, min(need, take), chosen], device=device)
+        wp.launch(ak.keep_chosen, dim=take, inputs=[choice, min(need, take, limit), chosen], device=device)
         wp.launch(ak.drop_unchosen, dim=take, inputs=[keys, chosen, slot], device=device)
         out = wp.empty_like(label)
         wp.launch(ak.apply_split, dim=c, inputs=[label, slot, half, clump_count], outputs=[out], device=device)
-        # a new clump cut from a clump of under twice the minimum is topped up from its neighbours
-        # (each giving clump gives only its members over the minimum, nearest first)
+        # a new clump cut from a clump of under twice the minimum is topped up from other clumps
+        # (each giving only its members over the minimum, nearest first)
         missing = wp.zeros(take, dtype=wp.int32, device=device)
         slot_of = wp.full(clump_count + take, -1, dtype=wp.int32, device=device)
         wp.launch(ak.slot_of_clumps, dim=take, inputs=[keys, chosen, clump_count, slot_of], device=device)
         offer_slot = wp.empty(c, dtype=wp.int32, device=device)
         slot_keys = wp.empty(2 * c, dtype=wp.int64, device=device)
         slot_order = wp.empty(2 * c, dtype=wp.int32, device=device)
-        for fill in range(_FILL_PASSES + 1):
+        for fill in range(2 * _FILL_PASSES + 1):
             size = wp.zeros(clump_count + take, dtype=wp.int32, device=device)
             wp.launch(ak.count_members, dim=c, inputs=[out, size], device=device)
             counts.zero_()
             wp.launch(ak.shortfall, dim=take, inputs=[size, clump_count, int(min_size), chosen, missing, counts],
                       device=device)
-            if int(counts.numpy()[0]) == 0 or fill == _FILL_PASSES:
+            if int(counts.numpy()[0]) == 0 or fill == 2 * _FILL_PASSES:
                 break
+            # root neighbours' clumps first; then any clump with members to spare
             wp.launch(ak.fill_offers, dim=c,
                       inputs=[out, slot_of, size, missing, int(min_size), neighbour_index, sliced.samples, sliced.valid,
-                              centre, longest], outputs=[offer_slot, lean], device=device)
+                              centre, longest, int(fill >= _FILL_PASSES)], outputs=[offer_slot, lean], device=device)
             wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
             wp.utils.radix_sort_pairs(lean, order, c)
             donor_start = wp.full(clump_count + take, c, dtype=wp.int32, device=device)
@@ -307,7 +311,10 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
         label, new_count = dense_labels(out)
         rounds += 1
         if new_count == clump_count:
-            break
+            if limit == 1 or min(need, take) == 1:
+                break
+            limit = 1
+            continue
         clump_count = new_count
     return label, clump_count, rounds
 
