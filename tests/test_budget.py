@@ -1,0 +1,117 @@
+"""The guide budget's count is exact whenever the groom has ``clump_count x min_clump_size`` curves,
+also where the minimum-size rounds alone leave fewer clumps (issue 11)."""
+
+import numpy as np
+import pytest
+import warp as wp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from warp_clumps import Groom, extract_clumps, synthetic
+from warp_clumps.agglomerate import split_clumps
+from warp_clumps.clustering import resample
+from warp_clumps.device_groom import upload_groom
+from warp_clumps.metrics import adjusted_rand_index
+from warp_clumps.neighbours import nearest_roots
+
+
+def splayed_bundles(sizes, points=12, length=10.0, gap=30.0):
+    """Bundles ``gap`` apart; in each, curves whose roots lie on one short line and whose tips splay
+    alternately to +x and -x (two trajectories per bundle, roots interleaved). Returns the groom and
+    per curve its bundle and side (``2 * bundle + side``)."""
+    pts, counts, truth = [], [], []
+    t = np.linspace(0.0, 1.0, points)
+    for b, n in enumerate(sizes):
+        for i in range(n):
+            side = 1.0 if i % 2 == 0 else -1.0
+            x = gap * b + 0.05 * i + side * 3.0 * t**2
+            y = 0.02 * (i % 3) + 0.01 * i * t
+            pts.append(np.stack([x, y, length * t], axis=1))
+            counts.append(points)
+            truth.append(2 * b + (0 if side > 0 else 1))
+    return Groom(np.concatenate(pts).astype(np.float32), np.array(counts, dtype=np.int32)), np.array(truth)
+
+
+def test_sparse_guides_at_true_k_gives_exactly_k():
+    # the minimum-size rounds leave 51 clumps of this groom's 53 (before the splits: "budget not met")
+    sg = synthetic.make_groom("sparse_guides", 300, seed=0)
+    k = int(np.unique(sg.truth_labels()).size)
+    result = extract_clumps(sg.groom, clump_count=k)
+    sizes = np.bincount(result.clumpid)
+    assert result.clump_count == k == sizes.size
+    assert sizes.min() >= 5
+    assert not any("budget not met" in w for w in result.stats["warnings"])
+
+
+@pytest.mark.parametrize("sizes, target", [([7] * 5, 7), ([12] * 4, 9), ([6] * 10, 12), ([13] * 3, 7)])
+def test_budget_met_where_min_size_rounds_overshoot(sizes, target):
+    # every bundle ends the minimum-size rounds as one clump (or a few of 6 to 9): fewer than the
+    # target, with no clump of twice the minimum in some cases, so members must come from neighbours
+    groom, _ = splayed_bundles(sizes)
+    assert groom.curve_count >= 5 * target
+    result = extract_clumps(groom, clump_count=target, min_clump_size=5)
+    sizes_out = np.bincount(result.clumpid)
+    assert result.clump_count == target == sizes_out.size
+    assert sizes_out.min() >= 5
+    assert not any("budget not met" in w for w in result.stats["warnings"])
+
+
+def wp_labels(values, device):
+    return wp.array(np.asarray(values, dtype=np.int32), device=device)
+
+
+def _split_inputs(groom, device="cpu"):
+    dg = upload_groom(groom, device)
+    fractions = resample(dg, 16)
+    neighbour_index, _ = nearest_roots(dg, 16)
+    return dg, fractions, neighbour_index
+
+
+def test_split_follows_trajectories():
+    # one clump per bundle of 10; each must be cut into its two splayed halves, not by root position
+    groom, truth = splayed_bundles([10] * 4)
+    dg, fractions, neighbour_index = _split_inputs(groom)
+    order = dg.curve_order.numpy()
+    start = wp_labels(truth[order] // 2, dg.device)
+    label, count, rounds = split_clumps(dg, start, 4, neighbour_index, fractions, fractions.length, 8, 5)
+    got = label.numpy()
+    assert count == 8 and rounds == 1
+    assert np.bincount(got).tolist() == [5] * 8
+    assert adjusted_rand_index(truth[order], got) == 1.0
+
+
+def test_split_tops_up_from_spare_members():
+    # clumps of 7 cannot be cut into two of 5: the new clump takes spare members of other clumps,
+    # and no clump falls under the minimum
+    groom, truth = splayed_bundles([7] * 5)
+    dg, fractions, neighbour_index = _split_inputs(groom)
+    order = dg.curve_order.numpy()
+    start = wp_labels(truth[order] // 2, dg.device)
+    label, count, _ = split_clumps(dg, start, 5, neighbour_index, fractions, fractions.length, 7, 5)
+    sizes = np.bincount(label.numpy())
+    assert count == 7 and sizes.size == 7 and sizes.min() >= 5
+
+
+def test_split_stops_when_no_clump_can_give():
+    groom, truth = splayed_bundles([5] * 4)
+    dg, fractions, neighbour_index = _split_inputs(groom)
+    order = dg.curve_order.numpy()
+    start = wp_labels(truth[order] // 2, dg.device)
+    label, count, _ = split_clumps(dg, start, 4, neighbour_index, fractions, fractions.length, 6, 5)
+    assert count == 4
+    np.testing.assert_array_equal(label.numpy(), truth[order] // 2)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(["head_hair", "flat_fur", "curly_hair", "partial_fur", "sparse_guides"]),
+       curves=st.integers(30, 400), seed=st.integers(0, 10_000), min_size=st.integers(2, 8),
+       share=st.floats(0.34, 1.0))
+def test_budget_exact_near_the_minimum_size(kind, curves, seed, min_size, share):
+    # budgets from a third of C / min_size up to C / min_size itself, where the minimum-size rounds
+    # most often leave fewer clumps than asked for
+    groom = synthetic.make_groom(kind, curves, seed=seed).groom
+    target = max(1, int(share * (groom.curve_count // min_size)))
+    result = extract_clumps(groom, clump_count=target, min_clump_size=min_size)
+    sizes = np.bincount(result.clumpid)
+    assert result.clump_count == target == sizes.size
+    assert sizes.min() >= min_size
