@@ -18,7 +18,8 @@ clump pairs that the K nearest roots connect:
    count is exact whenever the groom has ``target x min_clump_size`` curves or more (and a clump
    with members to spare). A few passes of member reassignment (each curve to the nearest
    centroid among its own and its root neighbours' clumps, keeping every clump at the minimum
-   size) then even the clumps out.
+   size; members attached in the minimum-size rounds take part like any other) then even the
+   clumps out.
 """
 
 from __future__ import annotations
@@ -147,6 +148,9 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                                core=graph.core)
             graph.ward = True
     if refine_passes:
+        # every member takes part in the reassignment, those attached to reach the minimum size too:
+        # they count in their clump's centroid and move to a nearer clump like any other
+        graph.core.fill_(1)
         moved = graph.refine(neighbour_index, refine_passes, min_size)
         _log.debug("refinement: %d curves moved in the last pass", moved)
     _log.debug("merges: %d clumps after %d rounds (level %g)", graph.live, rounds, level)
