@@ -16,10 +16,11 @@ clump pairs that the K nearest roots connect:
    needed to land on it exactly. Where the minimum-size rounds already left fewer clumps than the
    budget, clumps are cut in two along their trajectories instead (:func:`split_clumps`), so the
    count is exact whenever the groom has ``target x min_clump_size`` curves or more (and a clump
-   with members to spare). A few passes of member reassignment (each curve to the nearest
-   centroid among its own and its root neighbours' clumps, keeping every clump at the minimum
-   size; members attached in the minimum-size rounds take part like any other) then even the
-   clumps out.
+   with members to spare). Then a tenth of the clumps are cut in two and the rounds merge back
+   down to the count once (an exchange that frees clumps holding two trajectories). A few passes
+   of member reassignment (each curve to the nearest centroid among its own and its root
+   neighbours' clumps, keeping every clump at the minimum size; members attached in the
+   minimum-size rounds take part like any other) then even the clumps out.
 """
 
 from __future__ import annotations
@@ -88,6 +89,7 @@ class Agglomeration:
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
                 spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
+                swap_share: float = 0.0,
                 capture: bool = False, progress: ProgressCallback = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
@@ -107,6 +109,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
         refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
+        swap_share: Budget only: after the count is reached, this share of it is cut
+            (:func:`split_clumps`) and merged back (:meth:`ClumpGraph.merge_to`) once; 0 for none.
         capture: Record the threshold's merge rounds into one graph and replay it
             (:meth:`ClumpGraph.merge_rounds`); the same decisions either way.
         progress: Optional progress callback.
@@ -147,6 +151,29 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                                core=graph.core)
             graph.ward = True
+    if target is not None and swap_share > 0.0 and graph.live == target:
+        # one exchange: cut the clumps whose cut brings their members nearest their centres (a
+        # share of the count), then merge back down to the target by the same Ward rounds, so
+        # clumps that hold two trajectories give their place to two that are close
+        label, clump_count = dense_labels(graph.final_label())
+        more = clump_count + max(1, int(math.ceil(swap_share * clump_count)))
+        label, clump_count, _ = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length, more,
+                                             min_size)
+        if clump_count > target:
+            cut = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
+                             core=graph.core)
+            cut.ward = True
+            cut.all_changed = True
+            cut._cost_edges()
+            swap_rounds, _ = cut.merge_to(target)
+            rounds += swap_rounds
+            _log.debug("exchange: %d clumps cut, merged back in %d rounds", clump_count - target, swap_rounds)
+            if cut.live == target:
+                # (else the clumps before the exchange are kept)
+                label, clump_count = dense_labels(cut.final_label())
+                graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start,
+                                   window, core=graph.core)
+                graph.ward = True
     if refine_passes:
         # every member takes part in the reassignment, those attached to reach the minimum size too:
         # they count in their clump's centroid and move to a nearer clump like any other

@@ -29,6 +29,9 @@ SPACING_FLOOR = 2.0
 # a budget's clumps come from merges alone; a few passes of member reassignment then even them out
 # (on the threshold's clumps they changed the ARI by under 0.001 on every family, for their cost)
 BUDGET_REFINE_PASSES = 3
+# a budget's exchange: this share of its clumps is cut in two and merged back once (ARI at the true
+# count up on every synthetic family; sparse_guides 0.750 -> 0.778 at commit ffeeee4's settings)
+BUDGET_SWAP_SHARE = 0.1
 
 
 @dataclass
@@ -242,7 +245,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
                          spread_bound=guard, target=target,
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
-                         refine_passes=0 if target is None else BUDGET_REFINE_PASSES, capture=capture,
+                         refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
+                         swap_share=0.0 if target is None else BUDGET_SWAP_SHARE, capture=capture,
                          progress=progress)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
