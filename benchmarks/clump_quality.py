@@ -7,7 +7,9 @@ fractions (exact linear interpolation), flattened to 48 features.
 
 Member-to-guide distance: each curve's mean distance to its clump's guide at the same 16 arc
 fractions, divided by the guide's length; averaged over curves. Our guide is the selected one;
-MiniBatchKMeans's is the member nearest its cluster mean.
+MiniBatchKMeans's is the member nearest its cluster mean. The "arc" columns compare member and
+guide at the same 16 arc lengths over the shorter of the two instead (a short strand following
+the first part of its guide is near it there, far from it at the same fractions).
 
 Usage: python clump_quality.py [--device cpu|cuda:0] [--json OUT] [--skip-large]
 """
@@ -40,6 +42,25 @@ def member_to_guide(samples: np.ndarray, length: np.ndarray, label: np.ndarray, 
     """Mean over curves of the mean distance to their guide at the same arc fractions / guide length."""
     g = guide[label]
     d = np.linalg.norm(samples - samples[g], axis=2).mean(axis=1) / np.maximum(length[g], 1e-30)
+    return float(d.mean())
+
+
+def member_to_guide_arc(groom, length: np.ndarray, label: np.ndarray, guide: np.ndarray, points: int = 16) -> float:
+    """As :func:`member_to_guide`, but member and guide compared at the same arc *lengths*, over the
+    shorter of the two (16 regular steps of ``min(member, guide)`` length from the root): a short
+    member that follows the first part of its guide's path is near it."""
+    from quality import _arc_positions
+
+    from warp_clumps import Groom
+
+    g = guide[label]
+    arc = np.minimum(length, length[g])[:, None] * np.linspace(0.0, 1.0, points)[None]
+    member, _ = _arc_positions(groom, arc)
+    counts = groom.curve_vertex_counts.astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rows = np.concatenate([np.arange(starts[k], starts[k] + counts[k]) for k in g])
+    along_guide, _ = _arc_positions(Groom(groom.points[rows], counts[g]), arc)
+    d = np.linalg.norm(member - along_guide, axis=2).mean(axis=1) / np.maximum(length[g], 1e-30)
     return float(d.mean())
 
 
@@ -102,24 +123,28 @@ def main() -> int:
               f"{row['ari_minibatch_kmeans']:>8.4f} {t_km:>6.2f}")
     print("\n## real grooms (shared/data)")
     print(f"{'groom':<24} {'curves':>6} | {'clumps':>6} {'mean size':>9} {'smallest':>8} {'warn':>4} | "
-          f"{'K=C/20':>6} {'ours d':>7} {'MBKM d':>7}")
+          f"{'K=C/20':>6} {'ours d':>7} {'MBKM d':>7} | {'ours arc':>8} {'MBKM arc':>8}")
     for name, groom in real_grooms():
         default = extract_clumps(groom, device=args.device)
         sizes = np.bincount(default.clumpid)
         k = max(1, groom.curve_count // 20)
         budget = extract_clumps(groom, device=args.device, clump_count=k)
         samples, length = resampled(groom)
-        ours = member_to_guide(samples, length, budget.clumpid, budget.guideid[np.unique(budget.clumpid,
-                                                                                      return_index=True)[1]])
+        our_guide = budget.guideid[np.unique(budget.clumpid, return_index=True)[1]]
+        ours = member_to_guide(samples, length, budget.clumpid, our_guide)
         km_label, km_guide = kmeans(samples, k)
         theirs = member_to_guide(samples, length, km_label, km_guide)
+        ours_arc = member_to_guide_arc(groom, length, budget.clumpid, our_guide)
+        theirs_arc = member_to_guide_arc(groom, length, km_label, km_guide)
         row = {"groom": name, "curves": groom.curve_count, "clumps_defaults": default.clump_count,
                "mean_clump_size": float(sizes.mean()), "smallest_clump": int(sizes.min()),
                "warnings": default.stats["warnings"], "budget_k": k, "budget_clumps": budget.clump_count,
-               "member_to_guide_ours": ours, "member_to_guide_minibatch_kmeans": theirs}
+               "member_to_guide_ours": ours, "member_to_guide_minibatch_kmeans": theirs,
+               "member_to_guide_arc_ours": ours_arc, "member_to_guide_arc_minibatch_kmeans": theirs_arc}
         rows["real"].append(row)
         print(f"{name:<24} {groom.curve_count:>6} | {default.clump_count:>6} {sizes.mean():>9.1f} {sizes.min():>8} "
-              f"{len(default.stats['warnings']):>4} | {budget.clump_count:>6} {ours:>7.4f} {theirs:>7.4f}")
+              f"{len(default.stats['warnings']):>4} | {budget.clump_count:>6} {ours:>7.4f} {theirs:>7.4f} | "
+              f"{ours_arc:>8.4f} {theirs_arc:>8.4f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
