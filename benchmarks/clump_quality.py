@@ -6,7 +6,8 @@ Peers see the curves as DIPY and QuickBundles users do: resampled to 16 points a
 fractions (exact linear interpolation), flattened to 48 features.
 
 Member-to-guide distance: each curve's mean distance to its clump's guide at the same 16 arc
-fractions, divided by the guide's length; averaged over curves. Our guide is the selected one;
+fractions, divided by the guide's length; averaged over curves. Our guide is the selected one ("ours d"), and
+for the same clumps the member nearest the clump mean ("ours m", k-means's rule);
 MiniBatchKMeans's is the member nearest its cluster mean. The "arc" columns compare member and
 guide at the same 16 arc lengths over the shorter of the two instead (a short strand following
 the first part of its guide is near it there, far from it at the same fractions).
@@ -64,6 +65,24 @@ def member_to_guide_arc(groom, length: np.ndarray, label: np.ndarray, guide: np.
     return float(d.mean())
 
 
+def nearest_to_mean(samples: np.ndarray, label: np.ndarray, centres: np.ndarray | None = None) -> np.ndarray:
+    """Per cluster, the member nearest its mean at the 16 arc fractions (``centres``: the means,
+    computed from the members when not given); ties to the lower curve index."""
+    features = samples.reshape(samples.shape[0], -1)
+    k = int(label.max()) + 1
+    if centres is None:
+        centres = np.zeros((k, features.shape[1]))
+        np.add.at(centres, label, features)
+        centres /= np.maximum(np.bincount(label, minlength=k), 1)[:, None]
+    d2 = ((features - centres[label]) ** 2).sum(axis=1)
+    order = np.lexsort((d2, label))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = label[order][1:] != label[order][:-1]
+    guide = np.full(k, -1, dtype=np.int64)
+    guide[label[order][first]] = order[first]
+    return guide
+
+
 def kmeans(samples: np.ndarray, k: int, seed: int = 0):
     """MiniBatchKMeans labels and, per cluster, the member nearest the cluster mean."""
     from sklearn.cluster import MiniBatchKMeans
@@ -71,13 +90,7 @@ def kmeans(samples: np.ndarray, k: int, seed: int = 0):
     features = samples.reshape(samples.shape[0], -1)
     model = MiniBatchKMeans(n_clusters=k, random_state=seed, n_init=3, batch_size=4096).fit(features)
     label = model.labels_
-    d2 = ((features - model.cluster_centers_[label]) ** 2).sum(axis=1)
-    order = np.lexsort((d2, label))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = label[order][1:] != label[order][:-1]
-    guide = np.full(k, -1, dtype=np.int64)
-    guide[label[order][first]] = order[first]
-    return label, guide
+    return label, nearest_to_mean(samples, label, model.cluster_centers_)
 
 
 def main() -> int:
@@ -123,7 +136,7 @@ def main() -> int:
               f"{row['ari_minibatch_kmeans']:>8.4f} {t_km:>6.2f}")
     print("\n## real grooms (shared/data)")
     print(f"{'groom':<24} {'curves':>6} | {'clumps':>6} {'mean size':>9} {'smallest':>8} {'warn':>4} | "
-          f"{'K=C/20':>6} {'ours d':>7} {'MBKM d':>7} | {'ours arc':>8} {'MBKM arc':>8}")
+          f"{'K=C/20':>6} {'ours d':>7} {'ours m':>7} {'MBKM d':>7} | {'ours arc':>8} {'MBKM arc':>8}")
     for name, groom in real_grooms():
         default = extract_clumps(groom, device=args.device)
         sizes = np.bincount(default.clumpid)
@@ -132,6 +145,8 @@ def main() -> int:
         samples, length = resampled(groom)
         our_guide = budget.guideid[np.unique(budget.clumpid, return_index=True)[1]]
         ours = member_to_guide(samples, length, budget.clumpid, our_guide)
+        # the same clumps judged with k-means's guide rule (the member nearest the clump mean)
+        ours_mean_rule = member_to_guide(samples, length, budget.clumpid, nearest_to_mean(samples, budget.clumpid))
         km_label, km_guide = kmeans(samples, k)
         theirs = member_to_guide(samples, length, km_label, km_guide)
         ours_arc = member_to_guide_arc(groom, length, budget.clumpid, our_guide)
@@ -139,11 +154,13 @@ def main() -> int:
         row = {"groom": name, "curves": groom.curve_count, "clumps_defaults": default.clump_count,
                "mean_clump_size": float(sizes.mean()), "smallest_clump": int(sizes.min()),
                "warnings": default.stats["warnings"], "budget_k": k, "budget_clumps": budget.clump_count,
-               "member_to_guide_ours": ours, "member_to_guide_minibatch_kmeans": theirs,
+               "member_to_guide_ours": ours, "member_to_guide_ours_nearest_mean_guide": ours_mean_rule,
+               "member_to_guide_minibatch_kmeans": theirs,
                "member_to_guide_arc_ours": ours_arc, "member_to_guide_arc_minibatch_kmeans": theirs_arc}
         rows["real"].append(row)
         print(f"{name:<24} {groom.curve_count:>6} | {default.clump_count:>6} {sizes.mean():>9.1f} {sizes.min():>8} "
-              f"{len(default.stats['warnings']):>4} | {budget.clump_count:>6} {ours:>7.4f} {theirs:>7.4f} | "
+              f"{len(default.stats['warnings']):>4} | {budget.clump_count:>6} {ours:>7.4f} {ours_mean_rule:>7.4f} "
+              f"{theirs:>7.4f} | "
               f"{ours_arc:>8.4f} {theirs_arc:>8.4f}")
     if args.json:
         with open(args.json, "w") as f:
