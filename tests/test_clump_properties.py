@@ -1,6 +1,8 @@
 """Properties the clustering promises on any groom: minimum size kept, a threshold that only
 merges as it grows, and a guide budget met exactly."""
 
+import os
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -8,7 +10,9 @@ from hypothesis import strategies as st
 from warp_clumps import extract_clumps, synthetic
 
 KINDS = ["head_hair", "flat_fur", "curly_hair", "partial_fur", "sparse_guides"]
-PROPERTY = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# WARP_CLUMPS_EXAMPLES=N runs more examples (12 in CI)
+PROPERTY = settings(max_examples=int(os.environ.get("WARP_CLUMPS_EXAMPLES", "12")), deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
 
 
 def groom_of(kind, curves, seed):
@@ -23,6 +27,8 @@ def test_no_clump_under_min_clump_size(kind, curves, seed, min_size, threshold, 
     result = extract_clumps(groom, min_clump_size=min_size, threshold=threshold, max_member_distance=guard)
     sizes = np.bincount(result.clumpid)
     assert sizes.sum() == groom.curve_count
+    # the count comes from the rounds' hook counts, not from the labels: both must agree
+    assert sizes.size == result.clump_count and sizes.min() > 0
     if groom.curve_count >= min_size:
         assert sizes.min() >= min_size
         assert result.stats["clumps_under_min_size"] == 0
@@ -47,6 +53,7 @@ def test_clump_count_budget_is_met(kind, curves, seed, per_clump, min_size):
     target = max(1, groom.curve_count // per_clump)
     result = extract_clumps(groom, clump_count=target, min_clump_size=min_size)
     assert result.clump_count == target
+    assert np.bincount(result.clumpid).size == target
     assert np.bincount(result.clumpid).min() >= min_size
     by_ratio = extract_clumps(groom, curves_per_guide=per_clump, min_clump_size=min_size)
     assert by_ratio.clump_count == max(1, int(round(groom.curve_count / per_clump)))

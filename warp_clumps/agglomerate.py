@@ -134,7 +134,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     if min_rounds:
         # a fresh graph over the clumps that are left: every later round's launches over clumps
         # then cover those, not every curve the first graph started from
-        label, clump_count = dense_labels(graph.final_label())
+        # the rounds counted their hooks, so the clumps left are known without a read
+        label, clump_count = dense_labels(graph.final_label(), graph.live)
         graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                            core=graph.core)
     if target is None:

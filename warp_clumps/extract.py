@@ -256,7 +256,7 @@ def extract_clumps(
             report(progress, "external ids", 1.0)
         else:
             clustering = cluster(dg, params, progress, capture=capture)
-            label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank))
+            label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank), clustering.clump_count)
             resampled = clustering.resampled
         label = gather(label_groom, dg.curve_order)
         # guide generation reads the labels on the host only for integer and string attributes

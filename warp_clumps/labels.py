@@ -18,8 +18,13 @@ def smallest_members(label: wp.array, label_count: int) -> wp.array:
     return smallest
 
 
-def dense_labels(label: wp.array) -> tuple[wp.array, int]:
+def dense_labels(label: wp.array, count: int | None = None) -> tuple[wp.array, int]:
     """Relabel any labels in ``[0, C)`` to ``0..K-1`` in the order of each clump's smallest curve index.
+
+    Args:
+        label: int32 ``[C]`` labels in ``[0, C)``.
+        count: How many distinct labels there are, when the caller already knows (it saves the
+            read of the count from the device).
 
     Returns:
         The dense int32 labels ``[C]`` and the clump count ``K``.
@@ -34,7 +39,8 @@ def dense_labels(label: wp.array) -> tuple[wp.array, int]:
     dense = wp.empty(curve_count, dtype=wp.int32, device=device)
     wp.launch(label_kernels.apply_dense_labels, dim=curve_count, inputs=[label, smallest, head_scan], outputs=[dense],
               device=device)
-    count = int(head_scan[curve_count - 1 : curve_count].numpy()[0])
+    if count is None:
+        count = int(head_scan[curve_count - 1 : curve_count].numpy()[0])
     return dense, count
 
 
