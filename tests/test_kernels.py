@@ -294,3 +294,62 @@ def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, l
     np.testing.assert_array_equal(got, np.array([np.array(w)[np.lexsort((w, d2[r, w]))] for r, w in enumerate(want)]))
     # float32 squared distances (exact on the lattices, rounded in the dense patch)
     np.testing.assert_allclose(dist2.numpy(), np.take_along_axis(d2, want, axis=1), rtol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
+def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device, kind):
+    # the captured loops relabel edges in place and drop duplicates through a hash table over
+    # pairs: the live edges must be exactly the clump pairs the root neighbours connect, each once,
+    # and (merge rounds) their costs those of a graph built afresh from the final labels
+    from warp_clumps import synthetic
+    from warp_clumps.agglomerate import ClumpGraph
+    from warp_clumps.labels import iota
+
+    dg = upload_groom(synthetic.make_groom(kind, 1500, seed=9).groom, device)
+    params = ClumpParams()
+    resampled = resample(dg, params.samples)
+    neighbours = nearest_roots(dg, params.neighbours).index
+    step = float(np.quantile(resampled.length.numpy(), 0.95)) / (params.samples - 1)
+    sliced = resample(dg, params.samples, wp.full(dg.curve_count, step, dtype=wp.float32, device=device),
+                      known_length=resampled.length)
+
+    def pairs_of(graph):
+        u, v = graph.edge_u.numpy()[: graph.edge_count], graph.edge_v.numpy()[: graph.edge_count]
+        live = u >= 0
+        return u[live], v[live], graph.cost.numpy()[: graph.edge_count][live]
+
+    def expected_pairs(final):
+        nb = neighbours.numpy()
+        rows = np.repeat(np.arange(nb.shape[0]), nb.shape[1])
+        cols = nb.reshape(-1)
+        ok = cols >= 0
+        a, b = final[rows[ok]], final[cols[ok]]
+        keep = a != b
+        return set(zip(np.minimum(a, b)[keep].tolist(), np.maximum(a, b)[keep].tolist()))
+
+    first = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
+                       params.sample_start, params.search_window, nearest_only=True)
+    rounds = first.settle_min_size(params.min_clump_size, attach_cost=0.03, capture=True)
+    assert rounds > 2
+    u, v, _ = pairs_of(first)
+    assert len(set(zip(u.tolist(), v.tolist()))) == u.size  # no pair twice
+    assert set(zip(u.tolist(), v.tolist())) == expected_pairs(first.final_label().numpy())
+
+    label, count = dense_labels(first.final_label())
+    second = ClumpGraph(dg, label, count, neighbours, sliced, resampled.length, params.sample_start,
+                        params.search_window, core=first.core)
+    second.exact_spreads()
+    merged, _ = second.merge_rounds(0.06, 1.0, capture=True)
+    assert merged > 5
+    u, v, cost = pairs_of(second)
+    final = second.final_label().numpy()
+    assert len(set(zip(u.tolist(), v.tolist()))) == u.size
+    assert set(zip(u.tolist(), v.tolist())) == expected_pairs(final)
+    live, dense = np.unique(final, return_inverse=True)
+    fresh = ClumpGraph(dg, wp.array(dense.astype(np.int32), device=device), live.size, neighbours, sliced,
+                       resampled.length, params.sample_start, params.search_window, core=second.core)
+    fu, fv, fcost = pairs_of(fresh)
+    fresh_cost = dict(zip(zip(live[fu].tolist(), live[fv].tolist()), fcost.tolist()))
+    assert len(fresh_cost) == u.size
+    for a, b, c in zip(u.tolist(), v.tolist(), cost.tolist()):
+        assert fresh_cost[(a, b)] == c, (a, b)
