@@ -210,3 +210,20 @@ def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
     assert host_loop.graph_launches == 0
     rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
     assert host_loop.launches - work.launches >= 10 * rounds
+
+
+def test_progress_sees_every_round_on_the_cpu_with_the_same_decisions():
+    # a progress callback makes the CPU run the captured loops from the host, reporting each
+    # round; the clumps are those of the replayed graphs
+    groom = synthetic.make_groom("head_hair", 3000, seed=4).groom
+    seen = []
+    watched = extract_clumps(groom, device="cpu", progress=lambda stage, fraction: seen.append((stage, fraction)))
+    quiet = extract_clumps(groom, device="cpu")
+    np.testing.assert_array_equal(watched.clumpid, quiet.clumpid)
+    np.testing.assert_array_equal(watched.guideid, quiet.guideid)
+    for stage, rounds in (("min size", watched.stats["rounds"]["min_size"]),
+                          ("merge", watched.stats["rounds"]["merge"])):
+        fractions = [f for s, f in seen if s == stage]
+        assert len(fractions) >= rounds, stage
+        assert fractions[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in fractions)
+        assert fractions[:-1] == sorted(fractions[:-1]), stage

@@ -140,7 +140,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                            core=graph.core)
     if target is None:
         graph.exact_spreads()
-        rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture)
+        rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
     else:
         graph.ward = True
         graph.all_changed = True
@@ -687,7 +687,14 @@ class ClumpGraph:
 
         self._allocate_pair_table(n)
         report(progress, "min size", 0.0)
-        _run_loop(device, go, round_body, capture, "minimum-size rounds")
+        start = self.live
+
+        def show(values):
+            # the live count falls from every clump towards a minimum-size share of them
+            report(progress, "min size", min(0.99, (start - int(values[0])) / max(start - start / min_size, 1.0)))
+
+        _run_loop(device, go, round_body, capture, "minimum-size rounds",
+                  None if progress is None else (status, show))
         self.live, done, stranded = (int(v) for v in status.numpy())
         self.small_below = 0
         if stranded and self.live > 1:
@@ -751,7 +758,8 @@ class ClumpGraph:
                 report(progress, "merge", min(1.0, (start - self.live) / (start - target)))
         return rounds, level
 
-    def merge_rounds(self, threshold: float, spread_bound: float, capture: bool = False) -> tuple[int, float]:
+    def merge_rounds(self, threshold: float, spread_bound: float, capture: bool = False,
+                     progress: ProgressCallback = None) -> tuple[int, float]:
         """The threshold's merge rounds as one device loop (``wp.capture_while`` on a device flag):
         the rung, the stop and the counts are decided on the device, edges are relabelled in place,
         and the host reads once at the end. With ``capture``, the loop is recorded into a graph and
@@ -796,7 +804,14 @@ class ClumpGraph:
 
         self._allocate_pair_table(n)
         choose()
-        _run_loop(device, go, round_body, capture, "merge rounds")
+        def show(values):
+            report(progress, "merge", min(0.99, int(values[2]) / len(rungs)))
+
+        def gather_status():
+            wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
+
+        _run_loop(device, go, round_body, capture, "merge rounds",
+                  None if progress is None else (status, show), gather_status)
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
         live_host, rounds_host, level_host = (int(v) for v in status.numpy())
         self.live = live_host
@@ -849,10 +864,17 @@ class ClumpGraph:
         return out
 
 
-def _run_loop(device, go: wp.array, body, capture: bool, what: str) -> None:
+def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None) -> None:
     """Run ``body`` while ``go[0]`` is non-zero: recorded into a graph and replayed with ``capture``
     (on the CPU too), else from the host, which reads the flag each round. If the capture raises
-    (a driver without conditional graph nodes), the loop runs from the host."""
+    (a driver without conditional graph nodes), the loop runs from the host.
+
+    ``watch``: ``(status, show)`` to show progress: ``show`` gets ``status`` on the host after every
+    round (``before_watch`` fills it first). On the CPU, where a replay saves little, the loop then
+    runs from the host so that every round is seen; on CUDA it stays captured and only its end is.
+    Either way the decisions are the same."""
+    if watch is not None and not wp.get_device(device).is_cuda:
+        capture = False
     recorded = None
     if capture:
         try:
@@ -863,5 +885,16 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str) -> None:
             recorded = None
     if recorded is not None:
         wp.capture_launch(recorded.graph)
-    else:
+        return
+    if watch is None:
         wp.capture_while(go, body)
+        return
+    status, show = watch
+
+    def watched_body():
+        body()
+        if before_watch is not None:
+            before_watch()
+        show(status.numpy())
+
+    wp.capture_while(go, watched_body)
