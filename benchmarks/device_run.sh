@@ -7,17 +7,18 @@ set -uo pipefail
 export PYTHONPATH=$HOME/site PYTHONUNBUFFERED=1
 cd benchmarks
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu.txt" 2>&1
-# the captured merge rounds against the same rounds run from the host (never yet run on CUDA)
-timeout 120 python3 capture_reads.py --device cuda:0 --sizes "${CAPTURE_SIZES:-10000,100000,1000000}" > "$OUT/capture_cuda.txt" 2>&1
+# the captured minimum-size and merge rounds against the same rounds run from the host (not yet
+# run on CUDA at cc1ea2c): warm-call time, launches and counted reads at three sizes
+timeout 150 python3 capture_reads.py --device cuda:0 --sizes "${CAPTURE_SIZES:-10000,100000,1000000}" --repeats 3 > "$OUT/capture_cuda.txt" 2>&1
 # issue 15 first: warm calls on a resident groom, calls from host memory (pinned staging against
 # pageable), a groom as PyTorch tensors through DLPack, host reads and launches of a warm call; then
 # the device-input tests on CUDA (staged copies, DLPack, __cuda_array_interface__), in the same file
 # since at most 8 files come back from $OUT
 timeout 300 python3 device_input.py --device cuda:0 --sizes "${RESIDENT_SIZES:-10000,100000,1000000}" --host-sizes "${HOST_SIZES:-1000000}" --repeats 5 > "$OUT/device_input.txt" 2>&1
 # from outside the tree: at the repository root the source warp_clumps/ (with no kernels subpackage,
-# which only the install maps) would shadow the installed package; -k cuda: that Warp has no CPU
-# compiler
-(repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k cuda "$repo/tests/test_device_input.py" "$repo/tests/test_cuda.py" >> "$OUT/device_input.txt" 2>&1)
+# which only the install maps) would shadow the installed package; -k: that Warp has no CPU
+# compiler, so only the CUDA cases, not those comparing CUDA with the CPU (parity.py does that)
+(repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k "cuda and not cpu_and_cuda" "$repo/tests/test_device_input.py" "$repo/tests/test_clustering.py" "$repo/tests/test_kernels.py" >> "$OUT/device_input.txt" 2>&1)
 timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
 timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 for curves in ${PROFILE_SIZES:-1000000 100000}; do
