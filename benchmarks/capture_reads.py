@@ -1,5 +1,6 @@
 """Warm-call time, host launches and reads, with the minimum-size and merge rounds captured into graphs and
-run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom.
+run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom, with the defaults
+(threshold) and with a guide budget of one clump per 40 curves.
 
 Usage: python capture_reads.py [--device cpu|cuda:0] [--sizes 2000,100000]
 """
@@ -27,18 +28,21 @@ def main() -> int:
     print(f"# capture, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
     for curves in (int(s) for s in args.sizes.split(",")):
         resident = wc.upload_groom(synthetic.make_groom("head_hair", curves, seed=0).groom, args.device)
-        for capture in (False, True):
-            wc.extract_clumps(resident, capture=capture)  # warm: kernels loaded, graph path exercised
-            times = []
-            for _ in range(args.repeats):
-                start = time.perf_counter()
-                result = wc.extract_clumps(resident, capture=capture)
-                times.append(time.perf_counter() - start)
-            seconds = min(times)
-            with count_device_work() as work:
-                wc.extract_clumps(resident, capture=capture)
-            print(f"{curves:>8} {'captured' if capture else 'host loop':<9} {seconds * 1000:8.2f} ms  "
-                  f"merge rounds {result.stats['rounds']['merge']}  {work.summary()}")
+        # threshold mode (the defaults), then a guide budget of one clump per 40 curves
+        for mode, options in (("threshold", {}), ("budget", {"curves_per_guide": 40})):
+            for capture in (False, True):
+                wc.extract_clumps(resident, capture=capture, **options)  # warm: kernels loaded, graphs exercised
+                times = []
+                for _ in range(args.repeats):
+                    start = time.perf_counter()
+                    result = wc.extract_clumps(resident, capture=capture, **options)
+                    times.append(time.perf_counter() - start)
+                seconds = min(times)
+                with count_device_work() as work:
+                    wc.extract_clumps(resident, capture=capture, **options)
+                rounds = result.stats["rounds"]
+                print(f"{curves:>8} {mode:<9} {'captured' if capture else 'host loop':<9} {seconds * 1000:8.2f} ms  "
+                      f"rounds {rounds['min_size']} + {rounds['merge']}  {work.summary()}")
     return 0
 
 

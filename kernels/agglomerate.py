@@ -445,14 +445,14 @@ def propose_merges(
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
 
 
-@wp.kernel
-def hook_clumps(
+@wp.func
+def hook_clump(
+    k: int,
     best: wp.array(dtype=wp.int64),
     size: wp.array(dtype=wp.int32),
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
-    # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
@@ -465,7 +465,6 @@ def hook_clumps(
     cutoff is compared with; for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
     ``min_size`` with no proposal (no edge left)."""
-    k = wp.tid()
     mutual_key[k] = NO_KEY
     key = best[k]
     if key == NO_KEY:
@@ -489,6 +488,36 @@ def hook_clumps(
     if mutual and k > partner and key <= key_cutoff:
         parent[k] = partner
         wp.atomic_add(counts, 0, 1)
+
+
+@wp.kernel
+def hook_clumps(
+    best: wp.array(dtype=wp.int64),
+    size: wp.array(dtype=wp.int32),
+    mode: int,
+    key_cutoff: wp.int64,
+    min_size: int,
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    mutual_key: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
+):
+    """Hook clumps onto their proposals (see :func:`hook_clump`)."""
+    hook_clump(wp.tid(), best, size, mode, key_cutoff, min_size, parent, mutual_key, counts)
+
+
+@wp.kernel
+def hook_mutual_pairs_up_to(
+    best: wp.array(dtype=wp.int64),
+    size: wp.array(dtype=wp.int32),
+    key_cutoff: wp.array(dtype=wp.int64),
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    mutual_key: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
+):
+    """Mode 1 of :func:`hook_clump` with the cutoff read on the device (a budget's device loop)."""
+    hook_clump(wp.tid(), best, size, 1, key_cutoff[0], 0, parent, mutual_key, counts)
 
 
 @wp.kernel
@@ -828,6 +857,12 @@ def propose_merges_at_rung(
 
 
 @wp.kernel
+def flag_hooks(counts: wp.array(dtype=wp.int32), hooked: wp.array(dtype=wp.int32)):
+    """Whether the round's hooks so far hooked any clump (a device condition for ``wp.capture_if``)."""
+    hooked[0] = 1 if counts[0] > 0 else 0
+
+
+@wp.kernel
 def finish_min_size_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
                           rounds: wp.array(dtype=wp.int32), max_rounds: int, go: wp.array(dtype=wp.int32),
                           status: wp.array(dtype=wp.int32)):
@@ -929,6 +964,112 @@ def gather_loop_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp
     status[0] = live[0]
     status[1] = rounds[0]
     status[2] = level[0]
+
+
+@wp.kernel
+def propose_budget_merges(
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    rung: wp.array(dtype=wp.float32),
+    level: wp.array(dtype=wp.int32),
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Mode 1 of :func:`propose_merges` with no guard and the level read on the device: both ends
+    propose along edges costing at most the current rung."""
+    e = wp.tid()
+    a = edge_u[e]
+    if a < 0:
+        return
+    d = cost[e]
+    if not (d > rung[level[0]]):
+        propose_within_guard(a, edge_v[e], d, size, spread, 3.4e38, best)
+
+
+@wp.func
+def budget_rung(lowest: wp.array(dtype=wp.int64), rung_q: wp.array(dtype=wp.int64), level: wp.array(dtype=wp.int32)):
+    """Raise the level to the first rung at or above the cheapest edge's next quantum (a key's cost
+    is truncated: the rung must not fall just under the cheapest edge)."""
+    need = (lowest[0] >> wp.int64(32)) + wp.int64(1)
+    k = level[0]
+    n = rung_q.shape[0]
+    while k < n - 1 and rung_q[k] < need:
+        k += 1
+    level[0] = k
+
+
+@wp.kernel
+def start_budget_rounds(lowest: wp.array(dtype=wp.int64), rung_q: wp.array(dtype=wp.int64),
+                        live: wp.array(dtype=wp.int32), target: int, level: wp.array(dtype=wp.int32),
+                        go: wp.array(dtype=wp.int32)):
+    """The first budget round's rung, and whether there is a round to run."""
+    go[0] = 0
+    if lowest[0] == NO_KEY or live[0] <= target:
+        return
+    budget_rung(lowest, rung_q, level)
+    go[0] = 1
+
+
+@wp.kernel
+def check_budget_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32), target: int,
+                       cutoff: wp.array(dtype=wp.int64), last: wp.array(dtype=wp.int32)):
+    """After a round's proposals were counted: if merging every mutual pair would pass the target,
+    this is the last round, which the host runs (it merges only the cheapest pairs that land on
+    the target), so none hooks now; else every mutual pair does."""
+    cutoff[0] = NO_KEY
+    if live[0] - counts[1] < target:
+        cutoff[0] = wp.int64(-1)
+        last[0] = 1
+    counts[0] = 0
+    counts[1] = 0
+    counts[2] = 0
+
+
+@wp.kernel
+def end_budget_round(
+    counts: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    target: int,
+    max_rounds: int,
+    last: wp.array(dtype=wp.int32),
+    # outputs
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int64),
+):
+    """Count a budget round's merges and choose the next round's rung; stop at the target, before
+    the last round, with no edge left, or at the round limit. ``status`` gets (live clumps,
+    rounds, level, last round pending, cheapest edge key) for the one read at the end."""
+    go[0] = 0
+    if last[0] == 0:
+        live[0] = live[0] - counts[0]
+        rounds[0] = rounds[0] + 1
+        if live[0] > target and lowest[0] != NO_KEY and rounds[0] < max_rounds:
+            budget_rung(lowest, rung_q, level)
+            go[0] = 1
+    status[0] = wp.int64(live[0])
+    status[1] = wp.int64(rounds[0])
+    status[2] = wp.int64(level[0])
+    status[3] = wp.int64(last[0])
+    status[4] = lowest[0]
+
+
+@wp.kernel
+def gather_budget_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp.int32),
+                         level: wp.array(dtype=wp.int32), last: wp.array(dtype=wp.int32),
+                         lowest: wp.array(dtype=wp.int64), status: wp.array(dtype=wp.int64)):
+    """The budget loop's state in one buffer (also when the loop ran no round), for one read."""
+    status[0] = wp.int64(live[0])
+    status[1] = wp.int64(rounds[0])
+    status[2] = wp.int64(level[0])
+    status[3] = wp.int64(last[0])
+    status[4] = lowest[0]
 
 
 @wp.func

@@ -227,3 +227,26 @@ def test_progress_sees_every_round_on_the_cpu_with_the_same_decisions():
         assert len(fractions) >= rounds, stage
         assert fractions[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in fractions)
         assert fractions[:-1] == sorted(fractions[:-1]), stage
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "sparse_guides"])
+def test_captured_budget_rounds_replay_the_host_loop_exactly(device, kind):
+    # a budget's minimum-size rounds (small clumps pairing first) and its merge rounds run as
+    # device loops too: recorded and replayed, they give the decisions of the same rounds run from
+    # the host, and the host issues none of their kernels
+    from warp_clumps.instrument import count_device_work
+
+    sg = synthetic.make_groom(kind, 2500 if kind == "head_hair" else 300, seed=3)
+    target = 60 if kind == "head_hair" else 53
+    looped = extract_clumps(sg.groom, device=device, clump_count=target, capture=False)
+    with count_device_work() as captured_work:
+        captured = extract_clumps(sg.groom, device=device, clump_count=target, capture=True)
+    with count_device_work() as host_work:
+        extract_clumps(sg.groom, device=device, clump_count=target, capture=False)
+    assert captured.clump_count == looped.clump_count == target
+    np.testing.assert_array_equal(looped.clumpid, captured.clumpid)
+    np.testing.assert_array_equal(looped.guideid, captured.guideid)
+    assert looped.stats["rounds"] == captured.stats["rounds"]
+    rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
+    assert captured_work.graph_launches >= 2 and host_work.graph_launches == 0
+    assert host_work.launches - captured_work.launches >= 8 * rounds

@@ -121,10 +121,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
     """
     graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                        nearest_only=min_size > 1)
-    if target is None:
-        min_rounds = graph.settle_min_size(min_size, attach_cost, capture=capture, progress=progress)
-    else:
-        min_rounds = graph.enforce_min_size(min_size, attach_cost, pair_first=True, progress=progress)
+    min_rounds = graph.settle_min_size(min_size, attach_cost, pair_first=target is not None, capture=capture,
+                                       progress=progress)
     if graph.nearest_only or min_rounds == 0:
         graph.all_changed = True
         graph.nearest_only = False
@@ -145,7 +143,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph.ward = True
         graph.all_changed = True
         graph._cost_edges()
-        rounds, level = graph.merge_to(target, progress)
+        rounds, level = graph.merge_to(target, progress, capture=capture)
         if graph.live < target:
             # the minimum-size rounds overshot: cut clumps in two along their trajectories until the
             # count is met
@@ -170,7 +168,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             cut.ward = True
             cut.all_changed = True
             cut._cost_edges()
-            swap_rounds, _ = cut.merge_to(target)
+            swap_rounds, _ = cut.merge_to(target, capture=capture)
             rounds += swap_rounds
             _log.debug("exchange: %d clumps cut, merged back in %d rounds", clump_count - target, swap_rounds)
             if cut.live == target:
@@ -647,15 +645,17 @@ class ClumpGraph:
         self.small_below = 0
         return rounds
 
-    def settle_min_size(self, min_size: int, attach_cost: float = 3.4e38, capture: bool = False,
-                        progress: ProgressCallback = None) -> int:
-        """The minimum-size rounds of :meth:`enforce_min_size` (without pairing first) as one device
-        loop (``wp.capture_while`` on a device flag), recorded into a graph and replayed with
-        ``capture``; edges are relabelled in place (merged pairs die, duplicates keep one cost) and
-        the host reads once at the end. Small clumps that the root neighbours leave isolated, which
-        the loop cannot give edges, are finished by :meth:`enforce_min_size`. Returns the rounds."""
+    def settle_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
+                        capture: bool = False, progress: ProgressCallback = None) -> int:
+        """The minimum-size rounds of :meth:`enforce_min_size` as one device loop
+        (``wp.capture_while`` on a device flag; with ``pair_first``, a ``wp.capture_if`` in each
+        round runs the joins only when no small pair hooked), recorded into a graph and replayed
+        with ``capture``; edges are relabelled in place (merged pairs die, duplicates keep one cost)
+        and the host reads once at the end. Small clumps that the root neighbours leave isolated,
+        which the loop cannot give edges, are finished by :meth:`enforce_min_size`. Returns the
+        rounds."""
         if self.live <= 1 or min_size <= 1 or self.edge_count == 0:
-            return self.enforce_min_size(min_size, attach_cost, progress=progress)
+            return self.enforce_min_size(min_size, attach_cost, pair_first=pair_first, progress=progress)
         device = self.device
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
@@ -666,15 +666,17 @@ class ClumpGraph:
         rounds = wp.zeros(1, dtype=wp.int32, device=device)
         go = wp.ones(1, dtype=wp.int32, device=device)
         status = wp.zeros(3, dtype=wp.int32, device=device)
+        paired = wp.zeros(1, dtype=wp.int32, device=device)
 
-        def round_body():
-            self._start_round()
+        def propose_and_hook(mode: int):
             wp.launch(ak.propose_merges, dim=n,
-                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, 0, self.min_size, 0.0,
-                              0.0], outputs=[self.best], device=device)
+                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, 2 if mode == 1 else 0,
+                              self.min_size, 0.0, 0.0], outputs=[self.best], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
-                      inputs=[self.best, self.size, 0, wp.int64(_NO_KEY), self.min_size],
+                      inputs=[self.best, self.size, mode, wp.int64(_NO_KEY), 0 if mode == 1 else self.min_size],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
+
+        def fold_and_recost():
             self._fold_hooked(0)
             self._relabel_in_place(n)
             wp.launch(ak.edge_costs, dim=n,
@@ -682,6 +684,22 @@ class ClumpGraph:
                               self.window, self.changed, 0, self.size, 0, 0, self.small_below],
                       outputs=[self.cost, self.lowest], device=device)
             wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+
+        def join_round():
+            self._start_round()
+            propose_and_hook(0)
+            fold_and_recost()
+
+        def round_body():
+            if pair_first:
+                # small clumps pair up among themselves while they can; only a round where none
+                # paired lets small clumps join their nearest clump
+                self._start_round()
+                propose_and_hook(1)
+                wp.launch(ak.flag_hooks, dim=1, inputs=[self.counts, paired], device=device)
+                wp.capture_if(paired, on_true=fold_and_recost, on_false=join_round)
+            else:
+                join_round()
             wp.launch(ak.finish_min_size_round, dim=1, inputs=[self.counts, live, rounds, _MAX_ROUNDS, go, status],
                       device=device)
 
@@ -700,7 +718,7 @@ class ClumpGraph:
         if stranded and self.live > 1:
             # isolated small clumps: the host-driven rounds give them edges (this rebuilds the edge list)
             self.add_isolated_edges(min_size, all_live=False)
-            done += self.enforce_min_size(min_size, attach_cost, progress=progress)
+            done += self.enforce_min_size(min_size, attach_cost, pair_first=pair_first, progress=progress)
         return done
 
     def exact_spreads(self) -> None:
@@ -714,49 +732,108 @@ class ClumpGraph:
         wp.launch(ak.finish_spreads, dim=self.count, inputs=[total, self.size, self.parent, inv_quantum],
                   outputs=[self.spread], device=device)
 
-    def merge_to(self, target: int, progress: ProgressCallback = None) -> tuple[int, float]:
+    def merge_to(self, target: int, progress: ProgressCallback = None, capture: bool = False) -> tuple[int, float]:
         """The budget's mutual-nearest rounds up the level ladder (no threshold, no guard) until
         ``target`` clumps are left; the last round merges only the cheapest pairs that land on it.
         Returns (rounds, last level).
 
-        One host read a round (between sorted rebuilds of the edge list): the round's hook count
-        and the next round's cheapest edge come back together, and the level is read from that
-        edge's key (its cost to 1e-7 of a length)."""
-        rounds = 0
-        level = 0.0
+        Every round but the last runs in one device loop (``wp.capture_while``, recorded and
+        replayed with ``capture``, as :meth:`merge_rounds`), the rung raised on the device to the
+        first at or above the cheapest edge's next quantum; the loop stops before the last round,
+        which the host runs (it sorts the round's mutual pairs to merge just the cheapest). Clumps
+        the graph leaves without an edge get one to the nearest root centroid, and the loop goes on."""
+        device = self.device
+        k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
+        k_top = math.ceil(math.log2(2147483647.0 / _COST_SCALE) * LADDER_STEPS) + 1
+        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_top + 1)]
+        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs], dtype=np.int64), device=device)
+        rung_f = wp.array(np.array(rungs, dtype=np.float32), device=device)
+        live = wp.empty(1, dtype=wp.int32, device=device)
+        rounds_d = wp.zeros(1, dtype=wp.int32, device=device)
+        level = wp.zeros(1, dtype=wp.int32, device=device)
+        go = wp.zeros(1, dtype=wp.int32, device=device)
+        last = wp.zeros(1, dtype=wp.int32, device=device)
+        cutoff = wp.empty(1, dtype=wp.int64, device=device)
+        status = wp.zeros(5, dtype=wp.int64, device=device)
         start = self.live
-        bound = 3.4e38
-        lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
+        rounds = 0
+        level_host = 0
         while self.live > target and rounds < _MAX_ROUNDS:
+            n = self.edge_count
+            k0 = self.count
+            live.fill_(self.live)
+            last.zero_()
+            wp.launch(ak.fill_int32, dim=1, inputs=[rounds_d, rounds], device=device)
+            if n:
+                self._allocate_pair_table(n)
+                wp.launch(ak.start_budget_rounds, dim=1, inputs=[self.lowest, rung_q, live, target, level, go],
+                          device=device)
+            else:
+                go.zero_()
+
+            def round_body():
+                self._start_round()
+                wp.launch(ak.propose_budget_merges, dim=n,
+                          inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, rung_f, level],
+                          outputs=[self.best], device=device)
+                wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, 1, wp.int64(-1), 0],
+                          outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                wp.launch(ak.check_budget_round, dim=1, inputs=[self.counts, live, target, cutoff, last],
+                          device=device)
+                wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, cutoff],
+                          outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                self._fold_hooked(1)
+                self._relabel_in_place(n)
+                wp.launch(ak.edge_costs, dim=n,
+                          inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
+                                  self.sample_start, self.window, self.changed, 0, self.size, int(self.ward),
+                                  int(self.ward), 0],
+                          outputs=[self.cost, self.lowest], device=device)
+                wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+                wp.launch(ak.end_budget_round, dim=1, inputs=[self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
+                                                              last],
+                          outputs=[live, rounds_d, level, go, status], device=device)
+
+            def show(values):
+                if start > target:
+                    report(progress, "merge", min(0.99, (start - int(values[0])) / (start - target)))
+
+            if n:
+                _run_loop(device, go, round_body, capture, "budget rounds",
+                          None if progress is None else (status, show))
+                wp.launch(ak.gather_budget_status, dim=1, inputs=[live, rounds_d, level, last, self.lowest, status],
+                          device=device)
+            self.live, rounds, level_host, pending, lowest = (int(v) for v in status.numpy()) if n else (
+                self.live, rounds, level_host, 0, _NO_KEY)
+            if self.live <= target or rounds >= _MAX_ROUNDS:
+                break
+            if pending:
+                self._last_budget_round(target, rungs[level_host])
+                rounds += 1
+                break
             if lowest == _NO_KEY:
+                # no edge left between live clumps: give each an edge to its nearest by root centroid
                 before = self.edge_count
                 self.add_isolated_edges(0, all_live=True)
                 if self.edge_count == before:
                     break
-                lowest = int(self.lowest.numpy()[0]) if self.edge_count else _NO_KEY
-                continue
-            # the key's cost is truncated to 1e-7: the rung is taken above the next quantum, so the
-            # cheapest edge is never left just above it (a round that merges nothing, forever)
-            level = max(level, ladder_level(((lowest >> 32) + 1) / _COST_SCALE))
-            self._propose(1, 0, level, bound)
-            cutoff = _NO_KEY
-            _, mutual, _ = self._hook(1, -1)
-            if self.live - mutual < target:
-                # the last round: only the cheapest pairs that land exactly on the target
-                wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
-                need = self.live - target
-                cutoff = int(self.keys[need - 1 : need].numpy()[0])
-            wp.copy(self.parent, self.parent_before)
-            self._hook(1, cutoff, read=False)
-            # merges are applied before their count is known (a round with none changes nothing)
-            self._apply(1, None)
-            wp.launch(ak.round_status, dim=1, inputs=[self.counts, self.lowest, self.status], device=self.device)
-            hooks, _, _, lowest = (int(v) for v in self.status.numpy())
-            self.live -= hooks
-            rounds += 1
-            if progress is not None and start > target:
-                report(progress, "merge", min(1.0, (start - self.live) / (start - target)))
-        return rounds, level
+        return rounds, rungs[level_host]
+
+    def _last_budget_round(self, target: int, level: float) -> None:
+        """The budget's last round, from the host: of the round's mutual pairs only the cheapest that
+        land exactly on ``target`` merge (the round's keys sorted on the device)."""
+        self._propose(1, 0, level, 3.4e38)
+        _, mutual, _ = self._hook(1, -1)
+        need = self.live - target
+        cutoff = _NO_KEY
+        if self.live - mutual < target:
+            wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
+            cutoff = int(self.keys[need - 1 : need].numpy()[0])
+        wp.copy(self.parent, self.parent_before)
+        self._hook(1, cutoff, read=False)
+        self._apply(1, None)
+        wp.launch(ak.round_status, dim=1, inputs=[self.counts, self.lowest, self.status], device=self.device)
+        self.live -= int(self.status.numpy()[0])
 
     def merge_rounds(self, threshold: float, spread_bound: float, capture: bool = False,
                      progress: ProgressCallback = None) -> tuple[int, float]:
