@@ -624,9 +624,10 @@ def start_round(
     k = wp.tid()
     best[k] = NO_KEY
     parent_before[k] = parent[k]
-    if k < 3:
-        counts[k] = 0
     if k == 0:
+        counts[0] = 0
+        counts[1] = 0
+        counts[2] = 0
         lowest[0] = NO_KEY
 
 

@@ -48,6 +48,9 @@ _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
 # edge costs are quantised into keys at this scale (kernels/agglomerate.py COST_SCALE)
 _COST_SCALE = 1.0e7
+# the largest quantised cost a key holds (kernels/agglomerate.py LARGEST_COST_Q): costs past it
+# (214.7 curve lengths) all share it
+_LARGEST_COST_Q = 2147483647
 # 2-means passes of a budget's splits
 _SPLIT_PASSES = 8
 # passes that top up a new clump cut from a clump of under twice the minimum size
@@ -743,10 +746,14 @@ class ClumpGraph:
         which the host runs (it sorts the round's mutual pairs to merge just the cheapest). Clumps
         the graph leaves without an edge get one to the nearest root centroid, and the loop goes on."""
         device = self.device
+        # the ladder up to the largest cost a key holds, then a rung above every cost: a capped key
+        # (past 214.7 curve lengths) only says the cost is past the cap, so every edge is eligible
+        # (a rung read from the cap could lie under every cost, and the rounds would merge nothing)
         k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
-        k_top = math.ceil(math.log2(2147483647.0 / _COST_SCALE) * LADDER_STEPS) + 1
-        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_top + 1)]
-        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs], dtype=np.int64), device=device)
+        k_cap = math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS)
+        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_cap + 1)] + [3.4e38]
+        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs[:-1]] + [_NO_KEY - 1], dtype=np.int64),
+                          device=device)
         rung_f = wp.array(np.array(rungs, dtype=np.float32), device=device)
         live = wp.empty(1, dtype=wp.int32, device=device)
         rounds_d = wp.zeros(1, dtype=wp.int32, device=device)
