@@ -48,6 +48,11 @@ _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
 # edge costs are quantised into keys at this scale (kernels/agglomerate.py COST_SCALE)
 _COST_SCALE = 1.0e7
+# the largest quantised cost a key holds (kernels/agglomerate.py LARGEST_COST_Q): costs past
+# it (214.7 curve lengths) all share it
+_LARGEST_COST_Q = 2147483647
+# a level above every cost
+_ANY_COST = 3.4e38
 # 2-means passes of a budget's splits
 _SPLIT_PASSES = 8
 # passes that top up a new clump cut from a clump of under twice the minimum size
@@ -737,7 +742,10 @@ class ClumpGraph:
                 continue
             # the key's cost is truncated to 1e-7: the rung is taken above the next quantum, so the
             # cheapest edge is never left just above it (a round that merges nothing, forever)
-            level = max(level, ladder_level(((lowest >> 32) + 1) / _COST_SCALE))
+            # a capped key only says the cost is past the cap: every edge is then eligible (a rung
+            # from the cap would lie under the cost, and the rounds would merge nothing)
+            capped = (lowest >> 32) >= _LARGEST_COST_Q
+            level = _ANY_COST if capped else max(level, ladder_level(((lowest >> 32) + 1) / _COST_SCALE))
             self._propose(1, 0, level, bound)
             cutoff = _NO_KEY
             _, mutual, _ = self._hook(1, -1)
