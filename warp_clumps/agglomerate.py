@@ -37,7 +37,7 @@ from .kernels import agglomerate as ak
 from .labels import dense_labels
 from .progress import ProgressCallback, report
 
-__all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "ladder_level", "split_clumps"]
+__all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "split_clumps"]
 
 _log = logging.getLogger(__name__)
 
@@ -58,14 +58,6 @@ _FILL_PASSES = 4
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
-
-
-def ladder_level(cost: float) -> float:
-    """The smallest rung ``2**(k / LADDER_STEPS)`` at or above ``cost``."""
-    if cost <= 0.0:
-        return 0.0
-    k = math.ceil(math.log2(cost) * LADDER_STEPS - 1e-9)
-    return 2.0 ** (k / LADDER_STEPS)
 
 
 @dataclass
