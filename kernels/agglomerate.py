@@ -9,7 +9,7 @@ an edge see the same key and ties go to the lower index.
 
 import warp as wp
 
-from .fixedpoint import from_fixed, to_fixed
+from .fixedpoint import add_slice_position, from_fixed, to_fixed
 from .trajectory import point_segment_dist2
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -92,11 +92,7 @@ def accumulate_members(
         wp.atomic_max(longest, k, curve_length[c])
     if j >= valid_samples[c]:
         return
-    p = slice_samples[c, j]
-    wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
-    wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
-    wp.atomic_add(slice_sum, k, j, 2, to_fixed(p[2], inv_quantum))
-    wp.atomic_add(slice_hits, k, j, 1)
+    add_slice_position(slice_sum, slice_hits, k, j, slice_samples[c, j], inv_quantum)
 
 
 @wp.kernel
@@ -1202,11 +1198,7 @@ def split_half_sums(
         wp.atomic_add(half_size, row, 1)
     if j >= valid_samples[c]:
         return
-    p = slice_samples[c, j]
-    wp.atomic_add(half_sum, row, j, 0, to_fixed(p[0], inv_quantum))
-    wp.atomic_add(half_sum, row, j, 1, to_fixed(p[1], inv_quantum))
-    wp.atomic_add(half_sum, row, j, 2, to_fixed(p[2], inv_quantum))
-    wp.atomic_add(half_hits, row, j, 1)
+    add_slice_position(half_sum, half_hits, row, j, slice_samples[c, j], inv_quantum)
 
 
 @wp.kernel

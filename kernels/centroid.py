@@ -3,7 +3,7 @@ the member-distance figures (orchestrator: ``warp_clumps/centroid.py``)."""
 
 import warp as wp
 
-from .fixedpoint import from_fixed, to_fixed
+from .fixedpoint import add_slice_position, from_fixed
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -50,11 +50,7 @@ def accumulate_slices(
     k = label[c]
     if dirty_clump[k] == 0:
         return
-    p = slice_samples[c, j]
-    wp.atomic_add(slice_sum, k, j, 0, to_fixed(p[0], inv_quantum))
-    wp.atomic_add(slice_sum, k, j, 1, to_fixed(p[1], inv_quantum))
-    wp.atomic_add(slice_sum, k, j, 2, to_fixed(p[2], inv_quantum))
-    wp.atomic_add(slice_count, k, j, 1)
+    add_slice_position(slice_sum, slice_count, k, j, slice_samples[c, j], inv_quantum)
 
 
 @wp.kernel

@@ -205,22 +205,29 @@ def test_resample_with_known_lengths_matches_measuring_them(device):
     assert np.all(measured.valid.numpy()[first.length.numpy() > 0] == 6)
 
 
-@pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
-def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
-    # the agglomeration adds clumps' fixed-point sums as they merge; recomputed from the final
-    # labels (the same core members) they must agree to the bit
+def _graph_inputs(kind, seed, device):
+    """A synthetic groom on the device with what a clump graph is built from: the defaults, the
+    curves at arc fractions, their root neighbours and their slices at one arc step."""
     from warp_clumps import synthetic
-    from warp_clumps.agglomerate import ClumpGraph
-    from warp_clumps.clustering import nearest_roots
-    from warp_clumps.labels import iota
 
-    dg = upload_groom(synthetic.make_groom(kind, 1500, seed=5).groom, device)
+    dg = upload_groom(synthetic.make_groom(kind, 1500, seed=seed).groom, device)
     params = ClumpParams()
     resampled = resample(dg, params.samples)
     neighbours = nearest_roots(dg, params.neighbours).index
     step = float(np.quantile(resampled.length.numpy(), 0.95)) / (params.samples - 1)
     sliced = resample(dg, params.samples, wp.full(dg.curve_count, step, dtype=wp.float32, device=device),
                       known_length=resampled.length)
+    return dg, params, resampled, neighbours, sliced
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
+def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
+    # the agglomeration adds clumps' fixed-point sums as they merge; recomputed from the final
+    # labels (the same core members) they must agree to the bit
+    from warp_clumps.agglomerate import ClumpGraph
+    from warp_clumps.labels import iota
+
+    dg, params, resampled, neighbours, sliced = _graph_inputs(kind, 5, device)
     graph = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
                        params.sample_start, params.search_window)
     graph.enforce_min_size(params.min_clump_size, attach_cost=0.03)
@@ -301,17 +308,10 @@ def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device
     # the captured loops relabel edges in place and drop duplicates through a hash table over
     # pairs: the live edges must be exactly the clump pairs the root neighbours connect, each once,
     # and (merge rounds) their costs those of a graph built afresh from the final labels
-    from warp_clumps import synthetic
     from warp_clumps.agglomerate import ClumpGraph
     from warp_clumps.labels import iota
 
-    dg = upload_groom(synthetic.make_groom(kind, 1500, seed=9).groom, device)
-    params = ClumpParams()
-    resampled = resample(dg, params.samples)
-    neighbours = nearest_roots(dg, params.neighbours).index
-    step = float(np.quantile(resampled.length.numpy(), 0.95)) / (params.samples - 1)
-    sliced = resample(dg, params.samples, wp.full(dg.curve_count, step, dtype=wp.float32, device=device),
-                      known_length=resampled.length)
+    dg, params, resampled, neighbours, sliced = _graph_inputs(kind, 9, device)
 
     def pairs_of(graph):
         u, v = graph.edge_u.numpy()[: graph.edge_count], graph.edge_v.numpy()[: graph.edge_count]
