@@ -217,10 +217,12 @@ def extract_clumps(
             figures (the guides, their widths and radii, the clump sizes) and the member-distance
             statistics (whose mean is then summed on the device in 64-bit fixed point, so it may
             differ from the host path's float32 mean in the last digits).
-        capture: Record the threshold's merge rounds into one Warp graph and replay it (on CUDA
-            and on the CPU), so the rounds run with no host read between them; ``False`` runs the
-            same rounds from the host, reading a device flag each round (for debugging). Both give
-            the same decisions.
+        capture: Record the clustering's iterative phases (the minimum-size rounds, and the
+            threshold's or the budget's merge rounds) each into one Warp graph and replay it (on
+            CUDA and on the CPU), so the rounds run with no host read between them; ``False`` runs
+            the same rounds from the host, reading a device flag each round (for debugging). Both
+            give the same decisions. On the CPU a ``progress`` callback runs them from the host, so
+            that it sees every round.
 
     Returns:
         A :class:`ClumpResult`.
