@@ -576,6 +576,19 @@ class ClumpGraph:
         wp.launch(ak.start_round, dim=self.count, inputs=[self.parent],
                   outputs=[self.best, self.parent_before, self.counts, self.lowest], device=self.device)
 
+    def _fold_and_recost(self, mode: int, n: int) -> None:
+        """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
+        first ``n`` edges in place, recost those whose ends changed (Ward-weighted over each whole
+        path in a budget; in minimum-size rounds only edges with an end under the minimum) and
+        clear the changed flags. Kernel launches only, so it can be captured."""
+        self._fold_hooked(mode)
+        self._relabel_in_place(n)
+        wp.launch(ak.edge_costs, dim=n,
+                  inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
+                          self.window, self.changed, 0, self.size, int(self.ward), int(self.ward), self.small_below],
+                  outputs=[self.cost, self.lowest], device=self.device)
+        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=self.device)
+
     def _allocate_pair_table(self, n: int) -> None:
         """The pair table of :meth:`_relabel_in_place` for up to ``n`` edges (before any capture)."""
         size = 1 << max(4, (2 * n - 1).bit_length())
@@ -672,18 +685,12 @@ class ClumpGraph:
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
 
         def fold_and_recost():
-            self._fold_hooked(0)
-            self._relabel_in_place(n)
-            wp.launch(ak.edge_costs, dim=n,
-                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, self.changed, 0, self.size, 0, 0, self.small_below],
-                      outputs=[self.cost, self.lowest], device=device)
-            wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+            self._fold_and_recost(0, n)
 
         def join_round():
             self._start_round()
             propose_and_hook(0)
-            fold_and_recost()
+            self._fold_and_recost(0, n)
 
         def round_body():
             if pair_first:
@@ -781,14 +788,7 @@ class ClumpGraph:
                           device=device)
                 wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, cutoff],
                           outputs=[self.parent, self.mutual_key, self.counts], device=device)
-                self._fold_hooked(1)
-                self._relabel_in_place(n)
-                wp.launch(ak.edge_costs, dim=n,
-                          inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
-                                  self.sample_start, self.window, self.changed, 0, self.size, int(self.ward),
-                                  int(self.ward), 0],
-                          outputs=[self.cost, self.lowest], device=device)
-                wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+                self._fold_and_recost(1, n)
                 wp.launch(ak.end_budget_round, dim=1, inputs=[self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
                                                               last],
                           outputs=[live, rounds_d, level, go, status], device=device)
@@ -868,13 +868,7 @@ class ClumpGraph:
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
-            self._fold_hooked(1)
-            self._relabel_in_place(n)
-            wp.launch(ak.edge_costs, dim=n,
-                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, self.changed, 0, self.size, 0, 0, 0],
-                      outputs=[self.cost, self.lowest], device=device)
-            wp.launch(ak.fill_int32, dim=k0, inputs=[self.changed, 0], device=device)
+            self._fold_and_recost(1, n)
             wp.launch(ak.end_merge_round, dim=1, inputs=[self.counts, self.lowest, rung_q, _MAX_ROUNDS],
                       outputs=[live, rounds, level, go], device=device)
 
