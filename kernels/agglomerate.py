@@ -807,25 +807,8 @@ def round_status(counts: wp.array(dtype=wp.int32), lowest: wp.array(dtype=wp.int
 
 
 @wp.kernel
-def fill_int64(values: wp.array(dtype=wp.int64), value: wp.int64):
-    values[wp.tid()] = value
-
-
-@wp.kernel
 def fill_int32(values: wp.array(dtype=wp.int32), value: int):
     values[wp.tid()] = value
-
-
-@wp.kernel
-def copy_int32(source: wp.array(dtype=wp.int32), target: wp.array(dtype=wp.int32)):
-    i = wp.tid()
-    target[i] = source[i]
-
-
-@wp.kernel
-def copy_float32(source: wp.array(dtype=wp.float32), target: wp.array(dtype=wp.float32)):
-    i = wp.tid()
-    target[i] = source[i]
 
 
 @wp.kernel
@@ -998,6 +981,18 @@ def budget_rung(lowest: wp.array(dtype=wp.int64), rung_q: wp.array(dtype=wp.int6
     level[0] = k
 
 
+@wp.func
+def write_budget_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp.int32),
+                        level: wp.array(dtype=wp.int32), last: wp.array(dtype=wp.int32),
+                        lowest: wp.array(dtype=wp.int64), status: wp.array(dtype=wp.int64)):
+    """(live clumps, rounds, level, last round pending, cheapest edge key) into ``status``."""
+    status[0] = wp.int64(live[0])
+    status[1] = wp.int64(rounds[0])
+    status[2] = wp.int64(level[0])
+    status[3] = wp.int64(last[0])
+    status[4] = lowest[0]
+
+
 @wp.kernel
 def start_budget_rounds(lowest: wp.array(dtype=wp.int64), rung_q: wp.array(dtype=wp.int64),
                         live: wp.array(dtype=wp.int32), target: int, level: wp.array(dtype=wp.int32),
@@ -1050,11 +1045,7 @@ def end_budget_round(
         if live[0] > target and lowest[0] != NO_KEY and rounds[0] < max_rounds:
             budget_rung(lowest, rung_q, level)
             go[0] = 1
-    status[0] = wp.int64(live[0])
-    status[1] = wp.int64(rounds[0])
-    status[2] = wp.int64(level[0])
-    status[3] = wp.int64(last[0])
-    status[4] = lowest[0]
+    write_budget_status(live, rounds, level, last, lowest, status)
 
 
 @wp.kernel
@@ -1062,11 +1053,7 @@ def gather_budget_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=
                          level: wp.array(dtype=wp.int32), last: wp.array(dtype=wp.int32),
                          lowest: wp.array(dtype=wp.int64), status: wp.array(dtype=wp.int64)):
     """The budget loop's state in one buffer (also when the loop ran no round), for one read."""
-    status[0] = wp.int64(live[0])
-    status[1] = wp.int64(rounds[0])
-    status[2] = wp.int64(level[0])
-    status[3] = wp.int64(last[0])
-    status[4] = lowest[0]
+    write_budget_status(live, rounds, level, last, lowest, status)
 
 
 @wp.func
