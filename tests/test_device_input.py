@@ -288,6 +288,31 @@ def test_reads_and_launches_of_one_warm_call(record_property):
     assert counts[True].read_bytes < counts[False].read_bytes
 
 
+def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, host_results):
+    """A second call on a resident groom takes the resampled curves, root neighbours and scales
+    that the first kept, with no neighbour search and fewer reads, and gives the same bytes as a
+    fresh upload; other samples or neighbours compute them again, and only the last pair is kept."""
+    resident = wc.upload_groom(groom)
+    assert resident.derived == {}
+    with count_device_work() as first:
+        assert_same_result(wc.extract_clumps(resident), host_results["select"])
+    assert list(resident.derived) == [("trajectories", 16, 16)]
+    with count_device_work() as work:
+        again = wc.extract_clumps(resident)
+    assert_same_result(again, host_results["select"])
+    assert not any(site.startswith("neighbours.py") for site in work.read_sites)
+    assert "nearest_grouped_roots" not in work.kernels and first.kernels["nearest_grouped_roots"] > 0
+    # the clump slices still resample once; the two resamplings of the trajectories are kept
+    assert work.kernels["resample_curves"] == first.kernels["resample_curves"] - 2
+    assert work.reads < first.reads
+    other = wc.extract_clumps(resident, samples=12, neighbours=8)
+    assert_same_result(other, wc.extract_clumps(groom, samples=12, neighbours=8))
+    assert list(resident.derived) == [("trajectories", 12, 8)]
+    resident.forget_derived()
+    assert resident.derived == {}
+    assert_same_result(wc.extract_clumps(resident, mode="generate"), host_results["generate"])
+
+
 @pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
 def test_torch_tensors_on_cuda(groom, host_results):
     torch = pytest.importorskip("torch")

@@ -26,8 +26,9 @@ from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .resample import Resampled, resample
 
-__all__ = ["Resampled", "ClumpSlices", "MemberSpread", "RootNeighbours", "PairDistances", "Clustering", "resample",
-           "nearest_roots", "root_spacing", "neighbour_distances", "cluster", "clump_slices", "member_spread"]
+__all__ = ["Resampled", "ClumpSlices", "MemberSpread", "RootNeighbours", "PairDistances", "Clustering",
+           "GroomTrajectories", "groom_trajectories", "resample", "nearest_roots", "root_spacing",
+           "neighbour_distances", "cluster", "clump_slices", "member_spread"]
 
 _log = logging.getLogger(__name__)
 
@@ -65,12 +66,69 @@ class Clustering:
     rounds: dict | None = None
 
 
+@dataclass
+class GroomTrajectories:
+    """The clustering's inputs that depend on the groom alone (for one ``samples`` and
+    ``neighbours`` pair), kept on the :class:`~warp_clumps.device_groom.DeviceGroom` so that later
+    calls on a resident groom skip their launches and reads.
+
+    Attributes:
+        resampled: The curves at ``samples`` regular arc fractions.
+        neighbour_index: int32 ``[C, neighbours]``: every curve's nearest roots (rows, -1 padded).
+        spacing: The groom's root spacing relative to its curves' length (see
+            :func:`~warp_clumps.neighbours.root_spacing`).
+        sliced: The curves sliced at one arc step, ``samples - 1`` steps spanning the
+            95th-percentile curve length, so slice j lies at the same arc length on every curve.
+    """
+
+    resampled: Resampled
+    neighbour_index: wp.array
+    spacing: float
+    sliced: Resampled
+
+
+def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
+                       progress: ProgressCallback = None) -> GroomTrajectories:
+    """Resample the curves, find their root neighbours and the groom's scales, or take them from
+    ``dg.derived`` when an earlier call on the same device groom computed them.
+
+    They depend on the groom's geometry and these two parameters alone, and the geometry of a
+    device groom does not change (see :func:`~warp_clumps.device_groom.upload_groom`). Only the
+    last pair asked for is kept, so memory stays bounded (``C * (24 * samples + 4 * neighbours +
+    16)`` bytes); :meth:`~warp_clumps.device_groom.DeviceGroom.forget_derived` frees it.
+    """
+    key = ("trajectories", int(samples), int(neighbours))
+    kept = dg.derived.get(key)
+    if kept is not None:
+        report(progress, "resample", 1.0)
+        report(progress, "neighbours", 1.0)
+        return kept
+    device = dg.device
+    resampled = resample(dg, samples)
+    report(progress, "resample", 1.0)
+    found = nearest_roots(dg, neighbours, progress=progress)
+    report(progress, "neighbours", 1.0)
+    spacing, lengths = groom_scales(found.dist2, resampled.length)
+    # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
+    # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length
+    step = float(np.quantile(lengths.astype(np.float32), 0.95)) / (samples - 1) if lengths.size else 1.0
+    local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
+    sliced = resample(dg, samples, local_spacing, known_length=resampled.length)
+    kept = GroomTrajectories(resampled, found.index, spacing, sliced)
+    dg.derived.pop(key, None)
+    for other in [k for k in dg.derived if isinstance(k, tuple) and k[:1] == ("trajectories",)]:
+        del dg.derived[other]
+    dg.derived[key] = kept
+    return kept
+
+
 def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = None,
             capture: bool = True) -> Clustering:
     """Cluster curves by trajectory.
 
     1. Resample every curve at ``params.samples`` arc fractions and find each curve's
-       ``params.neighbours`` nearest roots.
+       ``params.neighbours`` nearest roots (:func:`groom_trajectories`: kept on the device groom
+       for later calls).
     2. The effective threshold is ``params.threshold``, raised to ``SPACING_FLOOR`` root spacings
        (relative to length) on grooms whose roots lie further apart than that: curves a root gap
        apart cannot be told apart more finely. The guard widens by the floor's ratio to the
@@ -82,12 +140,9 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
        guard bounding each merged clump's spread), or down to the clump budget.
     """
     device = dg.device
-    resampled = resample(dg, params.samples)
-    report(progress, "resample", 1.0)
-    neighbours = nearest_roots(dg, params.neighbours, progress=progress)
-    neighbour_index, neighbour_dist2 = neighbours.index, neighbours.dist2
-    report(progress, "neighbours", 1.0)
-    spacing, lengths = groom_scales(neighbour_dist2, resampled.length)
+    trajectories = groom_trajectories(dg, params.samples, params.neighbours, progress)
+    resampled, spacing, sliced = trajectories.resampled, trajectories.spacing, trajectories.sliced
+    neighbour_index = trajectories.neighbour_index
     floor = SPACING_FLOOR * spacing
     threshold = max(params.threshold, floor)
     # the guard widens with the floor, by how far the floor lies above the default threshold; it
@@ -106,11 +161,6 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
         report(progress, "union-find", 1.0)
     else:
         start, start_count = iota(dg.curve_count, device), dg.curve_count
-    # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
-    # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length
-    step = float(np.quantile(lengths.astype(np.float32), 0.95)) / (params.samples - 1) if lengths.size else 1.0
-    local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
-    sliced = resample(dg, params.samples, local_spacing, known_length=resampled.length)
     target = params.target_clump_count(dg.curve_count)
     merged = agglomerate(dg, start, start_count, neighbour_index, sliced, resampled.length,
                          sample_start=params.sample_start, window=params.search_window, min_size=params.min_clump_size,

@@ -68,6 +68,10 @@ class DeviceGroom:
         curve_attributes: Host curve attributes ``{name: [C, ...]}`` (the groom's own dict).
         point_attributes: Host point attributes ``{name: [P, ...]}`` (empty for a groom
             handed over in device memory).
+        derived: What the clustering computed from the groom alone and keeps for later calls
+            (its resampled curves, root neighbours and scales, for one ``samples`` and
+            ``neighbours`` pair; see :func:`warp_clumps.clustering.groom_trajectories`).
+            :meth:`forget_derived` frees it.
     """
 
     groom: Groom | None
@@ -85,6 +89,11 @@ class DeviceGroom:
     point_count: int
     curve_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
+    derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def forget_derived(self) -> None:
+        """Free what earlier calls kept in :attr:`derived` (the next call computes it again)."""
+        self.derived.clear()
 
     @functools.cached_property
     def curve_order_host(self) -> np.ndarray:
