@@ -21,6 +21,7 @@ from .labels import clump_sizes, dense_labels, gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
+from .readback import read_together
 from .resample import resample
 from .select import select_guides, selected_guides
 from .width import measure_widths
@@ -165,9 +166,10 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     return warnings
 
 
-def _mean_and_max(values: wp.array) -> tuple[float, float]:
-    """Mean and largest of a non-negative float32 device array: the largest by an exact max, the
-    sum in 64-bit fixed point (the same on every run and device), three launches, one read."""
+def _mean_and_max(values: wp.array) -> wp.array:
+    """Mean and largest of a non-negative float32 device array, as float64 ``[2]`` on the device:
+    the largest by an exact max, the sum in 64-bit fixed point (the same on every run and device),
+    three launches."""
     dev = values.device
     threads = min(values.shape[0], _PARTIAL_SUMS)
     largest = wp.zeros(1, dtype=wp.float32, device=dev)
@@ -178,8 +180,7 @@ def _mean_and_max(values: wp.array) -> tuple[float, float]:
               device=dev)
     wp.launch(extract_kernels.finish_mean_and_max, dim=1, inputs=[total, largest, values.shape[0]], outputs=[out],
               device=dev)
-    mean, largest_value = out.numpy().tolist()
-    return mean, largest_value
+    return out
 
 
 @with_quiet_warp
@@ -262,56 +263,68 @@ def extract_clumps(
             resampled = clustering.resampled
         label = gather(label_groom, dg.curve_order)
         # guide generation reads the labels on the host only for integer and string attributes
-        needs_labels = not device_arrays or (params.mode == "generate" and any(
-            v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values())))
-        label_host = label_groom.numpy() if needs_labels else None
+        early_labels = params.mode == "generate" and any(
+            v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values()))
+        label_host = label_groom.numpy() if early_labels else None
         # centroid trajectories of the final clumps serve the guides and the member distances
         slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
         if params.mode == "select":
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
-            selected = selected_guides(dg, guide_curve)
-            guides, guide_local, guide_offsets = selected.groom, selected.points, selected.offsets
+            selected = selected_guides(dg, guide_curve, points_on_host=False)
+            guide_local, guide_offsets, guide_points = selected.points, selected.offsets, selected.scene_points
             guideid = gather(guide_curve, label_groom)
             if device_arrays:
                 is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
                 wp.launch(extract_kernels.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide],
                           device=dev)
             else:
-                guideid = guideid.numpy()
                 is_guide = np.zeros(dg.curve_count, dtype=bool)
                 is_guide[selected.curve] = True
             skip = guide_row
         else:
             generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
                                         slices, dg.point_curve, params)
-            guide_local = generated.points.flatten()
-            local = guide_local.numpy()
-            guides = Groom((local.astype(np.float64) + dg.origin).astype(np.float32),
-                           np.full(clump_count, params.guide_points, np.int32),
-                           generated.point_attributes, generated.curve_attributes)
-            if device_arrays:
-                guideid = wp.clone(label_groom)
-                is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
-            else:
-                guideid = label_host.astype(np.int32)
-                is_guide = np.zeros(dg.curve_count, dtype=bool)
-            guide_offsets = wp.array(guides.curve_offsets, dtype=wp.int32, device=dev)
+            guide_local = guide_points = generated.points.flatten()
+            guide_offsets = wp.array(np.arange(clump_count + 1, dtype=np.int32) * params.guide_points, dtype=wp.int32,
+                                     device=dev)
+            guideid = wp.clone(label_groom) if device_arrays else None
+            is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev) if device_arrays else np.zeros(
+                dg.curve_count, dtype=bool)
             skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
         report(progress, "guides", 1.0)
         widths = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
         width, radius = widths.width, widths.radius
         report(progress, "width", 1.0)
         spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve
-        width_host, radius_host = width.numpy(), radius.numpy()
         spread_groom = gather(spread, dg.curve_rank)
         sizes_device = clump_sizes(label_groom, clump_count)
-        sizes = sizes_device.numpy()
+        # every result the host needs comes back in one read
+        wanted = [guide_points, width, radius, sizes_device]
         if device_arrays:
-            spread_mean, spread_max = _mean_and_max(spread_groom)
+            wanted.append(_mean_and_max(spread_groom))
         else:
-            spread_host = spread_groom.numpy()
+            wanted.append(spread_groom)
+            if label_host is None:
+                wanted.append(label_groom)
+            if params.mode == "select":
+                wanted.append(guideid)
+        host = read_together(*wanted)
+        guide_points_host, width_host, radius_host, sizes = host[:4]
+        if device_arrays:
+            spread_mean, spread_max = host[4].tolist()
+        else:
+            spread_host = host[4]
             spread_mean, spread_max = float(spread_host.mean()), float(spread_host.max())
+            if label_host is None:
+                label_host = host[5]
+            guideid = host[-1] if params.mode == "select" else label_host.astype(np.int32)
+    if params.mode == "select":
+        guides = selected.with_points(guide_points_host).groom
+    else:
+        guides = Groom((guide_points_host.astype(np.float64) + dg.origin).astype(np.float32),
+                       np.full(clump_count, params.guide_points, np.int32),
+                       generated.point_attributes, generated.curve_attributes)
     guides.point_attributes["clumpwidth"] = width_host
     guides.curve_attributes["clumpradius"] = radius_host
     guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
@@ -13,6 +13,7 @@ from .device_groom import DeviceGroom
 from .groom import Groom
 from .kernels import select as select_kernels
 from .params import ClumpParams
+from .readback import read_together
 from .resample import Resampled
 
 # selection scores the whole arc: skipping the root region (sample_start) made the median rank of
@@ -65,30 +66,51 @@ class SelectedGuides:
     """The selected guide curves.
 
     Attributes:
-        groom: The guides as a host groom, with the groom's curve attributes.
+        groom: The guides as a host groom, with the groom's curve attributes (None until
+            :meth:`with_points` when ``selected_guides(..., points_on_host=False)``).
         curve: int32 ``[K]`` on the host: each guide's curve index in the groom.
         points: ``[guide points]`` wp.vec3 on the device, local coordinates.
         offsets: int32 ``[K + 1]`` on the device, the guides' curve offsets.
+        scene_points: ``[guide points]`` wp.vec3 on the device, scene coordinates.
+        counts: int32 ``[K]`` on the host, the guides' vertex counts.
+        device_groom: The device groom they were selected from.
     """
 
-    groom: Groom
+    groom: Groom | None
     curve: np.ndarray
     points: wp.array
     offsets: wp.array
+    scene_points: wp.array
+    counts: np.ndarray
+    device_groom: DeviceGroom
+
+    def with_points(self, scene_host: np.ndarray) -> SelectedGuides:
+        """This selection with its host groom, from ``scene_points`` read back (``[guide points, 3]``)."""
+        dg = self.device_groom
+        scene_host = np.ascontiguousarray(scene_host, dtype=np.float32).reshape(-1, 3)
+        offsets = np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int32)
+        if dg.groom is not None:
+            guides = dg.groom._subset(self.curve, offsets, scene_host, None)
+        else:
+            guides = Groom(scene_host, self.counts,
+                           curve_attributes={k: v[self.curve] for k, v in dg.curve_attributes.items()})
+        return replace(self, groom=guides)
 
 
-def selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> SelectedGuides:
+def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool = True) -> SelectedGuides:
     """The guide curves ``guide_curve`` (groom curve indices, one per clump) as a groom, its points
-    copied on the device, so bit for bit the groom's; see :class:`SelectedGuides`."""
+    copied on the device, so bit for bit the groom's; see :class:`SelectedGuides`. With
+    ``points_on_host=False`` the points stay on the device (``scene_points``) for the caller to
+    read with its other results and pass to :meth:`SelectedGuides.with_points`."""
     groom = dg.groom
-    source = guide_curve.numpy()
     if groom is not None:
+        (source,) = read_together(guide_curve)
         counts = groom.curve_vertex_counts[source]
     else:  # a groom handed over in device memory: the guides' vertex counts from its offsets
         device_counts = wp.empty(guide_curve.shape[0], dtype=wp.int32, device=dg.device)
         wp.launch(select_kernels.curve_lengths_in_points, dim=guide_curve.shape[0],
                   inputs=[dg.curve_offsets, guide_curve], outputs=[device_counts], device=dg.device)
-        counts = device_counts.numpy()
+        source, counts = read_together(guide_curve, device_counts)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     guide_offsets = wp.array(offsets, dtype=wp.int32, device=dg.device)
     local = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
@@ -97,9 +119,5 @@ def selected_guides(dg: DeviceGroom, guide_curve: wp.array) -> SelectedGuides:
         wp.launch(select_kernels.gather_curves, dim=guide_curve.shape[0],
                   inputs=[dg.points, origin, dg.curve_offsets, guide_curve, guide_offsets], outputs=[out],
                   device=dg.device)
-    scene_host = scene.numpy().reshape(-1, 3)
-    if groom is not None:
-        guides = groom._subset(source, offsets, scene_host, None)
-    else:
-        guides = Groom(scene_host, counts, curve_attributes={k: v[source] for k, v in dg.curve_attributes.items()})
-    return SelectedGuides(guides, source, local, guide_offsets)
+    selected = SelectedGuides(None, source, local, guide_offsets, scene, np.asarray(counts, dtype=np.int32), dg)
+    return selected.with_points(scene.numpy()) if points_on_host else selected
