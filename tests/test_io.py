@@ -586,3 +586,20 @@ def test_cli_report_holds_sizes_parameters_and_warnings(tmp_path):
     assert data["params"]["min_clump_size"] == 8 and data["curves"] == 474 == sizes.sum()
     assert isinstance(data["warnings"], list)
     assert f"{len(sizes)} clumps in " in done.stderr and f"s (sizes {sizes.min()} to {sizes.max()}, " in done.stderr
+
+
+def test_reading_a_crate_file_runs_the_callers_script_once(tmp_path):
+    """The crate reader's child process must not import the caller's main module: a script with
+    no ``if __name__ == "__main__"`` guard ran twice under a multiprocessing forkserver."""
+    g = synthetic.head_hair(40, seed=2).groom
+    crate = tmp_path / "groom.usdc"
+    write_usd(str(crate), g, extract_clumps(g))
+    script = tmp_path / "unguarded.py"
+    script.write_text("import os\nimport warp_clumps as wc\nprint('start', os.getpid())\n"
+                      f"g = wc.read_groom({str(crate)!r})\nprint('curves', g.curve_count)\n"
+                      f"g = wc.read_groom({str(crate)!r})\nprint('curves', g.curve_count)\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.split()
+    assert lines.count("start") == 1 and lines.count("curves") == 2, done.stdout

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import struct
+import threading
 
 import numpy as np
 
@@ -111,25 +113,62 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
         raise GroomFileError(f"{path}: {exc}") from None
 
 
-_forkserver = None
 # peak RSS in bytes of the last reader child (where it could say), for benchmarks/attack.py
 last_reader_peak_rss = 0
 
 
-def _reader_context():
-    """A multiprocessing forkserver that has imported usd-core once, so each read forks in a few
-    milliseconds; None where there is none (then a fresh interpreter reads)."""
-    global _forkserver
-    if _forkserver is None:
-        try:
-            import multiprocessing
+class _ReaderServer:
+    """A fresh interpreter running ``usd_stage.py --serve`` (usd-core imported once, a fork per
+    read, so each read starts in milliseconds); started on first use, restarted if it died."""
 
-            context = multiprocessing.get_context("forkserver")
-            context.set_forkserver_preload(["warp_clumps.io.usd_stage", "pxr.Usd", "pxr.UsdGeom", "pxr.Work"])
-            _forkserver = context
-        except ValueError:  # no forkserver on this platform
-            _forkserver = False
-    return _forkserver or None
+    def __init__(self) -> None:
+        self._process = None
+        self._lock = threading.Lock()
+
+    def _start(self):
+        import subprocess
+        import sys
+
+        if os.name != "posix":
+            return None
+        self._process = subprocess.Popen([sys.executable, usd_stage.__file__, "--serve"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1)
+        return self._process
+
+    def close(self) -> None:
+        """End the server (its loop ends when its input closes)."""
+        process, self._process = self._process, None
+        if process is not None:
+            try:
+                process.stdin.close()
+                process.wait(timeout=5)
+            except (OSError, ValueError, Exception):  # noqa: BLE001 - at exit, whatever state it is in
+                process.kill()
+
+    def read(self, path: str, prim: str | None, time: float | None, out: str) -> int | None:
+        """Exit code of the read (negative: a signal), or None when no server could run it."""
+        import json
+
+        with self._lock:
+            for _ in range(2):  # a server that died (a crashed child cannot take it down) starts again
+                process = self._process if self._process is not None and self._process.poll() is None else None
+                try:
+                    process = process or self._start()
+                    if process is None:
+                        return None
+                    process.stdin.write(json.dumps([path, prim, time, out]) + "\n")
+                    process.stdin.flush()
+                    reply = process.stdout.readline()
+                    if reply:
+                        return int(reply)
+                except (OSError, ValueError):
+                    pass
+                self._process = None
+            return None
+
+
+_reader_server = _ReaderServer()
+atexit.register(_reader_server.close)
 
 
 def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str):
@@ -164,19 +203,9 @@ def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str
 
 def _run_reader(path: str, prim: str | None, time: float | None, out: str) -> int:
     """Exit code of a reader child (negative: the signal that ended it)."""
-    import multiprocessing
-
-    context = _reader_context()
-    # a daemonic process (a Dask or multiprocessing pool worker) may not have multiprocessing
-    # children: it reads in a fresh interpreter instead
-    if context is not None and not multiprocessing.current_process().daemon:
-        try:
-            child = context.Process(target=usd_stage.child_entry, args=(path, prim, time, out), daemon=True)
-            child.start()
-            child.join()
-            return child.exitcode
-        except (OSError, RuntimeError):  # the server could not start: read in a fresh interpreter
-            pass
+    code = _reader_server.read(path, prim, time, out)
+    if code is not None:
+        return code
     import subprocess
     import sys
 

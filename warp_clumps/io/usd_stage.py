@@ -260,8 +260,38 @@ def child_entry(path: str, prim: str | None, time: float | None, out: str) -> No
     os._exit(code)
 
 
+def serve(requests, replies) -> int:
+    """``python usd_stage.py --serve``: a reader server. usd-core is imported once; each request
+    (a JSON line ``[path, prim, time, out]`` on ``requests``) is read in a child forked from this
+    single-threaded process, and its exit code (negative: the signal that ended it) goes back as
+    a line on ``replies``. Ends when ``requests`` closes. Unlike a multiprocessing forkserver, it
+    never imports the caller's main script."""
+    import pxr.Usd  # noqa: F401 - loaded once, before the forks
+    import pxr.UsdGeom  # noqa: F401
+    import pxr.Work  # noqa: F401
+
+    for line in requests:
+        path, prim, time, out = json.loads(line)
+        pid = os.fork()
+        if pid == 0:
+            try:
+                # the replies' pipe is this server's stdout: nothing the read prints may reach it
+                os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+                child_entry(path, prim, time, out)
+            finally:
+                os._exit(70)
+        _, status = os.waitpid(pid, 0)
+        code = -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+        replies.write(f"{code}\n")
+        replies.flush()
+    return 0
+
+
 def main(argv: list[str]) -> int:
-    """``python usd_stage.py IN PRIM TIME OUT`` ("" for no prim or time): :func:`read_into`."""
+    """``python usd_stage.py IN PRIM TIME OUT`` ("" for no prim or time): :func:`read_into`;
+    ``python usd_stage.py --serve``: :func:`serve` on stdin and stdout."""
+    if argv == ["--serve"]:
+        return serve(sys.stdin, sys.stdout)
     return read_into(argv[0], argv[1] or None, float(argv[2]) if argv[2] else None, argv[3])
 
 
