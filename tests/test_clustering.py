@@ -250,3 +250,12 @@ def test_captured_budget_rounds_replay_the_host_loop_exactly(device, kind):
     rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
     assert captured_work.graph_launches >= 2 and host_work.graph_launches == 0
     assert host_work.launches - captured_work.launches >= 8 * rounds
+
+
+def test_thresholds_past_the_largest_cost_decide_alike():
+    """A threshold past the largest cost an edge key holds (214.7 curve lengths) admits every edge:
+    1e12 and 3e38 decide as 300 does (1e12 overflowed the rung table once)."""
+    g = synthetic.head_hair(300, seed=1).groom
+    want = wc.extract_clumps(g, threshold=300.0).clumpid
+    for threshold in (1e12, 3e38):
+        np.testing.assert_array_equal(wc.extract_clumps(g, threshold=threshold).clumpid, want)

@@ -862,10 +862,15 @@ class ClumpGraph:
         device = self.device
         k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
         k_high = math.floor(math.log2(threshold) * LADDER_STEPS + 1e-9) if threshold > 0.0 else k_low - 1
+        # one rung past the largest quantised cost (214.7 curve lengths) admits every edge: higher
+        # thresholds decide the same
+        k_high = min(k_high, math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1)
         if k_high < k_low or self.live <= 1 or self.edge_slots == 0:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
-        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs], dtype=np.int64), device=device)
+        # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
+        rung_q = wp.array(np.array([min(math.floor(r * _COST_SCALE), _NO_KEY - 1) for r in rungs], dtype=np.int64),
+                          device=device)
         level = wp.zeros(1, dtype=wp.int32, device=device)
         rounds = wp.zeros(1, dtype=wp.int32, device=device)
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
