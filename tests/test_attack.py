@@ -349,14 +349,18 @@ def test_cli_failure_after_the_job_leaves_no_output(tmp_path, hair_file, capsys,
 
 def test_cli_writes_all_outputs_and_removes_stale_partials(tmp_path, hair_file):
     out = tmp_path / "out.usda"
+    # the last: the USD writer's partial name around the CLI's, as a run killed mid-write leaves it
     stale = [tmp_path / ".out.999999999.partial.usda", tmp_path / ".out.usda.999999999.partial.usda",
-             tmp_path / "r.json.999999999.partial.json"]
-    keep = tmp_path / ".out.usda.notapid.partial.usda"
-    for path in [*stale, keep]:
+             tmp_path / "r.json.999999999.partial.json",
+             tmp_path / "..out.usda.999999999.partial.999999999.partial.usda"]
+    # not ours, or written by a process that runs (this one's parent)
+    keep = [tmp_path / ".out.usda.notapid.partial.usda", tmp_path / f".out.usda.{os.getppid()}.partial.usda",
+            tmp_path / f"..out.usda.999999999.partial.{os.getppid()}.partial.usda"]
+    for path in [*stale, *keep]:
         path.write_text("left by a killed run")
     assert main(["extract", str(hair_file), "-o", str(out), "-q", "--report", str(tmp_path / "r.json")]) == 0
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == sorted(["in.hair", "out.usda", "r.json", keep.name])
+    assert names == sorted(["in.hair", "out.usda", "r.json", *(p.name for p in keep)])
 
 
 def test_cli_refuses_prim_and_time_for_non_usd_input_and_empty_demo(tmp_path, hair_file):

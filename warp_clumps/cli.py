@@ -123,27 +123,35 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _process_runs(pid: int) -> bool:
+    """Whether process ``pid`` runs (or may: one we may not signal counts as running)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True
+    return True
+
+
 def _remove_stale_partials(path: str) -> None:
-    """Remove partial files of ours beside ``path`` left by a process that no longer runs
-    (``.NAME.PID.partial.EXT`` and ``NAME.PID.partial.EXT``)."""
+    """Remove partial files of ours beside ``path`` left by processes that no longer run
+    (``.NAME.PID.partial.EXT``, ``NAME.PID.partial.EXT``, and the USD writer's own partial name
+    around the CLI's, ``..NAME.PID.partial.PID.partial.EXT``)."""
     directory, base = os.path.split(path)
     stem = os.path.splitext(base)[0]
-    pattern = re.compile(rf"^(?:\.{re.escape(stem)}|\.?{re.escape(base)})\.(\d+)\.partial(?:\.\w+)?$")
+    pattern = re.compile(rf"^\.*(?:{re.escape(base)}|{re.escape(stem)})((?:\.\d+\.partial(?:\.\w+)?)+)$")
     try:
         names = os.listdir(directory or ".")
     except OSError:
         return
     for name in names:
         match = pattern.match(name)
-        if not match or int(match.group(1)) == os.getpid():
+        if not match:
             continue
-        try:
-            os.kill(int(match.group(1)), 0)
-            continue  # that process still runs: its file is not stale
-        except ProcessLookupError:
-            pass
-        except (PermissionError, OverflowError, OSError):
-            continue
+        pids = [int(pid) for pid in re.findall(r"\.(\d+)\.partial", match.group(1))]
+        if not pids or any(pid == os.getpid() or _process_runs(pid) for pid in pids):
+            continue  # a process that still runs may be writing it
         with contextlib.suppress(OSError):
             os.remove(os.path.join(directory, name))
 
