@@ -415,3 +415,12 @@ def test_neighbour_search_reports_progress_between_rounds():
     assert seen and {stage for stage, _ in seen} == {"neighbours"}
     fractions = [f for _, f in seen]
     assert fractions == sorted(fractions) and 0.0 < fractions[0] and fractions[-1] < 1.0
+
+
+@pytest.mark.parametrize("flag, name", [("--preview", "p.jpg"), ("--preview", "p"), ("--report", "r.png"),
+                                        ("--report", "r.txt")])
+def test_cli_refuses_a_preview_or_report_of_another_format(tmp_path, hair_file, flag, name, capsys):
+    out = tmp_path / "out.usda"
+    assert main(["extract", str(hair_file), "-o", str(out), "-q", flag, str(tmp_path / name)]) == 2
+    assert "must end in" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]

@@ -268,8 +268,12 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         inputs = [args.input]
     outputs = {"output": output}
     if preview:
+        if not preview.lower().endswith(".png"):
+            raise GroomError(f"{preview}: the preview is a PNG image and must end in .png")
         outputs["preview"] = preview
     if args.report:
+        if not args.report.lower().endswith(".json"):
+            raise GroomError(f"{args.report}: the report is JSON and must end in .json")
         outputs["report"] = args.report
     _check_outputs(outputs, inputs, make_folder)
     _check_device(args.device, args.verbose)

@@ -156,11 +156,20 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     warnings = []
     target = params.target_clump_count(curve_count)
     if target is not None and not budget_met:
-        warnings.append(f"guide budget not met: asked for {target} clumps, got {clump_count} "
-                        f"(min_clump_size={params.min_clump_size} leaves no finer partition; lower it)")
+        if params.clump_count:
+            asked = f"clump_count={params.clump_count}"
+            if params.clump_count > curve_count:
+                asked += f" (capped at the groom's {curve_count} curves)"
+        else:
+            asked = f"curves_per_guide={params.curves_per_guide} ({target} clumps of {curve_count} curves)"
+        warnings.append(f"guide budget not met: asked for {asked}, got {clump_count} clumps: clumps of "
+                        f"min_clump_size={params.min_clump_size} curves leave no finer partition; lower "
+                        f"min_clump_size for more")
     if curve_count >= 2 * params.min_clump_size and stats["mean_clump_size"] < 2 * params.min_clump_size:
-        hint = ("lower curves_per_guide/clump_count" if target is not None
-                else "raise threshold (--threshold) or set a guide budget (--clump-count / --curves-per-guide)")
+        hint = ("for larger clumps, ask for fewer (raise curves_per_guide or lower clump_count)" if target is not None
+                else "raise threshold (--threshold) and max_member_distance (--max-member-distance, which bounds "
+                     "each clump's spread and often stops merges first), or set a guide budget (--clump-count / "
+                     "--curves-per-guide)")
         warnings.append(f"clumping did little: mean clump size {stats['mean_clump_size']:.1f} curves is under "
                         f"2 x min_clump_size ({2 * params.min_clump_size}); {hint}")
     return warnings
