@@ -3,7 +3,7 @@ direction), average positions and attributes per bin, smooth."""
 
 import warp as wp
 
-from .fixedpoint import from_fixed, to_fixed
+from .fixedpoint import add_slice_position, from_fixed, to_fixed
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -217,6 +217,61 @@ def finish_attribute_bins(
             va = from_fixed(bin_attribute_sum[k, low, a], bin_count[k, low], attribute_inv_quantum[a])
             vb = from_fixed(bin_attribute_sum[k, high, a], bin_count[k, high], attribute_inv_quantum[a])
             guide_attributes[k, b, a] = va + (vb - va) * blend_weight(low, high, b)
+
+
+@wp.kernel
+def accumulate_slice_steps(
+    label: wp.array(dtype=wp.int32),
+    slice_samples: wp.array2d(dtype=wp.vec3),
+    valid_samples: wp.array(dtype=wp.int32),
+    inv_quantum: float,
+    # outputs
+    step_sum: wp.array3d(dtype=wp.int64),
+    step_hits: wp.array2d(dtype=wp.int32),
+):
+    """Sum over the members reaching each (clump, slice j > 0) of their step from slice j - 1, in
+    order-independent fixed point."""
+    c, j = wp.tid()
+    if j == 0 or j >= valid_samples[c]:
+        return
+    add_slice_position(step_sum, step_hits, label[c], j, slice_samples[c, j] - slice_samples[c, j - 1], inv_quantum)
+
+
+@wp.kernel
+def integrate_slice_steps(
+    centroid: wp.array2d(dtype=wp.vec3),
+    step_sum: wp.array3d(dtype=wp.int64),
+    step_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    pull: float,
+    # outputs
+    path: wp.array2d(dtype=wp.vec3),
+):
+    """A clump's guide path: the centroid of the members reaching each slice, reached from the
+    previous point by the members' mean step there and a pull towards that centroid of at most
+    ``pull`` times the step. Where the members that reach a slice are those of the slice before
+    (or the centroid lies within the pull), the path is the centroid itself; where shorter members
+    end and the centroid of the rest jumps (to one side, or behind when they bend away), the path
+    goes on the way they go and closes in on them over the next slices instead."""
+    k = wp.tid()
+    p = centroid[k, 0]
+    path[k, 0] = p
+    for j in range(1, centroid.shape[1]):
+        n = step_hits[k, j]
+        target = centroid[k, j]
+        if n > 0:
+            step = wp.vec3(from_fixed(step_sum[k, j, 0], n, inv_quantum), from_fixed(step_sum[k, j, 1], n, inv_quantum),
+                           from_fixed(step_sum[k, j, 2], n, inv_quantum))
+            q = p + step
+            gap = target - q
+            limit = pull * wp.length(step)
+            if wp.length(gap) <= limit:
+                p = target
+            else:
+                p = q + gap * (limit / wp.length(gap))
+        else:
+            p = target
+        path[k, j] = p
 
 
 @wp.kernel

@@ -318,6 +318,37 @@ def test_arc_guide_runs_to_the_longest_members_tip_not_past_it(device):
     assert np.all(np.diff(guide[:, 2]) > 0)
 
 
+def turn_degrees(points):
+    """Largest angle between consecutive segments of a polyline, in degrees."""
+    d = np.diff(points.astype(np.float64), axis=0)
+    d = d[np.linalg.norm(d, axis=1) > 0]
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    return float(np.degrees(np.arccos(np.clip((d[:-1] * d[1:]).sum(1), -1, 1))).max())
+
+
+def test_arc_guide_does_not_jump_where_shorter_members_end(device):
+    """Straight members: six short ones on one side, two long ones on the other, 0.4 apart. The
+    centroid of those reaching a slice jumps sideways where the short ones end (a turn of about 75
+    degrees at once; on ponytail_side such jumps folded guides back by up to 174 degrees); the
+    guide closes in on the long members over the next slices instead (half a step a slice), and
+    ends near their tips."""
+    pts, counts = [], []
+    for i in range(8):
+        short = i < 6
+        x, y = (0.2, 0.01 * i) if short else (-0.2, 0.01 * (i - 6))
+        t = np.linspace(0, 0.5 if short else 1.0, 30)
+        pts.append(np.stack([x + 0 * t, y + 0 * t, t], 1))
+        counts.append(30)
+    groom = Groom(np.concatenate(pts).astype(np.float32), counts)
+    guide = extract_clumps(groom, device=device, mode="generate", smoothing_iterations=0, **ONE_CLUMP).guides.points
+    assert turn_degrees(guide) < 60.0
+    assert abs(guide[-1, 2] - 1.0) < 1e-5 and np.linalg.norm(guide[-1, :2] - [-0.2, 0.005]) < 0.05
+    assert np.all(np.diff(guide[7:, 0]) < 0)  # closing in, slice by slice
+    np.testing.assert_allclose(guide[0], [0.1, np.mean([0.01 * i for i in range(6)] + [0.0, 0.01]), 0.0], atol=1e-5)
+    # before the short members end, the guide is their centroid
+    np.testing.assert_allclose(guide[:7, 0], 0.1, atol=1e-5)
+
+
 def test_arc_bins_that_no_point_reaches_are_interpolated():
     pts = np.array([[0.01, 0, 0], [0.01, 0, 0.45], [0.01, 0, 1.0], [-0.01, 0, 0], [-0.01, 0, 0.45], [-0.01, 0, 1.0]],
                    np.float32)

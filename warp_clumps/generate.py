@@ -18,6 +18,12 @@ from .width import squared_distance_scale
 
 __all__ = ["generate_guides", "GeneratedGuides"]
 
+# arc binning: where shorter members end, the guide closes in on the centroid of the rest by at
+# most this share of a step per slice (a turn of at most atan(0.5) = 27 degrees per slice), not at
+# once (folds of up to 174 degrees on ponytail_side); 1.0 kept the guides nearer the centroids
+# (quality.py's centre ratio) but left turns of up to 95 degrees
+_CENTROID_PULL = 0.5
+
 
 @dataclass
 class GeneratedGuides:
@@ -66,8 +72,19 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     if params.generate_binning == "arc":
         trajectory = slices if slices.centroid.shape[1] == bins else clump_slices(
             dg, label, clump_count, slices.sliced.length, bins)
-        guide_points = wp.clone(trajectory.centroid)
-        anchor = trajectory.centroid
+        # the guide walks the members' mean step slice by slice, pulled towards the centroid of
+        # those reaching each slice (integrate_slice_steps), so it does not jump sideways or back
+        # where shorter members end
+        step_sum = wp.zeros((clump_count, bins, 3), dtype=wp.int64, device=device)
+        step_hits = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)
+        wp.launch(generate_kernels.accumulate_slice_steps, dim=(dg.curve_count, bins),
+                  inputs=[label, trajectory.slice_samples, trajectory.sliced.valid, dg.inv_quantum],
+                  outputs=[step_sum, step_hits], device=device)
+        anchor = wp.empty((clump_count, bins), dtype=wp.vec3, device=device)
+        wp.launch(generate_kernels.integrate_slice_steps, dim=clump_count,
+                  inputs=[trajectory.centroid, step_sum, step_hits, dg.inv_quantum, _CENTROID_PULL],
+                  outputs=[anchor], device=device)
+        guide_points = wp.clone(anchor)
         # smoothing may move each point by the centroid's standard error there, no further
         inv_q_sq = squared_distance_scale(dg)
         spread_sum = wp.zeros((clump_count, bins), dtype=wp.int64, device=device)
