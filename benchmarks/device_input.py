@@ -2,7 +2,9 @@
 
 For each size (synthetic head hair, 32 points a curve): the groom is uploaded once, then the
 best of ``--repeats`` warm calls of ``extract_clumps`` on it, with numpy results and with
-``device_arrays=True``, and the host reads and launches of one warm call
+``device_arrays=True`` (later calls take the trajectories and root neighbours the first kept on
+the ``DeviceGroom``), the same with device results as a first call (those forgotten before each
+call), and the host reads and launches of one warm call
 (``warp_clumps.instrument``). At ``--host-sizes``: the whole call from a groom in host memory,
 through pinned staging (the default on CUDA) and from pageable memory in one copy
 (``staged=False``), and ``upload_groom`` alone both ways. With PyTorch present: the groom as
@@ -52,6 +54,14 @@ def measure_resident(wc, wp, groom, device, repeats, row):
     row["resident_device_arrays_s"], kept = best_of(
         repeats, lambda: wc.extract_clumps(resident, device_arrays=True), wp, device)
     assert np.array_equal(host_ids(kept), want.clumpid)
+
+    def first_call():
+        # as the first call on a freshly uploaded groom: its trajectories and neighbours made again
+        resident.forget_derived()
+        return wc.extract_clumps(resident, device_arrays=True)
+
+    row["resident_first_call_s"], first = best_of(repeats, first_call, wp, device)
+    assert np.array_equal(host_ids(first), want.clumpid)
     for device_arrays in (False, True):
         with count_device_work() as work:
             wc.extract_clumps(resident, device_arrays=device_arrays)
@@ -60,7 +70,8 @@ def measure_resident(wc, wp, groom, device, repeats, row):
         row[f"launches_{key}"], row[f"library_calls_{key}"] = work.launches, work.library_calls
         row[f"top_read_sites_{key}"] = work.read_sites.most_common(8)
     print(f"resident {row['curves']:>8} curves: {row['resident_s'] * 1e3:8.2f} ms numpy results, "
-          f"{row['resident_device_arrays_s'] * 1e3:8.2f} ms device results; one warm call: "
+          f"{row['resident_device_arrays_s'] * 1e3:8.2f} ms device results "
+          f"({row['resident_first_call_s'] * 1e3:.2f} ms as a first call, no kept trajectories); one warm call: "
           f"{row['reads_numpy']} / {row['reads_device_arrays']} host reads, "
           f"{row['launches_numpy']} launches + {row['library_calls_numpy']} library calls", flush=True)
     print("    most reads at: " + ", ".join(f"{site} x{n}" for site, n in row["top_read_sites_device_arrays"][:5]))
