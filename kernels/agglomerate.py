@@ -42,15 +42,20 @@ def key_edge(key: wp.int64) -> int:
 
 
 @wp.func
-def pack_partner_key(cost: float, partner: int) -> wp.int64:
-    """A clump's proposal: the quantised cost, then the partner's id, so equal costs go to the
-    lower partner whatever the order the edges are stored in."""
-    return (quantize_cost(cost) << wp.int64(32)) | wp.int64(partner)
+def pack_partner_key(cost: float, owner: int, partner: int) -> wp.int64:
+    """Clump ``owner``'s proposal to ``partner``: the quantised cost, then ``owner XOR partner``.
+    Equal costs go whatever the order the edges are stored in, and to the partner nearest in the
+    bits of the ids: the tie rule is the same seen from both ends of an edge, so among equal costs
+    (duplicated curves) ids 2m and 2m + 1 pair up, then 4m and 4m + 2, and so on, in log2 rounds;
+    "the lower partner" made chains in which one mutual pair formed per round (C/32 rounds over
+    coincident identical curves)."""
+    return (quantize_cost(cost) << wp.int64(32)) | wp.int64(owner ^ partner)
 
 
 @wp.func
-def key_partner(key: wp.int64) -> int:
-    return int(key & wp.int64(4294967295))
+def key_partner(key: wp.int64, owner: int) -> int:
+    """The partner of ``owner``'s proposal ``key``."""
+    return int(key & wp.int64(4294967295)) ^ owner
 
 
 @wp.func
@@ -422,8 +427,8 @@ def propose_within_guard(a: int, b: int, d: float, size: wp.array(dtype=wp.int32
                          spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64)):
     """Both ends of an eligible edge propose it, unless the merged clump's spread bound breaks the guard."""
     if not (merged_spread(float(size[a]), spread[a], float(size[b]), spread[b], d) > spread_bound):
-        wp.atomic_min(best, a, pack_partner_key(d, b))
-        wp.atomic_min(best, b, pack_partner_key(d, a))
+        wp.atomic_min(best, a, pack_partner_key(d, a, b))
+        wp.atomic_min(best, b, pack_partner_key(d, b, a))
 
 
 @wp.kernel
@@ -452,14 +457,14 @@ def propose_merges(
     d = cost[e]
     if mode == 0:
         if size[a] < min_size:
-            wp.atomic_min(best, a, pack_partner_key(d, b))
+            wp.atomic_min(best, a, pack_partner_key(d, a, b))
         if size[b] < min_size:
-            wp.atomic_min(best, b, pack_partner_key(d, a))
+            wp.atomic_min(best, b, pack_partner_key(d, b, a))
         return
     if mode == 2:
         if size[a] < min_size and size[b] < min_size:
-            wp.atomic_min(best, a, pack_partner_key(d, b))
-            wp.atomic_min(best, b, pack_partner_key(d, a))
+            wp.atomic_min(best, a, pack_partner_key(d, a, b))
+            wp.atomic_min(best, b, pack_partner_key(d, b, a))
         return
     if not (d > level):
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
@@ -491,9 +496,10 @@ def hook_clump(
         if parent[k] == k and size[k] < min_size:
             wp.atomic_add(counts, 2, 1)
         return
-    partner = key_partner(key)
+    partner = key_partner(key, k)
     back = best[partner]
-    mutual = key_partner(back) == k and (back >> wp.int64(32)) == (key >> wp.int64(32))
+    # the partner proposes back at the same cost: its key is this one (the tie bits are symmetric)
+    mutual = back == key
     if mutual and k < partner:
         mutual_key[k] = back
         wp.atomic_add(counts, 1, 1)

@@ -109,6 +109,10 @@ def read_hair(data: bytes, name: str) -> Groom:
     if flags & 1:
         counts = r.array("<u2", strands, "segments array").astype(np.int64) + 1
     else:
+        # every strand has the default count: check what it adds up to before making the array
+        if strands * (default_segments + 1) != point_count:
+            raise r.fail(f"{strands} strands of the default {default_segments} segments make "
+                         f"{strands * (default_segments + 1)} points, the header says {point_count} points", 4)
         counts = np.full(strands, default_segments + 1, dtype=np.int64)
     if int(counts.sum()) != point_count:
         raise r.fail(f"strand point counts add up to {int(counts.sum())}, the header says {point_count} points", 8)
