@@ -187,9 +187,21 @@ class Groom:
         Returns:
             A ``Groom`` with the selected curves and their attributes.
         """
-        idx = np.asarray(curves)
+        try:
+            idx = np.asarray(curves)
+        except (ValueError, TypeError) as exc:
+            raise GroomError(f"subset: curves must be curve indices or a boolean mask: {exc}") from None
+        if idx.ndim != 1:
+            raise GroomError(f"subset: curves must be one-dimensional (indices or a mask), got shape {idx.shape}")
         if idx.dtype == bool:
+            if idx.shape[0] != self.curve_count:
+                raise GroomError(f"subset: a boolean mask needs one value per curve ({self.curve_count}), "
+                                 f"got {idx.shape[0]}")
             idx = np.flatnonzero(idx)
+        elif idx.dtype.kind not in "iu" and idx.size:
+            raise GroomError(f"subset: curve indices must be integers, got dtype {idx.dtype}")
+        if idx.dtype.kind == "u" and idx.size and idx.max() > np.iinfo(np.int64).max:
+            raise GroomError(f"subset: curve {idx.max()} is out of range for a groom of {self.curve_count} curves")
         idx = idx.astype(np.int64)
         if idx.size == 0:
             raise GroomError("a subset needs at least one curve")

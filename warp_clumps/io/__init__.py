@@ -151,6 +151,12 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
         arrays.update({f"guides:point:{k}": v for k, v in guides.point_attributes.items()})
         arrays.update({f"guides:curve:{k}": v for k, v in guides.curve_attributes.items()})
         arrays["guides:curve:Cd"] = result.clump_color
+    for name in arrays:
+        try:
+            name.encode("utf-8")
+        except UnicodeEncodeError:
+            raise GroomError(f"{path}: attribute name {name.split(':', 1)[-1]!r} is not valid UTF-8; an .npz "
+                             f"member name must be") from None
     temp = f"{path}.{os.getpid()}.partial.npz"
     try:
         np.savez_compressed(temp, **arrays)

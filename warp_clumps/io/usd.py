@@ -103,6 +103,9 @@ def read_usd(path: str, *, prim: str | None = None, time: float | None = None) -
             raise GroomFileError(str(exc)) from None
         except MemoryError:
             raise GroomFileError(too_big) from None
+        except Exception as exc:  # noqa: BLE001 - usd-core's errors (Tf.ErrorException) from a layer it composes
+            raise GroomFileError(f"{path}: usd-core failed reading it (a layer it composes may be corrupt): "
+                                 f"{usd_stage.describe(exc)}") from None
     else:
         points, counts, pa, ca, metadata = _read_in_child(path, prim, time, too_big)
     try:
@@ -225,6 +228,11 @@ def _vt_array(values: np.ndarray):
         return Sdf.ValueTypeNames.BoolArray, Vt.BoolArray.FromNumpy(values)
     if values.dtype.kind in "iu":
         if values.ndim == 1:
+            info = np.iinfo(np.int32)
+            if values.size and (values.min() < info.min or values.max() > info.max):
+                if values.dtype.kind == "u" and values.max() > np.iinfo(np.int64).max:
+                    raise GroomFileError(f"an integer attribute holds {values.max()}, past the int64 range of USD")
+                return Sdf.ValueTypeNames.Int64Array, Vt.Int64Array.FromNumpy(values.astype(np.int64))
             return Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(values.astype(np.int32))
         values = values.astype(np.float32)
     values = values.astype(np.float32)
@@ -246,9 +254,15 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
     type_name, value = _vt_array(values)
     if type_name is None:
         return
-    if name == "displayColor":
+    if name == "displayColor" and type_name == _pxr()[1].ValueTypeNames.Float3Array:
         type_name = _pxr()[1].ValueTypeNames.Color3fArray
-    pv = UsdGeom.PrimvarsAPI(curves.GetPrim()).CreatePrimvar(name, type_name, interpolation)
+    api = UsdGeom.PrimvarsAPI(curves.GetPrim())
+    old = api.GetPrimvar(name)
+    if old and (old.GetTypeName() != type_name or old.GetInterpolation() != interpolation):
+        # a primvar of that name and another type (float ids read from a file, a groom attribute
+        # that a result replaces): the new values replace it whole
+        api.RemovePrimvar(name)
+    pv = api.CreatePrimvar(name, type_name, interpolation)
     pv.Set(value)
 
 

@@ -80,9 +80,13 @@ def _read_prim(UsdGeom, cache, code, p):
         return None
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     counts = np.asarray(counts, dtype=np.int64)
-    if int(counts.sum()) != pts.shape[0] or (counts < 1).any():
+    if (counts < 1).any():
+        bad = int(np.flatnonzero(counts < 1)[0])
+        raise StageError(f"prim {p.GetPath()}: curveVertexCounts[{bad}] is {int(counts[bad])}; every curve needs "
+                         f"a vertex")
+    if int(counts.sum()) != pts.shape[0]:
         raise StageError(f"prim {p.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
-                             f"but it has {pts.shape[0]} points")
+                         f"but it has {pts.shape[0]} points")
     if not np.isfinite(pts).all():
         bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
         raise StageError(f"prim {p.GetPath()}: point {bad} is not finite ({pts[bad].tolist()})")
@@ -155,6 +159,14 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
         prims = [found]
     else:
         curve_prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+        instanced = [p for p in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies())
+                     if p.IsInstanceProxy() and p.IsA(UsdGeom.BasisCurves)]
+        if instanced:
+            # their prototype is shared: clump ids cannot be written per instance
+            raise StageError(f"{path}: {len(instanced)} BasisCurves prims lie under instanceable prims "
+                             f"(first: {instanced[0].GetPath()}, an instance of "
+                             f"{instanced[0].GetPrimInPrototype().GetPath()}); make those prims not instanceable "
+                             f"(instanceable = false) or flatten the stage to clump them")
         prims = [p for p in curve_prims if p.GetCustomDataByKey(GUIDES_ROLE_KEY) != "guides"]
         if curve_prims and not prims:
             names = ", ".join(str(p.GetPath()) for p in curve_prims)
