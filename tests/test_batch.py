@@ -4,6 +4,7 @@ import dataclasses
 import glob
 import hashlib
 import json
+import logging
 import os
 import shutil
 import sys
@@ -421,3 +422,17 @@ def test_a_frame_with_other_vertex_counts_is_named(animated_groom, tmp_path):
         animated.read_frames(decision, [6, 7, 8])
     with pytest.raises(wc.GroomError, match="outside the groom's time codes"):
         animated.decide_on_rest(path, rest_frame=40)
+
+
+def test_item_warnings_go_into_the_manifest_named_by_input(client, grooms, tmp_path, caplog):
+    """A guide budget finer than the groom allows warns; the batch records the warning in the item's
+    manifest entry and logs it with the item's input (workers log none of their own)."""
+    out = tmp_path / "out"
+    params = wc.ClumpParams(curves_per_guide=6)
+    with caplog.at_level(logging.WARNING, logger="warp_clumps.batch"):
+        summary = run_batch([str(grooms / "groom_00.npz")], out, client=client, params=params)
+    assert summary.exit_code == 0
+    (entry,) = manifest_lines(out)
+    assert any("did little" in w for w in entry["warnings"])
+    assert any(record.getMessage().startswith(str(grooms / "groom_00.npz")) and "did little" in record.getMessage()
+               for record in caplog.records)

@@ -15,6 +15,7 @@ Dask is an optional extra: ``pip install "warp-clumps[batch]"``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import hashlib
@@ -446,6 +447,18 @@ def _finish_output(write: Callable[[str], None], output: str) -> tuple[int, str]
     return size, digest
 
 
+@contextlib.contextmanager
+def _quiet_extract_warnings():
+    """Within the block, extract_clumps logs no warnings (the batch reports them, with the item)."""
+    extract_log = logging.getLogger("warp_clumps.extract")
+    level = extract_log.level
+    extract_log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        extract_log.setLevel(level)
+
+
 def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
     """Dask task: one static groom end to end, or the rest frame of an animated one."""
     device = _worker_device(device)
@@ -462,14 +475,16 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
     if item.frames is not None or is_animated(item.input, prim=item.prim):
         if not item.output.lower().endswith((".usd", ".usda", ".usdc")):
             raise GroomError(f"{item.input} is an animated groom; its output must be USD, not {item.output}")
-        decision = decide_on_rest(None if item.frames else item.input, frames=item.frames, params=params,
-                                  rest_frame=item.rest_frame, prim=item.prim, device=device, clump_ids=clump_ids)
+        with _quiet_extract_warnings():
+            decision = decide_on_rest(None if item.frames else item.input, frames=item.frames, params=params,
+                                      rest_frame=item.rest_frame, prim=item.prim, device=device, clump_ids=clump_ids)
         out.update(kind="animated", decision=decision, times=decision.times, rest_seconds=time.perf_counter() - started,
                    rest_cpu_seconds=time.process_time() - cpu_started)
         return out
     groom = read_groom(item.input, prim=item.prim)
     read_done = time.perf_counter()
-    result = extract_clumps(groom, device=device, params=params, clump_ids=clump_ids)
+    with _quiet_extract_warnings():  # the item's warnings go into its manifest entry, named by input
+        result = extract_clumps(groom, device=device, params=params, clump_ids=clump_ids)
     extract_done = time.perf_counter()
     if item.output.lower().endswith(".npz"):
         size, digest = _finish_output(lambda temp: write_npz(temp, groom, result), item.output)
@@ -477,7 +492,7 @@ def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
         size, digest = _finish_output(lambda temp: write_usd(temp, groom, result), item.output)
     done = time.perf_counter()
     out.update(kind="done", curves=groom.curve_count, points=groom.point_count, clump_count=result.clump_count,
-               frames=0, output_size=size, output_sha256=digest,
+               frames=0, output_size=size, output_sha256=digest, warnings=list(result.stats["warnings"]),
                seconds={"read": read_done - started, "extract": extract_done - read_done,
                         "write": done - extract_done, "total": done - started,
                         "cpu": time.process_time() - cpu_started})
@@ -508,7 +523,7 @@ def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list) -
     result = decision.result
     return {"kind": "done", "curves": int(result.clumpid.shape[0]), "points": int(decision.curve_vertex_counts.sum()),
             "clump_count": result.clump_count, "frames": len(frames), "rest_frame": decision.rest_time,
-            "output_size": size, "output_sha256": digest,
+            "output_size": size, "output_sha256": digest, "warnings": list(result.stats.get("warnings", [])),
             "seconds": {"rest": rest["rest_seconds"], "frames": frame_seconds, "write": write_seconds,
                         "total": rest["rest_seconds"] + frame_seconds + write_seconds,
                         "cpu": rest["rest_cpu_seconds"] + frame_cpu + write_cpu}}
@@ -762,6 +777,8 @@ def _drive(client, items: list[BatchItem], to_run: list[int], entries: list, man
         entry["started"] = state.started
         entry["finished"] = time.time()
         entries[index] = entry
+        for message in entry.get("warnings", []):
+            _log.warning("%s: %s", item.input, message)
         state.rest, state.chunks = None, []
         with open(manifest_path, "a", encoding="utf-8") as f:
             f.write(json.dumps(entry, sort_keys=True) + "\n")

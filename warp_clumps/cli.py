@@ -395,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``warp-clumps`` command; returns the exit code."""
     args = _parser().parse_args(argv)
     debug = getattr(args, "debug", False)
-    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, format="%(name)s: %(message)s")
+    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, format="%(levelname)s: %(message)s")
     bar = _Bar(args.quiet)
     try:
         return _run(args, bar)
