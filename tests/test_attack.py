@@ -424,3 +424,15 @@ def test_cli_refuses_a_preview_or_report_of_another_format(tmp_path, hair_file, 
     assert main(["extract", str(hair_file), "-o", str(out), "-q", flag, str(tmp_path / name)]) == 2
     assert "must end in" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["extract", "IN", "-o", "OUT/o.usda", "--neighbours", "1.5"], "invalid int value"),
+    (["extract", "OUT", "-o", "OUT/o.usda"], "is a folder, not a groom file"),
+    (["demo", "-o", "IN"], "is a file; the demo writes into a folder"),
+])
+def test_cli_usage_and_path_errors_are_one_line(tmp_path, hair_file, argv, says):
+    argv = [a.replace("IN", str(hair_file)).replace("OUT", str(tmp_path)) for a in argv]
+    done = subprocess.run([sys.executable, "-m", "warp_clumps", *argv], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert says in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr

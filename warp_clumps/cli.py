@@ -86,12 +86,19 @@ def _params(args: argparse.Namespace) -> ClumpParams:
     return ClumpParams(**{n: getattr(args, n) for n in names}, mode=args.mode, clump_attribute=args.clump_attribute)
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Usage errors in one line (then exit 2), as every other error of the CLI; ``--help`` shows usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warp-clumps",
+    parser = _OneLineParser(prog="warp-clumps",
                                      description="Clumps and simulation guides from a groom, on NVIDIA Warp.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("--version", action="version", version=_version())
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
     for name, help_text in (("extract", "cluster a groom file and write USD with clumps and guides"),
                             ("demo", "run the whole job on an embedded synthetic groom")):
         p = sub.add_parser(name, help=help_text)
@@ -253,6 +260,8 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     if args.command == "demo":
         if args.curves < 1:
             raise GroomError(f"--curves {args.curves}: the demo needs at least one curve")
+        if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
+            raise GroomError(f"{args.output_dir}: is a file; the demo writes into a folder (-o FOLDER)")
         make_folder = args.output_dir
         output = os.path.join(args.output_dir, "demo.usda")
         preview = args.preview or os.path.join(args.output_dir, "demo.png")

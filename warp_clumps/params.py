@@ -128,9 +128,9 @@ class ClumpParams:
                              f"{', '.join(BINNINGS)}")
         integer("smoothing_iterations", 0, 1000)
         real("smoothing_strength", 0.0, 1.0)
+        if not isinstance(self.slab_fraction, (int, float)) or not 0.0 < self.slab_fraction <= 1.0:
+            raise GroomError(f"parameter slab_fraction={self.slab_fraction!r} must be in (0, 1]")
         real("slab_fraction", 0.0, 1.0)
-        if self.slab_fraction <= 0.0:
-            raise GroomError(f"parameter slab_fraction={self.slab_fraction} must be in (0, 1]")
         integer("clump_count", 0)
         integer("curves_per_guide", 0)
         if self.clump_count and self.curves_per_guide:

@@ -96,6 +96,8 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
     """
     path = os.fspath(path)
     ext = Path(path).suffix.lower()
+    if os.path.isdir(path):
+        raise GroomFileError(f"{path}: is a folder, not a groom file")
     if not os.path.isfile(path):
         raise GroomFileError(f"{path}: no such file")
     if ext in (".usd", ".usda", ".usdc"):
