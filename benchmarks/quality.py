@@ -240,7 +240,8 @@ def main() -> int:
             s = result.stats
             print(f"{name:<24} {groom.curve_count:>6} {label:<26} {s['clump_count']:>6} {s['largest_clump']:>7} "
                   f"{s['mean_member_distance']:>7.4f} {s['max_member_distance']:>7.4f}")
-            rows["real"].append({"groom": name, "curves": groom.curve_count, "setting": label, **s})
+            rows["real"].append({"groom": name, "curves": groom.curve_count, "setting": label,
+                                 **{k: v for k, v in s.items() if k != "clump_sizes"}})
     guide_section(args.device, rows, guide_grooms(), real_grooms())
     if args.json:
         with open(args.json, "w") as f:
