@@ -220,8 +220,6 @@ def same_slice_costs(
 ):
     """Edge costs judged slice to slice (the first round over single curves)."""
     e = wp.tid()
-    if edge_u[e] < 0:
-        return
     cost[e] = same_slice_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start)
 
 
@@ -296,28 +294,6 @@ def scatter_unique_keys(
     edge_u[e] = int(keys[i] >> wp.int64(32))
     edge_v[e] = int(keys[i] & wp.int64(4294967295))
     edge_source[e] = source[i]
-
-
-@wp.kernel
-def close_edge_slots(
-    head_scan: wp.array(dtype=wp.int32),
-    key_count: int,
-    # outputs
-    edge_u: wp.array(dtype=wp.int32),
-    edge_v: wp.array(dtype=wp.int32),
-    edge_source: wp.array(dtype=wp.int32),
-    edge_total: wp.array(dtype=wp.int32),
-):
-    """After a rebuild: the slots past the distinct pairs hold dead edges (-1, from slot 0), so
-    launches over every slot need no count from the host; ``edge_total`` is the count."""
-    i = wp.tid()
-    total = head_scan[key_count - 1]
-    if i == 0:
-        edge_total[0] = total
-    if i >= total:
-        edge_u[i] = -1
-        edge_v[i] = -1
-        edge_source[i] = 0
 
 
 @wp.kernel

@@ -434,11 +434,7 @@ class ClumpGraph:
         self.nearest_only = nearest_only
         # Ward-weighted costs (a budget's merges): set before the merge rounds
         self.ward = False
-        # edge slots: launches run over these; slots past the graph's edges hold dead edges (-1),
-        # so the count itself stays on the device (edge_total) until a host decision reads it
-        self.edge_slots = 0
-        self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
-        self._edge_count_host: int | None = 0
+        self.edge_count = 0
         # the pair table of in-place relabelling, allocated before the first captured loop uses it
         self.pair_table_key = None
         self.pair_table_owner = None
@@ -449,14 +445,6 @@ class ClumpGraph:
         self._rebuild_edges(c * k)
 
     # -- graph upkeep ---------------------------------------------------------------------------
-
-    @property
-    def edge_count(self) -> int:
-        """The graph's edges (live or dead) before its last rebuild: read from the device on first
-        use after a rebuild (only host-driven decisions need it; launches run over ``edge_slots``)."""
-        if self._edge_count_host is None:
-            self._edge_count_host = int(self.edge_total.numpy()[0])
-        return self._edge_count_host
 
     def _finish_centroids(self) -> None:
         wp.launch(ak.finish_clump_centroids, dim=self.count,
@@ -471,35 +459,29 @@ class ClumpGraph:
         wp.launch(ak.flag_unique_keys, dim=key_count, inputs=[self.keys, key_count, head], device=device)
         scan = self.head_scan[:key_count]
         wp.utils.array_scan(head, scan, inclusive=True)
-        self.edge_slots = key_count
-        self._edge_count_host = None if key_count else 0
-        if key_count:
-            wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
-                      outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
-            wp.launch(ak.close_edge_slots, dim=key_count, inputs=[scan, key_count],
-                      outputs=[self.edge_u, self.edge_v, self.edge_source, self.edge_total], device=device)
-        else:
-            self.edge_total.zero_()
-        if key_count and not self.all_changed:
+        self.edge_count = int(scan[key_count - 1 : key_count].numpy()[0]) if key_count else 0
+        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
+                  outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
+        if self.edge_count and not self.all_changed:
             wp.copy(self.previous_cost, self.cost, count=key_count)
-            wp.launch(ak.carry_costs, dim=key_count, inputs=[self.edge_source, self.previous_cost, self.cost],
+            wp.launch(ak.carry_costs, dim=self.edge_count, inputs=[self.edge_source, self.previous_cost, self.cost],
                       device=device)
         self._cost_edges()
 
     def _cost_edges(self) -> None:
         self.lowest.fill_(_NO_KEY)
-        if self.edge_slots and self.nearest_only and self.all_changed:
+        if self.edge_count and self.nearest_only and self.all_changed:
             # the first graph, every curve alone: its first round needs only each curve's nearest,
             # judged slice to slice (an upper bound of the full cost, a tenth of its work)
-            wp.launch(ak.same_slice_costs, dim=self.edge_slots,
+            wp.launch(ak.same_slice_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start],
                       outputs=[self.cost], device=self.device)
             # inexact costs must not be carried: the next costing recomputes every edge
             self.nearest_only = False
             self.changed.fill_(1)
             return
-        if self.edge_slots:
-            wp.launch(ak.edge_costs, dim=self.edge_slots,
+        if self.edge_count:
+            wp.launch(ak.edge_costs, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
                               self.window, self.changed, int(self.all_changed), self.size, int(self.ward),
                               int(self.ward), self.small_below],
@@ -512,10 +494,10 @@ class ClumpGraph:
         the live clump with the nearest root centroid."""
         device = self.device
         self.has_edge.zero_()
-        # the edges of the last rebuild (slots past them are dead): the keys must fit the capacity
+        if self.edge_count:
+            wp.launch(ak.mark_edge_ends, dim=self.edge_count, inputs=[self.edge_u, self.edge_v, self.has_edge],
+                      device=device)
         n = self.edge_count
-        if n:
-            wp.launch(ak.mark_edge_ends, dim=n, inputs=[self.edge_u, self.edge_v, self.has_edge], device=device)
         keys = self.keys
         if n:
             wp.launch(ak.pair_key_copy, dim=n, inputs=[self.edge_u, self.edge_v], outputs=[keys], device=device)
@@ -529,8 +511,8 @@ class ClumpGraph:
 
     def _propose(self, mode: int, min_size: int, level: float, spread_bound: float) -> None:
         self.best.fill_(_NO_KEY)
-        if self.edge_slots:
-            wp.launch(ak.propose_merges, dim=self.edge_slots,
+        if self.edge_count:
+            wp.launch(ak.propose_merges, dim=self.edge_count,
                       inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, mode, int(min_size),
                               float(level), float(spread_bound)],
                       outputs=[self.best], device=self.device)
@@ -577,7 +559,7 @@ class ClumpGraph:
         self._fold_hooked(mode)
         if hooks is not None:
             self.live -= hooks
-        n = self.edge_slots
+        n = self.edge_count
         self.applied += 1
         if n and mode == 1 and self.applied % _ROUNDS_PER_REBUILD != 0:
             self._allocate_pair_table(n)
@@ -680,13 +662,13 @@ class ClumpGraph:
         and the host reads once at the end. Small clumps that the root neighbours leave isolated,
         which the loop cannot give edges, are finished by :meth:`enforce_min_size`. Returns the
         rounds."""
-        if self.live <= 1 or min_size <= 1 or self.edge_slots == 0:
+        if self.live <= 1 or min_size <= 1 or self.edge_count == 0:
             return self.enforce_min_size(min_size, attach_cost, pair_first=pair_first, progress=progress)
         device = self.device
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
         self.small_below = self.min_size
-        n = self.edge_slots
+        n = self.edge_count
         k0 = self.count
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
         rounds = wp.zeros(1, dtype=wp.int32, device=device)
@@ -783,7 +765,7 @@ class ClumpGraph:
         rounds = 0
         level_host = 0
         while self.live > target and rounds < _MAX_ROUNDS:
-            n = self.edge_slots
+            n = self.edge_count
             k0 = self.count
             live.fill_(self.live)
             last.zero_()
@@ -865,7 +847,7 @@ class ClumpGraph:
         # one rung past the largest quantised cost (214.7 curve lengths) admits every edge: higher
         # thresholds decide the same
         k_high = min(k_high, math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1)
-        if k_high < k_low or self.live <= 1 or self.edge_slots == 0:
+        if k_high < k_low or self.live <= 1 or self.edge_count == 0:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
         # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
@@ -876,7 +858,7 @@ class ClumpGraph:
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
         go = wp.zeros(1, dtype=wp.int32, device=device)
         status = wp.zeros(3, dtype=wp.int32, device=device)
-        n = self.edge_slots
+        n = self.edge_count
         k0 = self.count
 
         def choose():
