@@ -286,6 +286,7 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         outputs["report"] = args.report
     _check_outputs(outputs, inputs, make_folder)
     _check_device(args.device, args.verbose)
+    run_started = time.perf_counter()
     bar("read", 0.0)
     if args.command == "demo":
         groom = make_groom(args.kind, args.curves).groom
@@ -328,8 +329,10 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         for temp in partial.values():
             with contextlib.suppress(OSError):
                 os.remove(temp)
-    bar.say(f"{result.clump_count} clumps in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {output}"
-            + (f" and {preview}" if preview else ""))
+    total = time.perf_counter() - run_started
+    clumps = f"{result.clump_count} clump{'' if result.clump_count == 1 else 's'}"
+    bar.say(f"{clumps} in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {output}"
+            + (f" and {preview}" if preview else "") + f" ({total:.1f}s in all, reading and writing included)")
     return 0
 
 
