@@ -208,3 +208,28 @@ def test_write_npz_with_non_utf8_attribute_name_raises_groom_error(tmp_path, sma
     with pytest.raises(GroomError):
         write_npz(tmp_path / "o.npz", groom)
     assert not list(tmp_path.iterdir())
+
+
+# ---- ASCII PLY ----------------------------------------------------------------------------------
+
+_PLY_HEADER = (b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+               b"element strand 2\nproperty int nsegs\nend_header\n0 0 0\n0 0 1\n1 0 0\n1 0 1\n")
+
+
+@pytest.mark.parametrize("strands, says", [(b"1.5\n0.5\n", "nsegs 1.5"), (b"nan\n1\n", "nsegs nan"),
+                                           (b"1\n1\n7\n", "1 values follow the last element")])
+def test_ascii_ply_refuses_fractional_counts_and_trailing_values(tmp_path, strands, says):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(_PLY_HEADER + strands)
+    with pytest.raises(GroomFileError, match=says):
+        read_groom(path)
+    path.write_bytes(_PLY_HEADER + b"1\n1\n")
+    assert read_groom(path).curve_count == 2
+
+
+def test_usd_fractional_vertex_counts_are_refused(tmp_path):
+    path = tmp_path / "fractional.usda"
+    path.write_text('#usda 1.0\ndef BasisCurves "c" {\n    float[] curveVertexCounts = [2.5, 1.5]\n'
+                    '    point3f[] points = [(0,0,0),(0,1,0),(1,0,0),(1,1,0)]\n}\n')
+    with pytest.raises(GroomFileError, match=r"curveVertexCounts\[0\] is 2.5"):
+        read_groom(path)

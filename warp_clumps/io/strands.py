@@ -429,6 +429,8 @@ def read_ply(data: bytes, name: str) -> Groom:
                 raise GroomFileError(f"{name}: element '{el}' holds a value that is not a number") from None
             tables[el] = np.rec.fromarrays(values.T, names=[p for p, _ in props]) if props else None
             at += need
+        if at != len(tokens):
+            raise GroomFileError(f"{name}: {len(tokens) - at} values follow the last element the header declares")
     else:
         order = "<" if fmt == "binary_little_endian" else ">"
         r = ByteReader(data, name)
@@ -444,7 +446,13 @@ def read_ply(data: bytes, name: str) -> Groom:
             or "nsegs" not in strand.dtype.names):
         raise GroomFileError(f"{name}: expected a 'vertex' element with x, y, z and a 'strand' element with nsegs")
     points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float32)
-    counts = strand["nsegs"].astype(np.int64) + 1
+    nsegs = np.asarray(strand["nsegs"])
+    whole = np.isfinite(nsegs) & (nsegs == np.round(nsegs)) & (nsegs >= 0) & (nsegs < 2**31)
+    if not whole.all():
+        bad = int(np.flatnonzero(~whole)[0])
+        raise GroomFileError(f"{name}: strand {bad} has nsegs {float(nsegs[bad])!r}; a segment count is a whole "
+                             f"number >= 0")
+    counts = nsegs.astype(np.int64) + 1
     if int(counts.sum()) != points.shape[0]:
         raise GroomFileError(f"{name}: strand nsegs add up to {int(counts.sum())} points; "
                              f"the file has {points.shape[0]}")

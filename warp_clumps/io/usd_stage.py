@@ -79,7 +79,14 @@ def _read_prim(UsdGeom, cache, code, p):
     if pts is None or counts is None or len(counts) == 0:
         return None
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
-    counts = np.asarray(counts, dtype=np.int64)
+    counts = np.asarray(counts)
+    if counts.dtype.kind not in "iu":
+        whole = np.isfinite(counts) & (counts == np.round(counts))
+        if not whole.all():
+            bad = int(np.flatnonzero(~whole)[0])
+            raise StageError(f"prim {p.GetPath()}: curveVertexCounts[{bad}] is {float(counts[bad])!r}, not a whole "
+                             f"number")
+    counts = counts.astype(np.int64)
     if (counts < 1).any():
         bad = int(np.flatnonzero(counts < 1)[0])
         raise StageError(f"prim {p.GetPath()}: curveVertexCounts[{bad}] is {int(counts[bad])}; every curve needs "
