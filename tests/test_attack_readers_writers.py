@@ -233,3 +233,15 @@ def test_usd_fractional_vertex_counts_are_refused(tmp_path):
                     '    point3f[] points = [(0,0,0),(0,1,0),(1,0,0),(1,1,0)]\n}\n')
     with pytest.raises(GroomFileError, match=r"curveVertexCounts\[0\] is 2.5"):
         read_groom(path)
+
+
+def test_truncated_usda_names_the_parse_error_not_usd_internals(tmp_path, small):
+    full = tmp_path / "full.usda"
+    write_usd(str(full), small, extract_clumps(small))
+    cut = tmp_path / "cut.usda"
+    cut.write_bytes(full.read_bytes()[:1500])
+    with pytest.raises(GroomFileError) as info:
+        read_groom(cut)
+    message = str(info.value)
+    assert "parse error" in message and f"{cut}:" in message and "pxrInternal" not in message, message
+    assert len(message.splitlines()) == 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import sys
 from typing import Any
 
@@ -37,12 +38,18 @@ _READ_MEMORY_FLOOR = 512 << 20
 
 def describe(exc: BaseException) -> str:
     """The last line of an exception's message, even when the message itself fails to format
-    (usd-core's errors can hold bytes that are not UTF-8)."""
+    (usd-core's errors can hold bytes that are not UTF-8); of a usd-core error, only what it
+    says, not where in usd-core's C++ it was raised."""
     try:
         text = str(exc).strip()
     except Exception:  # noqa: BLE001 - formatting the message is what failed
         text = " ".join(repr(a) for a in getattr(exc, "args", ()))[:300]
-    return text.splitlines()[-1].strip() if text else type(exc).__name__
+    # usd-core: "Error in 'pxrInternal_...::Function' at line N in file F : 'message'", one or more
+    said = re.findall(r"Error in '[^']*' at line \d+ in file [^:]* : '(.*?)'\s*(?=Error in|$)", text, re.DOTALL)
+    if said:
+        text = said[-1].strip()
+    line = text.splitlines()[-1].strip() if text.strip() else type(exc).__name__
+    return re.sub(r"pxrInternal_v\w+?__pxrReserved__::", "", line)
 
 
 @contextlib.contextmanager
@@ -152,7 +159,14 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
         except MemoryError:
             raise
         except Exception as exc:  # pxr raises Tf.ErrorException
-            raise StageError(f"{path}: not a readable USD file: {describe(exc)}") from None
+            reason = describe(exc)
+            try:  # the stage says only that the layer failed to open; the layer says why
+                from pxr import Sdf
+
+                Sdf.Layer.FindOrOpen(str(path))
+            except Exception as layer_exc:  # noqa: BLE001 - Tf.ErrorException, with the parse error
+                reason = describe(layer_exc)
+            raise StageError(f"{path}: not a readable USD file: {reason}") from None
     if stage is None:
         raise StageError(f"{path}: not a readable USD file")
     code = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
