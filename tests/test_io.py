@@ -603,3 +603,20 @@ def test_reading_a_crate_file_runs_the_callers_script_once(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = done.stdout.split()
     assert lines.count("start") == 1 and lines.count("curves") == 2, done.stdout
+
+
+def test_the_crate_reader_server_starts_again_after_it_died(tmp_path):
+    import signal
+
+    from warp_clumps.io import usd
+
+    g = synthetic.head_hair(30, seed=3).groom
+    crate = tmp_path / "groom.usdc"
+    write_usd(str(crate), g, extract_clumps(g))
+    assert read_groom(crate).curve_count == 30
+    server = usd._reader_server._process
+    assert server is not None and server.poll() is None
+    os.kill(server.pid, signal.SIGKILL)
+    server.wait(timeout=30)
+    assert read_groom(crate).curve_count == 30
+    assert usd._reader_server._process.pid != server.pid
