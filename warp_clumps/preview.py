@@ -54,10 +54,13 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
         ax.set_yticks([])
     sizes = np.bincount(result.clumpid, minlength=result.clump_count)
     small = int((sizes < result.params.min_clump_size).sum())
-    warned = "; " + result.stats["warnings"][0].split(":")[0] if result.stats.get("warnings") else ""
-    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clumps of {sizes.min()} to {sizes.max()} curves "
-                 f"({small} under the minimum size){warned}, guides ({result.mode}) in black")
-    fig.tight_layout()
+    warnings = result.stats.get("warnings") or []
+    warned = "".join(f"\nwarning: {w.split(':')[0]}" for w in warnings)
+    fig.suptitle(f"{groom.curve_count} curves, {result.clump_count} clump{'' if result.clump_count == 1 else 's'} "
+                 f"of {sizes.min()} to {sizes.max()} curves ({small} under the minimum size), guides ({result.mode}) "
+                 f"in black{warned}")
+    # room above the panels for the title's lines, so it does not run into the panels' own titles
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95 - 0.035 * len(warnings)))
     temp = f"{path}.{os.getpid()}.partial.png"
     try:
         fig.savefig(temp)
