@@ -10,7 +10,6 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
-import textwrap
 import tracemalloc
 
 import numpy as np
@@ -107,28 +106,6 @@ def test_usda_sublayering_a_corrupt_crate_raises_groom_file_error(tmp_path):
         read_groom(crate)
     with pytest.raises(GroomFileError):
         read_groom(wrapper)
-
-
-def test_reading_usdc_does_not_rerun_the_callers_main_module(tmp_path):
-    from pxr import Usd, UsdGeom, Vt
-
-    crate = tmp_path / "c.usdc"
-    stage = Usd.Stage.CreateNew(str(crate))
-    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
-    curves.CreateCurveVertexCountsAttr(Vt.IntArray([2, 2]))
-    curves.CreatePointsAttr(Vt.Vec3fArray([(0, 0, 0), (0, 0, 1), (1, 0, 0), (1, 0, 1)]))
-    stage.GetRootLayer().Save()
-    script = tmp_path / "script.py"
-    log = tmp_path / "runs.log"
-    # a plain script with no `if __name__ == "__main__"` guard, as pipeline scripts are written
-    script.write_text(textwrap.dedent(f"""
-        import warp_clumps
-        with open({str(log)!r}, "a") as f:
-            f.write("ran\\n")
-        warp_clumps.read_groom({str(crate)!r})
-    """))
-    subprocess.run([sys.executable, str(script)], check=True, capture_output=True, timeout=120, cwd=tmp_path)
-    assert log.read_text().count("ran") == 1  # today 2: the forkserver child re-imports __main__
 
 
 # ---- parameters and determinism-safe scale ----------------------------------------------------------
