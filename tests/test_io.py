@@ -620,3 +620,68 @@ def test_the_crate_reader_server_starts_again_after_it_died(tmp_path):
     server.wait(timeout=30)
     assert read_groom(crate).curve_count == 30
     assert usd._reader_server._process.pid != server.pid
+
+
+def _crate(path, curves, seed=3):
+    g = synthetic.head_hair(curves, seed=seed).groom
+    write_usd(str(path), g, extract_clumps(g))
+    return path
+
+
+def test_crate_reads_take_relative_paths_from_the_callers_folder_now(tmp_path, monkeypatch):
+    """The reader server starts in the caller's folder of the first read; later relative paths are
+    the caller's, after a chdir too (it read the old folder's file)."""
+    for name, curves in (("a", 20), ("b", 30)):
+        (tmp_path / name).mkdir()
+        _crate(tmp_path / name / "x.usdc", curves)
+    monkeypatch.chdir(tmp_path / "a")
+    assert read_groom("x.usdc").curve_count == 20
+    monkeypatch.chdir(tmp_path / "b")
+    assert read_groom("x.usdc").curve_count == 30
+
+
+def test_an_interrupted_crate_read_leaves_later_reads_right(tmp_path):
+    """Ctrl-C between a request and its reply left the reply in the pipe, and every later read took
+    the one before's (and failed): the server is ended instead, and the next read starts another."""
+    from warp_clumps.io import usd
+
+    first, second = _crate(tmp_path / "a.usdc", 20), _crate(tmp_path / "b.usdc", 30)
+    assert read_groom(first).curve_count == 20
+    server = usd._reader_server._process
+
+    class InterruptedOnce:
+        def __init__(self, pipe):
+            self.pipe = pipe
+
+        def readline(self):
+            server.stdout = self.pipe
+            raise KeyboardInterrupt
+
+        def __getattr__(self, name):
+            return getattr(self.pipe, name)
+
+    server.stdout = InterruptedOnce(server.stdout)
+    with pytest.raises(KeyboardInterrupt):
+        read_groom(second)
+    assert read_groom(second).curve_count == 30
+    assert read_groom(first).curve_count == 20
+
+
+def test_a_forked_child_reads_with_a_server_of_its_own(tmp_path):
+    from warp_clumps.io import usd
+
+    first, second = _crate(tmp_path / "a.usdc", 20), _crate(tmp_path / "b.usdc", 30)
+    assert read_groom(first).curve_count == 20
+    parent_server = usd._reader_server._process.pid
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child reports through the pipe
+        try:
+            ok = usd._reader_server._process is None and read_groom(second).curve_count == 30
+            os.write(write_end, b"1" if ok and usd._reader_server._process.pid != parent_server else b"0")
+        finally:
+            os._exit(0)
+    os.close(write_end)
+    os.waitpid(pid, 0)
+    assert os.read(read_end, 1) == b"1"
+    assert read_groom(first).curve_count == 20 and usd._reader_server._process.pid == parent_server

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import struct
 import threading
@@ -138,15 +139,29 @@ class _ReaderServer:
                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1)
         return self._process
 
-    def close(self) -> None:
-        """End the server (its loop ends when its input closes)."""
+    def forget(self) -> None:
+        """In a forked child: let go of the parent's server without touching it."""
+        process, self._process = self._process, None
+        self._lock = threading.Lock()
+        if process is not None:
+            for pipe in (process.stdin, process.stdout):
+                with contextlib.suppress(OSError, ValueError):
+                    os.close(pipe.fileno())
+            # the child must not wait for or kill its parent's server when it exits
+            process.returncode = 0
+
+    def close(self, wait: bool = True) -> None:
+        """End the server (its loop ends when its input closes; ``wait=False`` kills it)."""
         process, self._process = self._process, None
         if process is not None:
             try:
+                if not wait:
+                    raise OSError("not waiting")
                 process.stdin.close()
                 process.wait(timeout=5)
             except (OSError, ValueError, Exception):  # noqa: BLE001 - at exit, whatever state it is in
                 process.kill()
+                process.wait()
 
     def read(self, path: str, prim: str | None, time: float | None, out: str) -> int | None:
         """Exit code of the read (negative: a signal), or None when no server could run it."""
@@ -159,19 +174,28 @@ class _ReaderServer:
                     process = process or self._start()
                     if process is None:
                         return None
-                    process.stdin.write(json.dumps([path, prim, time, out]) + "\n")
+                    process.stdin.write(json.dumps([path, prim, time, out, os.getcwd()]) + "\n")
                     process.stdin.flush()
                     reply = process.stdout.readline()
                     if reply:
                         return int(reply)
                 except (OSError, ValueError):
                     pass
+                except BaseException:
+                    # interrupted (Ctrl-C, a signal handler) between a request and its reply: the
+                    # reply would be taken as the next request's, so this server is ended
+                    self.close(wait=False)
+                    raise
                 self._process = None
             return None
 
 
 _reader_server = _ReaderServer()
 atexit.register(_reader_server.close)
+if hasattr(os, "register_at_fork"):
+    # a forked child must not share the parent's server (their requests and replies would cross),
+    # nor hold its pipe open (the server would not see the parent's end): it starts its own
+    os.register_at_fork(after_in_child=_reader_server.forget)
 
 
 def _read_in_child(path: str, prim: str | None, time: float | None, too_big: str):

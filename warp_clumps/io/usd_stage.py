@@ -295,8 +295,8 @@ def child_entry(path: str, prim: str | None, time: float | None, out: str) -> No
 
 def serve(requests, replies) -> int:
     """``python usd_stage.py --serve``: a reader server. usd-core is imported once; each request
-    (a JSON line ``[path, prim, time, out]`` on ``requests``) is read in a child forked from this
-    single-threaded process, and its exit code (negative: the signal that ended it) goes back as
+    (a JSON line ``[path, prim, time, out, caller's folder]`` on ``requests``) is read in a child
+    forked from this single-threaded process, and its exit code (negative: the signal that ended it) goes back as
     a line on ``replies``. Ends when ``requests`` closes. Unlike a multiprocessing forkserver, it
     never imports the caller's main script."""
     import pxr.Usd  # noqa: F401 - loaded once, before the forks
@@ -304,12 +304,13 @@ def serve(requests, replies) -> int:
     import pxr.Work  # noqa: F401
 
     for line in requests:
-        path, prim, time, out = json.loads(line)
+        path, prim, time, out, cwd = json.loads(line)
         pid = os.fork()
         if pid == 0:
             try:
                 # the replies' pipe is this server's stdout: nothing the read prints may reach it
                 os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+                os.chdir(cwd)  # the caller's folder now, so its relative paths mean what they say
                 child_entry(path, prim, time, out)
             finally:
                 os._exit(70)
