@@ -248,8 +248,8 @@ def integrate_slice_steps(
     path: wp.array2d(dtype=wp.vec3),
 ):
     """A clump's guide path: the centroid of the members reaching each slice, reached from the
-    previous point by the members' mean step there, turned towards that centroid by a pull of at
-    most ``pull`` times the step (its length kept). Where the members that reach a slice are those of the slice before
+    previous point by the members' mean step there and a pull towards that centroid of at most
+    ``pull`` times the step. Where the members that reach a slice are those of the slice before
     (or the centroid lies within the pull), the path is the centroid itself; where shorter members
     end and the centroid of the rest jumps (to one side, or behind when they bend away), the path
     goes on the way they go and closes in on them over the next slices instead."""
@@ -265,18 +265,10 @@ def integrate_slice_steps(
             q = p + step
             gap = target - q
             limit = pull * wp.length(step)
-            reach = target - p
-            if wp.length(gap) <= limit and wp.length(reach) <= wp.length(step) * 1.001:
+            if wp.length(gap) <= limit:
                 p = target
-            elif wp.length(gap) <= limit:
-                # towards the centroid, but no further than the members' step
-                p = p + reach * (wp.length(step) / wp.length(reach))
             else:
-                # the pull turns the step, it does not lengthen it: the guide stays no longer than
-                # the members' steps add up to (a lengthened step made guides up to 6% longer
-                # than their longest member)
-                moved = step + gap * (limit / wp.length(gap))
-                p = p + moved * (wp.length(step) / wp.length(moved))
+                p = q + gap * (limit / wp.length(gap))
         else:
             p = target
         path[k, j] = p

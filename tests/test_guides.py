@@ -312,10 +312,7 @@ def test_arc_guide_runs_to_the_longest_members_tip_not_past_it(device):
     groom = Groom(np.concatenate(pts).astype(np.float32), counts)
     result = extract_clumps(groom, device=device, mode="generate", **ONE_CLUMP)
     guide = result.guides.points
-    # at the longest member's tip, within its last steps' turn towards it (the guide's steps keep
-    # the members' length, so it falls short of the tip by what turning sideways took)
-    np.testing.assert_allclose(guide[-1], [0.004, 0.0, 1.0], atol=5e-3)
-    assert np.linalg.norm(np.diff(guide.astype(np.float64), axis=0), axis=1).sum() <= 1.0 * 1.001
+    np.testing.assert_allclose(guide[-1], [0.004, 0.0, 1.0], atol=1e-5)  # the longest member's tip
     np.testing.assert_allclose(guide[0], np.mean(np.asarray(offsets), 0).tolist() + [0.0], atol=1e-5)
     assert guide[:, 2].max() <= 1.0 + 1e-5
     assert np.all(np.diff(guide[:, 2]) > 0)
@@ -333,8 +330,8 @@ def test_arc_guide_does_not_jump_where_shorter_members_end(device):
     """Straight members: six short ones on one side, two long ones on the other, 0.4 apart. The
     centroid of those reaching a slice jumps sideways where the short ones end (a turn of about 75
     degrees at once; on ponytail_side such jumps folded guides back by up to 174 degrees); the
-    guide closes in on the long members over the next slices instead (turning its steps by up to
-    half a step), and ends near their tips."""
+    guide closes in on the long members over the next slices instead (half a step a slice), and
+    ends near their tips."""
     pts, counts = [], []
     for i in range(8):
         short = i < 6
@@ -345,9 +342,7 @@ def test_arc_guide_does_not_jump_where_shorter_members_end(device):
     groom = Groom(np.concatenate(pts).astype(np.float32), counts)
     guide = extract_clumps(groom, device=device, mode="generate", smoothing_iterations=0, **ONE_CLUMP).guides.points
     assert turn_degrees(guide) < 60.0
-    # no longer than the longest member, its end near the long members' tips
-    assert np.linalg.norm(np.diff(guide.astype(np.float64), axis=0), axis=1).sum() <= 1.0 * 1.001
-    assert np.linalg.norm(guide[-1] - [-0.2, 0.005, 1.0]) < 0.1
+    assert abs(guide[-1, 2] - 1.0) < 1e-5 and np.linalg.norm(guide[-1, :2] - [-0.2, 0.005]) < 0.05
     assert np.all(np.diff(guide[7:, 0]) < 0)  # closing in, slice by slice
     np.testing.assert_allclose(guide[0], [0.1, np.mean([0.01 * i for i in range(6)] + [0.0, 0.01]), 0.0], atol=1e-5)
     # before the short members end, the guide is their centroid
@@ -425,9 +420,11 @@ def test_cli_takes_generate_binning():
 @pytest.mark.parametrize("kind, curves, options", [("sparse_guides", 300, {}),
                                                     ("sparse_guides", 300, {"smoothing_iterations": 0}),
                                                     ("partial_fur", 800, {"samples": 4})])
-def test_arc_guides_are_no_longer_than_their_longest_member(kind, curves, options):
-    """The guide's steps keep the members' mean step length (a pull towards the centroid that
-    lengthened them made guides up to 6.6% longer than any member of their clump)."""
+def test_arc_guides_are_barely_longer_than_their_longest_member(kind, curves, options):
+    """Where shorter members end, the plain centroid jumped, and its path ran up to 56% longer than
+    any member of the clump; the pulled path's steps are at most 1.5 members' steps, and on these
+    grooms it stays within 7% (keeping every step at the members' length was tried: it left the
+    guide behind the centroid for good, the centre ratio of flat fur 0.09 -> 0.61)."""
     groom = synthetic.make_groom(kind, curves, seed=1).groom
     result = extract_clumps(groom, mode="generate", **options)
 
@@ -438,4 +435,4 @@ def test_arc_guides_are_no_longer_than_their_longest_member(kind, curves, option
 
     longest = np.zeros(result.clump_count)
     np.maximum.at(longest, result.clumpid, lengths(groom))
-    assert (lengths(result.guides) <= longest * 1.01).all()
+    assert (lengths(result.guides) <= longest * 1.07).all()
