@@ -685,3 +685,18 @@ def test_a_forked_child_reads_with_a_server_of_its_own(tmp_path):
     os.waitpid(pid, 0)
     assert os.read(read_end, 1) == b"1"
     assert read_groom(first).curve_count == 20 and usd._reader_server._process.pid == parent_server
+
+
+def test_crate_reads_keep_their_server_when_the_caller_ignores_sigchld(tmp_path):
+    """An ignored SIGCHLD is inherited by the server, whose readers were then reaped before it could
+    wait for them: it died on every read, and each read fell back to a fresh interpreter."""
+    crate = _crate(tmp_path / "a.usdc", 20)
+    script = tmp_path / "ignore_sigchld.py"
+    script.write_text("import signal\nimport warp_clumps as wc\nfrom warp_clumps.io import usd\n"
+                      "signal.signal(signal.SIGCHLD, signal.SIG_IGN)\n"
+                      f"wc.read_groom({str(crate)!r})\npid = usd._reader_server._process.pid\n"
+                      f"assert wc.read_groom({str(crate)!r}).curve_count == 20\n"
+                      "print('same server', usd._reader_server._process.pid == pid)\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "same server True" in done.stdout

@@ -299,6 +299,10 @@ def serve(requests, replies) -> int:
     forked from this single-threaded process, and its exit code (negative: the signal that ended it) goes back as
     a line on ``replies``. Ends when ``requests`` closes. Unlike a multiprocessing forkserver, it
     never imports the caller's main script."""
+    import signal
+
+    # an ignored SIGCHLD is inherited across exec, and would reap the readers before waitpid
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
     import pxr.Usd  # noqa: F401 - loaded once, before the forks
     import pxr.UsdGeom  # noqa: F401
     import pxr.Work  # noqa: F401
