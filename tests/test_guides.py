@@ -1,5 +1,7 @@
 """Guide selection, generation, width and radius against hand-built grooms with known answers."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -436,3 +438,15 @@ def test_arc_guides_are_barely_longer_than_their_longest_member(kind, curves, op
     longest = np.zeros(result.clump_count)
     np.maximum.at(longest, result.clumpid, lengths(groom))
     assert (lengths(result.guides) <= longest * 1.07).all()
+
+
+@pytest.mark.parametrize("value", [1e-31, 0.0, 1e-20])
+def test_generated_attributes_keep_tiny_and_zero_values(value):
+    """A float point attribute below about 6e-30 averaged to 0 (its fixed-point scale overflowed
+    float32), and an all-zero one warned of an overflow."""
+    g = synthetic.head_hair(200, seed=1).groom
+    groom = Groom(g.points, g.curve_vertex_counts, {"w": np.full(g.point_count, value, np.float32)})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = extract_clumps(groom, mode="generate")
+    np.testing.assert_allclose(result.guides.point_attributes["w"], value, rtol=1e-5, atol=0)

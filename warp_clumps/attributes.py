@@ -40,8 +40,11 @@ def column_inv_quantum(columns: np.ndarray) -> np.ndarray:
     """Per-column fixed-point scale: the largest magnitude maps to 2**31."""
     if columns.shape[1] == 0:
         return np.ones(1, np.float32)
-    largest = np.abs(columns).max(axis=0) if columns.shape[0] else np.zeros(columns.shape[1])
-    return np.where(largest > 0, 2.0**31 / np.maximum(largest, 1e-30), 1.0).astype(np.float32)
+    largest = (np.abs(columns).max(axis=0) if columns.shape[0] else np.zeros(columns.shape[1])).astype(np.float64)
+    # the scale must stay finite in float32: for magnitudes under about 2e-29 it stops at 1e38, which
+    # still keeps 1e-31 to seven digits (a floor of 1e-30 on the magnitude made the scale infinite)
+    scale = 2.0**31 / np.where(largest > 0, largest, 1.0)
+    return np.where(largest > 0, np.minimum(scale, 1e38), 1.0).astype(np.float32)
 
 
 def mode_per_group(groups: np.ndarray, values: np.ndarray, group_count: int) -> np.ndarray:
