@@ -328,3 +328,22 @@ def test_torch_tensors_on_cuda(groom, host_results):
 
     resident = wc.upload_groom(CudaArray(points), curve_offsets=CudaArray(torch.from_numpy(groom.curve_offsets).cuda()))
     assert_same_result(wc.extract_clumps(resident), host_results["select"])
+
+
+def test_read_together_gives_each_array_as_numpy_would_in_one_read():
+    from warp_clumps.readback import read_together
+
+    rng = np.random.default_rng(5)
+    arrays = [wp.array(np.arange(5, dtype=np.int32)), wp.array(rng.random((7, 3)).astype(np.float32), dtype=wp.vec3),
+              wp.array(np.array([True, False, True])), wp.array(rng.random((4, 2))), wp.empty(0, dtype=wp.float32),
+              wp.array(rng.random((3, 4)).astype(np.float32)), wp.array(np.array([2**40, -3], dtype=np.int64))]
+    with count_device_work() as work:
+        got = read_together(*arrays)
+    assert work.reads == 1
+    for array, host in zip(arrays, got):
+        want = array.numpy()
+        assert host.dtype == want.dtype and host.shape == want.shape
+        np.testing.assert_array_equal(host, want)
+    assert read_together() == []
+    with pytest.raises(ValueError, match="contiguous"):
+        read_together(wp.array(np.arange(12, dtype=np.float32).reshape(3, 4))[:, 1])
