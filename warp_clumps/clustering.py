@@ -115,8 +115,7 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
     sliced = resample(dg, samples, local_spacing, known_length=resampled.length)
     kept = GroomTrajectories(resampled, found.index, spacing, sliced)
-    dg.derived.pop(key, None)
-    for other in [k for k in dg.derived if isinstance(k, tuple) and k[:1] == ("trajectories",)]:
+    for other in [k for k in dg.derived if k[0] == "trajectories"]:
         del dg.derived[other]
     dg.derived[key] = kept
     return kept

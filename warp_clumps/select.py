@@ -104,7 +104,7 @@ def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool
     read with its other results and pass to :meth:`SelectedGuides.with_points`."""
     groom = dg.groom
     if groom is not None:
-        (source,) = read_together(guide_curve)
+        source = guide_curve.numpy()
         counts = groom.curve_vertex_counts[source]
     else:  # a groom handed over in device memory: the guides' vertex counts from its offsets
         device_counts = wp.empty(guide_curve.shape[0], dtype=wp.int32, device=dg.device)

@@ -153,15 +153,17 @@ class _ReaderServer:
     def close(self, wait: bool = True) -> None:
         """End the server (its loop ends when its input closes; ``wait=False`` kills it)."""
         process, self._process = self._process, None
-        if process is not None:
+        if process is None:
+            return
+        if wait:
             try:
-                if not wait:
-                    raise OSError("not waiting")
                 process.stdin.close()
                 process.wait(timeout=5)
-            except (OSError, ValueError, Exception):  # noqa: BLE001 - at exit, whatever state it is in
-                process.kill()
-                process.wait()
+                return
+            except Exception:  # noqa: BLE001 - at exit, whatever state it is in: it is killed below
+                pass
+        process.kill()
+        process.wait()
 
     def read(self, path: str, prim: str | None, time: float | None, out: str) -> int | None:
         """Exit code of the read (negative: a signal), or None when no server could run it."""
