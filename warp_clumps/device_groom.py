@@ -114,6 +114,21 @@ class DeviceGroom:
     def roots_host(self) -> np.ndarray:
         return self.roots.numpy()
 
+    @functools.cached_property
+    def _longest_totals(self) -> np.ndarray:
+        # points of the k longest curves, for every k (a groom in device memory reads its offsets
+        # once, on first use)
+        if self.groom is not None:
+            counts = self.groom.curve_vertex_counts
+        else:
+            counts = np.diff(self.curve_offsets.numpy())
+        return np.concatenate([[0], np.cumsum(np.sort(counts.astype(np.int64))[::-1])])
+
+    def guide_point_bound(self, k: int) -> int:
+        """The most points ``k`` distinct curves of the groom can hold (its ``k`` longest): a buffer
+        of guide points sized without reading the guides' choice back."""
+        return int(self._longest_totals[min(max(int(k), 0), self.curve_count)])
+
 
 def _get_device(device: Any) -> wp.context.Device:
     try:

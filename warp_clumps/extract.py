@@ -281,20 +281,17 @@ def extract_clumps(
             guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
             guide_curve = gather(dg.curve_order, guide_row)
             selected = selected_guides(dg, guide_curve, points_on_host=False)
-            guide_local, guide_offsets, guide_points = selected.points, selected.offsets, selected.scene_points
+            guide_local, guide_offsets = selected.points, selected.offsets
             guideid = gather(guide_curve, label_groom)
             if device_arrays:
                 is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
                 wp.launch(extract_kernels.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide],
                           device=dev)
-            else:
-                is_guide = np.zeros(dg.curve_count, dtype=bool)
-                is_guide[selected.curve] = True
             skip = guide_row
         else:
             generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
                                         slices, dg.point_curve, params)
-            guide_local = guide_points = generated.points.flatten()
+            guide_local = generated.points.flatten()
             guide_offsets = wp.array(np.arange(clump_count + 1, dtype=np.int32) * params.guide_points, dtype=wp.int32,
                                      device=dev)
             guideid = wp.clone(label_groom) if device_arrays else None
@@ -309,7 +306,8 @@ def extract_clumps(
         spread_groom = gather(spread, dg.curve_rank)
         sizes_device = clump_sizes(label_groom, clump_count)
         # every result the host needs comes back in one read
-        wanted = [guide_points, width, radius, sizes_device]
+        guide_reads = selected.host_reads() if params.mode == "select" else [guide_local]
+        wanted = [width, radius, sizes_device, *guide_reads]
         if device_arrays:
             wanted.append(_mean_and_max(spread_groom))
         else:
@@ -319,17 +317,30 @@ def extract_clumps(
             if params.mode == "select":
                 wanted.append(guideid)
         host = read_together(*wanted)
-        guide_points_host, width_host, radius_host, sizes = host[:4]
+        width_host, radius_host, sizes = host[:3]
+        guide_host = host[3 : 3 + len(guide_reads)]
+        rest = host[3 + len(guide_reads):]
         if device_arrays:
-            spread_mean, spread_max = host[4].tolist()
+            spread_mean, spread_max = rest[0].tolist()
         else:
-            spread_host = host[4]
+            spread_host = rest[0]
             spread_mean, spread_max = float(spread_host.mean()), float(spread_host.max())
             if label_host is None:
-                label_host = host[5]
-            guideid = host[-1] if params.mode == "select" else label_host.astype(np.int32)
+                label_host = rest[1]
+            guideid = rest[-1] if params.mode == "select" else label_host.astype(np.int32)
+        if params.mode == "select":
+            selected = selected.finish(*guide_host)
+            guide_point_count = int(selected.groom.point_count)
+            # the width buffer holds room for the longest curves; its tail is unused
+            width_host = width_host[:guide_point_count]
+            width = width[:guide_point_count]
+            if not device_arrays:
+                is_guide = np.zeros(dg.curve_count, dtype=bool)
+                is_guide[selected.curve] = True
+        else:
+            guide_points_host = guide_host[0]
     if params.mode == "select":
-        guides = selected.with_points(guide_points_host).groom
+        guides = selected.groom
     else:
         guides = Groom((guide_points_host.astype(np.float64) + dg.origin).astype(np.float32),
                        np.full(clump_count, params.guide_points, np.int32),

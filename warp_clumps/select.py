@@ -65,59 +65,79 @@ def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled:
 class SelectedGuides:
     """The selected guide curves.
 
+    The guide points are gathered on the device into buffers sized for the ``K`` longest curves
+    of the groom (a bound known without reading the selection back); the host learns the guides'
+    curves with the caller's other results (:meth:`host_reads`) and makes the groom
+    (:meth:`finish`).
+
     Attributes:
-        groom: The guides as a host groom, with the groom's curve attributes (None until
-            :meth:`with_points` when ``selected_guides(..., points_on_host=False)``).
-        curve: int32 ``[K]`` on the host: each guide's curve index in the groom.
-        points: ``[guide points]`` wp.vec3 on the device, local coordinates.
+        groom: The guides as a host groom, with the groom's attributes (None until :meth:`finish`).
+        curve: int32 ``[K]`` on the host: each guide's curve index in the groom (None until
+            :meth:`finish`).
+        points: wp.vec3 on the device, local coordinates: guide ``k``'s points from ``offsets[k]``
+            (the buffer's tail past ``offsets[K]`` is unused).
         offsets: int32 ``[K + 1]`` on the device, the guides' curve offsets.
-        scene_points: ``[guide points]`` wp.vec3 on the device, scene coordinates.
-        counts: int32 ``[K]`` on the host, the guides' vertex counts.
+        scene_points: As ``points``, scene coordinates (a groom handed over in device memory only;
+            a host groom's own points serve, bit for bit, and are not read back).
+        counts: int32 ``[K]`` on the host, the guides' vertex counts (None until :meth:`finish`).
         device_groom: The device groom they were selected from.
+        curve_device: int32 ``[K]`` on the device, the guides' curve indices.
+        counts_device: int32 ``[K]`` on the device, the guides' vertex counts.
     """
 
     groom: Groom | None
-    curve: np.ndarray
+    curve: np.ndarray | None
     points: wp.array
     offsets: wp.array
-    scene_points: wp.array
-    counts: np.ndarray
+    scene_points: wp.array | None
+    counts: np.ndarray | None
     device_groom: DeviceGroom
+    curve_device: wp.array
+    counts_device: wp.array
 
-    def with_points(self, scene_host: np.ndarray) -> SelectedGuides:
-        """This selection with its host groom, from ``scene_points`` read back (``[guide points, 3]``)."""
+    def host_reads(self) -> list[wp.array]:
+        """The device arrays :meth:`finish` needs on the host, in its order."""
+        if self.device_groom.groom is not None:
+            return [self.curve_device]
+        return [self.curve_device, self.counts_device, self.scene_points]
+
+    def finish(self, *host: np.ndarray) -> SelectedGuides:
+        """This selection with its host groom, from the arrays of :meth:`host_reads` read back."""
         dg = self.device_groom
-        scene_host = np.ascontiguousarray(scene_host, dtype=np.float32).reshape(-1, 3)
-        offsets = np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int32)
+        curve = np.asarray(host[0], dtype=np.int32)
         if dg.groom is not None:
-            guides = dg.groom._subset(self.curve, offsets, scene_host, None)
+            counts = dg.groom.curve_vertex_counts[curve].astype(np.int32)
+            offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int32)
+            point_index = dg.groom._subset_point_index(curve, offsets)
+            guides = dg.groom._subset(curve, offsets, dg.groom.points[point_index], point_index)
         else:
-            guides = Groom(scene_host, self.counts,
-                           curve_attributes={k: v[self.curve] for k, v in dg.curve_attributes.items()})
-        return replace(self, groom=guides)
+            counts = np.asarray(host[1], dtype=np.int32)
+            total = int(counts.sum(dtype=np.int64))
+            scene_host = np.ascontiguousarray(host[2], dtype=np.float32).reshape(-1, 3)[:total]
+            guides = Groom(scene_host, counts, curve_attributes={k: v[curve] for k, v in dg.curve_attributes.items()})
+        return replace(self, groom=guides, curve=curve, counts=counts)
 
 
 def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool = True) -> SelectedGuides:
     """The guide curves ``guide_curve`` (groom curve indices, one per clump) as a groom, its points
-    copied on the device, so bit for bit the groom's; see :class:`SelectedGuides`. With
-    ``points_on_host=False`` the points stay on the device (``scene_points``) for the caller to
-    read with its other results and pass to :meth:`SelectedGuides.with_points`."""
-    groom = dg.groom
-    if groom is not None:
-        source = guide_curve.numpy()
-        counts = groom.curve_vertex_counts[source]
-    else:  # a groom handed over in device memory: the guides' vertex counts from its offsets
-        device_counts = wp.empty(guide_curve.shape[0], dtype=wp.int32, device=dg.device)
-        wp.launch(select_kernels.curve_lengths_in_points, dim=guide_curve.shape[0],
-                  inputs=[dg.curve_offsets, guide_curve], outputs=[device_counts], device=dg.device)
-        source, counts = read_together(guide_curve, device_counts)
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    guide_offsets = wp.array(offsets, dtype=wp.int32, device=dg.device)
-    local = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
-    scene = wp.empty(int(offsets[-1]), dtype=wp.vec3, device=dg.device)
+    copied on the device, so bit for bit the groom's; see :class:`SelectedGuides`. Nothing is read
+    back to size them. With ``points_on_host=False`` the caller reads :meth:`SelectedGuides.host_reads`
+    with its other results and passes them to :meth:`SelectedGuides.finish`."""
+    device = dg.device
+    k = guide_curve.shape[0]
+    counts = wp.empty(k, dtype=wp.int32, device=device)
+    offsets = wp.zeros(k + 1, dtype=wp.int32, device=device)
+    if k:
+        wp.launch(select_kernels.curve_lengths_in_points, dim=k, inputs=[dg.curve_offsets, guide_curve],
+                  outputs=[counts], device=device)
+        wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+    bound = dg.guide_point_bound(k)
+    local = wp.empty(bound, dtype=wp.vec3, device=device)
+    scene = wp.empty(bound, dtype=wp.vec3, device=device) if dg.groom is None else None
     for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):
-        wp.launch(select_kernels.gather_curves, dim=guide_curve.shape[0],
-                  inputs=[dg.points, origin, dg.curve_offsets, guide_curve, guide_offsets], outputs=[out],
-                  device=dg.device)
-    selected = SelectedGuides(None, source, local, guide_offsets, scene, np.asarray(counts, dtype=np.int32), dg)
-    return selected.with_points(scene.numpy()) if points_on_host else selected
+        if out is not None and k:
+            wp.launch(select_kernels.gather_curves, dim=k,
+                      inputs=[dg.points, origin, dg.curve_offsets, guide_curve, offsets], outputs=[out],
+                      device=device)
+    selected = SelectedGuides(None, None, local, offsets, scene, None, dg, guide_curve, counts)
+    return selected.finish(*read_together(*selected.host_reads())) if points_on_host else selected
