@@ -5,6 +5,9 @@ Clumps are numbered ``0..K0-1`` once (the starting partition) and keep those ids
 points at the clump it joined through ``parent``. Every decision compares integers: an edge's cost
 is quantised into the high half of an int64 key whose low half is the edge's index, so both ends of
 an edge see the same key and ties go to the lower index.
+
+Kernels over edges take the edge count on the device (``edge_total``) and walk it in a grid stride
+(``stride`` threads), so the host launches them without reading how many edges a graph has.
 """
 
 import warp as wp
@@ -207,8 +210,24 @@ def same_slice_distance(
     return total / (float(n - first) * wp.max(wp.max(longest[a], longest[b]), 1.0e-30))
 
 
+@wp.func
+def same_slice_costs_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    cost: wp.array(dtype=wp.float32),
+):
+    cost[e] = same_slice_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start)
+
+
 @wp.kernel
 def same_slice_costs(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
@@ -219,8 +238,8 @@ def same_slice_costs(
     cost: wp.array(dtype=wp.float32),
 ):
     """Edge costs judged slice to slice (the first round over single curves)."""
-    e = wp.tid()
-    cost[e] = same_slice_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start)
+    for e in range(wp.tid(), edge_total[0], stride):
+        same_slice_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, cost)
 
 
 @wp.kernel
@@ -263,6 +282,14 @@ def relabel_edge_keys(
     b = parent[edge_v[e]]
     if a != b:
         keys[e] = pair_key(a, b)
+
+
+@wp.kernel
+def edge_total_from_scan(head_scan: wp.array(dtype=wp.int32), key_count: int, edge_total: wp.array(dtype=wp.int32)):
+    """The edge count, kept on the device: the inclusive scan's last value (0 for no keys)."""
+    edge_total[0] = 0
+    if key_count > 0:
+        edge_total[0] = head_scan[key_count - 1]
 
 
 @wp.kernel
@@ -339,16 +366,68 @@ def mark_edge_ends(edge_u: wp.array(dtype=wp.int32), edge_v: wp.array(dtype=wp.i
         has_edge[edge_v[e]] = 1
 
 
-@wp.kernel
-def carry_costs(edge_source: wp.array(dtype=wp.int32), previous_cost: wp.array(dtype=wp.float32),
-                cost: wp.array(dtype=wp.float32)):
-    """After a sorted rebuild: each edge starts from the cost of the edge it came from."""
-    e = wp.tid()
+@wp.func
+def carry_costs_at(
+    e: int,
+    edge_source: wp.array(dtype=wp.int32),
+    previous_cost: wp.array(dtype=wp.float32),
+    cost: wp.array(dtype=wp.float32),
+):
     cost[e] = previous_cost[edge_source[e]]
 
 
 @wp.kernel
+def carry_costs(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
+    edge_source: wp.array(dtype=wp.int32),
+    previous_cost: wp.array(dtype=wp.float32),
+    cost: wp.array(dtype=wp.float32),
+):
+    """After a sorted rebuild: each edge starts from the cost of the edge it came from."""
+    for e in range(wp.tid(), edge_total[0], stride):
+        carry_costs_at(e, edge_source, previous_cost, cost)
+
+
+@wp.func
+def edge_costs_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    changed: wp.array(dtype=wp.int32),
+    all_changed: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    small_below: int,
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
+        return
+    if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
+        d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+        if ward != 0:
+            na = float(size[a])
+            nb = float(size[b])
+            d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+        cost[e] = d
+    wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+
+
+@wp.kernel
 def edge_costs(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
@@ -373,21 +452,9 @@ def edge_costs(
     clumps of even spread, as k-means does. With ``small_below`` > 0 (minimum-size rounds, where
     only clumps under that size propose), edges between two clumps of that size or more are not
     costed: no round reads them before the graph is rebuilt."""
-    e = wp.tid()
-    a = edge_u[e]
-    if a < 0:
-        return
-    b = edge_v[e]
-    if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
-        return
-    if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
-        if ward != 0:
-            na = float(size[a])
-            nb = float(size[b])
-            d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
-        cost[e] = d
-    wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+    for e in range(wp.tid(), edge_total[0], stride):
+        edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed, size,
+                      ward, full_extent, small_below, cost, lowest)
 
 
 @wp.func
@@ -407,8 +474,9 @@ def propose_within_guard(a: int, b: int, d: float, size: wp.array(dtype=wp.int32
         wp.atomic_min(best, b, pack_partner_key(d, b, a))
 
 
-@wp.kernel
-def propose_merges(
+@wp.func
+def propose_merges_at(
+    e: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -418,14 +486,8 @@ def propose_merges(
     min_size: int,
     level: float,
     spread_bound: float,
-    # outputs
     best: wp.array(dtype=wp.int64),
 ):
-    """Every clump's cheapest eligible edge. Mode 0 (minimum size): a clump under ``min_size``
-    proposes along any edge. Mode 2 (minimum size, pairing first): along edges between two clumps
-    under ``min_size`` only. Mode 1 (agglomeration): both ends propose along edges costing at most
-    ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
-    e = wp.tid()
     a = edge_u[e]
     if a < 0:
         return
@@ -444,6 +506,30 @@ def propose_merges(
         return
     if not (d > level):
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
+
+
+@wp.kernel
+def propose_merges(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    mode: int,
+    min_size: int,
+    level: float,
+    spread_bound: float,
+    # outputs
+    best: wp.array(dtype=wp.int64),
+):
+    """Every clump's cheapest eligible edge. Mode 0 (minimum size): a clump under ``min_size``
+    proposes along any edge. Mode 2 (minimum size, pairing first): along edges between two clumps
+    under ``min_size`` only. Mode 1 (agglomeration): both ends propose along edges costing at most
+    ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
+    for e in range(wp.tid(), edge_total[0], stride):
+        propose_merges_at(e, edge_u, edge_v, cost, size, spread, mode, min_size, level, spread_bound, best)
 
 
 @wp.func
@@ -817,8 +903,32 @@ def fill_int32(values: wp.array(dtype=wp.int32), value: int):
     values[wp.tid()] = value
 
 
+@wp.func
+def propose_merges_at_rung_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    rung_q: wp.array(dtype=wp.int64),
+    level: wp.array(dtype=wp.int32),
+    spread_bound: float,
+    best: wp.array(dtype=wp.int64),
+):
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    d = cost[e]
+    if not (quantize_cost(d) > rung_q[level[0]]):
+        propose_within_guard(a, b, d, size, spread, spread_bound, best)
+
+
 @wp.kernel
 def propose_merges_at_rung(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -832,14 +942,8 @@ def propose_merges_at_rung(
 ):
     """Mode 1 of :func:`propose_merges` with the level read on the device: an edge is eligible when
     its quantised cost is at most the current rung's."""
-    e = wp.tid()
-    a = edge_u[e]
-    if a < 0:
-        return
-    b = edge_v[e]
-    d = cost[e]
-    if not (quantize_cost(d) > rung_q[level[0]]):
-        propose_within_guard(a, b, d, size, spread, spread_bound, best)
+    for e in range(wp.tid(), edge_total[0], stride):
+        propose_merges_at_rung_at(e, edge_u, edge_v, cost, size, spread, rung_q, level, spread_bound, best)
 
 
 @wp.kernel
@@ -873,8 +977,9 @@ def pair_slot(key: wp.int64, mask: int) -> int:
     return int(h >> wp.uint64(32)) & mask
 
 
-@wp.kernel
-def relabel_and_claim_pairs(
+@wp.func
+def relabel_and_claim_pairs_at(
+    e: int,
     parent: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
     edge_u: wp.array(dtype=wp.int32),
@@ -883,11 +988,6 @@ def relabel_and_claim_pairs(
     table_owner: wp.array(dtype=wp.int32),
     edge_slot: wp.array(dtype=wp.int32),
 ):
-    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1). Every live
-    edge with an end that changed this round (only those can have become duplicates) finds its
-    pair's slot in the open-addressed pair table, and the lowest such edge owns it. The table
-    holds at least twice the edges, so probing ends."""
-    e = wp.tid()
     edge_slot[e] = -1
     u0 = edge_u[e]
     if u0 < 0:
@@ -917,15 +1017,33 @@ def relabel_and_claim_pairs(
 
 
 @wp.kernel
-def drop_duplicate_edges(
+def relabel_and_claim_pairs(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
+    parent: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+):
+    """Edges after a round's merges, in place: an edge whose ends merged is dead (-1). Every live
+    edge with an end that changed this round (only those can have become duplicates) finds its
+    pair's slot in the open-addressed pair table, and the lowest such edge owns it. The table
+    holds at least twice the edges, so probing ends."""
+    for e in range(wp.tid(), edge_total[0], stride):
+        relabel_and_claim_pairs_at(e, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
+
+
+@wp.func
+def drop_duplicate_edges_at(
+    e: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     table_owner: wp.array(dtype=wp.int32),
     edge_slot: wp.array(dtype=wp.int32),
 ):
-    """Of the edges of one clump pair, all but the lowest die (they carry the same cost, so this
-    changes no decision: the lowest is the one every proposal along the pair would pick)."""
-    e = wp.tid()
     slot = edge_slot[e]
     if slot >= 0 and table_owner[slot] != e:
         edge_u[e] = -1
@@ -933,14 +1051,45 @@ def drop_duplicate_edges(
 
 
 @wp.kernel
-def release_pair_slots(edge_slot: wp.array(dtype=wp.int32), table_key: wp.array(dtype=wp.int64),
-                       table_owner: wp.array(dtype=wp.int32)):
-    """Empty the slots this round used (every edge of a pair writes the same values), so the table
-    is clean for the next round without a pass over all of it."""
-    slot = edge_slot[wp.tid()]
+def drop_duplicate_edges(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+):
+    """Of the edges of one clump pair, all but the lowest die (they carry the same cost, so this
+    changes no decision: the lowest is the one every proposal along the pair would pick)."""
+    for e in range(wp.tid(), edge_total[0], stride):
+        drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
+
+
+@wp.func
+def release_pair_slots_at(
+    e: int,
+    edge_slot: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+):
+    slot = edge_slot[e]
     if slot >= 0:
         table_key[slot] = NO_KEY
         table_owner[slot] = 2147483647
+
+
+@wp.kernel
+def release_pair_slots(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
+    edge_slot: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+):
+    """Empty the slots this round used (every edge of a pair writes the same values), so the table
+    is clean for the next round without a pass over all of it."""
+    for e in range(wp.tid(), edge_total[0], stride):
+        release_pair_slots_at(e, edge_slot, table_key, table_owner)
 
 
 @wp.kernel
@@ -952,8 +1101,30 @@ def gather_loop_status(live: wp.array(dtype=wp.int32), rounds: wp.array(dtype=wp
     status[2] = level[0]
 
 
+@wp.func
+def propose_budget_merges_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    rung: wp.array(dtype=wp.float32),
+    level: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
+):
+    a = edge_u[e]
+    if a < 0:
+        return
+    d = cost[e]
+    if not (d > rung[level[0]]):
+        propose_within_guard(a, edge_v[e], d, size, spread, 3.4e38, best)
+
+
 @wp.kernel
 def propose_budget_merges(
+    edge_total: wp.array(dtype=wp.int32),
+    stride: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -966,13 +1137,8 @@ def propose_budget_merges(
 ):
     """Mode 1 of :func:`propose_merges` with no guard and the level read on the device: both ends
     propose along edges costing at most the current rung."""
-    e = wp.tid()
-    a = edge_u[e]
-    if a < 0:
-        return
-    d = cost[e]
-    if not (d > rung[level[0]]):
-        propose_within_guard(a, edge_v[e], d, size, spread, 3.4e38, best)
+    for e in range(wp.tid(), edge_total[0], stride):
+        propose_budget_merges_at(e, edge_u, edge_v, cost, size, spread, rung, level, best)
 
 
 @wp.func

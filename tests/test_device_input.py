@@ -270,22 +270,43 @@ def test_counter_counts_launches_and_reads():
 
 
 def test_reads_and_launches_of_one_warm_call(record_property):
-    """The number of host reads and launches of one warm call on a 2k-curve groom, for the report
-    (printed with ``-s``); only that the counter sees them is asserted, not how many."""
-    g = synthetic.head_hair(2000, seed=1).groom
-    resident = wc.upload_groom(g)
+    """One warm call on a resident groom reads back to the host at most 3 times, whatever the groom's
+    size and the loops' rounds: the minimum-size rounds' end (it sizes the second clump graph),
+    the merge rounds' end (the clump count) and every result together. So in both modes, with the
+    results on the host or on the device, at 2k and 20k curves; the counts and launches are
+    printed with ``-s``."""
     counts = {}
-    for device_arrays in (False, True):
-        wc.extract_clumps(resident, device_arrays=device_arrays)  # warm: kernels compiled, caches made
-        with count_device_work() as work:
-            wc.extract_clumps(resident, device_arrays=device_arrays)
-        counts[device_arrays] = work
-        assert 0 < work.reads < 10_000 and 0 < work.launches < 100_000
-        assert sum(work.read_sites.values()) == work.reads and sum(work.kernels.values()) == work.launches
-        record_property(f"device_arrays={device_arrays}", work.summary())
-        print(f"\n2000 curves, warm, device_arrays={device_arrays}: {work.summary()}")
+    for curves in (2000, 20000):
+        resident = wc.upload_groom(synthetic.head_hair(curves, seed=1).groom)
+        for mode in ("select", "generate"):
+            for device_arrays in (False, True):
+                wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)  # warm: kernels, kept data
+                with count_device_work() as work:
+                    result = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
+                assert result.clump_count > curves // 100
+                counts[curves, mode, device_arrays] = work
+                assert work.reads <= 3, (curves, mode, device_arrays, work.read_sites)
+                assert sum(work.read_sites.values()) == work.reads and sum(work.kernels.values()) == work.launches
+                record_property(f"{curves} {mode} device_arrays={device_arrays}", work.summary())
+                print(f"\n{curves} curves, {mode}, warm, device_arrays={device_arrays}: {work.summary()}")
     # keeping the results on the device reads fewer bytes: nothing per curve comes back after the clustering
-    assert counts[True].read_bytes < counts[False].read_bytes
+    assert counts[2000, "select", True].read_bytes < counts[2000, "select", False].read_bytes
+
+
+def test_a_groom_in_device_memory_reads_as_few_times_when_warm():
+    g = synthetic.head_hair(2000, seed=2).groom
+    points = wp.array(g.points, dtype=wp.vec3)
+    resident = wc.upload_groom(points, curve_offsets=wp.array(g.curve_offsets, dtype=wp.int32))
+    want = wc.extract_clumps(g)
+    first = wc.extract_clumps(resident)
+    with count_device_work() as work:
+        again = wc.extract_clumps(resident)
+    assert work.reads <= 3, work.read_sites
+    for result in (first, again):
+        np.testing.assert_array_equal(result.clumpid, want.clumpid)
+        np.testing.assert_array_equal(result.guides.points, want.guides.points)
+        np.testing.assert_array_equal(result.guides.curve_vertex_counts, want.guides.curve_vertex_counts)
+        np.testing.assert_array_equal(result.clump_width, want.clump_width)
 
 
 def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, host_results):

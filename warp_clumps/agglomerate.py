@@ -61,6 +61,29 @@ _ROUNDS_PER_REBUILD = 16
 
 
 @dataclass
+class PairTable:
+    """The open-addressed table of clump pairs that relabels edges in place between sorted rebuilds
+    (see :meth:`ClumpGraph._relabel_in_place`), with each edge's claimed slot. Every round releases
+    the slots it claimed, so a table is clean between rounds and serves the later graphs of a call
+    (their edges are clump pairs of the same root-neighbour slots, so no more than the first's)."""
+
+    key: wp.array
+    owner: wp.array
+    edge_slot: wp.array
+
+    @staticmethod
+    def for_edges(edges: int, slots: int, device) -> PairTable:
+        """A clean table holding at least twice ``edges`` edges, and ``slots`` edge slots."""
+        size = 1 << max(4, (2 * edges - 1).bit_length())
+        return PairTable(wp.full(size, _NO_KEY, dtype=wp.int64, device=device),
+                         wp.full(size, 2147483647, dtype=wp.int32, device=device),
+                         wp.empty(max(slots, 1), dtype=wp.int32, device=device))
+
+    def fits(self, edges: int, slots: int) -> bool:
+        return self.key.shape[0] >= 2 * edges and self.edge_slot.shape[0] >= slots
+
+
+@dataclass
 class Agglomeration:
     """What the agglomeration did.
 
@@ -130,7 +153,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         # the rounds counted their hooks, so the clumps left are known without a read
         label, clump_count = dense_labels(graph.final_label(), graph.live)
         graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
-                           core=graph.core)
+                           core=graph.core, pair_table=graph.pair_table)
     if target is None:
         graph.exact_spreads()
         rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
@@ -365,11 +388,16 @@ class ClumpGraph:
             curves, needs only each curve's nearest); every later one is in full.
         core: int32 ``[C]``, 1 for curves that count in their clump's centroid (default all);
             attached curves (see :meth:`enforce_min_size`) are 0.
+        pair_table: A clean :class:`PairTable` of an earlier graph of the call, reused when it fits.
+
+    The edge count stays on the device (``edge_total``): kernels over edges walk it in a grid
+    stride of ``edge_threads`` threads, so building a graph reads nothing back. The host reads it
+    (:attr:`edge_count`) only on the host-driven paths (isolated clumps, a budget's rounds).
     """
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                  sliced, curve_length: wp.array, sample_start: float, window: int = 3,
-                 nearest_only: bool = False, core: wp.array | None = None):
+                 nearest_only: bool = False, core: wp.array | None = None, pair_table: PairTable | None = None):
         device = dg.device
         self.device = device
         self.dg = dg
@@ -434,11 +462,14 @@ class ClumpGraph:
         self.nearest_only = nearest_only
         # Ward-weighted costs (a budget's merges): set before the merge rounds
         self.ward = False
-        self.edge_count = 0
+        # the edge count on the device, the host's copy once read (None: not read), the upper
+        # bound the last rebuild knew, and the threads of a launch over edges
+        self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
+        self._edge_count: int | None = 0
+        self.edge_bound = 0
+        self.edge_threads = 0
         # the pair table of in-place relabelling, allocated before the first captured loop uses it
-        self.pair_table_key = None
-        self.pair_table_owner = None
-        self.edge_slot = None
+        self.pair_table = pair_table
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
         self.key_values.zero_()
@@ -459,33 +490,51 @@ class ClumpGraph:
         wp.launch(ak.flag_unique_keys, dim=key_count, inputs=[self.keys, key_count, head], device=device)
         scan = self.head_scan[:key_count]
         wp.utils.array_scan(head, scan, inclusive=True)
-        self.edge_count = int(scan[key_count - 1 : key_count].numpy()[0]) if key_count else 0
+        wp.launch(ak.edge_total_from_scan, dim=1, inputs=[self.head_scan, key_count, self.edge_total], device=device)
+        self._edge_count = None if key_count else 0
+        self.edge_bound = key_count
+        # enough threads to keep a GPU busy, few enough that a graph with far fewer edges than
+        # key slots (after the minimum-size rounds: ~70x at 20k curves) does not launch a thread per slot
+        self.edge_threads = min(key_count, max(4 * self.count, 256))
         wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
                   outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
-        if self.edge_count and not self.all_changed:
+        if key_count and not self.all_changed:
             wp.copy(self.previous_cost, self.cost, count=key_count)
-            wp.launch(ak.carry_costs, dim=self.edge_count, inputs=[self.edge_source, self.previous_cost, self.cost],
+            wp.launch(ak.carry_costs, dim=self.edge_threads,
+                      inputs=[self.edge_total, self.edge_threads, self.edge_source, self.previous_cost, self.cost],
                       device=device)
         self._cost_edges()
 
+    @property
+    def edge_count(self) -> int:
+        """The graph's edges, read from the device on first use after a rebuild (host-driven paths)."""
+        if self._edge_count is None:
+            self._edge_count = int(self.edge_total.numpy()[0])
+            self.edge_threads = self._edge_count
+        return self._edge_count
+
+    def _edge_inputs(self) -> list:
+        """The leading inputs of a kernel over edges: the device count and the grid stride."""
+        return [self.edge_total, self.edge_threads]
+
     def _cost_edges(self) -> None:
         self.lowest.fill_(_NO_KEY)
-        if self.edge_count and self.nearest_only and self.all_changed:
+        if self.nearest_only and self.all_changed:
             # the first graph, every curve alone: its first round needs only each curve's nearest,
             # judged slice to slice (an upper bound of the full cost, a tenth of its work)
-            wp.launch(ak.same_slice_costs, dim=self.edge_count,
-                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start],
+            wp.launch(ak.same_slice_costs, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
+                              self.sample_start],
                       outputs=[self.cost], device=self.device)
             # inexact costs must not be carried: the next costing recomputes every edge
             self.nearest_only = False
             self.changed.fill_(1)
             return
-        if self.edge_count:
-            wp.launch(ak.edge_costs, dim=self.edge_count,
-                      inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                              self.window, self.changed, int(self.all_changed), self.size, int(self.ward),
-                              int(self.ward), self.small_below],
-                      outputs=[self.cost, self.lowest], device=self.device)
+        wp.launch(ak.edge_costs, dim=self.edge_threads,
+                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
+                          self.sample_start, self.window, self.changed, int(self.all_changed), self.size,
+                          int(self.ward), int(self.ward), self.small_below],
+                  outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
 
@@ -511,11 +560,10 @@ class ClumpGraph:
 
     def _propose(self, mode: int, min_size: int, level: float, spread_bound: float) -> None:
         self.best.fill_(_NO_KEY)
-        if self.edge_count:
-            wp.launch(ak.propose_merges, dim=self.edge_count,
-                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, mode, int(min_size),
-                              float(level), float(spread_bound)],
-                      outputs=[self.best], device=self.device)
+        wp.launch(ak.propose_merges, dim=self.edge_threads,
+                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread, mode,
+                          int(min_size), float(level), float(spread_bound)],
+                  outputs=[self.best], device=self.device)
 
     def _hook(self, mode: int, key_cutoff: int, min_size: int = 0, read: bool = True) -> tuple[int, int, int]:
         """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs,
@@ -562,8 +610,8 @@ class ClumpGraph:
         n = self.edge_count
         self.applied += 1
         if n and mode == 1 and self.applied % _ROUNDS_PER_REBUILD != 0:
-            self._allocate_pair_table(n)
-            self._relabel_in_place(n)
+            self._allocate_pair_table()
+            self._relabel_in_place()
             self._cost_edges()
             return
         if n:
@@ -576,41 +624,43 @@ class ClumpGraph:
         wp.launch(ak.start_round, dim=self.count, inputs=[self.parent],
                   outputs=[self.best, self.parent_before, self.counts, self.lowest], device=self.device)
 
-    def _fold_and_recost(self, mode: int, n: int) -> None:
+    def _fold_and_recost(self, mode: int) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
-        first ``n`` edges in place, recost those whose ends changed (Ward-weighted over each whole
+        edges in place, recost those whose ends changed (Ward-weighted over each whole
         path in a budget; in minimum-size rounds only edges with an end under the minimum) and
         clear the changed flags. Kernel launches only, so it can be captured."""
         self._fold_hooked(mode)
-        self._relabel_in_place(n)
-        wp.launch(ak.edge_costs, dim=n,
-                  inputs=[self.edge_u, self.edge_v, self.centroid, self.reach, self.longest, self.sample_start,
-                          self.window, self.changed, 0, self.size, int(self.ward), int(self.ward), self.small_below],
+        self._relabel_in_place()
+        wp.launch(ak.edge_costs, dim=self.edge_threads,
+                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
+                          self.sample_start, self.window, self.changed, 0, self.size, int(self.ward), int(self.ward),
+                          self.small_below],
                   outputs=[self.cost, self.lowest], device=self.device)
         wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=self.device)
 
-    def _allocate_pair_table(self, n: int) -> None:
-        """The pair table of :meth:`_relabel_in_place` for up to ``n`` edges (before any capture)."""
-        size = 1 << max(4, (2 * n - 1).bit_length())
-        if self.pair_table_key is None or self.pair_table_key.shape[0] < size:
-            self.pair_table_key = wp.full(size, _NO_KEY, dtype=wp.int64, device=self.device)
-            self.pair_table_owner = wp.full(size, 2147483647, dtype=wp.int32, device=self.device)
-            self.edge_slot = wp.empty(self.capacity, dtype=wp.int32, device=self.device)
+    def _allocate_pair_table(self) -> None:
+        """The pair table of :meth:`_relabel_in_place` for the graph's edges, at most its key slots
+        (before any capture; an earlier graph's table is reused when it fits)."""
+        edges = self.edge_bound if self._edge_count is None else self._edge_count
+        if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
+            self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
-    def _relabel_in_place(self, n: int) -> None:
-        """Relabel the first ``n`` edges after a round's merges without a sorted rebuild: merged
-        pairs die and, of the edges that became one pair, the lowest is kept (a hash table over
-        clump pairs), so no pair is costed twice. Kernel launches only, so it can be captured once
+    def _relabel_in_place(self) -> None:
+        """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
+        of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
+        pair is costed twice. Kernel launches only, so it can be captured once
         :meth:`_allocate_pair_table` has run."""
         device = self.device
-        slot = self.edge_slot[:n]
-        wp.launch(ak.relabel_and_claim_pairs, dim=n,
-                  inputs=[self.parent, self.changed, self.edge_u, self.edge_v, self.pair_table_key,
-                          self.pair_table_owner, slot], device=device)
-        wp.launch(ak.drop_duplicate_edges, dim=n, inputs=[self.edge_u, self.edge_v, self.pair_table_owner, slot],
+        table = self.pair_table
+        dim = self.edge_threads
+        wp.launch(ak.relabel_and_claim_pairs, dim=dim,
+                  inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
+                          table.owner, table.edge_slot], device=device)
+        wp.launch(ak.drop_duplicate_edges, dim=dim,
+                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
                   device=device)
-        wp.launch(ak.release_pair_slots, dim=n, inputs=[slot, self.pair_table_key, self.pair_table_owner],
-                  device=device)
+        wp.launch(ak.release_pair_slots, dim=dim,
+                  inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
 
     def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
                          progress: ProgressCallback = None) -> int:
@@ -662,13 +712,12 @@ class ClumpGraph:
         and the host reads once at the end. Small clumps that the root neighbours leave isolated,
         which the loop cannot give edges, are finished by :meth:`enforce_min_size`. Returns the
         rounds."""
-        if self.live <= 1 or min_size <= 1 or self.edge_count == 0:
+        if self.live <= 1 or min_size <= 1 or self._edge_count == 0:
             return self.enforce_min_size(min_size, attach_cost, pair_first=pair_first, progress=progress)
         device = self.device
         self.min_size = int(min_size)
         self.attach_cost = float(attach_cost)
         self.small_below = self.min_size
-        n = self.edge_count
         k0 = self.count
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
         rounds = wp.zeros(1, dtype=wp.int32, device=device)
@@ -677,20 +726,20 @@ class ClumpGraph:
         paired = wp.zeros(1, dtype=wp.int32, device=device)
 
         def propose_and_hook(mode: int):
-            wp.launch(ak.propose_merges, dim=n,
-                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, 2 if mode == 1 else 0,
-                              self.min_size, 0.0, 0.0], outputs=[self.best], device=device)
+            wp.launch(ak.propose_merges, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                              2 if mode == 1 else 0, self.min_size, 0.0, 0.0], outputs=[self.best], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, mode, wp.int64(_NO_KEY), 0 if mode == 1 else self.min_size],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
 
         def fold_and_recost():
-            self._fold_and_recost(0, n)
+            self._fold_and_recost(0)
 
         def join_round():
             self._start_round()
             propose_and_hook(0)
-            self._fold_and_recost(0, n)
+            self._fold_and_recost(0)
 
         def round_body():
             if pair_first:
@@ -705,7 +754,7 @@ class ClumpGraph:
             wp.launch(ak.finish_min_size_round, dim=1, inputs=[self.counts, live, rounds, _MAX_ROUNDS, go, status],
                       device=device)
 
-        self._allocate_pair_table(n)
+        self._allocate_pair_table()
         report(progress, "min size", 0.0)
         start = self.live
 
@@ -771,7 +820,7 @@ class ClumpGraph:
             last.zero_()
             wp.launch(ak.fill_int32, dim=1, inputs=[rounds_d, rounds], device=device)
             if n:
-                self._allocate_pair_table(n)
+                self._allocate_pair_table()
                 wp.launch(ak.start_budget_rounds, dim=1, inputs=[self.lowest, rung_q, live, target, level, go],
                           device=device)
             else:
@@ -779,8 +828,9 @@ class ClumpGraph:
 
             def round_body():
                 self._start_round()
-                wp.launch(ak.propose_budget_merges, dim=n,
-                          inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, rung_f, level],
+                wp.launch(ak.propose_budget_merges, dim=self.edge_threads,
+                          inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                                  rung_f, level],
                           outputs=[self.best], device=device)
                 wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, 1, wp.int64(-1), 0],
                           outputs=[self.parent, self.mutual_key, self.counts], device=device)
@@ -788,7 +838,7 @@ class ClumpGraph:
                           device=device)
                 wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, cutoff],
                           outputs=[self.parent, self.mutual_key, self.counts], device=device)
-                self._fold_and_recost(1, n)
+                self._fold_and_recost(1)
                 wp.launch(ak.end_budget_round, dim=1, inputs=[self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
                                                               last],
                           outputs=[live, rounds_d, level, go, status], device=device)
@@ -847,7 +897,7 @@ class ClumpGraph:
         # one rung past the largest quantised cost (214.7 curve lengths) admits every edge: higher
         # thresholds decide the same
         k_high = min(k_high, math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1)
-        if k_high < k_low or self.live <= 1 or self.edge_count == 0:
+        if k_high < k_low or self.live <= 1 or self._edge_count == 0:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
         # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
@@ -858,7 +908,6 @@ class ClumpGraph:
         live = wp.array(np.array([self.live], dtype=np.int32), device=device)
         go = wp.zeros(1, dtype=wp.int32, device=device)
         status = wp.zeros(3, dtype=wp.int32, device=device)
-        n = self.edge_count
         k0 = self.count
 
         def choose():
@@ -867,17 +916,17 @@ class ClumpGraph:
 
         def round_body():
             self._start_round()
-            wp.launch(ak.propose_merges_at_rung, dim=n,
-                      inputs=[self.edge_u, self.edge_v, self.cost, self.size, self.spread, rung_q, level,
-                              float(spread_bound)], outputs=[self.best], device=device)
+            wp.launch(ak.propose_merges_at_rung, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                              rung_q, level, float(spread_bound)], outputs=[self.best], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
-            self._fold_and_recost(1, n)
+            self._fold_and_recost(1)
             wp.launch(ak.end_merge_round, dim=1, inputs=[self.counts, self.lowest, rung_q, _MAX_ROUNDS],
                       outputs=[live, rounds, level, go], device=device)
 
-        self._allocate_pair_table(n)
+        self._allocate_pair_table()
         choose()
         def show(values):
             report(progress, "merge", min(0.99, int(values[2]) / len(rungs)))

@@ -31,6 +31,7 @@ from .io import read_groom
 from .labels import gather
 from .params import ClumpParams
 from .progress import ProgressCallback, report
+from .readback import read_together
 from .resample import resample
 from .select import selected_guides
 from .width import measure_widths
@@ -330,7 +331,9 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
             guide_offsets = wp.array(result.guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(k, -1, dtype=wp.int32, device=dev)
         widths = measure_widths(dg, label, k, guide_local, guide_offsets, skip, params)
-        width_host, radius_host = widths.width.numpy(), widths.radius.numpy()
+        width_host, radius_host = read_together(widths.width, widths.radius)
+        # a selection's buffers hold room for the groom's longest curves; the tail is unused
+        width_host = width_host[: len(guide_points)]
     return FrameGuides(float(time), np.ascontiguousarray(guide_points, dtype=np.float32), width_host, radius_host,
                        clock.perf_counter() - started)
 

@@ -126,7 +126,9 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
               inputs=[anchor, bound, params.smoothing_iterations, float(params.smoothing_strength)],
               outputs=[guide_points],
               device=device)
-    point_attributes = split_columns(guide_attr.numpy().reshape(clump_count * bins, width), point_layout)
+    # (a groom with no float point attributes has nothing to read back)
+    attr_host = guide_attr.numpy() if width else np.zeros((clump_count, bins, 0), dtype=np.float32)
+    point_attributes = split_columns(attr_host.reshape(clump_count * bins, width), point_layout)
 
     label_host = label_groom
     other_point = {k: v for k, v in groom.point_attributes.items() if v.dtype.kind != "f"}

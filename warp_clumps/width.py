@@ -16,8 +16,9 @@ __all__ = ["ClumpWidths", "measure_widths", "distance_scale", "squared_distance_
 
 @dataclass
 class ClumpWidths:
-    """Clump width at every guide point, ``width`` float32 ``[guide points]``, and ``radius``
-    float32 ``[K]`` per clump, both on the device, scene units."""
+    """Clump width at every guide point, ``width`` float32 ``[guide points]`` (as long as the guide
+    points' buffer: past ``guide_offsets[K]`` unused), and ``radius`` float32 ``[K]`` per clump,
+    both on the device, scene units."""
 
     width: wp.array
     radius: wp.array
