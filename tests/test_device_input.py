@@ -293,6 +293,37 @@ def test_reads_and_launches_of_one_warm_call(record_property):
     assert counts[2000, "select", True].read_bytes < counts[2000, "select", False].read_bytes
 
 
+def test_a_resident_groom_replays_its_recorded_loops(monkeypatch):
+    """A later call on a resident groom with the same sizes replays the loops the first recorded
+    (no new recording) and gives the same bytes as a fresh upload; other parameters record what they
+    need and the first ones still replay; with ``capture=False`` the same decisions."""
+    g = synthetic.head_hair(3000, seed=4).groom
+    want = {th: wc.extract_clumps(g, threshold=th) for th in (0.03, 0.06)}
+    resident = wc.upload_groom(g)
+    recordings = []
+    original = wp.ScopedCapture
+
+    class Counted(original):
+        def __enter__(self):
+            recordings.append(1)
+            return super().__enter__()
+
+    monkeypatch.setattr(wp, "ScopedCapture", Counted)
+    for threshold, recorded in ((0.03, 2), (0.03, 0), (0.06, 1), (0.03, 0), (0.06, 0)):
+        recordings.clear()
+        got = wc.extract_clumps(resident, threshold=threshold)
+        assert len(recordings) == recorded, threshold
+        assert_same_result(got, want[threshold])
+    assert_same_result(wc.extract_clumps(resident, capture=False), want[0.03])
+    # a budget's graphs come from the same pool: afterwards the threshold's still match a fresh upload
+    assert_same_result(wc.extract_clumps(resident, curves_per_guide=30), wc.extract_clumps(g, curves_per_guide=30))
+    assert_same_result(wc.extract_clumps(resident, threshold=0.03), want[0.03])
+    resident.forget_derived()
+    recordings.clear()
+    assert_same_result(wc.extract_clumps(resident, threshold=0.03), want[0.03])
+    assert len(recordings) == 2
+
+
 def test_a_groom_in_device_memory_reads_as_few_times_when_warm():
     g = synthetic.head_hair(2000, seed=2).groom
     points = wp.array(g.points, dtype=wp.vec3)

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import agglomerate as ak
+from .kernels import labels as label_kernels
 from .labels import dense_labels
 from .progress import ProgressCallback, report
 
@@ -84,6 +85,36 @@ class PairTable:
 
 
 @dataclass
+class EdgeBuffers:
+    """A clump graph's edge list and the scratch of its sorted rebuilds, one slot per key. A later
+    graph of the call takes the earlier one's (its edges are dead by then: see
+    :meth:`ClumpGraph.pooled`)."""
+
+    keys: wp.array
+    key_values: wp.array
+    head: wp.array
+    head_scan: wp.array
+    edge_u: wp.array
+    edge_v: wp.array
+    cost: wp.array
+    previous_cost: wp.array
+    edge_source: wp.array
+
+    @staticmethod
+    def for_slots(slots: int, device) -> EdgeBuffers:
+        return EdgeBuffers(wp.empty(2 * slots, dtype=wp.int64, device=device),
+                           wp.zeros(2 * slots, dtype=wp.int32, device=device),
+                           *(wp.empty(slots, dtype=wp.int32, device=device) for _ in range(4)),
+                           wp.empty(slots, dtype=wp.float32, device=device),
+                           wp.empty(slots, dtype=wp.float32, device=device),
+                           wp.zeros(slots, dtype=wp.int32, device=device))
+
+    @property
+    def slots(self) -> int:
+        return self.head.shape[0]
+
+
+@dataclass
 class Agglomeration:
     """What the agglomeration did.
 
@@ -108,7 +139,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
                 spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
                 swap_share: float = 0.0,
-                capture: bool = False, progress: ProgressCallback = None) -> Agglomeration:
+                capture: bool = False, progress: ProgressCallback = None, pool: dict | None = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
     Args:
@@ -133,12 +164,15 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             graph and replay it (:meth:`ClumpGraph.settle_min_size`, :meth:`ClumpGraph.merge_rounds`);
             the same decisions either way.
         progress: Optional progress callback.
+        pool: Where the call's first two clump graphs are kept for later calls on the same groom
+            (:meth:`ClumpGraph.pooled`): a call with the same sizes reuses their buffers and replays
+            their recorded loops instead of recording them again. None: new graphs.
 
     Returns:
         An :class:`Agglomeration`.
     """
-    graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
-                       nearest_only=min_size > 1)
+    graph = ClumpGraph.pooled(pool, "first", dg, label, clump_count, neighbour_index, sliced, curve_length,
+                              sample_start, window, nearest_only=min_size > 1)
     min_rounds = graph.settle_min_size(min_size, attach_cost, pair_first=target is not None, capture=capture,
                                        progress=progress)
     if graph.nearest_only or min_rounds == 0:
@@ -152,8 +186,9 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         # then cover those, not every curve the first graph started from
         # the rounds counted their hooks, so the clumps left are known without a read
         label, clump_count = dense_labels(graph.final_label(), graph.live)
-        graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
-                           core=graph.core, pair_table=graph.pair_table)
+        graph = ClumpGraph.pooled(pool, "second", dg, label, clump_count, neighbour_index, sliced, curve_length,
+                                  sample_start, window, core=graph.core, pair_table=graph.pair_table,
+                                  edge_buffers=graph.edge_buffers)
     if target is None:
         graph.exact_spreads()
         rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
@@ -389,6 +424,8 @@ class ClumpGraph:
         core: int32 ``[C]``, 1 for curves that count in their clump's centroid (default all);
             attached curves (see :meth:`enforce_min_size`) are 0.
         pair_table: A clean :class:`PairTable` of an earlier graph of the call, reused when it fits.
+        edge_buffers: The :class:`EdgeBuffers` of an earlier graph of the call that is done with its
+            edges, reused when they have room.
 
     The edge count stays on the device (``edge_total``): kernels over edges walk it in a grid
     stride of ``edge_threads`` threads, so building a graph reads nothing back. The host reads it
@@ -397,18 +434,50 @@ class ClumpGraph:
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                  sliced, curve_length: wp.array, sample_start: float, window: int = 3,
-                 nearest_only: bool = False, core: wp.array | None = None, pair_table: PairTable | None = None):
-        device = dg.device
-        self.device = device
+                 nearest_only: bool = False, core: wp.array | None = None, pair_table: PairTable | None = None,
+                 edge_buffers: EdgeBuffers | None = None):
+        self.device = dg.device
         self.dg = dg
-        self.label = label
-        self.count = clump_count
-        self.live = clump_count
-        self.sliced = sliced
-        self.sample_start = float(sample_start)
-        self.window = int(window)
-        k0 = clump_count
-        s = sliced.samples.shape[1]
+        self.shape = self._shape_of(label, clump_count, neighbour_index, sliced, curve_length)
+        self._allocate(clump_count, label.shape[0], neighbour_index.shape, sliced.samples.shape[1], edge_buffers)
+        self.pair_table = pair_table
+        # the captured loops over these buffers, by the settings baked into their launches
+        self.recorded: dict = {}
+        self.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core)
+
+    @staticmethod
+    def _shape_of(label, clump_count, neighbour_index, sliced, curve_length) -> tuple:
+        # a pooled graph serves a call with the same sizes over the same kept trajectories
+        return (int(clump_count), label.shape[0], tuple(neighbour_index.shape), tuple(sliced.samples.shape),
+                neighbour_index.ptr, sliced.samples.ptr, curve_length.ptr)
+
+    @classmethod
+    def pooled(cls, pool: dict | None, role: str, dg: DeviceGroom, label: wp.array, clump_count: int,
+               neighbour_index: wp.array, sliced, curve_length: wp.array, sample_start: float, window: int = 3,
+               nearest_only: bool = False, core: wp.array | None = None,
+               pair_table: PairTable | None = None, edge_buffers: EdgeBuffers | None = None) -> ClumpGraph:
+        """The graph of ``role`` for this call: from ``pool`` when the pool's has the same sizes
+        (its buffers, pair table and recorded loops reused, its state made afresh by launches),
+        else a new one, kept there in place of the old. With no pool, a new graph.
+
+        ``core``, ``pair_table`` and ``edge_buffers`` come from the call's earlier graph, which is
+        done with its edges once this one is made (the minimum-size graph, before the merges')."""
+        args = (label, clump_count, neighbour_index, sliced, curve_length)
+        graph = pool.get(role) if pool is not None else None
+        if (graph is not None and graph.dg is dg and graph.shape == cls._shape_of(*args)
+                and graph.pair_table is (pair_table or graph.pair_table)
+                and graph.edge_buffers is (edge_buffers or graph.edge_buffers)):
+            graph.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core)
+            return graph
+        graph = cls(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
+                    nearest_only=nearest_only, core=core, pair_table=pair_table, edge_buffers=edge_buffers)
+        if pool is not None:
+            pool[role] = graph
+        return graph
+
+    def _allocate(self, k0: int, c: int, neighbour_shape: tuple, s: int, edge_buffers: EdgeBuffers | None) -> None:
+        device = self.device
+        self.count = k0
         self.slice_sum = wp.zeros((k0, s, 3), dtype=wp.int64, device=device)
         self.slice_hits = wp.zeros((k0, s), dtype=wp.int32, device=device)
         self.size = wp.zeros(k0, dtype=wp.int32, device=device)
@@ -417,7 +486,7 @@ class ClumpGraph:
         self.reach = wp.ones(k0, dtype=wp.int32, device=device)
         self.dirty = wp.ones(k0, dtype=wp.int32, device=device)
         self.spread = wp.zeros(k0, dtype=wp.float32, device=device)
-        self.parent = wp.array(np.arange(k0, dtype=np.int32), device=device)
+        self.parent = wp.empty(k0, dtype=wp.int32, device=device)
         self.parent_scratch = wp.empty(k0, dtype=wp.int32, device=device)
         self.parent_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.merged_now = wp.zeros(k0, dtype=wp.int32, device=device)
@@ -429,50 +498,74 @@ class ClumpGraph:
         self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.spread_before = wp.empty(k0, dtype=wp.float32, device=device)
-        c_count = label.shape[0]
+        self.own_core = wp.ones(c, dtype=wp.int32, device=device)
+        self.current = wp.empty(c, dtype=wp.int32, device=device)
+        self.attached = wp.zeros(k0, dtype=wp.int32, device=device)
+        # edge keys: one slot per (curve, neighbour) plus one per clump for isolated clumps
+        self.capacity = neighbour_shape[0] * neighbour_shape[1] + k0
+        if edge_buffers is None or edge_buffers.slots < self.capacity:
+            edge_buffers = EdgeBuffers.for_slots(self.capacity, device)
+        self.edge_buffers = edge_buffers
+        (self.keys, self.key_values, self.head, self.head_scan, self.edge_u, self.edge_v, self.cost,
+         self.previous_cost, self.edge_source) = (getattr(edge_buffers, f.name) for f in fields(EdgeBuffers))
+        self.changed = wp.ones(k0, dtype=wp.int32, device=device)
+        # the edge count on the device
+        self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
+        # the device loops' counters and flags
+        self.loop_live = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_rounds = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_level = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_go = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
+        self.fresh = True
+
+    def reset(self, label: wp.array, neighbour_index: wp.array, sliced, curve_length: wp.array,
+              sample_start: float, window: int = 3, nearest_only: bool = False,
+              core: wp.array | None = None) -> None:
+        """Make the graph of partition ``label`` in these buffers: the state of a new graph."""
+        device = self.device
+        k0 = self.count
+        if not self.fresh:
+            for array in (self.slice_sum, self.slice_hits, self.size, self.longest, self.centroid, self.spread,
+                          self.merged_now, self.has_edge, self.counts, self.lowest, self.status, self.attached,
+                          self.key_values, self.edge_source, self.edge_total):
+                array.zero_()
+            for array in (self.reach, self.dirty, self.changed, self.own_core):
+                array.fill_(1)
+        self.fresh = False
+        self.label = label
+        self.live = k0
+        self.sliced = sliced
+        self.sample_start = float(sample_start)
+        self.window = int(window)
+        wp.launch(label_kernels.iota, dim=k0, inputs=[self.parent], device=device)
         self.curve_length = curve_length
         self.refined = None
-        self.core = core if core is not None else wp.ones(c_count, dtype=wp.int32, device=device)
-        self.current = wp.clone(label)
-        self.attached = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.core = core if core is not None else self.own_core
+        wp.copy(self.current, label)
         self.min_size = 0
         # while the minimum-size rounds run: only edges with an end under this size are costed
         self.small_below = 0
         self.attach_cost = 3.4e38
         wp.launch(ak.accumulate_members, dim=sliced.samples.shape,
-                  inputs=[label, sliced.samples, sliced.valid, curve_length, self.core, dg.inv_quantum],
+                  inputs=[label, sliced.samples, sliced.valid, curve_length, self.core, self.dg.inv_quantum],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest], device=device)
         self._finish_centroids()
-        # edge keys: one slot per (curve, neighbour) plus one per clump for isolated clumps
-        c, k = neighbour_index.shape
-        self.capacity = c * k + k0
-        self.keys = wp.empty(2 * self.capacity, dtype=wp.int64, device=device)
-        self.key_values = wp.zeros(2 * self.capacity, dtype=wp.int32, device=device)
-        self.head = wp.empty(self.capacity, dtype=wp.int32, device=device)
-        self.head_scan = wp.empty(self.capacity, dtype=wp.int32, device=device)
-        self.edge_u = wp.empty(self.capacity, dtype=wp.int32, device=device)
-        self.edge_v = wp.empty(self.capacity, dtype=wp.int32, device=device)
-        self.cost = wp.empty(self.capacity, dtype=wp.float32, device=device)
-        self.previous_cost = wp.empty(self.capacity, dtype=wp.float32, device=device)
-        self.edge_source = wp.zeros(self.capacity, dtype=wp.int32, device=device)
-        self.changed = wp.ones(k0, dtype=wp.int32, device=device)
         self.all_changed = True
         self.applied = 0
         # the first costs exact only where an edge may be a clump's nearest (minimum-size rounds)
         self.nearest_only = nearest_only
         # Ward-weighted costs (a budget's merges): set before the merge rounds
         self.ward = False
-        # the edge count on the device, the host's copy once read (None: not read), the upper
-        # bound the last rebuild knew, and the threads of a launch over edges
-        self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
+        # the host's copy of the edge count once read (None: not read), the upper bound the last
+        # rebuild knew, and the threads of a launch over edges
         self._edge_count: int | None = 0
         self.edge_bound = 0
         self.edge_threads = 0
-        # the pair table of in-place relabelling, allocated before the first captured loop uses it
-        self.pair_table = pair_table
+        c, k = neighbour_index.shape
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
-        self.key_values.zero_()
         self._rebuild_edges(c * k)
 
     # -- graph upkeep ---------------------------------------------------------------------------
@@ -719,11 +812,13 @@ class ClumpGraph:
         self.attach_cost = float(attach_cost)
         self.small_below = self.min_size
         k0 = self.count
-        live = wp.array(np.array([self.live], dtype=np.int32), device=device)
-        rounds = wp.zeros(1, dtype=wp.int32, device=device)
-        go = wp.ones(1, dtype=wp.int32, device=device)
-        status = wp.zeros(3, dtype=wp.int32, device=device)
-        paired = wp.zeros(1, dtype=wp.int32, device=device)
+        live, rounds, go, status, paired = (self.loop_live, self.loop_rounds, self.loop_go, self.loop_status,
+                                            self.loop_flag)
+        live.fill_(self.live)
+        rounds.zero_()
+        go.fill_(1)
+        status.zero_()
+        paired.zero_()
 
         def propose_and_hook(mode: int):
             wp.launch(ak.propose_merges, dim=self.edge_threads,
@@ -762,8 +857,10 @@ class ClumpGraph:
             # the live count falls from every clump towards a minimum-size share of them
             report(progress, "min size", min(0.99, (start - int(values[0])) / max(start - start / min_size, 1.0)))
 
+        settings = ("minimum-size rounds", k0, self.min_size, self.attach_cost, bool(pair_first), self.edge_threads,
+                    self.sample_start, self.window, self.small_below, id(self.core), id(self.pair_table))
         _run_loop(device, go, round_body, capture, "minimum-size rounds",
-                  None if progress is None else (status, show))
+                  None if progress is None else (status, show), recorded=(self.recorded, settings))
         self.live, done, stranded = (int(v) for v in status.numpy())
         self.small_below = 0
         if stranded and self.live > 1:
@@ -901,13 +998,18 @@ class ClumpGraph:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
         # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
-        rung_q = wp.array(np.array([min(math.floor(r * _COST_SCALE), _NO_KEY - 1) for r in rungs], dtype=np.int64),
-                          device=device)
-        level = wp.zeros(1, dtype=wp.int32, device=device)
-        rounds = wp.zeros(1, dtype=wp.int32, device=device)
-        live = wp.array(np.array([self.live], dtype=np.int32), device=device)
-        go = wp.zeros(1, dtype=wp.int32, device=device)
-        status = wp.zeros(3, dtype=wp.int32, device=device)
+        ladder = ("rungs", k_low, k_high)
+        if ladder not in self.recorded:
+            self.recorded[ladder] = wp.array(
+                np.array([min(math.floor(r * _COST_SCALE), _NO_KEY - 1) for r in rungs], dtype=np.int64), device=device)
+        rung_q = self.recorded[ladder]
+        level, rounds, live, go, status = (self.loop_level, self.loop_rounds, self.loop_live, self.loop_go,
+                                           self.loop_status)
+        level.zero_()
+        rounds.zero_()
+        live.fill_(self.live)
+        go.zero_()
+        status.zero_()
         k0 = self.count
 
         def choose():
@@ -934,8 +1036,10 @@ class ClumpGraph:
         def gather_status():
             wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
 
+        settings = ("merge rounds", k0, k_low, k_high, float(spread_bound), self.edge_threads, self.sample_start,
+                    self.window, int(self.ward), self.small_below, id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds",
-                  None if progress is None else (status, show), gather_status)
+                  None if progress is None else (status, show), gather_status, recorded=(self.recorded, settings))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
         live_host, rounds_host, level_host = (int(v) for v in status.numpy())
         self.live = live_host
@@ -988,10 +1092,19 @@ class ClumpGraph:
         return out
 
 
-def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None) -> None:
+# captured loops a graph keeps (each for one set of settings baked into its launches)
+_RECORDED_KEPT = 8
+
+
+def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None,
+              recorded: tuple[dict, tuple] | None = None) -> None:
     """Run ``body`` while ``go[0]`` is non-zero: recorded into a graph and replayed with ``capture``
     (on the CPU too), else from the host, which reads the flag each round. If the capture raises
     (a driver without conditional graph nodes), the loop runs from the host.
+
+    ``recorded``: ``(cache, settings)``: a graph recorded earlier for the same settings, over the
+    same buffers (a pooled :class:`ClumpGraph`), is replayed without recording it again; a new
+    recording is kept there.
 
     ``watch``: ``(status, show)`` to show progress: ``show`` gets ``status`` on the host after every
     round (``before_watch`` fills it first). On the CPU, where a replay saves little, the loop then
@@ -999,16 +1112,23 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, 
     Either way the decisions are the same."""
     if watch is not None and not wp.get_device(device).is_cuda:
         capture = False
-    recorded = None
-    if capture:
+    cache, settings = recorded if recorded is not None else ({}, None)
+    graph = cache.get(("graph", settings)) if capture and settings is not None else None
+    if capture and graph is None:
         try:
-            with wp.ScopedCapture(device=device) as recorded:
+            with wp.ScopedCapture(device=device) as scope:
                 wp.capture_while(go, body)
+            graph = scope.graph
         except Exception as exc:
             _log.warning("graph capture of the %s failed (%s); running them from the host", what, exc)
-            recorded = None
-    if recorded is not None:
-        wp.capture_launch(recorded.graph)
+            graph = None
+        if graph is not None and settings is not None:
+            kept = [key for key in cache if key[0] == "graph"]
+            if len(kept) >= _RECORDED_KEPT:
+                del cache[kept[0]]
+            cache[("graph", settings)] = graph
+    if graph is not None:
+        wp.capture_launch(graph)
         return
     if watch is None:
         wp.capture_while(go, body)

@@ -10,7 +10,7 @@ from here.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -79,12 +79,16 @@ class GroomTrajectories:
             :func:`~warp_clumps.neighbours.root_spacing`).
         sliced: The curves sliced at one arc step, ``samples - 1`` steps spanning the
             95th-percentile curve length, so slice j lies at the same arc length on every curve.
+        clump_graphs: The last call's first two clump graphs over these trajectories
+            (:meth:`~warp_clumps.agglomerate.ClumpGraph.pooled`): a later call whose graphs have the
+            same sizes reuses their buffers and replays their recorded loops.
     """
 
     resampled: Resampled
     neighbour_index: wp.array
     spacing: float
     sliced: Resampled
+    clump_graphs: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
@@ -168,7 +172,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
                          refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
                          swap_share=0.0 if target is None else BUDGET_SWAP_SHARE, capture=capture,
-                         progress=progress)
+                         progress=progress, pool=trajectories.clump_graphs if capture else None)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,
