@@ -6,8 +6,10 @@ points at the clump it joined through ``parent``. Every decision compares intege
 is quantised into the high half of an int64 key whose low half is the edge's index, so both ends of
 an edge see the same key and ties go to the lower index.
 
-Kernels over edges take the edge count on the device (``edge_total``) and walk it in a grid stride
-(``stride`` threads), so the host launches them without reading how many edges a graph has.
+Kernels over edges take the edge count on the device (``edge_total``): on CUDA a fixed number of
+threads walks it in a grid stride, so the host launches them without reading how many edges a graph
+has; on the CPU (where a read waits for nothing, and a loop in a kernel costs more than a thread)
+the host reads it and launches a thread per edge. The work of one edge is a function both share.
 """
 
 import warp as wp
@@ -227,7 +229,8 @@ def same_slice_costs_at(
 @wp.kernel
 def same_slice_costs(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
@@ -238,7 +241,13 @@ def same_slice_costs(
     cost: wp.array(dtype=wp.float32),
 ):
     """Edge costs judged slice to slice (the first round over single curves)."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            same_slice_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, cost)
+        return
+    for e in range(t, edge_total[0], threads):
         same_slice_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, cost)
 
 
@@ -379,13 +388,20 @@ def carry_costs_at(
 @wp.kernel
 def carry_costs(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_source: wp.array(dtype=wp.int32),
     previous_cost: wp.array(dtype=wp.float32),
     cost: wp.array(dtype=wp.float32),
 ):
     """After a sorted rebuild: each edge starts from the cost of the edge it came from."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            carry_costs_at(t, edge_source, previous_cost, cost)
+        return
+    for e in range(t, edge_total[0], threads):
         carry_costs_at(e, edge_source, previous_cost, cost)
 
 
@@ -427,7 +443,8 @@ def edge_costs_at(
 @wp.kernel
 def edge_costs(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
@@ -452,7 +469,14 @@ def edge_costs(
     clumps of even spread, as k-means does. With ``small_below`` > 0 (minimum-size rounds, where
     only clumps under that size propose), edges between two clumps of that size or more are not
     costed: no round reads them before the graph is rebuilt."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed,
+                          size, ward, full_extent, small_below, cost, lowest)
+        return
+    for e in range(t, edge_total[0], threads):
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed, size,
                       ward, full_extent, small_below, cost, lowest)
 
@@ -511,7 +535,8 @@ def propose_merges_at(
 @wp.kernel
 def propose_merges(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -528,7 +553,13 @@ def propose_merges(
     proposes along any edge. Mode 2 (minimum size, pairing first): along edges between two clumps
     under ``min_size`` only. Mode 1 (agglomeration): both ends propose along edges costing at most
     ``level`` whose merged clump keeps its spread bound within ``spread_bound``."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            propose_merges_at(t, edge_u, edge_v, cost, size, spread, mode, min_size, level, spread_bound, best)
+        return
+    for e in range(t, edge_total[0], threads):
         propose_merges_at(e, edge_u, edge_v, cost, size, spread, mode, min_size, level, spread_bound, best)
 
 
@@ -928,7 +959,8 @@ def propose_merges_at_rung_at(
 @wp.kernel
 def propose_merges_at_rung(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -942,7 +974,13 @@ def propose_merges_at_rung(
 ):
     """Mode 1 of :func:`propose_merges` with the level read on the device: an edge is eligible when
     its quantised cost is at most the current rung's."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            propose_merges_at_rung_at(t, edge_u, edge_v, cost, size, spread, rung_q, level, spread_bound, best)
+        return
+    for e in range(t, edge_total[0], threads):
         propose_merges_at_rung_at(e, edge_u, edge_v, cost, size, spread, rung_q, level, spread_bound, best)
 
 
@@ -1019,7 +1057,8 @@ def relabel_and_claim_pairs_at(
 @wp.kernel
 def relabel_and_claim_pairs(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     parent: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
     edge_u: wp.array(dtype=wp.int32),
@@ -1032,7 +1071,13 @@ def relabel_and_claim_pairs(
     edge with an end that changed this round (only those can have become duplicates) finds its
     pair's slot in the open-addressed pair table, and the lowest such edge owns it. The table
     holds at least twice the edges, so probing ends."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            relabel_and_claim_pairs_at(t, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
+        return
+    for e in range(t, edge_total[0], threads):
         relabel_and_claim_pairs_at(e, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
 
 
@@ -1053,7 +1098,8 @@ def drop_duplicate_edges_at(
 @wp.kernel
 def drop_duplicate_edges(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     table_owner: wp.array(dtype=wp.int32),
@@ -1061,7 +1107,13 @@ def drop_duplicate_edges(
 ):
     """Of the edges of one clump pair, all but the lowest die (they carry the same cost, so this
     changes no decision: the lowest is the one every proposal along the pair would pick)."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
+        return
+    for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
 
 
@@ -1081,14 +1133,21 @@ def release_pair_slots_at(
 @wp.kernel
 def release_pair_slots(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_slot: wp.array(dtype=wp.int32),
     table_key: wp.array(dtype=wp.int64),
     table_owner: wp.array(dtype=wp.int32),
 ):
     """Empty the slots this round used (every edge of a pair writes the same values), so the table
     is clean for the next round without a pass over all of it."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            release_pair_slots_at(t, edge_slot, table_key, table_owner)
+        return
+    for e in range(t, edge_total[0], threads):
         release_pair_slots_at(e, edge_slot, table_key, table_owner)
 
 
@@ -1124,7 +1183,8 @@ def propose_budget_merges_at(
 @wp.kernel
 def propose_budget_merges(
     edge_total: wp.array(dtype=wp.int32),
-    stride: int,
+    threads: int,
+    contiguous: int,
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=wp.float32),
@@ -1137,7 +1197,13 @@ def propose_budget_merges(
 ):
     """Mode 1 of :func:`propose_merges` with no guard and the level read on the device: both ends
     propose along edges costing at most the current rung."""
-    for e in range(wp.tid(), edge_total[0], stride):
+    t = wp.tid()
+    if contiguous != 0:
+        # the CPU: a thread per edge (its threads run one after another; a loop costs more)
+        if t < edge_total[0]:
+            propose_budget_merges_at(t, edge_u, edge_v, cost, size, spread, rung, level, best)
+        return
+    for e in range(t, edge_total[0], threads):
         propose_budget_merges_at(e, edge_u, edge_v, cost, size, spread, rung, level, best)
 
 

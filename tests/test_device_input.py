@@ -269,21 +269,37 @@ def test_counter_counts_launches_and_reads():
     assert work.reads == 1  # nothing counted outside the block
 
 
-def test_reads_and_launches_of_one_warm_call(record_property):
-    """One warm call on a resident groom reads back to the host at most 3 times, whatever the groom's
-    size and the loops' rounds: the minimum-size rounds' end (it sizes the second clump graph),
-    the merge rounds' end (the clump count) and every result together. So in both modes, with the
-    results on the host or on the device, at 2k and 20k curves; the counts and launches are
-    printed with ``-s``."""
+@pytest.fixture
+def cuda_read_path(monkeypatch):
+    """On the CPU, the clump graphs as CUDA runs them: edge counts left on the device (the CPU
+    otherwise reads them, which waits for nothing there, to launch a thread per edge)."""
+    from warp_clumps import agglomerate
+
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+
+
+def test_reads_and_launches_of_one_warm_call(record_property, monkeypatch):
+    """One warm call on a resident groom, its clump graphs as CUDA runs them, reads back to the host
+    at most 3 times, whatever the groom's size and the loops' rounds: the minimum-size rounds' end
+    (it sizes the second clump graph), the merge rounds' end (the clump count) and every result
+    together; the results are those of the CPU's own path (which also reads the graphs' edge
+    counts). So in both modes, with the results on the host or on the device, at 2k and 20k curves;
+    the counts and launches are printed with ``-s``."""
+    from warp_clumps import agglomerate
+
     counts = {}
     for curves in (2000, 20000):
         resident = wc.upload_groom(synthetic.head_hair(curves, seed=1).groom)
         for mode in ("select", "generate"):
             for device_arrays in (False, True):
+                monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", True)
+                want = wc.extract_clumps(resident, mode=mode).to_host()
+                monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
                 wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)  # warm: kernels, kept data
                 with count_device_work() as work:
                     result = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
                 assert result.clump_count > curves // 100
+                assert_same_result(result, want)
                 counts[curves, mode, device_arrays] = work
                 assert work.reads <= 3, (curves, mode, device_arrays, work.read_sites)
                 assert sum(work.read_sites.values()) == work.reads and sum(work.kernels.values()) == work.launches
@@ -293,12 +309,17 @@ def test_reads_and_launches_of_one_warm_call(record_property):
     assert counts[2000, "select", True].read_bytes < counts[2000, "select", False].read_bytes
 
 
-def test_a_resident_groom_replays_its_recorded_loops(monkeypatch):
+@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_reads", "cuda_reads"])
+def test_a_resident_groom_replays_its_recorded_loops(monkeypatch, read_edge_counts):
     """A later call on a resident groom with the same sizes replays the loops the first recorded
     (no new recording) and gives the same bytes as a fresh upload; other parameters record what they
-    need and the first ones still replay; with ``capture=False`` the same decisions."""
+    need and the first ones still replay; with ``capture=False`` the same decisions. Both with the
+    CPU's edge-count reads and with the counts left on the device, as on CUDA."""
+    from warp_clumps import agglomerate
+
     g = synthetic.head_hair(3000, seed=4).groom
     want = {th: wc.extract_clumps(g, threshold=th) for th in (0.03, 0.06)}
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
     resident = wc.upload_groom(g)
     recordings = []
     original = wp.ScopedCapture
@@ -324,7 +345,7 @@ def test_a_resident_groom_replays_its_recorded_loops(monkeypatch):
     assert len(recordings) == 2
 
 
-def test_a_groom_in_device_memory_reads_as_few_times_when_warm():
+def test_a_groom_in_device_memory_reads_as_few_times_when_warm(cuda_read_path):
     g = synthetic.head_hair(2000, seed=2).groom
     points = wp.array(g.points, dtype=wp.vec3)
     resident = wc.upload_groom(points, curve_offsets=wp.array(g.curve_offsets, dtype=wp.int32))

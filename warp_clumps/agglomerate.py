@@ -56,6 +56,11 @@ _LARGEST_COST_Q = 2147483647
 _SPLIT_PASSES = 8
 # passes that top up a new clump cut from a clump of under twice the minimum size
 _FILL_PASSES = 4
+# read each graph's edge count back on the CPU, where a read waits for nothing, so that a launch
+# over edges has a thread per edge (Warp's CPU threads run one after another and cost less than a
+# loop in a kernel); on CUDA the count stays on the device. Tests turn it off to check, on the CPU,
+# the path CUDA takes.
+READ_EDGE_COUNTS_ON_CPU = True
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
@@ -586,8 +591,9 @@ class ClumpGraph:
         wp.launch(ak.edge_total_from_scan, dim=1, inputs=[self.head_scan, key_count, self.edge_total], device=device)
         self._edge_count = None if key_count else 0
         self.edge_bound = key_count
-        # enough threads to keep a GPU busy, few enough that a graph with far fewer edges than
-        # key slots (after the minimum-size rounds: ~70x at 20k curves) does not launch a thread per slot
+        # on CUDA enough threads to keep the GPU busy, few enough that a graph with far fewer edges
+        # than key slots (after the minimum-size rounds: ~70x at 20k curves) does not launch a
+        # thread per slot
         self.edge_threads = min(key_count, max(4 * self.count, 256))
         wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
                   outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
@@ -596,6 +602,8 @@ class ClumpGraph:
             wp.launch(ak.carry_costs, dim=self.edge_threads,
                       inputs=[self.edge_total, self.edge_threads, self.edge_source, self.previous_cost, self.cost],
                       device=device)
+        if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
+            self.edge_count  # noqa: B018 - the read sets the threads to the count
         self._cost_edges()
 
     @property
@@ -607,8 +615,9 @@ class ClumpGraph:
         return self._edge_count
 
     def _edge_inputs(self) -> list:
-        """The leading inputs of a kernel over edges: the device count and the grid stride."""
-        return [self.edge_total, self.edge_threads]
+        """The leading inputs of a kernel over edges: the device count, the threads and how they
+        walk it (see ``edge_span``)."""
+        return [self.edge_total, self.edge_threads, int(self._edge_count is not None and not self.device.is_cuda)]
 
     def _cost_edges(self) -> None:
         self.lowest.fill_(_NO_KEY)
