@@ -597,13 +597,12 @@ class ClumpGraph:
         self.edge_threads = min(key_count, max(4 * self.count, 256))
         wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
                   outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
+        if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
+            self.edge_count  # noqa: B018 - the read sets the threads to the count
         if key_count and not self.all_changed:
             wp.copy(self.previous_cost, self.cost, count=key_count)
             wp.launch(ak.carry_costs, dim=self.edge_threads,
-                      inputs=[self.edge_total, self.edge_threads, self.edge_source, self.previous_cost, self.cost],
-                      device=device)
-        if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
-            self.edge_count  # noqa: B018 - the read sets the threads to the count
+                      inputs=[*self._edge_inputs(), self.edge_source, self.previous_cost, self.cost], device=device)
         self._cost_edges()
 
     @property
