@@ -2,7 +2,10 @@
 run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom, with the defaults
 (threshold) and with a guide budget of one clump per 40 curves.
 
-Usage: python capture_reads.py [--device cpu|cuda:0] [--sizes 2000,100000]
+On the CPU each clump graph's edge count is read back too (a read waits for nothing there);
+``--cuda-reads`` leaves them on the device as CUDA does, to count CUDA's reads on this machine.
+
+Usage: python capture_reads.py [--device cpu|cuda:0] [--sizes 2000,100000] [--cuda-reads]
 """
 
 from __future__ import annotations
@@ -19,13 +22,19 @@ def main() -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--sizes", default="2000,100000")
     parser.add_argument("--repeats", type=int, default=3, help="timed warm calls per size and mode (best kept)")
+    parser.add_argument("--cuda-reads", action="store_true", help="on the CPU, leave edge counts on the device")
     args = parser.parse_args()
     quiet_warp()
     import warp_clumps as wc
+    from warp_clumps import agglomerate
+
+    if args.cuda_reads:
+        agglomerate.READ_EDGE_COUNTS_ON_CPU = False
     from warp_clumps import synthetic
     from warp_clumps.instrument import count_device_work
 
-    print(f"# capture, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
+    path = " (edge counts left on the device, as on CUDA)" if args.cuda_reads else ""
+    print(f"# capture, {stamp()}, commit {commit()}, device: {device_name(args.device)}{path}")
     for curves in (int(s) for s in args.sizes.split(",")):
         resident = wc.upload_groom(synthetic.make_groom("head_hair", curves, seed=0).groom, args.device)
         # threshold mode (the defaults), then a guide budget of one clump per 40 curves
