@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import warp_clumps as wc
 from warp_clumps import ClumpParams, Groom, GroomError, GroomFileError, extract_clumps, read_groom, synthetic, write_usd
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -277,3 +278,31 @@ def test_repeated_runs_are_identical():
     np.testing.assert_array_equal(first.clumpid, second.clumpid)
     np.testing.assert_array_equal(first.guides.points, second.guides.points)
     np.testing.assert_array_equal(first.clump_width, second.clump_width)
+
+
+def test_calls_from_several_threads_decide_as_alone():
+    """Calls on one device from several threads at once, on a host groom and on one resident groom
+    (whose kept clump graphs they would share), give what each gives alone: a graph being recorded
+    takes every launch on its device, so the calls take turns."""
+    import threading
+
+    g = synthetic.head_hair(3000, seed=1).groom
+    thresholds = (0.02, 0.03, 0.05)
+    want = {t: wc.extract_clumps(g, threshold=t).clumpid for t in thresholds}
+    resident = wc.upload_groom(g)
+    wrong, failed = [], []
+
+    def work(threshold):
+        try:
+            for source in (g, resident, resident):
+                if not np.array_equal(wc.extract_clumps(source, threshold=threshold).clumpid, want[threshold]):
+                    wrong.append(threshold)
+        except Exception as exc:  # noqa: BLE001 - reported below
+            failed.append(repr(exc))
+
+    threads = [threading.Thread(target=work, args=(t,)) for t in thresholds]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert failed == [] and wrong == []

@@ -10,6 +10,7 @@ from here.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,7 +82,9 @@ class GroomTrajectories:
             95th-percentile curve length, so slice j lies at the same arc length on every curve.
         clump_graphs: The last call's first two clump graphs over these trajectories
             (:meth:`~warp_clumps.agglomerate.ClumpGraph.pooled`): a later call whose graphs have the
-            same sizes reuses their buffers and replays their recorded loops.
+            same sizes reuses their buffers and replays their recorded loops. A call takes them
+            for its duration (:meth:`take_graphs`), so calls running at once from several threads
+            never share them (the others make their own).
     """
 
     resampled: Resampled
@@ -89,6 +92,18 @@ class GroomTrajectories:
     spacing: float
     sliced: Resampled
     clump_graphs: dict = field(default_factory=dict, repr=False, compare=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def take_graphs(self) -> dict:
+        """The kept clump graphs, for one call to use and :meth:`give_back_graphs`; none are left
+        for a call that runs meanwhile."""
+        with self._lock:
+            graphs, self.clump_graphs = self.clump_graphs, {}
+        return graphs
+
+    def give_back_graphs(self, graphs: dict) -> None:
+        with self._lock:
+            self.clump_graphs = graphs
 
 
 def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
@@ -165,6 +180,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     else:
         start, start_count = iota(dg.curve_count, device), dg.curve_count
     target = params.target_clump_count(dg.curve_count)
+    # (a call that raises drops them: the next one makes new graphs)
+    graphs = trajectories.take_graphs() if capture else None
     merged = agglomerate(dg, start, start_count, neighbour_index, sliced, resampled.length,
                          sample_start=params.sample_start, window=params.search_window, min_size=params.min_clump_size,
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
@@ -172,7 +189,9 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
                          refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
                          swap_share=0.0 if target is None else BUDGET_SWAP_SHARE, capture=capture,
-                         progress=progress, pool=trajectories.clump_graphs if capture else None)
+                         progress=progress, pool=graphs)
+    if graphs is not None:
+        trajectories.give_back_graphs(graphs)
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -32,6 +33,16 @@ _log = logging.getLogger(__name__)
 
 # threads of the reductions behind the member-distance statistics of device results
 _PARTIAL_SUMS = 16384
+# one call at a time per device: a graph being recorded on a device takes every launch made on it,
+# from any thread, so calls from several threads at once decided wrongly (for parallel work, use
+# processes: warp_clumps.batch)
+_DEVICE_LOCKS: dict[str, threading.RLock] = {}
+_LOCKS_LOCK = threading.Lock()
+
+
+def _device_lock(dev) -> threading.RLock:
+    with _LOCKS_LOCK:
+        return _DEVICE_LOCKS.setdefault(str(dev), threading.RLock())
 
 
 @dataclass
@@ -234,6 +245,10 @@ def extract_clumps(
             give the same decisions. On the CPU a ``progress`` callback runs them from the host, so
             that it sees every round.
 
+    Calls on one device run one at a time: from several threads they wait for each other (a graph
+    being recorded takes every launch made on its device). For work in parallel, use processes
+    (:mod:`warp_clumps.batch`).
+
     Returns:
         A :class:`ClumpResult`.
 
@@ -258,7 +273,7 @@ def extract_clumps(
     if resident is not None and resident.device != dev:
         raise GroomError(f"the DeviceGroom lives on {resident.device}, but device {device!r} was asked for; "
                          f"upload the groom to that device with upload_groom")
-    with wp.ScopedDevice(dev):
+    with _device_lock(dev), wp.ScopedDevice(dev):
         dg = resident if resident is not None else upload_groom(groom, dev)
         # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
         if clump_ids is not None:
