@@ -309,7 +309,7 @@ def test_reads_and_launches_of_one_warm_call(record_property, monkeypatch):
     assert counts[2000, "select", True].read_bytes < counts[2000, "select", False].read_bytes
 
 
-@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_reads", "cuda_reads"])
+@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
 def test_a_resident_groom_replays_its_recorded_loops(monkeypatch, read_edge_counts):
     """A later call on a resident groom with the same sizes replays the loops the first recorded
     (no new recording) and gives the same bytes as a fresh upload; other parameters record what they
