@@ -640,20 +640,6 @@ def hook_mutual_pairs_up_to(
 
 
 @wp.kernel
-def find_roots(parent: wp.array(dtype=wp.int32), root: wp.array(dtype=wp.int32)):
-    """Each clump's root: parents followed until one points at itself (hooks form no cycles; a
-    round's hooks leave chains at most two long, the loop's bound only guards against bugs)."""
-    k = wp.tid()
-    r = parent[k]
-    for _ in range(64):
-        up = parent[r]
-        if up == r:
-            break
-        r = up
-    root[k] = r
-
-
-@wp.kernel
 def merge_into_parents(
     parent: wp.array(dtype=wp.int32),
     merged_now: wp.array(dtype=wp.int32),
@@ -704,9 +690,23 @@ def merge_into_parents(
                                       key_cost(best[k]))
 
 
+@wp.func
+def root_of(parent: wp.array(dtype=wp.int32), k: int) -> int:
+    """Clump ``k``'s root: parents followed until one points at itself (hooks form no cycles; a
+    round's hooks leave chains at most two long, the loop's bound only guards against bugs). Safe
+    while other threads point their clumps at their roots: every pointer on the way stays an
+    ancestor, and a root keeps pointing at itself."""
+    r = parent[k]
+    for _ in range(64):
+        up = parent[r]
+        if up == r:
+            break
+        r = up
+    return r
+
+
 @wp.kernel
 def settle_hooked(
-    root: wp.array(dtype=wp.int32),
     parent_before: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     spread: wp.array(dtype=wp.float32),
@@ -720,7 +720,7 @@ def settle_hooked(
     round and hooked during it are flagged, and sizes and spread bounds are kept as they were
     before the fold adds to them."""
     k = wp.tid()
-    r = root[k]
+    r = root_of(parent, k)
     parent[k] = r
     merged_now[k] = 0
     if parent_before[k] == k and r != k:
@@ -1115,6 +1115,45 @@ def drop_duplicate_edges(
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
+
+
+@wp.kernel
+def drop_duplicates_and_cost(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    small_below: int,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """:func:`drop_duplicate_edges` then :func:`edge_costs` (with ``all_changed`` 0) on each edge, in
+    one launch of a device loop's round: an edge reads only its own pair slot, which no thread
+    empties before :func:`release_pair_slots` runs after this."""
+    t = wp.tid()
+    if contiguous != 0:
+        if t < edge_total[0]:
+            drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
+            edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
+                          full_extent, small_below, cost, lowest)
+        return
+    for e in range(t, edge_total[0], threads):
+        drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
+        edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
+                      full_extent, small_below, cost, lowest)
 
 
 @wp.func

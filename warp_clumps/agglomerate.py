@@ -492,7 +492,6 @@ class ClumpGraph:
         self.dirty = wp.ones(k0, dtype=wp.int32, device=device)
         self.spread = wp.zeros(k0, dtype=wp.float32, device=device)
         self.parent = wp.empty(k0, dtype=wp.int32, device=device)
-        self.parent_scratch = wp.empty(k0, dtype=wp.int32, device=device)
         self.parent_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.merged_now = wp.zeros(k0, dtype=wp.int32, device=device)
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
@@ -681,13 +680,12 @@ class ClumpGraph:
         return hooks, mutual, stranded
 
     def _fold_hooked(self, mode: int) -> None:
-        """Point every clump at its new root (found aside, so the same arrays serve every round of
-        a captured loop) and fold the sums, sizes and spread bounds of the clumps that hooked into
-        them; the changed clumps' centroids are remade. Kernel launches only, so it can be captured."""
+        """Point every clump at its new root and fold the sums, sizes and spread bounds of the clumps
+        that hooked into them; the changed clumps' centroids are remade. Kernel launches only, so it
+        can be captured."""
         device = self.device
         k0 = self.count
-        wp.launch(ak.find_roots, dim=k0, inputs=[self.parent, self.parent_scratch], device=device)
-        wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_scratch, self.parent_before, self.size, self.spread],
+        wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_before, self.size, self.spread],
                   outputs=[self.parent, self.merged_now, self.size_before, self.spread_before], device=device)
         wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
@@ -727,17 +725,26 @@ class ClumpGraph:
 
     def _fold_and_recost(self, mode: int) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
-        edges in place, recost those whose ends changed (Ward-weighted over each whole
-        path in a budget; in minimum-size rounds only edges with an end under the minimum) and
-        clear the changed flags. Kernel launches only, so it can be captured."""
+        edges in place (:meth:`_relabel_in_place`, its duplicate edges dropped in the same launch
+        that recosts the edges whose ends changed: Ward-weighted over each whole path in a budget;
+        in minimum-size rounds only edges with an end under the minimum), and clear the changed
+        flags (not at the next round's start: the first round must recost every edge its inexact
+        first costing flagged). Kernel launches only, so it can be captured."""
+        device = self.device
+        table = self.pair_table
+        dim = self.edge_threads
         self._fold_hooked(mode)
-        self._relabel_in_place()
-        wp.launch(ak.edge_costs, dim=self.edge_threads,
-                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
-                          self.sample_start, self.window, self.changed, 0, self.size, int(self.ward), int(self.ward),
-                          self.small_below],
-                  outputs=[self.cost, self.lowest], device=self.device)
-        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=self.device)
+        wp.launch(ak.relabel_and_claim_pairs, dim=dim,
+                  inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
+                          table.owner, table.edge_slot], device=device)
+        wp.launch(ak.drop_duplicates_and_cost, dim=dim,
+                  inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.centroid,
+                          self.reach, self.longest, self.sample_start, self.window, self.changed, self.size,
+                          int(self.ward), int(self.ward), self.small_below],
+                  outputs=[self.cost, self.lowest], device=device)
+        wp.launch(ak.release_pair_slots, dim=dim,
+                  inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
+        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=device)
 
     def _allocate_pair_table(self) -> None:
         """The pair table of :meth:`_relabel_in_place` for the graph's edges, at most its key slots
