@@ -345,6 +345,48 @@ def test_a_resident_groom_replays_its_recorded_loops(monkeypatch, read_edge_coun
     assert len(recordings) == 2
 
 
+def test_both_edge_count_paths_give_the_same_stats_on_unconnected_islands(monkeypatch):
+    """Islands of curves that no root neighbour joins leave the merge graph without an edge: both
+    edge-count paths report the same rounds and level (no round ran, no level)."""
+    from warp_clumps import agglomerate
+
+    rng = np.random.default_rng(0)
+    points, counts = [], []
+    for island in range(12):
+        centre = np.array([island * 10.0, 0.0, (island % 3) * 7.0])
+        for _ in range(5):
+            k = int(rng.integers(2, 12))
+            root = centre + rng.uniform(-0.1, 0.1, 3) * [1, 0, 1]
+            points.append(root + np.linspace(0, 1, k)[:, None] * [0.1 * rng.standard_normal(), 1.0, 0.0])
+            counts.append(k)
+    g = wc.Groom(np.concatenate(points).astype(np.float32), np.array(counts, np.int32))
+    results = {}
+    for read in (True, False):
+        monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read)
+        results[read] = wc.extract_clumps(g, min_clump_size=3, neighbours=4)
+    assert results[True].stats["rounds"] == results[False].stats["rounds"]
+    assert results[True].stats["rounds"]["merge"] == 0 and results[True].stats["rounds"]["level"] == 0.0
+    assert_same_result(results[False], results[True])
+
+
+def test_a_few_very_long_curves_do_not_size_every_guide_buffer():
+    """The guide points' buffers are sized for the groom's K longest curves; where a few curves are
+    far longer than the rest, the exact count is read instead, and the guides are the same."""
+    rng = np.random.default_rng(0)
+    counts = np.r_[np.full(3000, 4), np.full(40, 600)].astype(np.int32)
+    rng.shuffle(counts)
+    roots = np.c_[rng.uniform(0, 6, counts.size), np.zeros(counts.size), rng.uniform(0, 6, counts.size)]
+    points = np.concatenate([r + np.linspace(0, 1, c)[:, None] * [0.0, 1.0, 0.0] for r, c in zip(roots, counts)])
+    g = wc.Groom(points.astype(np.float32), counts)
+    resident = wc.upload_groom(g)
+    assert resident.guide_point_bound(200) == 40 * 600 + 160 * 4
+    result = wc.extract_clumps(resident, clump_count=200)
+    chosen = np.flatnonzero(result.is_guide)
+    want = g.subset(chosen[np.argsort(result.clumpid[chosen], kind="stable")])
+    np.testing.assert_array_equal(result.guides.points, want.points)
+    assert result.clump_width.shape == (want.point_count,)
+
+
 def test_a_groom_in_device_memory_reads_as_few_times_when_warm(cuda_read_path):
     g = synthetic.head_hair(2000, seed=2).groom
     points = wp.array(g.points, dtype=wp.vec3)

@@ -306,3 +306,34 @@ def test_calls_from_several_threads_decide_as_alone():
     for thread in threads:
         thread.join()
     assert failed == [] and wrong == []
+
+
+def test_an_upload_from_another_thread_waits_for_an_extraction_in_progress():
+    """An upload in one thread while another thread's extraction runs (and records its loops) waits
+    for it: a graph being recorded would take the upload's copies and launches (they raised, or
+    corrupted memory, before uploads took the library's lock too)."""
+    import threading
+
+    g = synthetic.head_hair(2000, seed=4).groom
+    small = synthetic.flat_fur(300, seed=1).groom
+    want = wc.upload_groom(small)
+    done, seen, uploads = threading.Event(), {}, []
+
+    def upload():
+        uploads.append(wc.upload_groom(small))
+        done.set()
+
+    def progress(stage, fraction):
+        if stage == "min size" and "waited" not in seen:
+            worker = threading.Thread(target=upload)
+            seen["worker"] = worker
+            worker.start()
+            # an upload of 300 curves takes milliseconds; this one must wait for the extraction
+            seen["waited"] = not done.wait(0.5)
+
+    result = wc.extract_clumps(g, progress=progress)
+    seen["worker"].join()
+    assert seen["waited"] and result.clump_count > 10
+    got = uploads[0]
+    for name in ("points", "roots", "curve_order", "curve_offsets"):
+        np.testing.assert_array_equal(getattr(got, name).numpy(), getattr(want, name).numpy(), err_msg=name)

@@ -1009,7 +1009,7 @@ class ClumpGraph:
         # one rung past the largest quantised cost (214.7 curve lengths) admits every edge: higher
         # thresholds decide the same
         k_high = min(k_high, math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1)
-        if k_high < k_low or self.live <= 1 or self._edge_count == 0:
+        if k_high < k_low or self.live <= 1:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
         # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
@@ -1058,7 +1058,8 @@ class ClumpGraph:
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
         live_host, rounds_host, level_host = (int(v) for v in status.numpy())
         self.live = live_host
-        last = rungs[min(level_host, len(rungs) - 1)]
+        # no round ran (no edge under the threshold): no level, whichever way the edges were counted
+        last = rungs[min(level_host, len(rungs) - 1)] if rounds_host else 0.0
         return rounds_host, last
 
     def _sortable_mutual_keys(self) -> wp.array:

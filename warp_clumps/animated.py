@@ -29,6 +29,7 @@ from .generate import generate_guides
 from .groom import Groom
 from .io import read_groom
 from .labels import gather
+from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .readback import read_together
@@ -287,6 +288,7 @@ def read_frames(decision: RestDecision, times: Sequence[float]) -> list[tuple[fl
     return out
 
 
+@one_at_a_time
 def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, device: str = "cpu") -> FrameGuides:
     """Guides, clump widths and radii of one frame, from each clump's members at that frame.
 

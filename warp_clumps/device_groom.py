@@ -15,6 +15,7 @@ import warp as wp
 from .errors import GroomError
 from .groom import Groom, _as_attribute
 from .kernels import device_groom as upload_kernels
+from .locking import one_at_a_time
 from .quiet import with_quiet_warp
 
 __all__ = ["DeviceGroom", "upload_groom"]
@@ -321,6 +322,7 @@ def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | N
 
 
 @with_quiet_warp
+@one_at_a_time
 def upload_groom(
     groom: Any,
     device: str | wp.context.Device | None = None,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import threading
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -19,6 +18,7 @@ from .groom import Groom
 from .guides import clump_colors
 from .kernels import extract as extract_kernels
 from .labels import clump_sizes, dense_labels, gather
+from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
@@ -33,16 +33,6 @@ _log = logging.getLogger(__name__)
 
 # threads of the reductions behind the member-distance statistics of device results
 _PARTIAL_SUMS = 16384
-# one call at a time per device: a graph being recorded on a device takes every launch made on it,
-# from any thread, so calls from several threads at once decided wrongly (for parallel work, use
-# processes: warp_clumps.batch)
-_DEVICE_LOCKS: dict[str, threading.RLock] = {}
-_LOCKS_LOCK = threading.Lock()
-
-
-def _device_lock(dev) -> threading.RLock:
-    with _LOCKS_LOCK:
-        return _DEVICE_LOCKS.setdefault(str(dev), threading.RLock())
 
 
 @dataclass
@@ -204,6 +194,7 @@ def _mean_and_max(values: wp.array) -> wp.array:
 
 
 @with_quiet_warp
+@one_at_a_time
 def extract_clumps(
     groom: Groom | DeviceGroom,
     *,
@@ -245,9 +236,9 @@ def extract_clumps(
             give the same decisions. On the CPU a ``progress`` callback runs them from the host, so
             that it sees every round.
 
-    Calls on one device run one at a time: from several threads they wait for each other (a graph
-    being recorded takes every launch made on its device). For work in parallel, use processes
-    (:mod:`warp_clumps.batch`).
+    Calls run one at a time in a process (with :func:`upload_groom` too): from several threads they
+    wait for each other, since a graph being recorded takes every launch made meanwhile. For work
+    in parallel, use processes (:mod:`warp_clumps.batch`).
 
     Returns:
         A :class:`ClumpResult`.
@@ -273,7 +264,7 @@ def extract_clumps(
     if resident is not None and resident.device != dev:
         raise GroomError(f"the DeviceGroom lives on {resident.device}, but device {device!r} was asked for; "
                          f"upload the groom to that device with upload_groom")
-    with _device_lock(dev), wp.ScopedDevice(dev):
+    with wp.ScopedDevice(dev):
         dg = resident if resident is not None else upload_groom(groom, dev)
         # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
         if clump_ids is not None:

@@ -22,6 +22,11 @@ _FIRST_SCORED_SLICE = 0
 
 __all__ = ["select_guides", "SelectedGuides", "selected_guides"]
 
+# the guide points' buffers are sized for the groom's K longest curves, unless that is more than
+# this many times K curves of mean length (plus the floor): then the exact count is read
+_BOUND_SLACK = 4.0
+_BOUND_FLOOR = 65536
+
 
 def select_guides(dg: DeviceGroom, label: wp.array, clump_count: int, resampled: Resampled,
                   slices: ClumpSlices, params: ClumpParams) -> wp.array:
@@ -132,6 +137,10 @@ def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool
                   outputs=[counts], device=device)
         wp.utils.array_scan(counts, offsets[1:], inclusive=True)
     bound = dg.guide_point_bound(k)
+    if bound > _BOUND_SLACK * dg.point_count * k / max(dg.curve_count, 1) + _BOUND_FLOOR:
+        # a few curves far longer than the rest would size every buffer for them: read the exact
+        # count instead (one read more, on such grooms only)
+        bound = int(offsets[k : k + 1].numpy()[0])
     local = wp.empty(bound, dtype=wp.vec3, device=device)
     scene = wp.empty(bound, dtype=wp.vec3, device=device) if dg.groom is None else None
     for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):
