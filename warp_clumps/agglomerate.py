@@ -432,9 +432,11 @@ class ClumpGraph:
         edge_buffers: The :class:`EdgeBuffers` of an earlier graph of the call that is done with its
             edges, reused when they have room.
 
-    The edge count stays on the device (``edge_total``): kernels over edges walk it in a grid
-    stride of ``edge_threads`` threads, so building a graph reads nothing back. The host reads it
-    (:attr:`edge_count`) only on the host-driven paths (isolated clumps, a budget's rounds).
+    The edge count stays on the device (``edge_total``): on CUDA kernels over edges walk it in a
+    grid stride of ``edge_threads`` threads, so building a graph reads nothing back, and the host
+    reads it (:attr:`edge_count`) only on the host-driven paths (isolated clumps, a budget's
+    rounds). On the CPU it is read at every rebuild (``READ_EDGE_COUNTS_ON_CPU``) and launches
+    have a thread per edge.
     """
 
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
@@ -730,21 +732,9 @@ class ClumpGraph:
         in minimum-size rounds only edges with an end under the minimum), and clear the changed
         flags (not at the next round's start: the first round must recost every edge its inexact
         first costing flagged). Kernel launches only, so it can be captured."""
-        device = self.device
-        table = self.pair_table
-        dim = self.edge_threads
         self._fold_hooked(mode)
-        wp.launch(ak.relabel_and_claim_pairs, dim=dim,
-                  inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
-                          table.owner, table.edge_slot], device=device)
-        wp.launch(ak.drop_duplicates_and_cost, dim=dim,
-                  inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.centroid,
-                          self.reach, self.longest, self.sample_start, self.window, self.changed, self.size,
-                          int(self.ward), int(self.ward), self.small_below],
-                  outputs=[self.cost, self.lowest], device=device)
-        wp.launch(ak.release_pair_slots, dim=dim,
-                  inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
-        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=device)
+        self._relabel_in_place(recost=True)
+        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=self.device)
 
     def _allocate_pair_table(self) -> None:
         """The pair table of :meth:`_relabel_in_place` for the graph's edges, at most its key slots
@@ -753,20 +743,28 @@ class ClumpGraph:
         if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
-    def _relabel_in_place(self) -> None:
+    def _relabel_in_place(self, recost: bool = False) -> None:
         """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
         of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
-        pair is costed twice. Kernel launches only, so it can be captured once
-        :meth:`_allocate_pair_table` has run."""
+        pair is costed twice. With ``recost``, the launch that drops the duplicates also recosts
+        the edges whose ends changed (as :meth:`_cost_edges` would, ``lowest`` included). Kernel
+        launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
         device = self.device
         table = self.pair_table
         dim = self.edge_threads
         wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot], device=device)
-        wp.launch(ak.drop_duplicate_edges, dim=dim,
-                  inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
-                  device=device)
+        if recost:
+            wp.launch(ak.drop_duplicates_and_cost, dim=dim,
+                      inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
+                              self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
+                              self.size, int(self.ward), int(self.ward), self.small_below],
+                      outputs=[self.cost, self.lowest], device=device)
+        else:
+            wp.launch(ak.drop_duplicate_edges, dim=dim,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
+                      device=device)
         wp.launch(ak.release_pair_slots, dim=dim,
                   inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
 
