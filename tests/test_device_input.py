@@ -462,3 +462,22 @@ def test_read_together_gives_each_array_as_numpy_would_in_one_read():
     assert read_together() == []
     with pytest.raises(ValueError, match="contiguous"):
         read_together(wp.array(np.arange(12, dtype=np.float32).reshape(3, 4))[:, 1])
+
+
+def test_a_call_made_inside_a_call_on_the_same_resident_groom_makes_its_own_graphs():
+    """A progress callback that calls extract_clumps on the groom being clumped: the inner call
+    does not reuse the kept clump graphs the outer call is using, and both decide as alone."""
+    g = synthetic.head_hair(2000, seed=3).groom
+    want = wc.extract_clumps(g)
+    resident = wc.upload_groom(g)
+    wc.extract_clumps(resident)  # keeps its graphs
+    inner = []
+
+    def progress(stage, fraction):
+        if stage in ("min size", "merge") and len(inner) < 3:
+            inner.append(wc.extract_clumps(resident))
+
+    outer = wc.extract_clumps(resident, progress=progress)
+    assert len(inner) == 3
+    for result in (outer, *inner, wc.extract_clumps(resident)):
+        assert_same_result(result, want)

@@ -10,7 +10,6 @@ from here.
 from __future__ import annotations
 
 import logging
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -83,8 +82,8 @@ class GroomTrajectories:
         clump_graphs: The last call's first two clump graphs over these trajectories
             (:meth:`~warp_clumps.agglomerate.ClumpGraph.pooled`): a later call whose graphs have the
             same sizes reuses their buffers and replays their recorded loops. A call takes them
-            for its duration (:meth:`take_graphs`), so calls running at once from several threads
-            never share them (the others make their own).
+            for its duration (:meth:`take_graphs`), so a call made inside it (from a progress
+            callback; calls from other threads wait, see :mod:`warp_clumps.locking`) makes its own.
     """
 
     resampled: Resampled
@@ -92,18 +91,15 @@ class GroomTrajectories:
     spacing: float
     sliced: Resampled
     clump_graphs: dict = field(default_factory=dict, repr=False, compare=False)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def take_graphs(self) -> dict:
         """The kept clump graphs, for one call to use and :meth:`give_back_graphs`; none are left
-        for a call that runs meanwhile."""
-        with self._lock:
-            graphs, self.clump_graphs = self.clump_graphs, {}
+        for a call made meanwhile."""
+        graphs, self.clump_graphs = self.clump_graphs, {}
         return graphs
 
     def give_back_graphs(self, graphs: dict) -> None:
-        with self._lock:
-            self.clump_graphs = graphs
+        self.clump_graphs = graphs
 
 
 def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
