@@ -469,15 +469,19 @@ def test_a_call_made_inside_a_call_on_the_same_resident_groom_makes_its_own_grap
     does not reuse the kept clump graphs the outer call is using, and both decide as alone."""
     g = synthetic.head_hair(2000, seed=3).groom
     want = wc.extract_clumps(g)
+    other = {"min_clump_size": 9, "threshold": 0.05}
+    want_other = wc.extract_clumps(g, **other)
     resident = wc.upload_groom(g)
     wc.extract_clumps(resident)  # keeps its graphs
     inner = []
 
     def progress(stage, fraction):
         if stage in ("min size", "merge") and len(inner) < 3:
-            inner.append(wc.extract_clumps(resident))
+            inner.append(wc.extract_clumps(resident, **other))
 
     outer = wc.extract_clumps(resident, progress=progress)
     assert len(inner) == 3
-    for result in (outer, *inner, wc.extract_clumps(resident)):
+    for result in (outer, wc.extract_clumps(resident)):
         assert_same_result(result, want)
+    for result in inner:
+        assert_same_result(result, want_other)
