@@ -990,10 +990,33 @@ def flag_hooks(counts: wp.array(dtype=wp.int32), hooked: wp.array(dtype=wp.int32
     hooked[0] = 1 if counts[0] > 0 else 0
 
 
-@wp.kernel
-def finish_min_size_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp.int32),
-                          rounds: wp.array(dtype=wp.int32), max_rounds: int, go: wp.array(dtype=wp.int32),
-                          status: wp.array(dtype=wp.int32)):
+@wp.func
+def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot: wp.array(dtype=wp.int32),
+               table_key: wp.array(dtype=wp.int64), table_owner: wp.array(dtype=wp.int32),
+               changed: wp.array(dtype=wp.int32), clumps: int):
+    """A device loop round's last work, thread ``t`` of at least ``max(threads, clumps)``: the pair
+    slots its edges claimed emptied (as :func:`release_pair_slots`) and clump ``t``'s changed flag
+    cleared (the round's recosting has read them)."""
+    if t < clumps:
+        changed[t] = 0
+    if contiguous != 0:
+        if t < edge_total:
+            release_pair_slots_at(t, edge_slot, table_key, table_owner)
+        return
+    if t < threads:
+        for e in range(t, edge_total, threads):
+            release_pair_slots_at(e, edge_slot, table_key, table_owner)
+
+
+@wp.func
+def finish_min_size_round_at(
+    counts: wp.array(dtype=wp.int32),
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    max_rounds: int,
+    go: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int32),
+):
     """Count a minimum-size round's hooks; go on while it hooked any and more than one clump is
     left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end."""
     hooks = counts[0]
@@ -1006,6 +1029,31 @@ def finish_min_size_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype
     status[0] = live[0]
     status[1] = rounds[0]
     status[2] = counts[2]
+
+
+@wp.kernel
+def finish_min_size_round(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    edge_slot: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    clumps: int,
+    counts: wp.array(dtype=wp.int32),
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    max_rounds: int,
+    go: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int32),
+):
+    """:func:`finish_min_size_round_at` in thread 0; every thread also ends the round's relabelling
+    (:func:`round_tail`), one launch for both."""
+    t = wp.tid()
+    if t == 0:
+        finish_min_size_round_at(counts, live, rounds, max_rounds, go, status)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
 
 
 @wp.func
@@ -1297,15 +1345,14 @@ def check_budget_round(counts: wp.array(dtype=wp.int32), live: wp.array(dtype=wp
     counts[2] = 0
 
 
-@wp.kernel
-def end_budget_round(
+@wp.func
+def end_budget_round_at(
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
     target: int,
     max_rounds: int,
     last: wp.array(dtype=wp.int32),
-    # outputs
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
@@ -1323,6 +1370,36 @@ def end_budget_round(
             budget_rung(lowest, rung_q, level)
             go[0] = 1
     write_budget_status(live, rounds, level, last, lowest, status)
+
+
+@wp.kernel
+def end_budget_round(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    edge_slot: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    clumps: int,
+    counts: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    target: int,
+    max_rounds: int,
+    last: wp.array(dtype=wp.int32),
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int64),
+):
+    """:func:`end_budget_round_at` in thread 0; every thread also ends the round's relabelling
+    (:func:`round_tail`), one launch for both."""
+    t = wp.tid()
+    if t == 0:
+        end_budget_round_at(counts, lowest, rung_q, target, max_rounds, last, live, rounds, level, go, status)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
 
 
 @wp.kernel
@@ -1374,13 +1451,12 @@ def choose_rung(
     next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)
 
 
-@wp.kernel
-def end_merge_round(
+@wp.func
+def end_merge_round_at(
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
     max_rounds: int,
-    # outputs
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
@@ -1393,6 +1469,33 @@ def end_merge_round(
     if counts[0] == 0:
         level[0] = level[0] + 1
     next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)
+
+
+@wp.kernel
+def end_merge_round(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    edge_slot: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    clumps: int,
+    counts: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    rung_q: wp.array(dtype=wp.int64),
+    max_rounds: int,
+    live: wp.array(dtype=wp.int32),
+    rounds: wp.array(dtype=wp.int32),
+    level: wp.array(dtype=wp.int32),
+    go: wp.array(dtype=wp.int32),
+):
+    """:func:`end_merge_round_at` in thread 0; every thread also ends the round's relabelling
+    (:func:`round_tail`), one launch for both."""
+    t = wp.tid()
+    if t == 0:
+        end_merge_round_at(counts, lowest, rung_q, max_rounds, live, rounds, level, go)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
 
 
 # -- a budget's splits: when the minimum-size rounds leave fewer clumps than asked for, the largest

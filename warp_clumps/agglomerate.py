@@ -731,10 +731,20 @@ class ClumpGraph:
         that recosts the edges whose ends changed: Ward-weighted over each whole path in a budget;
         in minimum-size rounds only edges with an end under the minimum), and clear the changed
         flags (not at the next round's start: the first round must recost every edge its inexact
-        first costing flagged). Kernel launches only, so it can be captured."""
+        first costing flagged). The round's end launch empties the claimed pair slots and clears the
+        changed flags (``round_tail``, :meth:`_round_tail_inputs`). Kernel launches only, so it can
+        be captured."""
         self._fold_hooked(mode)
-        self._relabel_in_place(recost=True)
-        wp.launch(ak.fill_int32, dim=self.count, inputs=[self.changed, 0], device=self.device)
+        self._relabel_in_place(recost=True, release=False)
+
+    def _round_tail_inputs(self) -> list:
+        """The leading inputs of a device loop's end-of-round launch, which also ends the round's
+        relabelling (``round_tail``: pair slots emptied, changed flags cleared)."""
+        table = self.pair_table
+        return [*self._edge_inputs(), table.edge_slot, table.key, table.owner, self.changed, self.count]
+
+    def _round_tail_threads(self) -> int:
+        return max(self.edge_threads, self.count, 1)
 
     def _allocate_pair_table(self) -> None:
         """The pair table of :meth:`_relabel_in_place` for the graph's edges, at most its key slots
@@ -743,12 +753,13 @@ class ClumpGraph:
         if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
-    def _relabel_in_place(self, recost: bool = False) -> None:
+    def _relabel_in_place(self, recost: bool = False, release: bool = True) -> None:
         """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
         of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
         pair is costed twice. With ``recost``, the launch that drops the duplicates also recosts
-        the edges whose ends changed (as :meth:`_cost_edges` would, ``lowest`` included). Kernel
-        launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
+        the edges whose ends changed (as :meth:`_cost_edges` would, ``lowest`` included). With
+        ``release=False`` the claimed slots stay for the caller to empty (a device loop's round end
+        does). Kernel launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
         device = self.device
         table = self.pair_table
         dim = self.edge_threads
@@ -765,8 +776,9 @@ class ClumpGraph:
             wp.launch(ak.drop_duplicate_edges, dim=dim,
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
                       device=device)
-        wp.launch(ak.release_pair_slots, dim=dim,
-                  inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
+        if release:
+            wp.launch(ak.release_pair_slots, dim=dim,
+                      inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
 
     def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
                          progress: ProgressCallback = None) -> int:
@@ -859,7 +871,8 @@ class ClumpGraph:
                 wp.capture_if(paired, on_true=fold_and_recost, on_false=join_round)
             else:
                 join_round()
-            wp.launch(ak.finish_min_size_round, dim=1, inputs=[self.counts, live, rounds, _MAX_ROUNDS, go, status],
+            wp.launch(ak.finish_min_size_round, dim=self._round_tail_threads(),
+                      inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status],
                       device=device)
 
         self._allocate_pair_table()
@@ -949,8 +962,9 @@ class ClumpGraph:
                 wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, cutoff],
                           outputs=[self.parent, self.mutual_key, self.counts], device=device)
                 self._fold_and_recost(1)
-                wp.launch(ak.end_budget_round, dim=1, inputs=[self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
-                                                              last],
+                wp.launch(ak.end_budget_round, dim=self._round_tail_threads(),
+                          inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
+                                  last],
                           outputs=[live, rounds_d, level, go, status], device=device)
 
             def show(values):
@@ -1038,7 +1052,8 @@ class ClumpGraph:
                       inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
             self._fold_and_recost(1)
-            wp.launch(ak.end_merge_round, dim=1, inputs=[self.counts, self.lowest, rung_q, _MAX_ROUNDS],
+            wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),
+                      inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS],
                       outputs=[live, rounds, level, go], device=device)
 
         self._allocate_pair_table()
