@@ -27,6 +27,9 @@ def main() -> int:
     parser.add_argument("--curves", type=int, default=100000)
     parser.add_argument("--points", type=int, default=32)
     parser.add_argument("--top", type=int, default=30)
+    parser.add_argument("--host-loop", action="store_true",
+                        help="also time the device activity with the loops run from the host (capture=False): each "
+                             "round's kernels then show one by one, where a captured loop shows as one graph")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
@@ -75,6 +78,21 @@ def main() -> int:
         print(f"## device activity (one warm call, resident groom): {device_ms:.2f} ms in {len(results)} activities")
         for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
             print(f"{ms:9.3f} ms {n:6d}x  {name}")
+        if args.host_loop:
+            wc.extract_clumps(resident, capture=False)
+            wp.synchronize_device(device)
+            wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+            wc.extract_clumps(resident, capture=False)
+            results = wp.timing_end()
+            totals = defaultdict(lambda: [0.0, 0])
+            for r in results:
+                totals[r.name][0] += r.elapsed
+                totals[r.name][1] += 1
+            device_ms = sum(v[0] for v in totals.values())
+            print(f"## device activity, loops run from the host (capture=False): {device_ms:.2f} ms of kernels "
+                  f"and copies in {len(results)} activities")
+            for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
+                print(f"{ms:9.3f} ms {n:6d}x  {name}")
 
         print("## upload")
         for _ in range(3):
