@@ -437,7 +437,10 @@ def edge_costs_at(
             nb = float(size[b])
             d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
         cost[e] = d
-    wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+    # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
+    # contend for this one atomic in each of them
+    if small_below == 0:
+        wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
 
 
 @wp.kernel
@@ -468,7 +471,8 @@ def edge_costs(
     curves, larger for two large clumps), so a budget merges small clumps first and ends with
     clumps of even spread, as k-means does. With ``small_below`` > 0 (minimum-size rounds, where
     only clumps under that size propose), edges between two clumps of that size or more are not
-    costed: no round reads them before the graph is rebuilt."""
+    costed (no round reads them before the graph is rebuilt), and the smallest key is not kept (no
+    minimum-size round reads it)."""
     t = wp.tid()
     if contiguous != 0:
         # the CPU: a thread per edge (its threads run one after another; a loop costs more)
