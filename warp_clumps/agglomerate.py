@@ -204,8 +204,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         rounds, level = graph.merge_to(target, progress, capture=capture)
         if graph.live < target:
             # the minimum-size rounds overshot: cut clumps in two along their trajectories until the
-            # count is met
-            label, clump_count = dense_labels(graph.final_label())
+            # count is met (the rounds counted the clumps left, so no read)
+            label, clump_count = dense_labels(graph.final_label(), graph.live)
             label, clump_count, splits = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length,
                                                        target, min_size)
             _log.debug("splits: %d clumps after %d rounds", clump_count, splits)
@@ -216,7 +216,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         # one exchange: cut the clumps whose cut brings their members nearest their centres (a
         # share of the count), then merge back down to the target by the same Ward rounds, so
         # clumps that hold two trajectories give their place to two that are close
-        label, clump_count = dense_labels(graph.final_label())
+        label, clump_count = dense_labels(graph.final_label(), graph.live)
         more = clump_count + max(1, int(math.ceil(swap_share * clump_count)))
         label, clump_count, _ = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length, more,
                                              min_size)
@@ -231,7 +231,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             _log.debug("exchange: %d clumps cut, merged back in %d rounds", clump_count - target, swap_rounds)
             if cut.live == target:
                 # (else the clumps before the exchange are kept)
-                label, clump_count = dense_labels(cut.final_label())
+                label, clump_count = dense_labels(cut.final_label(), cut.live)
                 graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start,
                                    window, core=graph.core)
                 graph.ward = True
