@@ -615,8 +615,8 @@ class ClumpGraph:
         return self._edge_count
 
     def _edge_inputs(self) -> list:
-        """The leading inputs of a kernel over edges: the device count, the threads and how they
-        walk it (see ``edge_span``)."""
+        """The leading inputs of a kernel over edges: the device count, the threads, and whether
+        each thread takes one edge (the CPU, its count read) or walks a grid stride (CUDA)."""
         return [self.edge_total, self.edge_threads, int(self._edge_count is not None and not self.device.is_cuda)]
 
     def _cost_edges(self) -> None:
