@@ -1461,18 +1461,25 @@ def end_merge_round_at(
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
     max_rounds: int,
+    rung_rounds: int,
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
     go: wp.array(dtype=wp.int32),
 ):
-    """Count the round's merges (a round with none, every eligible pair having broken the guard,
-    goes up a rung) and choose the next round's rung."""
+    """Count the round's merges and choose the next round's rung. A rung gets at most
+    ``rung_rounds`` rounds (0: no cap; ``rounds[1]`` counts them): the few pairs a rung's later
+    rounds would merge are left to the next rung's first round. A round with no merge (every
+    eligible pair broke the guard) also goes up a rung."""
     live[0] = live[0] - counts[0]
     rounds[0] = rounds[0] + 1
-    if counts[0] == 0:
-        level[0] = level[0] + 1
+    rounds[1] = rounds[1] + 1
+    rung = level[0]
+    if counts[0] == 0 or (rung_rounds > 0 and rounds[1] >= rung_rounds):
+        level[0] = rung + 1
     next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)
+    if level[0] != rung:
+        rounds[1] = 0
 
 
 @wp.kernel
@@ -1489,6 +1496,7 @@ def end_merge_round(
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
     max_rounds: int,
+    rung_rounds: int,
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
@@ -1498,7 +1506,7 @@ def end_merge_round(
     (:func:`round_tail`), one launch for both."""
     t = wp.tid()
     if t == 0:
-        end_merge_round_at(counts, lowest, rung_q, max_rounds, live, rounds, level, go)
+        end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
 
 

@@ -259,3 +259,25 @@ def test_thresholds_past_the_largest_cost_decide_alike():
     want = wc.extract_clumps(g, threshold=300.0).clumpid
     for threshold in (1e12, 3e38):
         np.testing.assert_array_equal(wc.extract_clumps(g, threshold=threshold).clumpid, want)
+
+
+@pytest.mark.parametrize("kind", ["head_hair", "curly_hair", "flat_fur"])
+def test_one_merge_round_a_rung_decides_as_rounds_run_out_at_each_rung(monkeypatch, kind):
+    """The threshold's rounds take one round a rung of the level ladder (what a rung's later rounds
+    would merge waits for the next rung): far fewer rounds, at most the rungs up to the threshold,
+    and on these grooms the clumps of rounds run at each rung until no pair is left there."""
+    import math
+
+    from warp_clumps import agglomerate
+
+    groom = synthetic.make_groom(kind, 4000, seed=2).groom
+    capped = extract_clumps(groom)
+    monkeypatch.setattr(agglomerate, "ROUNDS_PER_RUNG", 0)
+    uncapped = extract_clumps(groom)
+    np.testing.assert_array_equal(capped.clumpid, uncapped.clumpid)
+    merge_rounds = capped.stats["rounds"]["merge"]
+    assert 5 < merge_rounds < 0.7 * uncapped.stats["rounds"]["merge"]
+    # the ladder from the cheapest edge (at least 1e-7) to the threshold's rung
+    threshold = capped.stats["threshold_used"]
+    steps = agglomerate.LADDER_STEPS
+    assert merge_rounds <= math.floor(math.log2(threshold) * steps) - math.ceil(math.log2(1e-7) * steps) + 1

@@ -8,7 +8,8 @@ clump pairs that the K nearest roots connect:
    clump; rounds repeat until none is left (or one clump holds the groom). Nothing vetoes these.
 2. **Threshold** (mutual-nearest rounds): clumps whose centroid trajectories lie within a level merge
    in mutual pairs, while the merged clump's spread bound stays under the guard. The level is the
-   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, and rounds stop once it passes
+   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, one round a rung (what the
+   rung's later rounds would merge, the next rung's round merges), and rounds stop once it passes
    the threshold: every call runs the same sequence of rounds and the threshold only says where to
    stop, so a larger threshold never gives more clumps.
 3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs over each
@@ -61,6 +62,12 @@ _FILL_PASSES = 4
 # loop in a kernel); on CUDA the count stays on the device. Tests turn it off to check, on the CPU,
 # the path CUDA takes.
 READ_EDGE_COUNTS_ON_CPU = True
+# a threshold's merge rounds at one rung of the ladder, at most (0: no cap). A rung's rounds merge
+# fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1); past the cap, what is left
+# merges in the next rung's first round. One round a rung took the rounds from 152 to 41 at 100k
+# head hair and gave the same clumps on 12 of 13 grooms (ARI 0.976 against the uncapped rounds on
+# the 4-part ponytail, the same count)
+ROUNDS_PER_RUNG = 1
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
@@ -519,7 +526,7 @@ class ClumpGraph:
         self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
         # the device loops' counters and flags
         self.loop_live = wp.zeros(1, dtype=wp.int32, device=device)
-        self.loop_rounds = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_rounds = wp.zeros(2, dtype=wp.int32, device=device)
         self.loop_level = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_go = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
@@ -1053,7 +1060,8 @@ class ClumpGraph:
                       outputs=[self.parent, self.mutual_key, self.counts], device=device)
             self._fold_and_recost(1)
             wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),
-                      inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS],
+                      inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS,
+                              ROUNDS_PER_RUNG],
                       outputs=[live, rounds, level, go], device=device)
 
         self._allocate_pair_table()
@@ -1064,8 +1072,8 @@ class ClumpGraph:
         def gather_status():
             wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
 
-        settings = ("merge rounds", k0, k_low, k_high, float(spread_bound), self.edge_threads, self.sample_start,
-                    self.window, int(self.ward), self.small_below, id(self.pair_table))
+        settings = ("merge rounds", k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound), self.edge_threads,
+                    self.sample_start, self.window, int(self.ward), self.small_below, id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds",
                   None if progress is None else (status, show), gather_status, recorded=(self.recorded, settings))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
