@@ -25,9 +25,9 @@ step tests && (repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest 
 step speed && timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
 step parity && timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 step profile && for curves in ${PROFILE_SIZES:-1000000 100000}; do
-  timeout 60 python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 > "$OUT/profile_$curves.txt" 2>&1
+  timeout 90 python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 ${PROFILE_ARGS:-} > "$OUT/profile_$curves.txt" 2>&1
 done
 [ -n "${QUALITY:-}" ] && timeout 120 python3 quality.py --device cuda:0 --json "$OUT/quality_cuda.json" > "$OUT/quality_cuda.txt" 2>&1
 cd "$OUT" && cat gpu.txt && tail -n 30 capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
-grep -h -A22 "device activity\|^## upload\|warm call" profile_*.txt 2>/dev/null | cut -c1-150
+grep -h -A22 "device activity\|^## upload\|warm call\|^graphs in" profile_*.txt 2>/dev/null | cut -c1-150
 true

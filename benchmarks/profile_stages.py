@@ -78,6 +78,9 @@ def main() -> int:
         print(f"## device activity (one warm call, resident groom): {device_ms:.2f} ms in {len(results)} activities")
         for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
             print(f"{ms:9.3f} ms {n:6d}x  {name}")
+        # the recorded loops in the order they ran (the minimum-size rounds first, then the merges)
+        graphs = [f"{r.elapsed:.3f}" for r in results if r.name == "graph"]
+        print(f"graphs in the order they ran (ms): {', '.join(graphs) or 'none'}")
         if args.host_loop:
             wc.extract_clumps(resident, capture=False)
             wp.synchronize_device(device)

@@ -116,7 +116,19 @@ def finish_clump_centroids(
     reach: wp.array(dtype=wp.int32),
 ):
     """Mean position per (clump, slice) of the flagged clumps, and how many slices any member reaches."""
-    k = wp.tid()
+    finish_clump_centroid_at(wp.tid(), slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
+
+
+@wp.func
+def finish_clump_centroid_at(
+    k: int,
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
     if dirty[k] == 0:
         return
     n = int(0)
@@ -814,7 +826,18 @@ def follow_curves(
     core: wp.array(dtype=wp.int32),
 ):
     """Each curve's clump after a round, and whether it still counts in its clump's centroid."""
-    c = wp.tid()
+    follow_curve_at(wp.tid(), merged_now, attached, parent, current, core)
+
+
+@wp.func
+def follow_curve_at(
+    c: int,
+    merged_now: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    current: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+):
     k = current[c]
     if merged_now[k] != 0:
         if attached[k] != 0:
@@ -1013,6 +1036,16 @@ def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot
 
 
 @wp.func
+def start_next_round(t: int, clumps: int, parent: wp.array(dtype=wp.int32), best: wp.array(dtype=wp.int64),
+                     parent_before: wp.array(dtype=wp.int32)):
+    """Thread ``t``'s share of the next round's start (as :func:`start_round`, whose counts and
+    cheapest edge thread 0 resets once it has read them)."""
+    if t < clumps:
+        best[t] = NO_KEY
+        parent_before[t] = parent[t]
+
+
+@wp.func
 def finish_min_size_round_at(
     counts: wp.array(dtype=wp.int32),
     live: wp.array(dtype=wp.int32),
@@ -1051,13 +1084,20 @@ def finish_min_size_round(
     max_rounds: int,
     go: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
+    parent_before: wp.array(dtype=wp.int32),
 ):
     """:func:`finish_min_size_round_at` in thread 0; every thread also ends the round's relabelling
-    (:func:`round_tail`), one launch for both."""
+    (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
     t = wp.tid()
     if t == 0:
         finish_min_size_round_at(counts, live, rounds, max_rounds, go, status)
+        counts[0] = 0
+        counts[1] = 0
+        counts[2] = 0
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
+    start_next_round(t, clumps, parent, best, parent_before)
 
 
 @wp.func
@@ -1131,6 +1171,50 @@ def relabel_and_claim_pairs(
         return
     for e in range(t, edge_total[0], threads):
         relabel_and_claim_pairs_at(e, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
+
+
+@wp.kernel
+def relabel_and_finish_clumps(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    parent: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_key: wp.array(dtype=wp.int64),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    clumps: int,
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    curves: int,
+    merged_now: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    # outputs
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    current: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
+):
+    """A device loop round's work after the fold, in one launch of at least
+    ``max(threads, clumps, curves)`` threads: :func:`relabel_and_claim_pairs` over the edges,
+    :func:`finish_clump_centroids` over the clumps and, with ``curves`` (minimum-size rounds; 0
+    for none), :func:`follow_curves` over the curves. None of the three reads what another writes."""
+    t = wp.tid()
+    if t < clumps:
+        finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
+    if t < curves:
+        follow_curve_at(t, merged_now, attached, parent, current, core)
+    if contiguous != 0:
+        if t < edge_total[0]:
+            relabel_and_claim_pairs_at(t, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
+        return
+    if t < threads:
+        for e in range(t, edge_total[0], threads):
+            relabel_and_claim_pairs_at(e, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
 
 
 @wp.func
@@ -1469,13 +1553,15 @@ def end_merge_round_at(
 ):
     """Count the round's merges and choose the next round's rung. A rung gets at most
     ``rung_rounds`` rounds (0: no cap; ``rounds[1]`` counts them): the few pairs a rung's later
-    rounds would merge are left to the next rung's first round. A round with no merge (every
-    eligible pair broke the guard) also goes up a rung."""
+    rounds would merge are left to the next rung's first round. A rung past the largest quantised
+    cost, which admits every edge and has no rung above it, runs until no pair is left. A round
+    with no merge (every eligible pair broke the guard) also goes up a rung."""
     live[0] = live[0] - counts[0]
     rounds[0] = rounds[0] + 1
     rounds[1] = rounds[1] + 1
     rung = level[0]
-    if counts[0] == 0 or (rung_rounds > 0 and rounds[1] >= rung_rounds):
+    capped = rung_rounds > 0 and rung_q[rung] < LARGEST_COST_Q
+    if counts[0] == 0 or (capped and rounds[1] >= rung_rounds):
         level[0] = rung + 1
     next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)
     if level[0] != rung:
@@ -1501,13 +1587,21 @@ def end_merge_round(
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
     go: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
+    parent_before: wp.array(dtype=wp.int32),
 ):
     """:func:`end_merge_round_at` in thread 0; every thread also ends the round's relabelling
-    (:func:`round_tail`), one launch for both."""
+    (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
     t = wp.tid()
     if t == 0:
         end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
+        counts[0] = 0
+        counts[1] = 0
+        counts[2] = 0
+        lowest[0] = NO_KEY
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
+    start_next_round(t, clumps, parent, best, parent_before)
 
 
 # -- a budget's splits: when the minimum-size rounds leave fewer clumps than asked for, the largest

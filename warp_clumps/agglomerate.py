@@ -688,10 +688,11 @@ class ClumpGraph:
         hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
         return hooks, mutual, stranded
 
-    def _fold_hooked(self, mode: int) -> None:
+    def _fold_hooked(self, mode: int, finish: bool = True) -> None:
         """Point every clump at its new root and fold the sums, sizes and spread bounds of the clumps
-        that hooked into them; the changed clumps' centroids are remade. Kernel launches only, so it
-        can be captured."""
+        that hooked into them; with ``finish``, the curves follow their clumps (minimum-size rounds)
+        and the changed clumps' centroids are remade (else the caller's next launch does both).
+        Kernel launches only, so it can be captured."""
         device = self.device
         k0 = self.count
         wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_before, self.size, self.spread],
@@ -702,6 +703,8 @@ class ClumpGraph:
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
                            self.attached, self.spread],
                   device=device)
+        if not finish:
+            return
         if mode == 0:
             wp.launch(ak.follow_curves, dim=self.label.shape[0],
                       inputs=[self.merged_now, self.attached, self.parent], outputs=[self.current, self.core],
@@ -741,8 +744,17 @@ class ClumpGraph:
         first costing flagged). The round's end launch empties the claimed pair slots and clears the
         changed flags (``round_tail``, :meth:`_round_tail_inputs`). Kernel launches only, so it can
         be captured."""
-        self._fold_hooked(mode)
-        self._relabel_in_place(recost=True, release=False)
+        device = self.device
+        self._fold_hooked(mode, finish=False)
+        # the edges' relabelling, the centroids' finish and the curves' follow in one launch
+        curves = self.label.shape[0] if mode == 0 else 0
+        table = self.pair_table
+        wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, curves, 1),
+                  inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
+                          table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
+                          self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached],
+                  outputs=[self.centroid, self.reach, self.current, self.core], device=device)
+        self._relabel_in_place(recost=True, release=False, claimed=True)
 
     def _round_tail_inputs(self) -> list:
         """The leading inputs of a device loop's end-of-round launch, which also ends the round's
@@ -760,19 +772,21 @@ class ClumpGraph:
         if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
-    def _relabel_in_place(self, recost: bool = False, release: bool = True) -> None:
+    def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False) -> None:
         """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
         of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
         pair is costed twice. With ``recost``, the launch that drops the duplicates also recosts
         the edges whose ends changed (as :meth:`_cost_edges` would, ``lowest`` included). With
         ``release=False`` the claimed slots stay for the caller to empty (a device loop's round end
-        does). Kernel launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
+        does; ``claimed``: the caller's launch relabelled the edges and claimed their slots). Kernel
+        launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
         device = self.device
         table = self.pair_table
         dim = self.edge_threads
-        wp.launch(ak.relabel_and_claim_pairs, dim=dim,
-                  inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
-                          table.owner, table.edge_slot], device=device)
+        if not claimed:
+            wp.launch(ak.relabel_and_claim_pairs, dim=dim,
+                      inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
+                              table.owner, table.edge_slot], device=device)
         if recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
@@ -863,23 +877,26 @@ class ClumpGraph:
         def fold_and_recost():
             self._fold_and_recost(0)
 
-        def join_round():
-            self._start_round()
+        def join_round(restart: bool):
+            if restart:
+                self._start_round()
             propose_and_hook(0)
             self._fold_and_recost(0)
 
         def round_body():
+            # each round starts where the last one's end launch left it (or the start before the loop)
             if pair_first:
                 # small clumps pair up among themselves while they can; only a round where none
-                # paired lets small clumps join their nearest clump
-                self._start_round()
+                # paired lets small clumps join their nearest clump (after clearing the pairing's
+                # proposals)
                 propose_and_hook(1)
                 wp.launch(ak.flag_hooks, dim=1, inputs=[self.counts, paired], device=device)
-                wp.capture_if(paired, on_true=fold_and_recost, on_false=join_round)
+                wp.capture_if(paired, on_true=fold_and_recost, on_false=lambda: join_round(True))
             else:
-                join_round()
+                join_round(False)
             wp.launch(ak.finish_min_size_round, dim=self._round_tail_threads(),
-                      inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status],
+                      inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status,
+                              self.parent, self.best, self.parent_before],
                       device=device)
 
         self._allocate_pair_table()
@@ -890,6 +907,7 @@ class ClumpGraph:
             # the live count falls from every clump towards a minimum-size share of them
             report(progress, "min size", min(0.99, (start - int(values[0])) / max(start - start / min_size, 1.0)))
 
+        self._start_round()
         settings = ("minimum-size rounds", k0, self.min_size, self.attach_cost, bool(pair_first), self.edge_threads,
                     self.sample_start, self.window, self.small_below, id(self.core), id(self.pair_table))
         _run_loop(device, go, round_body, capture, "minimum-size rounds",
@@ -1051,7 +1069,7 @@ class ClumpGraph:
                       outputs=[level, go], device=device)
 
         def round_body():
-            self._start_round()
+            # each round starts where the last one's end launch left it (or the start before the loop)
             wp.launch(ak.propose_merges_at_rung, dim=self.edge_threads,
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                               rung_q, level, float(spread_bound)], outputs=[self.best], device=device)
@@ -1062,7 +1080,7 @@ class ClumpGraph:
             wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS,
                               ROUNDS_PER_RUNG],
-                      outputs=[live, rounds, level, go], device=device)
+                      outputs=[live, rounds, level, go, self.parent, self.best, self.parent_before], device=device)
 
         self._allocate_pair_table()
         choose()
@@ -1072,6 +1090,7 @@ class ClumpGraph:
         def gather_status():
             wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
 
+        self._start_round()
         settings = ("merge rounds", k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound), self.edge_threads,
                     self.sample_start, self.window, int(self.ward), self.small_below, id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds",
