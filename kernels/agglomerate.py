@@ -1553,14 +1553,15 @@ def end_merge_round_at(
 ):
     """Count the round's merges and choose the next round's rung. A rung gets at most
     ``rung_rounds`` rounds (0: no cap; ``rounds[1]`` counts them): the few pairs a rung's later
-    rounds would merge are left to the next rung's first round. A rung past the largest quantised
-    cost, which admits every edge and has no rung above it, runs until no pair is left. A round
-    with no merge (every eligible pair broke the guard) also goes up a rung."""
+    rounds would merge are left to the next rung's first round. The table's last rung (the
+    threshold's, or the one past the largest quantised cost, which admits every edge) has no rung
+    above it to leave pairs to: it runs until no pair is left. A round with no merge (every
+    eligible pair broke the guard) also goes up a rung."""
     live[0] = live[0] - counts[0]
     rounds[0] = rounds[0] + 1
     rounds[1] = rounds[1] + 1
     rung = level[0]
-    capped = rung_rounds > 0 and rung_q[rung] < LARGEST_COST_Q
+    capped = rung_rounds > 0 and rung < rung_q.shape[0] - 1
     if counts[0] == 0 or (capped and rounds[1] >= rung_rounds):
         level[0] = rung + 1
     next_rung(lowest, rung_q, live, rounds, max_rounds, level, go)

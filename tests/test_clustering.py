@@ -262,23 +262,37 @@ def test_thresholds_past_the_largest_cost_decide_alike():
         np.testing.assert_array_equal(wc.extract_clumps(g, threshold=threshold).clumpid, want)
 
 
-@pytest.mark.parametrize("kind", ["head_hair", "curly_hair", "flat_fur"])
-def test_one_merge_round_a_rung_decides_as_rounds_run_out_at_each_rung(monkeypatch, kind):
-    """The threshold's rounds take one round a rung of the level ladder (what a rung's later rounds
-    would merge waits for the next rung): far fewer rounds, at most the rungs up to the threshold,
-    and on these grooms the clumps of rounds run at each rung until no pair is left there."""
-    import math
+def chain_of_strands(count, spacing, growth):
+    """Straight strands on a line, each gap ``growth`` wider than the last: every rung of the
+    ladder finds about one mutual pair at a time, the worst case for rounds capped at a rung."""
+    gaps = spacing * (1.0 + growth) ** np.arange(count)
+    x = np.concatenate([[0.0], np.cumsum(gaps)[:-1]])
+    t = np.linspace(0.0, 1.0, 12)
+    pts = np.stack([x[:, None] + 0.0 * t, 0.0 * x[:, None] + 0.0 * t, 0.0 * x[:, None] + t], -1)
+    return Groom(pts.reshape(-1, 3).astype(np.float32), [12] * count)
 
+
+@pytest.mark.parametrize("kind, options", [("head_hair", {}), ("curly_hair", {}), ("flat_fur", {}),
+                                           ("head_hair", {"threshold": 0.01, "min_clump_size": 1}),
+                                           ("chain", {"threshold": 0.3, "min_clump_size": 1,
+                                                      "max_member_distance": 0.1})])
+def test_one_merge_round_a_rung_leaves_no_pair_under_the_threshold(monkeypatch, kind, options):
+    """The threshold's rounds take one round a rung of the level ladder below the threshold's own
+    (what a rung's later rounds would merge waits for the next rung), and the threshold's rung
+    runs until no pair is left there: far fewer rounds and, on these grooms, the clumps (or at
+    least the count) of rounds run at every rung until no pair is left. Before the threshold's
+    rung ran to the end, the cap left 1891 clumps where the full rounds left 554 (head hair,
+    20k curves, threshold 0.01, minimum size 1) and a chain of strands ten times the clumps."""
     from warp_clumps import agglomerate
 
-    groom = synthetic.make_groom(kind, 4000, seed=2).groom
-    capped = extract_clumps(groom)
+    groom = chain_of_strands(600, 0.004, 0.002) if kind == "chain" else synthetic.make_groom(kind, 4000, seed=2).groom
+    capped = extract_clumps(groom, **options)
     monkeypatch.setattr(agglomerate, "ROUNDS_PER_RUNG", 0)
-    uncapped = extract_clumps(groom)
-    np.testing.assert_array_equal(capped.clumpid, uncapped.clumpid)
-    merge_rounds = capped.stats["rounds"]["merge"]
-    assert 5 < merge_rounds < 0.7 * uncapped.stats["rounds"]["merge"]
-    # the ladder from the cheapest edge (at least 1e-7) to the threshold's rung
-    threshold = capped.stats["threshold_used"]
-    steps = agglomerate.LADDER_STEPS
-    assert merge_rounds <= math.floor(math.log2(threshold) * steps) - math.ceil(math.log2(1e-7) * steps) + 1
+    uncapped = extract_clumps(groom, **options)
+    if not options:
+        np.testing.assert_array_equal(capped.clumpid, uncapped.clumpid)
+    assert abs(capped.clump_count - uncapped.clump_count) <= 0.02 * uncapped.clump_count
+    assert capped.clump_count < 0.5 * groom.curve_count
+    assert capped.stats["rounds"]["merge"] <= uncapped.stats["rounds"]["merge"]
+    if kind != "chain":
+        assert 5 < capped.stats["rounds"]["merge"] < 0.7 * uncapped.stats["rounds"]["merge"]

@@ -8,10 +8,12 @@ clump pairs that the K nearest roots connect:
    clump; rounds repeat until none is left (or one clump holds the groom). Nothing vetoes these.
 2. **Threshold** (mutual-nearest rounds): clumps whose centroid trajectories lie within a level merge
    in mutual pairs, while the merged clump's spread bound stays under the guard. The level is the
-   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, one round a rung (what the
-   rung's later rounds would merge, the next rung's round merges), and rounds stop once it passes
-   the threshold: every call runs the same sequence of rounds and the threshold only says where to
-   stop, so a larger threshold never gives more clumps.
+   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, one round a rung below the
+   threshold's (what a rung's later rounds would merge, the next rung's round merges), and the
+   threshold's own rung runs until no pair under it is left. Every call runs the same rounds up
+   to its threshold's rung and the threshold only says where to stop; a larger threshold gave
+   fewer or as many clumps in every sweep tried (that rung's last rounds depend on the threshold,
+   so it is not guaranteed by construction).
 3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs over each
    clump's whole path, until the count is reached; the last round merges only the cheapest pairs
    needed to land on it exactly. Where the minimum-size rounds already left fewer clumps than the
@@ -62,11 +64,13 @@ _FILL_PASSES = 4
 # loop in a kernel); on CUDA the count stays on the device. Tests turn it off to check, on the CPU,
 # the path CUDA takes.
 READ_EDGE_COUNTS_ON_CPU = True
-# a threshold's merge rounds at one rung of the ladder, at most (0: no cap). A rung's rounds merge
-# fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1); past the cap, what is left
-# merges in the next rung's first round. One round a rung took the rounds from 152 to 41 at 100k
-# head hair and gave the same clumps on 12 of 13 grooms (ARI 0.976 against the uncapped rounds on
-# the 4-part ponytail, the same count)
+# a threshold's merge rounds at one rung of the ladder below the threshold's, at most (0: no
+# cap). A rung's rounds merge fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1);
+# past the cap, what is left merges in the next rung's first round, and the threshold's rung runs
+# until no pair is left (capped too, it left 1891 clumps for 554 on 20k head hair at a threshold
+# of 0.01 with no minimum size). One round a rung took the rounds from 152 to 41 at 100k head
+# hair, with the same clumps on 13 of 14 grooms at the defaults (ARI 0.976 on the 4-part
+# ponytail, the same count)
 ROUNDS_PER_RUNG = 1
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
