@@ -584,12 +584,16 @@ def hook_clump(
     k: int,
     best: wp.array(dtype=wp.int64),
     size: wp.array(dtype=wp.int32),
+    spread_of: wp.array(dtype=wp.float32),
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
 ):
     """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
     partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
@@ -598,8 +602,16 @@ def hook_clump(
     ``mutual_key`` gets each mutual pair's key at its lower id (the higher's proposal, which the
     cutoff is compared with; for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
-    ``min_size`` with no proposal (no edge left)."""
+    ``min_size`` with no proposal (no edge left).
+
+    It also does :func:`settle_hooked`'s work for the fold: ``merged_now`` flags the clumps that
+    hooked, and sizes and spread bounds are kept as they were. A clump hooks only onto one that
+    does not hook this round (a large clump, or the lower id of a mutual pair), so every clump
+    live before the round points at its root once the hooks are done."""
     mutual_key[k] = NO_KEY
+    merged_now[k] = 0
+    size_before[k] = size[k]
+    spread_before[k] = spread_of[k]
     key = best[k]
     if key == NO_KEY:
         if parent[k] == k and size[k] < min_size:
@@ -618,10 +630,12 @@ def hook_clump(
         # near the minimum size rather than growing into long chains
         if size[partner] >= min_size or (mutual and k > partner):
             parent[k] = partner
+            merged_now[k] = 1
             wp.atomic_add(counts, 0, 1)
         return
     if mutual and k > partner and key <= key_cutoff:
         parent[k] = partner
+        merged_now[k] = 1
         wp.atomic_add(counts, 0, 1)
 
 
@@ -629,6 +643,7 @@ def hook_clump(
 def hook_clumps(
     best: wp.array(dtype=wp.int64),
     size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
@@ -636,23 +651,32 @@ def hook_clumps(
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
 ):
     """Hook clumps onto their proposals (see :func:`hook_clump`)."""
-    hook_clump(wp.tid(), best, size, mode, key_cutoff, min_size, parent, mutual_key, counts)
+    hook_clump(wp.tid(), best, size, spread, mode, key_cutoff, min_size, parent, mutual_key, counts, merged_now,
+               size_before, spread_before)
 
 
 @wp.kernel
 def hook_mutual_pairs_up_to(
     best: wp.array(dtype=wp.int64),
     size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
     key_cutoff: wp.array(dtype=wp.int64),
     # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
 ):
     """Mode 1 of :func:`hook_clump` with the cutoff read on the device (a budget's device loop)."""
-    hook_clump(wp.tid(), best, size, 1, key_cutoff[0], 0, parent, mutual_key, counts)
+    hook_clump(wp.tid(), best, size, spread, 1, key_cutoff[0], 0, parent, mutual_key, counts, merged_now,
+               size_before, spread_before)
 
 
 @wp.kernel
@@ -1202,9 +1226,13 @@ def relabel_and_finish_clumps(
     """A device loop round's work after the fold, in one launch of at least
     ``max(threads, clumps, curves)`` threads: :func:`relabel_and_claim_pairs` over the edges,
     :func:`finish_clump_centroids` over the clumps and, with ``curves`` (minimum-size rounds; 0
-    for none), :func:`follow_curves` over the curves. None of the three reads what another writes."""
+    for none), :func:`follow_curves` over the curves; and the clumps merged in earlier rounds
+    point at their root again (one step: their old root was live this round and points at its
+    root; the others read only the parents of clumps live before the round, which this leaves as
+    they are). None of these reads what another writes."""
     t = wp.tid()
     if t < clumps:
+        parent[t] = parent[parent[t]]
         finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
     if t < curves:
         follow_curve_at(t, merged_now, attached, parent, current, core)

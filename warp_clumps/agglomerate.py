@@ -685,22 +685,30 @@ class ClumpGraph:
         wp.copy(self.parent_before, self.parent)
         self.counts.zero_()
         wp.launch(ak.hook_clumps, dim=self.count,
-                  inputs=[self.best, self.size, mode, wp.int64(key_cutoff), int(min_size)],
-                  outputs=[self.parent, self.mutual_key, self.counts], device=self.device)
+                  inputs=[self.best, self.size, self.spread, mode, wp.int64(key_cutoff), int(min_size)],
+                  outputs=[*self._hook_outputs()], device=self.device)
         if not read:
             return -1, -1, -1
         hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
         return hooks, mutual, stranded
 
+    def _hook_outputs(self) -> list:
+        """The outputs of the hook launches (see ``hook_clump``)."""
+        return [self.parent, self.mutual_key, self.counts, self.merged_now, self.size_before, self.spread_before]
+
     def _fold_hooked(self, mode: int, finish: bool = True) -> None:
         """Point every clump at its new root and fold the sums, sizes and spread bounds of the clumps
         that hooked into them; with ``finish``, the curves follow their clumps (minimum-size rounds)
-        and the changed clumps' centroids are remade (else the caller's next launch does both).
+        and the changed clumps' centroids are remade. Without it (a device loop's round), the hook
+        launch has already flagged the hooked clumps and kept the sizes, and the caller's next
+        launch points the clumps at their roots, moves the curves and remakes the centroids.
         Kernel launches only, so it can be captured."""
         device = self.device
         k0 = self.count
-        wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_before, self.size, self.spread],
-                  outputs=[self.parent, self.merged_now, self.size_before, self.spread_before], device=device)
+        if finish:
+            # (a device loop's round leaves this to its hook launch and its relabelling launch)
+            wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_before, self.size, self.spread],
+                      outputs=[self.parent, self.merged_now, self.size_before, self.spread_before], device=device)
         wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
                           self.best, self.attach_cost, self.spread_before, int(mode == 1)],
@@ -875,8 +883,9 @@ class ClumpGraph:
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                               2 if mode == 1 else 0, self.min_size, 0.0, 0.0], outputs=[self.best], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
-                      inputs=[self.best, self.size, mode, wp.int64(_NO_KEY), 0 if mode == 1 else self.min_size],
-                      outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                      inputs=[self.best, self.size, self.spread, mode, wp.int64(_NO_KEY),
+                              0 if mode == 1 else self.min_size],
+                      outputs=[*self._hook_outputs()], device=device)
 
         def fold_and_recost():
             self._fold_and_recost(0)
@@ -984,12 +993,12 @@ class ClumpGraph:
                           inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                                   rung_f, level],
                           outputs=[self.best], device=device)
-                wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, 1, wp.int64(-1), 0],
-                          outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, self.spread, 1, wp.int64(-1), 0],
+                          outputs=[*self._hook_outputs()], device=device)
                 wp.launch(ak.check_budget_round, dim=1, inputs=[self.counts, live, target, cutoff, last],
                           device=device)
-                wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, cutoff],
-                          outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                wp.launch(ak.hook_mutual_pairs_up_to, dim=k0, inputs=[self.best, self.size, self.spread, cutoff],
+                          outputs=[*self._hook_outputs()], device=device)
                 self._fold_and_recost(1)
                 wp.launch(ak.end_budget_round, dim=self._round_tail_threads(),
                           inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
@@ -1078,8 +1087,8 @@ class ClumpGraph:
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                               rung_q, level, float(spread_bound)], outputs=[self.best], device=device)
             wp.launch(ak.hook_clumps, dim=k0,
-                      inputs=[self.best, self.size, 1, wp.int64(_NO_KEY), 0],
-                      outputs=[self.parent, self.mutual_key, self.counts], device=device)
+                      inputs=[self.best, self.size, self.spread, 1, wp.int64(_NO_KEY), 0],
+                      outputs=[*self._hook_outputs()], device=device)
             self._fold_and_recost(1)
             wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS,
