@@ -250,7 +250,9 @@ def test_captured_budget_rounds_replay_the_host_loop_exactly(device, kind):
     assert looped.stats["rounds"] == captured.stats["rounds"]
     rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
     assert captured_work.graph_launches >= 2 and host_work.graph_launches == 0
-    assert host_work.launches - captured_work.launches >= 8 * rounds
+    # a budget round launches 9 kernels, a minimum-size round 7 or more (the last round, which
+    # the host runs, counts in both)
+    assert host_work.launches - captured_work.launches >= 6 * rounds
 
 
 def test_thresholds_past_the_largest_cost_decide_alike():
