@@ -584,7 +584,7 @@ def hook_clump(
     k: int,
     best: wp.array(dtype=wp.int64),
     size: wp.array(dtype=wp.int32),
-    spread_of: wp.array(dtype=wp.float32),
+    spread: wp.array(dtype=wp.float32),
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
@@ -611,7 +611,7 @@ def hook_clump(
     mutual_key[k] = NO_KEY
     merged_now[k] = 0
     size_before[k] = size[k]
-    spread_before[k] = spread_of[k]
+    spread_before[k] = spread[k]
     key = best[k]
     if key == NO_KEY:
         if parent[k] == k and size[k] < min_size:
@@ -1061,9 +1061,13 @@ def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot
 
 @wp.func
 def start_next_round(t: int, clumps: int, parent: wp.array(dtype=wp.int32), best: wp.array(dtype=wp.int64),
-                     parent_before: wp.array(dtype=wp.int32)):
-    """Thread ``t``'s share of the next round's start (as :func:`start_round`, whose counts and
-    cheapest edge thread 0 resets once it has read them)."""
+                     parent_before: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+    """Thread ``t``'s share of the next round's start (as :func:`start_round`; thread 0 zeroes the
+    counts once it has read them, and a merge round's end resets the cheapest edge)."""
+    if t == 0:
+        counts[0] = 0
+        counts[1] = 0
+        counts[2] = 0
     if t < clumps:
         best[t] = NO_KEY
         parent_before[t] = parent[t]
@@ -1117,11 +1121,8 @@ def finish_min_size_round(
     t = wp.tid()
     if t == 0:
         finish_min_size_round_at(counts, live, rounds, max_rounds, go, status)
-        counts[0] = 0
-        counts[1] = 0
-        counts[2] = 0
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
-    start_next_round(t, clumps, parent, best, parent_before)
+    start_next_round(t, clumps, parent, best, parent_before, counts)
 
 
 @wp.func
@@ -1625,12 +1626,9 @@ def end_merge_round(
     t = wp.tid()
     if t == 0:
         end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
-        counts[0] = 0
-        counts[1] = 0
-        counts[2] = 0
         lowest[0] = NO_KEY
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
-    start_next_round(t, clumps, parent, best, parent_before)
+    start_next_round(t, clumps, parent, best, parent_before, counts)
 
 
 # -- a budget's splits: when the minimum-size rounds leave fewer clumps than asked for, the largest
