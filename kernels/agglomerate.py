@@ -604,8 +604,8 @@ def hook_clump(
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
     ``min_size`` with no proposal (no edge left).
 
-    It also does :func:`settle_hooked`'s work for the fold: ``merged_now`` flags the clumps that
-    hooked, and sizes and spread bounds are kept as they were. A clump hooks only onto one that
+    It also readies the fold: ``merged_now`` flags the clumps that hooked, and sizes and spread
+    bounds are kept as they were. A clump hooks only onto one that
     does not hook this round (a large clump, or the lower id of a mutual pair), so every clump
     live before the round points at its root once the hooks are done."""
     mutual_key[k] = NO_KEY
@@ -746,27 +746,11 @@ def root_of(parent: wp.array(dtype=wp.int32), k: int) -> int:
 
 
 @wp.kernel
-def settle_hooked(
-    parent_before: wp.array(dtype=wp.int32),
-    size: wp.array(dtype=wp.int32),
-    spread: wp.array(dtype=wp.float32),
-    # outputs
-    parent: wp.array(dtype=wp.int32),
-    merged_now: wp.array(dtype=wp.int32),
-    size_before: wp.array(dtype=wp.int32),
-    spread_before: wp.array(dtype=wp.float32),
-):
-    """After a round's hooks: every clump points at its root, the clumps that were live before the
-    round and hooked during it are flagged, and sizes and spread bounds are kept as they were
-    before the fold adds to them."""
+def settle_hooked(parent: wp.array(dtype=wp.int32)):
+    """After a round's hooks, in a round the host drives: every clump points at its root (the hook
+    launch has flagged the clumps that hooked and kept the sizes and spread bounds)."""
     k = wp.tid()
-    r = root_of(parent, k)
-    parent[k] = r
-    merged_now[k] = 0
-    if parent_before[k] == k and r != k:
-        merged_now[k] = 1
-    size_before[k] = size[k]
-    spread_before[k] = spread[k]
+    parent[k] = root_of(parent, k)
 
 
 @wp.kernel
@@ -781,12 +765,8 @@ def start_round(
     """A device loop's round starts: no proposals, parents kept, counts zero and no cheapest edge
     yet (the last round's was read when it ended)."""
     k = wp.tid()
-    best[k] = NO_KEY
-    parent_before[k] = parent[k]
+    start_next_round(k, best.shape[0], parent, best, parent_before, counts)
     if k == 0:
-        counts[0] = 0
-        counts[1] = 0
-        counts[2] = 0
         lowest[0] = NO_KEY
 
 

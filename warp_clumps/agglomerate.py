@@ -706,9 +706,8 @@ class ClumpGraph:
         device = self.device
         k0 = self.count
         if finish:
-            # (a device loop's round leaves this to its hook launch and its relabelling launch)
-            wp.launch(ak.settle_hooked, dim=k0, inputs=[self.parent_before, self.size, self.spread],
-                      outputs=[self.parent, self.merged_now, self.size_before, self.spread_before], device=device)
+            # (a device loop's round leaves this to its relabelling launch)
+            wp.launch(ak.settle_hooked, dim=k0, outputs=[self.parent], device=device)
         wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
                   inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
                           self.best, self.attach_cost, self.spread_before, int(mode == 1)],
