@@ -41,8 +41,7 @@ def guide_tangents(
 def accumulate_slabs(
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
-    curve_offsets: wp.array(dtype=wp.int32),
-    curve_order: wp.array(dtype=wp.int32),
+    point_curve: wp.array(dtype=wp.int32),
     label: wp.array(dtype=wp.int32),
     skip_curve: wp.array(dtype=wp.int32),
     guide_points: wp.array(dtype=wp.vec3),
@@ -56,26 +55,27 @@ def accumulate_slabs(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
 ):
-    """Each point of the curve in row ``c`` adds its distance to every point of its clump's guide
-    whose slab holds it, measured perpendicular to the guide's tangent there. The guide curve
-    itself (``skip_curve``, selection mode) is left out. One thread per curve, so no per-point
-    curve index is needed; the sums are fixed point, so their order does not matter."""
-    c = wp.tid()
+    """Each point of the groom adds its distance to every point of its clump's guide whose slab
+    holds it, measured perpendicular to the guide's tangent there. The guide curve itself
+    (``skip_curve``, selection mode) is left out. One thread per point (``point_curve``: its
+    curve's row), so the threads of a CUDA warp, neighbouring points of one curve, mostly add to
+    different guide points (a thread per curve had a warp of neighbouring members all adding to
+    the same guide point at once); the sums are fixed point, so their order does not matter."""
+    i = wp.tid()
+    c = point_curve[i]
     k = label[c]
     if skip_curve[k] == c:
         return
-    source = curve_order[c]
-    for i in range(curve_offsets[source], curve_offsets[source + 1]):
-        p = local_point(points, i, origin)
-        for g in range(guide_offsets[k], guide_offsets[k + 1]):
-            d = p - guide_points[g]
-            along = wp.dot(d, tangent[g])
-            if wp.abs(along) <= half_thickness[g]:
-                # measured in the slab's plane, so the slab's own thickness does not widen the clump
-                r = wp.length(d - along * tangent[g])
-                wp.atomic_add(distance_sum, g, to_fixed(r, inv_quantum))
-                wp.atomic_add(distance_sq_sum, g, to_fixed(r * r, inv_quantum_sq))
-                wp.atomic_add(hit_count, g, 1)
+    p = local_point(points, i, origin)
+    for g in range(guide_offsets[k], guide_offsets[k + 1]):
+        d = p - guide_points[g]
+        along = wp.dot(d, tangent[g])
+        if wp.abs(along) <= half_thickness[g]:
+            # measured in the slab's plane, so the slab's own thickness does not widen the clump
+            r = wp.length(d - along * tangent[g])
+            wp.atomic_add(distance_sum, g, to_fixed(r, inv_quantum))
+            wp.atomic_add(distance_sq_sum, g, to_fixed(r * r, inv_quantum_sq))
+            wp.atomic_add(hit_count, g, 1)
 
 
 @wp.kernel

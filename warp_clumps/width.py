@@ -69,10 +69,9 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
     dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
-    wp.launch(width_kernels.accumulate_slabs, dim=dg.curve_count,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, skip_curve, guide_points,
-                      guide_offsets, tangent, half,
-                      inv_q, inv_q_sq],
+    wp.launch(width_kernels.accumulate_slabs, dim=dg.point_count,
+              inputs=[dg.points, dg.origin_vec, dg.point_curve, label, skip_curve, guide_points, guide_offsets,
+                      tangent, half, inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
