@@ -21,6 +21,25 @@ from collections import defaultdict
 from common import commit, device_name, quiet_warp, stamp
 
 
+def print_phases(results, top: int = 12) -> None:
+    """The host-loop activities split where the phases start: the spread bounds' first kernel
+    begins the merge phase (what runs before it is the first graph and its minimum-size rounds),
+    the first label resolution after it the stages after the merges."""
+    names = [r.name for r in results]
+    merge_at = next((i for i, n in enumerate(names) if "member_spread_sums" in n), len(names))
+    after_at = next((i for i in range(merge_at, len(names)) if "resolve_labels" in names[i]), len(names))
+    for title, part in (("first graph and minimum-size rounds", results[:merge_at]),
+                        ("second graph and merge rounds", results[merge_at:after_at]),
+                        ("after the merges", results[after_at:])):
+        totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
+        for r in part:
+            totals[r.name][0] += r.elapsed
+            totals[r.name][1] += 1
+        print(f"### {title}: {sum(v[0] for v in totals.values()):.2f} ms in {len(part)} activities")
+        for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]:
+            print(f"{ms:9.3f} ms {n:6d}x  {name}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -96,6 +115,7 @@ def main() -> int:
                   f"and copies in {len(results)} activities")
             for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
                 print(f"{ms:9.3f} ms {n:6d}x  {name}")
+            print_phases(results)
 
         print("## upload")
         for _ in range(3):
