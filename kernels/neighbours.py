@@ -228,21 +228,50 @@ def subset_kth_distance(
 
 
 @wp.kernel
-def spacing_ratios(
+def spacing_sort_keys(
     neighbour_dist2: wp.array2d(dtype=wp.float32),
     curve_length: wp.array(dtype=wp.float32),
     column: int,
     # outputs
-    scales: wp.array2d(dtype=wp.float64),
+    ratio_keys: wp.array(dtype=wp.int64),
+    ratio_values: wp.array(dtype=wp.int32),
+    length_keys: wp.array(dtype=wp.float32),
+    length_values: wp.array(dtype=wp.int32),
+    ratio_count: wp.array(dtype=wp.int32),
 ):
-    """Per curve, in float64 as the host would compute them: the distance to its ``column``-th
-    nearest root over its length (NaN where there is none or the curve has no length), and its
-    length; one array, so the host reads both in one transfer."""
+    """Per curve, in float64 as the host would compute it: the distance to its ``column``-th
+    nearest root over its length, as sort keys (the bits of a non-negative float64 sort as its
+    value; no ratio where there is no such root or the curve has no length: the largest key, and
+    not counted in ``ratio_count``); and its length, as float32 sort keys."""
     c = wp.tid()
     d2 = wp.float64(neighbour_dist2[c, column])
     length = wp.float64(curve_length[c])
-    ratio = wp.float64(wp.nan)
+    key = wp.int64(9223372036854775807)
     if d2 < wp.float64(1.0e38) and length > wp.float64(0.0):
-        ratio = wp.sqrt(d2) / length
-    scales[0, c] = ratio
-    scales[1, c] = length
+        key = wp.cast(wp.sqrt(d2) / length, wp.int64)
+        wp.atomic_add(ratio_count, 0, 1)
+    ratio_keys[c] = key
+    ratio_values[c] = c
+    length_keys[c] = curve_length[c]
+    length_values[c] = c
+
+
+@wp.kernel
+def pick_order_statistics(
+    ratio_keys: wp.array(dtype=wp.int64),
+    ratio_count: wp.array(dtype=wp.int32),
+    length_keys: wp.array(dtype=wp.float32),
+    length_below: int,
+    length_above: int,
+    # outputs
+    picked: wp.array(dtype=wp.float64),
+):
+    """From the sorted keys: the two middle ratios (the same one twice for an odd count), the
+    lengths at sorted places ``length_below`` and ``length_above``, and the ratio count."""
+    m = ratio_count[0]
+    picked[4] = wp.float64(m)
+    if m > 0:
+        picked[0] = wp.cast(ratio_keys[(m - 1) // 2], wp.float64)
+        picked[1] = wp.cast(ratio_keys[m // 2], wp.float64)
+    picked[2] = wp.float64(length_keys[length_below])
+    picked[3] = wp.float64(length_keys[length_above])

@@ -353,3 +353,32 @@ def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device
     assert len(fresh_cost) == u.size
     for a, b, c in zip(u.tolist(), v.tolist(), cost.tolist()):
         assert fresh_cost[(a, b)] == c, (a, b)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_groom_scales_are_numpys_median_and_quantile(device, seed):
+    """The order statistics taken on the device are numpy's, to the bit: the median of the
+    distance-to-4th-root over length ratios (curves with no such root or no length left out)
+    and the linear 95th-percentile length, with ties, zero lengths and missing neighbours."""
+    from warp_clumps.neighbours import groom_scales
+
+    rng = np.random.default_rng(seed)
+    for curves, columns in ((1, 1), (2, 4), (7, 0), (64, 2), (999, 8), (1000, 16)):
+        dist2 = (rng.random((curves, max(columns, 1))) ** 3 * 10.0 ** rng.integers(-4, 3)).astype(np.float32)
+        dist2[rng.random(dist2.shape) < 0.1] = 3.4e38
+        dist2 = dist2[:, :columns]
+        length = (rng.random(curves) * 10.0 ** rng.integers(-1, 2)).astype(np.float32)
+        if seed % 2:
+            length = np.round(length, 1)  # many ties
+        length[rng.random(curves) < 0.1] = 0.0
+        spacing = 0.0
+        if columns:
+            d2 = dist2[:, min(3, columns - 1)].astype(np.float64)
+            arc = length.astype(np.float64)
+            ok = (d2 < 1e38) & (arc > 0.0)
+            if curves >= 2 and ok.any():
+                spacing = float(np.median(np.sqrt(d2[ok]) / arc[ok]) * 0.5)
+        expected = (spacing, float(np.quantile(length, 0.95)))
+        got = groom_scales(wp.array(dist2, dtype=wp.float32, device=device),
+                           wp.array(length, dtype=wp.float32, device=device), 0.95)
+        assert got == expected, (curves, columns)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
-import numpy as np
 import warp as wp
 
 from .agglomerate import agglomerate
@@ -123,10 +122,10 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     report(progress, "resample", 1.0)
     found = nearest_roots(dg, neighbours, progress=progress)
     report(progress, "neighbours", 1.0)
-    spacing, lengths = groom_scales(found.dist2, resampled.length)
+    spacing, long_length = groom_scales(found.dist2, resampled.length, 0.95)
     # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
     # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length
-    step = float(np.quantile(lengths.astype(np.float32), 0.95)) / (samples - 1) if lengths.size else 1.0
+    step = long_length / (samples - 1) if dg.curve_count else 1.0
     local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
     sliced = resample(dg, samples, local_spacing, known_length=resampled.length)
     kept = GroomTrajectories(resampled, found.index, spacing, sliced)

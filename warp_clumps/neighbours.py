@@ -207,21 +207,45 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     return RootNeighbours(index, dist2)
 
 
-def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array) -> tuple[float, np.ndarray]:
+def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array,
+                 length_quantile: float = 0.95) -> tuple[float, float]:
     """The groom's root spacing relative to its curves' length (see :func:`root_spacing`) and the
-    curve lengths on the host, from one read."""
+    ``length_quantile`` quantile of the curve lengths, from one small read.
+
+    The order statistics are taken on the device (two sorts), so the host reads five numbers,
+    not every curve's ratio and length; the values are numpy's ``np.median`` of the ratios and
+    ``np.quantile`` (linear) of the float32 lengths to the bit.
+    """
     c, k = neighbour_dist2.shape
-    if c == 0 or k == 0:
-        return 0.0, curve_length.numpy().astype(np.float64)
-    scales = wp.empty((2, c), dtype=wp.float64, device=curve_length.device)
-    wp.launch(neighbour_kernels.spacing_ratios, dim=c, inputs=[neighbour_dist2, curve_length, min(3, k - 1)],
-              outputs=[scales], device=curve_length.device)
-    host = scales.numpy()
-    ratio = host[0]
-    ok = ~np.isnan(ratio)
-    if c < 2 or not np.any(ok):
-        return 0.0, host[1]
-    return float(np.median(ratio[ok]) * 0.5), host[1]
+    if c == 0:
+        return 0.0, 0.0
+    device = curve_length.device
+    # numpy's linear quantile: the value between sorted places floor(q (n - 1)) and the next
+    place = length_quantile * (c - 1)
+    below = int(math.floor(place))
+    above = min(below + 1, c - 1)
+    ratio_keys = wp.empty(2 * c, dtype=wp.int64, device=device)
+    ratio_values = wp.empty(2 * c, dtype=wp.int32, device=device)
+    length_keys = wp.empty(2 * c, dtype=wp.float32, device=device)
+    length_values = wp.empty(2 * c, dtype=wp.int32, device=device)
+    ratio_count = wp.zeros(1, dtype=wp.int32, device=device)
+    picked = wp.zeros(5, dtype=wp.float64, device=device)
+    # with no neighbour column there is no ratio: a zero distance column stands in, never counted
+    dist2 = neighbour_dist2 if k else wp.full((c, 1), 3.4e38, dtype=wp.float32, device=device)
+    wp.launch(neighbour_kernels.spacing_sort_keys, dim=c, inputs=[dist2, curve_length, min(3, max(k - 1, 0))],
+              outputs=[ratio_keys, ratio_values, length_keys, length_values, ratio_count], device=device)
+    wp.utils.radix_sort_pairs(ratio_keys, ratio_values, c)
+    wp.utils.radix_sort_pairs(length_keys, length_values, c)
+    wp.launch(neighbour_kernels.pick_order_statistics, dim=1,
+              inputs=[ratio_keys, ratio_count, length_keys, below, above], outputs=[picked], device=device)
+    host = picked.numpy()
+    # the same arithmetic as numpy's over the whole arrays: the mean of the two middle values, and
+    # the linear interpolation between the two places at the same fraction
+    lengths = np.array(host[2:4], dtype=np.float32)
+    length = float(np.quantile(lengths, place - below)) if c > 1 else float(lengths[0])
+    if c < 2 or host[4] == 0:
+        return 0.0, length
+    return float(np.median(host[0:2]) * 0.5), length
 
 
 def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
