@@ -15,6 +15,7 @@ import warp as wp
 from .errors import GroomError
 from .groom import Groom, _as_attribute
 from .kernels import device_groom as upload_kernels
+from .kernels import resample as resample_kernels
 from .locking import one_at_a_time
 from .quiet import with_quiet_warp
 
@@ -60,8 +61,9 @@ class DeviceGroom:
         roots_host: the local roots on the host, in row order (read back on first use).
         roots_extent: float32 ``[3]``, size of the roots' bounding box.
         roots: ``[C]`` wp.vec3, local coordinates, in row order.
-        point_curve: ``[P]`` int32, the row of each point's curve (made on first use:
-            only guide generation needs it).
+        point_curve: ``[P]`` int32, the row of each point's curve (made on first use).
+        point_arc: ``[P]`` float32, the arc length from each point's root (made on the first
+            resampling; every resampling bisects it).
         origin: float64 ``[3]``, the translation (scene = local + origin).
         inv_quantum: Scale for order-independent fixed-point sums of positions.
         curve_count: C.
@@ -109,6 +111,13 @@ class DeviceGroom:
         out = wp.empty(self.point_count, dtype=wp.int32, device=self.device)
         wp.launch(upload_kernels.label_points, dim=self.curve_count, inputs=[self.curve_offsets, self.curve_rank],
                   outputs=[out], device=self.device)
+        return out
+
+    @functools.cached_property
+    def point_arc(self) -> wp.array:
+        out = wp.empty(self.point_count, dtype=wp.float32, device=self.device)
+        wp.launch(resample_kernels.point_arc_lengths, dim=self.curve_count,
+                  inputs=[self.points, self.origin_vec, self.curve_offsets], outputs=[out], device=self.device)
         return out
 
     @functools.cached_property

@@ -27,7 +27,8 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
              known_length: wp.array | None = None) -> Resampled:
     """Sample every curve at ``sample_count`` regular arc fractions, or at ``j * spacing[c]``.
 
-    One launch over all curves. ``known_length`` (the ``length`` of an earlier result) skips the
+    One launch over all samples (the points' arc lengths, :attr:`DeviceGroom.point_arc`, made on a
+    groom's first resampling and kept). ``known_length`` (the ``length`` of an earlier result) skips the
     pass that measures the curves; the result then carries that array as its length and no
     straightness.
     """
@@ -43,9 +44,8 @@ def resample(dg: DeviceGroom, sample_count: int, spacing: wp.array | None = None
     use_fractions = 1 if spacing is None else 0
     if spacing is None:
         spacing = wp.zeros(c, dtype=wp.float32, device=device)
-    # the kernel can keep curves whose spacing did not change (reuse = 0: every curve is sampled)
-    wp.launch(resample_kernels.resample_curves, dim=c,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, spacing, use_fractions,
-                      spacing, 0, known_length if known_length is not None else none],
+    wp.launch(resample_kernels.resample_curves, dim=(c, sample_count),
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, dg.point_arc, spacing, use_fractions,
+                      known_length if known_length is not None else none],
               outputs=[out.samples, out.valid, out.length, out.straightness], device=device)
     return out
