@@ -74,3 +74,14 @@ def finish_mean_and_max(
     scale = fixed_point_scale(largest[0], count)
     mean_and_max[0] = wp.float64(total[0]) / scale / wp.float64(count)
     mean_and_max[1] = wp.float64(largest[0])
+
+
+@wp.kernel
+def regular_offsets(
+    step: int,
+    # outputs
+    offsets: wp.array(dtype=wp.int32),
+):
+    """``offsets[k] = k * step``: the curve offsets of curves of ``step`` points each."""
+    k = wp.tid()
+    offsets[k] = k * step

@@ -330,7 +330,9 @@ def test_a_resident_groom_replays_its_recorded_loops(monkeypatch, read_edge_coun
             return super().__enter__()
 
     monkeypatch.setattr(wp, "ScopedCapture", Counted)
-    for threshold, recorded in ((0.03, 2), (0.03, 0), (0.06, 1), (0.03, 0), (0.06, 0)):
+    # (the second call of a parameter set records the whole call, and later ones replay it: see
+    # warp_clumps.replay; a new parameter set's first call replays the loops it shares)
+    for threshold, recorded in ((0.03, 2), (0.03, 1), (0.06, 1), (0.03, 0), (0.06, 1), (0.06, 0), (0.03, 0)):
         recordings.clear()
         got = wc.extract_clumps(resident, threshold=threshold)
         assert len(recordings) == recorded, threshold
@@ -411,7 +413,7 @@ def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, 
     assert resident.derived == {}
     with count_device_work() as first:
         assert_same_result(wc.extract_clumps(resident), host_results["select"])
-    assert list(resident.derived) == [("trajectories", 16, 16)]
+    assert [k for k in resident.derived if k[0] == "trajectories"] == [("trajectories", 16, 16)]
     with count_device_work() as work:
         again = wc.extract_clumps(resident)
     assert_same_result(again, host_results["select"])
@@ -422,7 +424,7 @@ def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, 
     assert work.reads < first.reads
     other = wc.extract_clumps(resident, samples=12, neighbours=8)
     assert_same_result(other, wc.extract_clumps(groom, samples=12, neighbours=8))
-    assert list(resident.derived) == [("trajectories", 12, 8)]
+    assert [k for k in resident.derived if k[0] == "trajectories"] == [("trajectories", 12, 8)]
     resident.forget_derived()
     assert resident.derived == {}
     assert_same_result(wc.extract_clumps(resident, mode="generate"), host_results["generate"])

@@ -35,6 +35,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import warp as wp
 
+from . import replay
 from .device_groom import DeviceGroom
 from .kernels import agglomerate as ak
 from .kernels import labels as label_kernels
@@ -308,11 +309,11 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
         counts.zero_()
         wp.launch(ak.split_candidate_keys, dim=clump_count, inputs=[size, int(min_size)],
                   outputs=[keys, values, counts], device=device)
-        take = int(counts.numpy()[0])
+        take = int(replay.read(counts)[0])
         need = target - clump_count
         if take <= 0:
             break
-        wp.utils.radix_sort_pairs(keys, values, clump_count)
+        replay.sort_pairs(keys, values, clump_count)
         slot = wp.full(clump_count, -1, dtype=wp.int32, device=device)
         wp.launch(ak.mark_split_slots, dim=take, inputs=[keys, slot], device=device)
         longest = wp.zeros(take, dtype=wp.float32, device=device)
@@ -351,7 +352,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
                           device=device)
         # halves under the minimum size are taken by rank along the lean instead
         wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
-        wp.utils.radix_sort_pairs(lean, order, c)
+        replay.sort_pairs(lean, order, c)
         start = wp.full(take, c, dtype=wp.int32, device=device)
         wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, start], device=device)
         wp.launch(ak.balance_halves, dim=c, inputs=[lean, order, c, start, half_size, int(min_size)], outputs=[half],
@@ -372,7 +373,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
         choice = wp.empty(2 * take, dtype=wp.int64, device=device)
         choice_values = wp.empty(2 * take, dtype=wp.int32, device=device)
         wp.launch(ak.split_choice_keys, dim=take, inputs=[gain, gain_quantum, choice, choice_values], device=device)
-        wp.utils.radix_sort_pairs(choice, choice_values, take)
+        replay.sort_pairs(choice, choice_values, take)
         chosen = wp.zeros(take, dtype=wp.int32, device=device)
         wp.launch(ak.keep_chosen, dim=take, inputs=[choice, min(need, take, limit), chosen], device=device)
         wp.launch(ak.drop_unchosen, dim=take, inputs=[keys, chosen, slot], device=device)
@@ -392,20 +393,20 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
             counts.zero_()
             wp.launch(ak.shortfall, dim=take, inputs=[size, clump_count, int(min_size), chosen, missing, counts],
                       device=device)
-            if int(counts.numpy()[0]) == 0 or fill == 2 * _FILL_PASSES:
+            if int(replay.read(counts)[0]) == 0 or fill == 2 * _FILL_PASSES:
                 break
             # root neighbours' clumps first; then any clump with members to spare
             wp.launch(ak.fill_offers, dim=c,
                       inputs=[out, slot_of, size, missing, int(min_size), neighbour_index, sliced.samples, sliced.valid,
                               centre, longest, int(fill >= _FILL_PASSES)], outputs=[offer_slot, lean], device=device)
             wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
-            wp.utils.radix_sort_pairs(lean, order, c)
+            replay.sort_pairs(lean, order, c)
             donor_start = wp.full(clump_count + take, c, dtype=wp.int32, device=device)
             wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, donor_start], device=device)
             wp.launch(ak.spare_offers, dim=c,
                       inputs=[lean, order, c, donor_start, size, int(min_size), offer_slot],
                       outputs=[slot_keys, slot_order], device=device)
-            wp.utils.radix_sort_pairs(slot_keys, slot_order, c)
+            replay.sort_pairs(slot_keys, slot_order, c)
             start = wp.full(take, c, dtype=wp.int32, device=device)
             wp.launch(ak.segment_starts, dim=c, inputs=[slot_keys, c, start], device=device)
             wp.launch(ak.take_offers, dim=c, inputs=[slot_keys, slot_order, c, start, missing, clump_count],
@@ -595,11 +596,11 @@ class ClumpGraph:
     def _rebuild_edges(self, key_count: int) -> None:
         """Sort the first ``key_count`` keys, keep each clump pair once, and cost the edges."""
         device = self.device
-        wp.utils.radix_sort_pairs(self.keys, self.key_values, key_count)
+        replay.sort_pairs(self.keys, self.key_values, key_count)
         head = self.head[:key_count]
         wp.launch(ak.flag_unique_keys, dim=key_count, inputs=[self.keys, key_count, head], device=device)
         scan = self.head_scan[:key_count]
-        wp.utils.array_scan(head, scan, inclusive=True)
+        replay.inclusive_scan(head, scan)
         wp.launch(ak.edge_total_from_scan, dim=1, inputs=[self.head_scan, key_count, self.edge_total], device=device)
         self._edge_count = None if key_count else 0
         self.edge_bound = key_count
@@ -621,7 +622,7 @@ class ClumpGraph:
     def edge_count(self) -> int:
         """The graph's edges, read from the device on first use after a rebuild (host-driven paths)."""
         if self._edge_count is None:
-            self._edge_count = int(self.edge_total.numpy()[0])
+            self._edge_count = int(replay.read(self.edge_total)[0])
             self.edge_threads = self._edge_count
         return self._edge_count
 
@@ -689,7 +690,7 @@ class ClumpGraph:
                   outputs=[*self._hook_outputs()], device=self.device)
         if not read:
             return -1, -1, -1
-        hooks, mutual, stranded = (int(v) for v in self.counts.numpy())
+        hooks, mutual, stranded = (int(v) for v in replay.read(self.counts))
         return hooks, mutual, stranded
 
     def _hook_outputs(self) -> list:
@@ -924,7 +925,7 @@ class ClumpGraph:
                     self.sample_start, self.window, self.small_below, id(self.core), id(self.pair_table))
         _run_loop(device, go, round_body, capture, "minimum-size rounds",
                   None if progress is None else (status, show), recorded=(self.recorded, settings))
-        self.live, done, stranded = (int(v) for v in status.numpy())
+        self.live, done, stranded = (int(v) for v in replay.read(status))
         self.small_below = 0
         if stranded and self.live > 1:
             # isolated small clumps: the host-driven rounds give them edges (this rebuilds the edge list)
@@ -1013,7 +1014,7 @@ class ClumpGraph:
                           None if progress is None else (status, show))
                 wp.launch(ak.gather_budget_status, dim=1, inputs=[live, rounds_d, level, last, self.lowest, status],
                           device=device)
-            self.live, rounds, level_host, pending, lowest = (int(v) for v in status.numpy()) if n else (
+            self.live, rounds, level_host, pending, lowest = (int(v) for v in replay.read(status)) if n else (
                 self.live, rounds, level_host, 0, _NO_KEY)
             if self.live <= target or rounds >= _MAX_ROUNDS:
                 break
@@ -1037,13 +1038,13 @@ class ClumpGraph:
         need = self.live - target
         cutoff = _NO_KEY
         if self.live - mutual < target:
-            wp.utils.radix_sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
-            cutoff = int(self.keys[need - 1 : need].numpy()[0])
+            replay.sort_pairs(self._sortable_mutual_keys(), self.key_values, self.count)
+            cutoff = int(replay.read(self.keys[need - 1 : need])[0])
         wp.copy(self.parent, self.parent_before)
         self._hook(1, cutoff, read=False)
         self._apply(1, None)
         wp.launch(ak.round_status, dim=1, inputs=[self.counts, self.lowest, self.status], device=self.device)
-        self.live -= int(self.status.numpy()[0])
+        self.live -= int(replay.read(self.status)[0])
 
     def merge_rounds(self, threshold: float, spread_bound: float, capture: bool = False,
                      progress: ProgressCallback = None) -> tuple[int, float]:
@@ -1108,7 +1109,7 @@ class ClumpGraph:
         _run_loop(device, go, round_body, capture, "merge rounds",
                   None if progress is None else (status, show), gather_status, recorded=(self.recorded, settings))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
-        live_host, rounds_host, level_host = (int(v) for v in status.numpy())
+        live_host, rounds_host, level_host = (int(v) for v in replay.read(status))
         self.live = live_host
         # no round ran (no edge under the threshold): no level, whichever way the edges were counted
         last = rungs[min(level_host, len(rungs) - 1)] if rounds_host else 0.0
@@ -1149,7 +1150,7 @@ class ClumpGraph:
             self.dirty.fill_(1)
             self._finish_centroids()
         self.refined = assigned
-        return int(moved.numpy()[0]) if passes else 0
+        return int(replay.read(moved)[0]) if passes else 0
 
     def final_label(self) -> wp.array:
         if self.refined is not None:
@@ -1178,6 +1179,10 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, 
     round (``before_watch`` fills it first). On the CPU, where a replay saves little, the loop then
     runs from the host so that every round is seen; on CUDA it stays captured and only its end is.
     Either way the decisions are the same."""
+    if replay.recording():
+        # the whole call is being recorded (warp_clumps.replay): the loop goes into that graph
+        wp.capture_while(go, body)
+        return
     if watch is not None and not wp.get_device(device).is_cuda:
         capture = False
     cache, settings = recorded if recorded is not None else ({}, None)
@@ -1207,6 +1212,6 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, 
         body()
         if before_watch is not None:
             before_watch()
-        show(status.numpy())
+        show(replay.read(status))
 
     wp.capture_while(go, watched_body)

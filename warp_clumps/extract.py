@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from . import agglomerate, replay
 from .centroid import clump_slices, member_spread
 from .clustering import cluster
 from .device_groom import DeviceGroom, upload_groom
@@ -22,7 +23,7 @@ from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
-from .readback import read_together
+from .readback import stage_together
 from .resample import resample
 from .select import select_guides, selected_guides
 from .width import measure_widths
@@ -88,6 +89,15 @@ class ClumpResult:
     def on_device(self) -> bool:
         """Whether the array fields are Warp arrays (``device_arrays=True``)."""
         return isinstance(self.clumpid, wp.array)
+
+    def detached(self) -> ClumpResult:
+        """This result with its device arrays copied (device-to-device), so that none of them is
+        a buffer that a later call writes (a replayed call's are its recording's)."""
+        if not self.on_device:
+            return self
+        stats = dict(self.stats)
+        stats["clump_sizes"] = wp.clone(stats["clump_sizes"])
+        return replace(self, stats=stats, **{name: wp.clone(getattr(self, name)) for name in self._ARRAY_FIELDS})
 
     def to_host(self) -> ClumpResult:
         """This result with every array field as a numpy array (itself if they already are)."""
@@ -266,63 +276,126 @@ def extract_clumps(
                          f"upload the groom to that device with upload_groom")
     with wp.ScopedDevice(dev):
         dg = resident if resident is not None else upload_groom(groom, dev)
-        # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
-        if clump_ids is not None:
-            ids = wp.array(external_clump_labels(dg, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
-            label_groom, clump_count = dense_labels(ids)
-            resampled = resample(dg, params.samples)
-            report(progress, "external ids", 1.0)
-        else:
-            clustering = cluster(dg, params, progress, capture=capture)
-            label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank), clustering.clump_count)
-            resampled = clustering.resampled
-        label = gather(label_groom, dg.curve_order)
-        # guide generation reads the labels on the host only for integer and string attributes
-        early_labels = params.mode == "generate" and any(
-            v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values()))
-        label_host = label_groom.numpy() if early_labels else None
-        # centroid trajectories of the final clumps serve the guides and the member distances
-        slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
-        if params.mode == "select":
-            guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
-            guide_curve = gather(dg.curve_order, guide_row)
-            selected = selected_guides(dg, guide_curve, points_on_host=False)
-            guide_local, guide_offsets = selected.points, selected.offsets
-            guideid = gather(guide_curve, label_groom)
-            if device_arrays:
-                is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
-                wp.launch(extract_kernels.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide],
-                          device=dev)
-            skip = guide_row
-        else:
-            generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
-                                        slices, dg.point_curve, params)
-            guide_local = generated.points.flatten()
-            guide_offsets = wp.array(np.arange(clump_count + 1, dtype=np.int32) * params.guide_points, dtype=wp.int32,
-                                     device=dev)
-            guideid = wp.clone(label_groom) if device_arrays else None
-            is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev) if device_arrays else np.zeros(
-                dg.curve_count, dtype=bool)
-            skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
-        report(progress, "guides", 1.0)
-        widths = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
-        width, radius = widths.width, widths.radius
-        report(progress, "width", 1.0)
-        spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve
-        spread_groom = gather(spread, dg.curve_rank)
-        sizes_device = clump_sizes(label_groom, clump_count)
-        # every result the host needs comes back in one read
-        guide_reads = selected.host_reads() if params.mode == "select" else [guide_local]
-        wanted = [width, radius, sizes_device, *guide_reads]
+        # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
+        key = None
+        if (resident is not None and capture and clump_ids is None and progress is None
+                and params.target_clump_count(dg.curve_count) is None):
+            key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU)
+        result, replayed = replay.run_call(
+            dg.derived, key, dev,
+            lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),
+            lambda: [trajectories for name, trajectories in dg.derived.items() if name[0] == "trajectories"])
+        # the replayed result's device arrays are the recording's buffers: the next replay overwrites them
+        return result.detached() if replayed and device_arrays else result
+
+
+def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams, clump_ids: Any,
+                       progress: ProgressCallback, device_arrays: bool, capture: bool, dev) -> tuple:
+    """The device work of :func:`extract_clumps`, queued: returns the results staged for one read
+    and the function that makes the :class:`ClumpResult` from their host copies."""
+    # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
+    if clump_ids is not None:
+        ids = wp.array(external_clump_labels(dg, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
+        label_groom, clump_count = dense_labels(ids)
+        resampled = resample(dg, params.samples)
+        report(progress, "external ids", 1.0)
+    else:
+        clustering = cluster(dg, params, progress, capture=capture)
+        label_groom, clump_count = dense_labels(gather(clustering.label, dg.curve_rank), clustering.clump_count)
+        resampled = clustering.resampled
+    label = gather(label_groom, dg.curve_order)
+    # guide generation reads the labels on the host only for integer and string attributes
+    early_labels = params.mode == "generate" and any(
+        v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values()))
+    label_host = replay.read(label_groom) if early_labels else None
+    # centroid trajectories of the final clumps serve the guides and the member distances
+    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+    if params.mode == "select":
+        guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
+        guide_curve = gather(dg.curve_order, guide_row)
+        selected = selected_guides(dg, guide_curve, points_on_host=False)
+        guide_local, guide_offsets = selected.points, selected.offsets
+        guideid = gather(guide_curve, label_groom)
+        is_guide = None  # (on the host: made from the guides' curves once they are read)
         if device_arrays:
-            wanted.append(_mean_and_max(spread_groom))
-        else:
-            wanted.append(spread_groom)
-            if label_host is None:
-                wanted.append(label_groom)
-            if params.mode == "select":
-                wanted.append(guideid)
-        host = read_together(*wanted)
+            is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev)
+            wp.launch(extract_kernels.mark_curves, dim=clump_count, inputs=[guide_curve], outputs=[is_guide],
+                      device=dev)
+        skip = guide_row
+    else:
+        generated = generate_guides(dg, groom if groom is not None else dg, label, label_host, clump_count,
+                                    slices, dg.point_curve, params)
+        guide_local = generated.points.flatten()
+        guide_offsets = wp.empty(clump_count + 1, dtype=wp.int32, device=dev)
+        wp.launch(extract_kernels.regular_offsets, dim=clump_count + 1, inputs=[params.guide_points],
+                  outputs=[guide_offsets], device=dev)
+        guideid = wp.clone(label_groom) if device_arrays else None
+        is_guide = wp.zeros(dg.curve_count, dtype=wp.bool, device=dev) if device_arrays else np.zeros(
+            dg.curve_count, dtype=bool)
+        skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
+    report(progress, "guides", 1.0)
+    widths = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
+    width, radius = widths.width, widths.radius
+    report(progress, "width", 1.0)
+    spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve
+    spread_groom = gather(spread, dg.curve_rank)
+    sizes_device = clump_sizes(label_groom, clump_count)
+    # every result the host needs comes back in one read
+    guide_reads = selected.host_reads() if params.mode == "select" else [guide_local]
+    wanted = [width, radius, sizes_device, *guide_reads]
+    if device_arrays:
+        wanted.append(_mean_and_max(spread_groom))
+    else:
+        wanted.append(spread_groom)
+        if label_host is None:
+            wanted.append(label_groom)
+        if params.mode == "select":
+            wanted.append(guideid)
+
+    results = _QueuedResults(dg, groom, params, device_arrays, dev, clump_count, label_groom, label_host, guideid,
+                             is_guide, width, radius, sizes_device, spread_groom, len(guide_reads),
+                             selected if params.mode == "select" else None,
+                             None if params.mode == "select" else generated,
+                             clustering if clump_ids is None else None)
+    return stage_together(*wanted), results.finish
+
+
+@dataclass
+class _QueuedResults:
+    """What a call's device work left for its :class:`ClumpResult`: the device arrays it returns
+    or reads, and what the host knows already; :meth:`finish` makes the result from the host
+    copies of the staged reads. A replayed call (:mod:`warp_clumps.replay`) finishes the same
+    object each time, so nothing here is handed out without a copy."""
+
+    dg: DeviceGroom
+    groom: Groom | None
+    params: ClumpParams
+    device_arrays: bool
+    dev: Any
+    clump_count: int
+    label_groom: wp.array
+    label_host: np.ndarray | None
+    guideid: Any
+    is_guide: Any
+    width: wp.array
+    radius: wp.array
+    sizes_device: wp.array
+    spread_groom: wp.array
+    guide_read_count: int
+    selected: Any
+    generated: Any
+    clustering: Any
+
+    def finish(self, host: list[np.ndarray]) -> ClumpResult:
+        """The result, from the host copies of the staged reads."""
+        dg, params, device_arrays, dev = self.dg, self.params, self.device_arrays, self.dev
+        clump_count, label_groom = self.clump_count, self.label_groom
+        label_host = None if self.label_host is None else self.label_host.copy()
+        guideid, width, radius, spread_groom = self.guideid, self.width, self.radius, self.spread_groom
+        is_guide = self.is_guide.copy() if isinstance(self.is_guide, np.ndarray) else self.is_guide
+        selected, generated, clustering = self.selected, self.generated, self.clustering
+        sizes_device = self.sizes_device
+        guide_reads = range(self.guide_read_count)
         width_host, radius_host, sizes = host[:3]
         guide_host = host[3 : 3 + len(guide_reads)]
         rest = host[3 + len(guide_reads):]
@@ -345,46 +418,47 @@ def extract_clumps(
                 is_guide[selected.curve] = True
         else:
             guide_points_host = guide_host[0]
-    if params.mode == "select":
-        guides = selected.groom
-    else:
-        guides = Groom((guide_points_host.astype(np.float64) + dg.origin).astype(np.float32),
-                       np.full(clump_count, params.guide_points, np.int32),
-                       generated.point_attributes, generated.curve_attributes)
-    guides.point_attributes["clumpwidth"] = width_host
-    guides.curve_attributes["clumpradius"] = radius_host
-    guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
-    stats = {
-        "clump_count": clump_count,
-        "clump_sizes": sizes_device if device_arrays else sizes,
-        "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
-        "smallest_clump": int(sizes.min()) if clump_count else 0,
-        "largest_clump": int(sizes.max()) if clump_count else 0,
-        "clumps_under_min_size": int(np.count_nonzero(sizes < params.min_clump_size)),
-        "mean_member_distance": spread_mean,
-        "max_member_distance": spread_max,
-    }
-    if clump_ids is None:
-        stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing, rounds=clustering.rounds)
-    stats["warnings"] = _quality_warnings(dg.curve_count, clump_count, stats, params,
-                                          clustering.budget_met if clump_ids is None else True)
-    for message in stats["warnings"]:
-        _log.warning(message)
-    colors = clump_colors(clump_count)
-    if device_arrays:
-        colors = wp.array(colors, dtype=wp.float32, device=dev)
-    return ClumpResult(
-        clumpid=label_groom if device_arrays else label_host,
-        clump_count=clump_count,
-        guideid=guideid if device_arrays else guideid.astype(np.int32, copy=False),
-        is_guide=is_guide,
-        guides=guides,
-        clump_width=width if device_arrays else width_host,
-        clump_radius=radius if device_arrays else radius_host,
-        clump_color=colors,
-        member_distance=spread_groom if device_arrays else spread_host,
-        mode=params.mode,
-        params=params,
-        device=str(dev),
-        stats=stats,
-    )
+        if params.mode == "select":
+            guides = selected.groom
+        else:
+            guides = Groom((guide_points_host.astype(np.float64) + dg.origin).astype(np.float32),
+                           np.full(clump_count, params.guide_points, np.int32),
+                           dict(generated.point_attributes), dict(generated.curve_attributes))
+        guides.point_attributes["clumpwidth"] = width_host
+        guides.curve_attributes["clumpradius"] = radius_host
+        guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)
+        stats = {
+            "clump_count": clump_count,
+            "clump_sizes": sizes_device if device_arrays else sizes,
+            "mean_clump_size": float(sizes.mean()) if clump_count else 0.0,
+            "smallest_clump": int(sizes.min()) if clump_count else 0,
+            "largest_clump": int(sizes.max()) if clump_count else 0,
+            "clumps_under_min_size": int(np.count_nonzero(sizes < params.min_clump_size)),
+            "mean_member_distance": spread_mean,
+            "max_member_distance": spread_max,
+        }
+        if clustering is not None:
+            stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing,
+                         rounds=dict(clustering.rounds))
+        stats["warnings"] = _quality_warnings(dg.curve_count, clump_count, stats, params,
+                                              clustering.budget_met if clustering is not None else True)
+        for message in stats["warnings"]:
+            _log.warning(message)
+        colors = clump_colors(clump_count)
+        if device_arrays:
+            colors = wp.array(colors, dtype=wp.float32, device=dev)
+        return ClumpResult(
+            clumpid=label_groom if device_arrays else label_host,
+            clump_count=clump_count,
+            guideid=guideid if device_arrays else guideid.astype(np.int32, copy=False),
+            is_guide=is_guide,
+            guides=guides,
+            clump_width=width if device_arrays else width_host,
+            clump_radius=radius if device_arrays else radius_host,
+            clump_color=colors,
+            member_distance=spread_groom if device_arrays else spread_host,
+            mode=params.mode,
+            params=params,
+            device=str(dev),
+            stats=stats,
+        )

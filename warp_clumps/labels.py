@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from . import replay
 from .kernels import labels as label_kernels
 
 __all__ = ["dense_labels", "smallest_members", "clump_sizes", "gather", "iota"]
@@ -35,12 +36,12 @@ def dense_labels(label: wp.array, count: int | None = None) -> tuple[wp.array, i
     head = wp.empty(curve_count, dtype=wp.int32, device=device)
     wp.launch(label_kernels.flag_heads, dim=curve_count, inputs=[label, smallest, head], device=device)
     head_scan = wp.empty(curve_count, dtype=wp.int32, device=device)
-    wp.utils.array_scan(head, head_scan, inclusive=True)
+    replay.inclusive_scan(head, head_scan)
     dense = wp.empty(curve_count, dtype=wp.int32, device=device)
     wp.launch(label_kernels.apply_dense_labels, dim=curve_count, inputs=[label, smallest, head_scan], outputs=[dense],
               device=device)
     if count is None:
-        count = int(head_scan[curve_count - 1 : curve_count].numpy()[0])
+        count = int(replay.read(head_scan[curve_count - 1 : curve_count])[0])
     return dense, count
 
 

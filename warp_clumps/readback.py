@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import warp as wp
 from warp.types import type_size_in_bytes
 
-__all__ = ["read_together"]
+__all__ = ["read_together", "stage_together", "StagedRead"]
 
 # every array starts at a multiple of this in the shared buffer (the widest scalar, a vec of
 # float64, is 8-aligned; 16 keeps vectors aligned as Warp allocates them)
@@ -21,21 +23,31 @@ def _host_layout(array: wp.array) -> tuple[np.dtype, tuple[int, ...]]:
     return np.dtype(wp.dtype_to_numpy(dtype)), tuple(array.shape)
 
 
-def read_together(*arrays: wp.array) -> list[np.ndarray]:
-    """The host copies of ``arrays`` (contiguous, on one device), from one read.
+@dataclass
+class StagedRead:
+    """Arrays copied on the device into one buffer, for one read (:meth:`fetch`)."""
 
-    On a CUDA device each ``array.numpy()`` waits for the device; here the arrays are first copied
-    on the device into one buffer (device-to-device copies, queued behind the work that makes
-    them), and that buffer comes back in one read. The values are the same bytes.
+    arrays: tuple
+    buffer: wp.array
+    layouts: list
+    offsets: list
 
-    Args:
-        *arrays: Contiguous Warp arrays on one device, any dtype and shape.
+    def fetch(self) -> list[np.ndarray]:
+        """The host copies of the arrays, from one read of the buffer."""
+        host = self.buffer.numpy()
+        out = []
+        for (dtype, shape), offset in zip(self.layouts, self.offsets):
+            count = int(np.prod(shape, dtype=np.int64))
+            out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape).copy())
+        return out
 
-    Returns:
-        One numpy array per input, with the dtype and shape ``array.numpy()`` would give.
-    """
+
+def stage_together(*arrays: wp.array) -> StagedRead:
+    """Copy ``arrays`` (contiguous, on one device) into one device buffer (device-to-device
+    copies, queued behind the work that makes them), to be read back in one read
+    (:meth:`StagedRead.fetch`). Launches and copies only, so it can be recorded into a graph."""
     if not arrays:
-        return []
+        raise ValueError("stage_together: no arrays")
     device = arrays[0].device
     layouts, offsets, at = [], [], 0
     for array in arrays:
@@ -51,9 +63,22 @@ def read_together(*arrays: wp.array) -> list[np.ndarray]:
         if array.size:
             alias = wp.array(ptr=buffer.ptr + offset, dtype=array.dtype, shape=array.shape, device=device)
             wp.copy(alias, array)
-    host = buffer.numpy()
-    out = []
-    for (dtype, shape), offset in zip(layouts, offsets):
-        count = int(np.prod(shape, dtype=np.int64))
-        out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape).copy())
-    return out
+    return StagedRead(tuple(arrays), buffer, layouts, offsets)
+
+
+def read_together(*arrays: wp.array) -> list[np.ndarray]:
+    """The host copies of ``arrays`` (contiguous, on one device), from one read.
+
+    On a CUDA device each ``array.numpy()`` waits for the device; here the arrays are first copied
+    on the device into one buffer (:func:`stage_together`), and that buffer comes back in one
+    read. The values are the same bytes.
+
+    Args:
+        *arrays: Contiguous Warp arrays on one device, any dtype and shape.
+
+    Returns:
+        One numpy array per input, with the dtype and shape ``array.numpy()`` would give.
+    """
+    if not arrays:
+        return []
+    return stage_together(*arrays).fetch()

@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import warp as wp
 
+from . import replay
 from .centroid import ClumpSlices
 from .device_groom import DeviceGroom
 from .groom import Groom
@@ -135,12 +136,12 @@ def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool
     if k:
         wp.launch(select_kernels.curve_lengths_in_points, dim=k, inputs=[dg.curve_offsets, guide_curve],
                   outputs=[counts], device=device)
-        wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+        replay.inclusive_scan(counts, offsets[1:])
     bound = dg.guide_point_bound(k)
     if bound > _BOUND_SLACK * dg.point_count * k / max(dg.curve_count, 1) + _BOUND_FLOOR:
         # a few curves far longer than the rest would size every buffer for them: read the exact
         # count instead (one read more, on such grooms only)
-        bound = int(offsets[k : k + 1].numpy()[0])
+        bound = int(replay.read(offsets[k : k + 1])[0])
     local = wp.empty(bound, dtype=wp.vec3, device=device)
     scene = wp.empty(bound, dtype=wp.vec3, device=device) if dg.groom is None else None
     for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):

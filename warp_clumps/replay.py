@@ -1,0 +1,279 @@
+"""Whole-call replay: a warm call on a resident groom as one recorded graph and one read.
+
+A call on a :class:`~warp_clumps.device_groom.DeviceGroom` reads the device three times: the
+clumps left after the minimum-size rounds, after the merges, and the results. Each read stops
+the host from queuing the next stage until the device is done, and the host's launches between
+them cost more than the kernels on small grooms. A device groom's geometry does not change, so
+a later call with the same parameters makes the same reads with the same values:
+
+1. the first call runs as usual and keeps the values of its reads (:class:`CallReads`);
+2. the second records the whole call into one graph (``wp.ScopedCapture``, its loops as
+   ``wp.capture_while`` inside it), taking the kept values where it would read; each such read
+   becomes a launch that counts the bytes in which the device's value differs from the kept one;
+3. that call and every later one replay the graph and read once: the results with the count.
+
+A count that is not zero (a groom whose points were changed in place) drops the recording and the
+call runs again as in 1, so a replayed call decides what a call run from the host decides. A call
+that cannot be recorded (a read or a library call the recording cannot take) is run from the
+host from then on. On the CPU, Warp's sort and scan run when called instead of being recorded:
+:func:`sort_pairs` and :func:`inclusive_scan` launch kernels there while a call is recorded.
+
+Calls run one at a time (:mod:`warp_clumps.locking`), so the active recording is module state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from .kernels import replay as replay_kernels
+from .readback import StagedRead, stage_together
+
+__all__ = ["CallReads", "RecordedCall", "NotReplayable", "read", "recording", "sort_pairs", "inclusive_scan",
+           "run_call"]
+
+_log = logging.getLogger(__name__)
+
+# where a device groom keeps the recordings of its last calls, by their parameters (see
+# DeviceGroom.derived), and how many: each keeps its call's buffers alive
+_KEPT = "recorded calls"
+KEPT_CALLS = 4
+
+
+class NotReplayable(RuntimeError):
+    """The call did something a recording cannot take (a read it was not told of, a library call
+    that runs at once); it runs from the host instead."""
+
+
+class CallReads:
+    """The host reads one call makes, in order: taken from the device (a call run from the host),
+    or, while a call is recorded, the kept values of the call before it, each checked on the
+    device by a launch that counts the bytes that differ (:attr:`differing`)."""
+
+    def __init__(self, device: wp.context.Device, kept: list[np.ndarray] | None = None):
+        self.device = device
+        self.values: list[np.ndarray] = []
+        self.kept = kept
+        self.inside_read = False
+        # uploaded before the recording starts: a copy from host memory is not recorded
+        self.kept_on_device = [wp.array(v.reshape(-1).view(np.uint8), dtype=wp.uint8, device=device)
+                               for v in kept] if kept is not None else []
+        self.differing = wp.zeros(1, dtype=wp.int32, device=device) if kept is not None else None
+
+    @property
+    def recording(self) -> bool:
+        return self.kept is not None
+
+    def read(self, array: wp.array) -> np.ndarray:
+        if not self.recording:
+            self.inside_read = True
+            try:
+                value = array.numpy()
+            finally:
+                self.inside_read = False
+            self.values.append(np.array(value, copy=True))
+            return value
+        at = len(self.values)
+        if at >= len(self.kept):
+            raise NotReplayable(f"the call reads more than the {len(self.kept)} times it read before")
+        kept = self.kept[at]
+        nbytes = array.size * wp.types.type_size_in_bytes(array.dtype)
+        if not array.is_contiguous or nbytes != kept.nbytes:
+            raise NotReplayable(f"read {at + 1} has another size than before")
+        if nbytes:
+            now = wp.array(ptr=array.ptr, dtype=wp.uint8, shape=nbytes, device=self.device)
+            wp.launch(replay_kernels.count_differing_bytes, dim=nbytes,
+                      inputs=[now, self.kept_on_device[at]], outputs=[self.differing], device=self.device)
+        self.values.append(kept)
+        return np.array(kept, copy=True)
+
+
+_active: CallReads | None = None
+
+
+def read(array: wp.array) -> np.ndarray:
+    """``array.numpy()``, through the active call's :class:`CallReads` when there is one: a call
+    that may be recorded reads the device here, not with ``numpy()`` itself."""
+    if _active is None:
+        return array.numpy()
+    return _active.read(array)
+
+
+def recording() -> bool:
+    """Whether a call is being recorded now (loops are then recorded in line, not as graphs of
+    their own, and the CPU's sort and scan are kernels)."""
+    return _active is not None and _active.recording
+
+
+def sort_pairs(keys: wp.array, values: wp.array, count: int) -> None:
+    """``wp.utils.radix_sort_pairs``; while a CPU call is recorded, the same stable sort as one
+    recorded kernel (int64 keys)."""
+    if recording() and keys.device.is_cpu:
+        if keys.dtype != wp.int64:
+            raise NotReplayable(f"no recorded CPU sort for {keys.dtype.__name__} keys")
+        wp.launch(replay_kernels.serial_sort_pairs, dim=1, inputs=[keys, values, int(count)], device=keys.device)
+        return
+    wp.utils.radix_sort_pairs(keys, values, count)
+
+
+def inclusive_scan(source: wp.array, out: wp.array) -> None:
+    """``wp.utils.array_scan(source, out, inclusive=True)``; while a CPU call is recorded, the same
+    int32 scan as one recorded kernel."""
+    if recording() and source.device.is_cpu:
+        if source.dtype != wp.int32:
+            raise NotReplayable(f"no recorded CPU scan for {source.dtype.__name__}")
+        wp.launch(replay_kernels.serial_inclusive_scan, dim=1, inputs=[source, int(source.shape[0]), out],
+                  device=source.device)
+        return
+    wp.utils.array_scan(source, out, inclusive=True)
+
+
+@contextlib.contextmanager
+def _reading(reads: CallReads | None) -> Iterator[None]:
+    global _active
+    saved, _active = _active, reads
+    try:
+        yield
+    finally:
+        _active = saved
+
+
+@contextlib.contextmanager
+def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
+    """While a call is recorded, a read that does not go through :func:`read`, and on the CPU a
+    library call (which would run now, not on replay), raise :class:`NotReplayable`."""
+    saved = []
+
+    def refuse(owner, name, allowed=None):
+        original = getattr(owner, name)
+
+        def refused(*args, **kwargs):
+            if allowed is not None and allowed():
+                return original(*args, **kwargs)
+            raise NotReplayable(f"{name} while the call was recorded")
+
+        saved.append((owner, name, original))
+        setattr(owner, name, refused)
+
+    try:
+        refuse(wp.array, "numpy", lambda: reads.inside_read)
+        if reads.device.is_cpu:
+            for name in ("radix_sort_pairs", "array_scan", "segmented_sort_pairs", "runlength_encode"):
+                if hasattr(wp.utils, name):
+                    refuse(wp.utils, name)
+            refuse(wp.HashGrid, "build")
+        yield
+    finally:
+        for owner, name, original in reversed(saved):
+            setattr(owner, name, original)
+
+
+@dataclass
+class RecordedCall:
+    """One of the last calls on a device groom (:data:`KEPT_CALLS` of them, by their parameters,
+    ``key``): the values of its reads, then its recording.
+
+    Attributes:
+        key: What the call was asked (parameters and options).
+        reads: The values of its host reads, in order.
+        graph: The recorded call (None until a second call records it; False: it cannot be).
+        staged: The recorded call's results, copied into one buffer on the device.
+        finish: Makes the call's result from the host copy of ``staged``.
+        differing: Bytes in which a replay's reads differ from ``reads`` (on the device).
+        keep: What the recording's launches use that nothing else would keep alive.
+    """
+
+    key: tuple
+    reads: list[np.ndarray]
+    graph: Any = None
+    staged: StagedRead | None = None
+    finish: Callable | None = None
+    differing: wp.array | None = None
+    keep: list = field(default_factory=list)
+
+
+def _run_unrecorded(device_part: Callable) -> Any:
+    # (a call made from inside another's progress callback reads for itself, not for the other)
+    with _reading(None):
+        staged, finish = device_part()
+        return finish(staged.fetch())
+
+
+def _kept_calls(derived: dict) -> dict:
+    return derived.setdefault(_KEPT, {})
+
+
+def _run_from_host(derived: dict, key: tuple, device, device_part: Callable) -> Any:
+    reads = CallReads(device)
+    with _reading(reads):
+        staged, finish = device_part()
+    result = finish(staged.fetch())
+    kept = _kept_calls(derived)
+    kept.pop(key, None)
+    while len(kept) >= KEPT_CALLS:
+        del kept[next(iter(kept))]
+    kept[key] = RecordedCall(key, reads.values)
+    return result
+
+
+def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> None:
+    reads = CallReads(device, kept.reads)
+    # loaded before the recording, so that none loads while it runs
+    wp.load_module(replay_kernels, device=device)
+    with _reading(reads), _unrouted_work_refused(reads):
+        with wp.ScopedCapture(device=device) as capture:
+            staged, finish = device_part()
+            if len(reads.values) != len(kept.reads):
+                raise NotReplayable(f"the call read {len(reads.values)} times, not {len(kept.reads)}")
+            staged = stage_together(*staged.arrays, reads.differing)
+    kept.graph, kept.staged, kept.finish, kept.differing = capture.graph, staged, finish, reads.differing
+    kept.keep = [reads, *keep]
+
+
+def run_call(derived: dict, key: tuple | None, device, device_part: Callable, keep: Callable[[], list]) -> tuple:
+    """Run one call: from the host, recorded, or replayed (see the module's docstring).
+
+    Args:
+        derived: The device groom's kept data (``DeviceGroom.derived``), where the recording lives.
+        key: The call's parameters and options; None for a call that is never recorded.
+        device: The device.
+        device_part: Queues the call's device work and returns ``(staged, finish)``: the results
+            staged for one read (:func:`~warp_clumps.readback.stage_together`) and the function
+            that makes the call's result from their host copies.
+        keep: What a recording must keep alive (the buffers its launches use that the device
+            groom does not hold itself), asked for after the recording.
+
+    Returns:
+        ``(result, replayed)``: the result, and whether it came from a replay (its device arrays
+        are then the recording's buffers, which the next replay overwrites).
+    """
+    if key is None:
+        return _run_unrecorded(device_part), False
+    kept = _kept_calls(derived).get(key)
+    if kept is None:
+        return _run_from_host(derived, key, device, device_part), False
+    # the most recently used last in line for eviction
+    _kept_calls(derived)[key] = _kept_calls(derived).pop(key)
+    if kept.graph is False:
+        return _run_unrecorded(device_part), False
+    if kept.graph is None:
+        try:
+            _record(kept, device, device_part, keep())
+        except Exception as exc:  # noqa: BLE001 - any failure to record leaves the call to the host
+            _log.info("this call cannot be replayed (%s); later calls run from the host", exc)
+            kept.graph = False
+            return _run_unrecorded(device_part), False
+    wp.capture_launch(kept.graph)
+    host = kept.staged.fetch()
+    if int(host[-1][0]) != 0:
+        # the device's values differ from the recorded call's: the groom changed under it
+        _log.info("a replayed call read other values than its recording; recording again")
+        _kept_calls(derived).pop(key, None)
+        return _run_from_host(derived, key, device, device_part), False
+    return kept.finish(host[:-1]), True
