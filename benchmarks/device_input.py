@@ -50,7 +50,13 @@ def measure_resident(wc, wp, groom, device, repeats, row):
     resident = wc.upload_groom(groom, device)
     want = wc.extract_clumps(resident)  # compiles and warms up
     wc.extract_clumps(resident, device_arrays=True)
-    row["resident_s"], _ = best_of(repeats, lambda: wc.extract_clumps(resident), wp, device)
+    row["resident_s"], again = best_of(repeats, lambda: wc.extract_clumps(resident), wp, device)
+    # the warm calls replay the second one's recording (warp_clumps.replay): the same results to the bit
+    for name in ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "member_distance"):
+        assert np.array_equal(getattr(again, name), getattr(want, name)), name
+    assert np.array_equal(again.guides.points, want.guides.points)
+    kept = resident.derived.get("recorded calls", {})
+    row["replayed"] = any(call.graph not in (None, False) for call in kept.values())
     row["resident_device_arrays_s"], kept = best_of(
         repeats, lambda: wc.extract_clumps(resident, device_arrays=True), wp, device)
     assert np.array_equal(host_ids(kept), want.clumpid)
@@ -63,6 +69,9 @@ def measure_resident(wc, wp, groom, device, repeats, row):
     row["resident_first_call_s"], first = best_of(repeats, first_call, wp, device)
     assert np.array_equal(host_ids(first), want.clumpid)
     for device_arrays in (False, True):
+        # (the first call forgot the recordings: two calls run and record the call again)
+        wc.extract_clumps(resident, device_arrays=device_arrays)
+        wc.extract_clumps(resident, device_arrays=device_arrays)
         with count_device_work() as work:
             wc.extract_clumps(resident, device_arrays=device_arrays)
         key = "device_arrays" if device_arrays else "numpy"
@@ -73,7 +82,8 @@ def measure_resident(wc, wp, groom, device, repeats, row):
           f"{row['resident_device_arrays_s'] * 1e3:8.2f} ms device results "
           f"({row['resident_first_call_s'] * 1e3:.2f} ms as a first call, no kept trajectories); one warm call: "
           f"{row['reads_numpy']} / {row['reads_device_arrays']} host reads, "
-          f"{row['launches_numpy']} launches + {row['library_calls_numpy']} library calls", flush=True)
+          f"{row['launches_numpy']} launches + {row['library_calls_numpy']} library calls; warm calls replayed "
+          f"a recording: {row['replayed']} (results identical to the first call's)", flush=True)
     print("    most reads at: " + ", ".join(f"{site} x{n}" for site, n in row["top_read_sites_device_arrays"][:5]))
     return want
 
