@@ -1,0 +1,155 @@
+"""Whole-call replay (warp_clumps.replay): a warm call on a resident groom replays the recording of
+the same call and reads once, with the results of a call run from the host."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warp_clumps as wc
+from warp_clumps import replay, synthetic
+from warp_clumps.instrument import count_device_work
+
+FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "member_distance")
+
+
+def assert_same(got, want):
+    got, want = got.to_host(), want.to_host()
+    assert got.clump_count == want.clump_count
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    np.testing.assert_array_equal(got.guides.points, want.guides.points)
+    np.testing.assert_array_equal(got.guides.curve_vertex_counts, want.guides.curve_vertex_counts)
+    for key in ("mean_member_distance", "max_member_distance", "rounds", "threshold_used", "clumps_under_min_size"):
+        assert got.stats[key] == want.stats[key], key
+
+
+def kept_calls(resident):
+    return resident.derived.get("recorded calls", {})
+
+
+@pytest.fixture(scope="module")
+def groom():
+    return synthetic.head_hair(1500, seed=7).groom
+
+
+@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
+@pytest.mark.parametrize("mode", ["select", "generate"])
+@pytest.mark.parametrize("device_arrays", [False, True])
+def test_warm_calls_replay_one_recording_and_read_once(monkeypatch, groom, read_edge_counts, mode, device_arrays):
+    """The first call runs from the host, the second records the call and replays it, every later
+    one replays it: one graph launch, no kernel launch, one read; each gives the results of the
+    same call on the host groom (the path with no recording) to the bit."""
+    from warp_clumps import agglomerate
+
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
+    # (device results sum the member-distance mean on the device: compared with the same option)
+    want = wc.extract_clumps(groom, mode=mode, device_arrays=device_arrays)
+    resident = wc.upload_groom(groom)
+    for call in range(4):
+        with count_device_work() as work:
+            got = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
+        assert_same(got, want)
+        kept = kept_calls(resident)
+        assert len(kept) == 1
+        recording = next(iter(kept.values())).graph
+        if call == 0:
+            assert recording is None and work.graph_launches >= 1 and work.reads >= 3
+        else:
+            assert recording not in (None, False)
+            assert work.graph_launches == 1 and work.reads == 1
+            if call > 1:
+                assert work.launches == 0 and work.library_calls == 0
+    assert_same(wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays, capture=False), want)
+
+
+def test_replayed_device_results_are_copies(groom):
+    """A replay's device arrays are copies: a later replay does not overwrite an earlier result."""
+    resident = wc.upload_groom(groom)
+    results = [wc.extract_clumps(resident, device_arrays=True) for _ in range(4)]
+    for name in FIELDS:
+        pointers = {getattr(result, name).ptr for result in results}
+        assert len(pointers) == len(results), name
+    first = results[2].clumpid.numpy().copy()
+    results[3].clumpid.fill_(-1)
+    np.testing.assert_array_equal(results[2].clumpid.numpy(), first)
+
+
+def test_parameter_sets_keep_their_own_recordings(groom):
+    """Each of the last few parameter sets keeps its recording; alternating between them replays
+    both, and the oldest is dropped past the limit."""
+    want = {th: wc.extract_clumps(groom, threshold=th) for th in (0.03, 0.05)}
+    resident = wc.upload_groom(groom)
+    for threshold in (0.03, 0.05, 0.03, 0.05, 0.03, 0.05):
+        assert_same(wc.extract_clumps(resident, threshold=threshold), want[threshold])
+    assert all(call.graph not in (None, False) for call in kept_calls(resident).values())
+    for threshold in np.linspace(0.031, 0.04, replay.KEPT_CALLS):
+        wc.extract_clumps(resident, threshold=float(threshold))
+    assert len(kept_calls(resident)) == replay.KEPT_CALLS
+    assert_same(wc.extract_clumps(resident, threshold=0.05), want[0.05])
+    resident.forget_derived()
+    assert kept_calls(resident) == {}
+
+
+def test_a_replay_whose_reads_differ_runs_the_call_from_the_host(groom):
+    """When the device's values at the recorded reads differ from the recording's, the replay's
+    results are dropped and the call runs from the host (here the recording is tampered with)."""
+    want = wc.extract_clumps(groom)
+    resident = wc.upload_groom(groom)
+    wc.extract_clumps(resident)
+    wc.extract_clumps(resident)
+    (call,) = kept_calls(resident).values()
+    reads = call.keep[0]
+    assert isinstance(reads, replay.CallReads)
+    reads.kept_on_device[0].fill_(255)
+    assert_same(wc.extract_clumps(resident), want)
+    (call,) = kept_calls(resident).values()
+    assert call.graph is None  # the values read again, to be recorded by the next call
+    wc.extract_clumps(resident)
+    with count_device_work() as work:
+        assert_same(wc.extract_clumps(resident), want)
+    assert work.reads == 1 and work.launches == 0
+
+
+def test_a_call_that_cannot_be_recorded_runs_from_the_host(monkeypatch, groom):
+    """A call whose recording meets work that a recording cannot take (here a library scan that the
+    CPU would run at once) is run from the host, now and later, with the same results."""
+    from warp_clumps import select
+
+    def unrouted_scan(source, out):
+        wp.utils.array_scan(source, out, inclusive=True)
+
+    want = wc.extract_clumps(groom)
+    monkeypatch.setattr(select.replay, "inclusive_scan", unrouted_scan)
+    resident = wc.upload_groom(groom)
+    for _ in range(3):
+        assert_same(wc.extract_clumps(resident), want)
+    (call,) = kept_calls(resident).values()
+    assert call.graph is False
+
+
+def test_budget_external_ids_and_progress_calls_are_not_recorded(groom):
+    """A guide budget, external clump ids and a progress callback run from the host each time."""
+    resident = wc.upload_groom(groom)
+    seen = []
+    for _ in range(2):
+        wc.extract_clumps(resident, curves_per_guide=40)
+        wc.extract_clumps(resident, clump_ids=np.arange(groom.curve_count) // 50)
+        wc.extract_clumps(resident, progress=lambda stage, fraction: seen.append(stage))
+    assert kept_calls(resident) == {}
+    assert seen
+
+
+def test_a_replay_computes_again_from_the_groom_on_the_device(groom):
+    """A replay runs the work again, it does not hand back the last results: with the device
+    groom's points moved in place (its kept trajectories unchanged, so the recording's reads still
+    hold), a replay gives what the same call run from the host gives, not the earlier widths."""
+    resident = wc.upload_groom(groom)
+    before = [wc.extract_clumps(resident) for _ in range(3)][-1]
+    points = resident.points.numpy()
+    centre = points.mean(axis=0)
+    resident.points.assign(((points - centre) * 1.05 + centre).astype(np.float32))
+    with count_device_work() as work:
+        replayed = wc.extract_clumps(resident)
+    assert work.reads == 1 and work.launches == 0
+    assert_same(replayed, wc.extract_clumps(resident, capture=False))
+    assert not np.array_equal(replayed.clump_width, before.clump_width)
