@@ -269,8 +269,13 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
             _log.info("this call cannot be replayed (%s); later calls run from the host", exc)
             kept.graph = False
             return _run_unrecorded(device_part), False
-    wp.capture_launch(kept.graph)
-    host = kept.staged.fetch()
+    try:
+        wp.capture_launch(kept.graph)
+        host = kept.staged.fetch()
+    except Exception as exc:  # noqa: BLE001 - a recording the device will not replay leaves the call to the host
+        _log.info("the recorded call did not replay (%s); later calls run from the host", exc)
+        kept.graph = False
+        return _run_unrecorded(device_part), False
     if int(host[-1][0]) != 0:
         # the device's values differ from the recorded call's: the groom changed under it
         _log.info("a replayed call read other values than its recording; recording again")
