@@ -80,6 +80,8 @@ def main() -> int:
         # a resident groom, so the table shows the job's own kernels and how much of the call's
         # wall time the device was busy (the rest is launch overhead and waiting on host reads)
         resident = upload_groom(groom, device)
+        # the first call runs from the host, the second records the call: later ones replay it
+        wc.extract_clumps(resident)
         wc.extract_clumps(resident)
         wp.synchronize_device(device)
         start = time.perf_counter()

@@ -284,9 +284,16 @@ def extract_clumps(
         result, replayed = replay.run_call(
             dg.derived, key, dev,
             lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),
-            lambda: [trajectories for name, trajectories in dg.derived.items() if name[0] == "trajectories"])
+            lambda: _recording_buffers(dg))
         # the replayed result's device arrays are the recording's buffers: the next replay overwrites them
         return result.detached() if replayed and device_arrays else result
+
+
+def _recording_buffers(dg: DeviceGroom) -> list:
+    """What a recorded call's launches use that the device groom may drop later: its trajectories
+    and the clump graphs pooled on them (a later call with other sizes replaces those)."""
+    kept = [value for name, value in dg.derived.items() if isinstance(name, tuple) and name[0] == "trajectories"]
+    return kept + [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
 
 
 def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams, clump_ids: Any,
