@@ -244,7 +244,10 @@ def extract_clumps(
             CUDA and on the CPU), so the rounds run with no host read between them; ``False`` runs
             the same rounds from the host, reading a device flag each round (for debugging). Both
             give the same decisions. On the CPU a ``progress`` callback runs them from the host, so
-            that it sees every round.
+            that it sees every round. On a ``DeviceGroom`` in threshold mode (no budget, no
+            external ids, no ``progress``), the second call with the same parameters records the
+            whole call into one graph and later ones replay it with one read
+            (:mod:`warp_clumps.replay`); ``False`` runs every call from the host.
 
     Calls run one at a time in a process (with :func:`upload_groom` too): from several threads they
     wait for each other, since a graph being recorded takes every launch made meanwhile. For work
