@@ -43,7 +43,7 @@ _log = logging.getLogger(__name__)
 # where a device groom keeps the recordings of its last calls, by their parameters (see
 # DeviceGroom.derived), and how many: each keeps its call's buffers alive
 _KEPT = "recorded calls"
-KEPT_CALLS = 4
+KEPT_CALLS = 2
 
 
 class NotReplayable(RuntimeError):
