@@ -1,6 +1,7 @@
-"""Warm-call time, host launches and reads, with the minimum-size and merge rounds captured into graphs and
-run from the host (``extract_clumps(capture=...)``), on a resident head-hair groom, with the defaults
-(threshold) and with a guide budget of one clump per 40 curves.
+"""Warm-call time, host launches and reads, captured and run from the host (``extract_clumps(capture=...)``),
+on a resident head-hair groom, with the defaults (threshold: a captured warm call replays the
+recording of the whole call) and with a guide budget of one clump per 40 curves (its loops
+captured, the call run from the host).
 
 On the CPU each clump graph's edge count is read back too (a read waits for nothing there);
 ``--cuda-reads`` leaves them on the device as CUDA does, to count CUDA's reads on this machine.
