@@ -487,3 +487,23 @@ def test_a_call_made_inside_a_call_on_the_same_resident_groom_makes_its_own_grap
         assert_same_result(result, want)
     for result in inner:
         assert_same_result(result, want_other)
+
+
+@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
+def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
+    """Later calls on a resident groom copy the first clump graph's edges and first costs in place
+    of sorting the root-neighbour pairs again (no first-graph sort, no slice-to-slice costing), for
+    the ``sample_start`` they were made at, and decide as a fresh upload does; another
+    ``sample_start`` or ``min_clump_size`` builds them again."""
+    from warp_clumps import agglomerate
+
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
+    g = synthetic.head_hair(2500, seed=9).groom
+    resident = wc.upload_groom(g)
+    for options in ({}, {"threshold": 0.05}, {"sample_start": 0.2}, {"sample_start": 0.2, "min_clump_size": 8}, {}):
+        with count_device_work() as work:
+            got = wc.extract_clumps(resident, capture=True, **options)
+        assert_same_result(got, wc.extract_clumps(g, **options))
+        if options.get("threshold"):
+            # a host-run call on the kept graphs: the second graph's build alone sorts
+            assert work.kernels["same_slice_costs"] == 0 and work.kernels["curve_edge_keys"] == 1

@@ -132,6 +132,34 @@ class EdgeBuffers:
 
 
 @dataclass
+class FirstEdges:
+    """The edges of a graph of single curves, with their slice-to-slice costs, as its first build
+    made them (sorted, distinct pairs of root neighbours): a pooled graph keeps them and a later
+    reset over the same curves copies them in place of the sort (``ClumpGraph.reset``). They depend
+    on the root neighbours, the slices and ``sample_start`` alone."""
+
+    sample_start: float
+    slots: int
+    edge_total: wp.array
+    edge_u: wp.array
+    edge_v: wp.array
+    edge_source: wp.array
+    cost: wp.array
+
+    _COPIED = ("edge_u", "edge_v", "edge_source", "cost")
+
+    @staticmethod
+    def of(graph: ClumpGraph, slots: int) -> FirstEdges:
+        return FirstEdges(graph.sample_start, slots, wp.clone(graph.edge_total),
+                          *(wp.clone(getattr(graph, name)[:slots]) for name in FirstEdges._COPIED))
+
+    def copy_into(self, graph: ClumpGraph) -> None:
+        wp.copy(graph.edge_total, self.edge_total)
+        for name in self._COPIED:
+            wp.copy(getattr(graph, name), getattr(self, name), count=self.slots)
+
+
+@dataclass
 class Agglomeration:
     """What the agglomeration did.
 
@@ -155,7 +183,7 @@ class Agglomeration:
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
                 spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
-                swap_share: float = 0.0,
+                swap_share: float = 0.0, singletons: bool = False,
                 capture: bool = False, progress: ProgressCallback = None, pool: dict | None = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
 
@@ -175,6 +203,8 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
         refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
+        singletons: ``label`` puts every curve alone (``0..C-1``): the pooled first graph keeps its
+            edges for later calls (:class:`FirstEdges`).
         swap_share: Budget only: after the count is reached, this share of it is cut
             (:func:`split_clumps`) and merged back (:meth:`ClumpGraph.merge_to`) once; 0 for none.
         capture: Record the threshold mode's minimum-size rounds and its merge rounds each into one
@@ -189,7 +219,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         An :class:`Agglomeration`.
     """
     graph = ClumpGraph.pooled(pool, "first", dg, label, clump_count, neighbour_index, sliced, curve_length,
-                              sample_start, window, nearest_only=min_size > 1)
+                              sample_start, window, nearest_only=min_size > 1, singletons=singletons)
     min_rounds = graph.settle_min_size(min_size, attach_cost, pair_first=target is not None, capture=capture,
                                        progress=progress)
     if graph.nearest_only or min_rounds == 0:
@@ -454,7 +484,7 @@ class ClumpGraph:
     def __init__(self, dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array,
                  sliced, curve_length: wp.array, sample_start: float, window: int = 3,
                  nearest_only: bool = False, core: wp.array | None = None, pair_table: PairTable | None = None,
-                 edge_buffers: EdgeBuffers | None = None):
+                 edge_buffers: EdgeBuffers | None = None, singletons: bool = False):
         self.device = dg.device
         self.dg = dg
         self.shape = self._shape_of(label, clump_count, neighbour_index, sliced, curve_length)
@@ -462,7 +492,9 @@ class ClumpGraph:
         self.pair_table = pair_table
         # the captured loops over these buffers, by the settings baked into their launches
         self.recorded: dict = {}
-        self.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core)
+        self.first_edges: FirstEdges | None = None
+        self.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core,
+                   singletons)
 
     @staticmethod
     def _shape_of(label, clump_count, neighbour_index, sliced, curve_length) -> tuple:
@@ -474,7 +506,8 @@ class ClumpGraph:
     def pooled(cls, pool: dict | None, role: str, dg: DeviceGroom, label: wp.array, clump_count: int,
                neighbour_index: wp.array, sliced, curve_length: wp.array, sample_start: float, window: int = 3,
                nearest_only: bool = False, core: wp.array | None = None,
-               pair_table: PairTable | None = None, edge_buffers: EdgeBuffers | None = None) -> ClumpGraph:
+               pair_table: PairTable | None = None, edge_buffers: EdgeBuffers | None = None,
+               singletons: bool = False) -> ClumpGraph:
         """The graph of ``role`` for this call: from ``pool`` when the pool's has the same sizes
         (its buffers, pair table and recorded loops reused, its state made afresh by launches),
         else a new one, kept there in place of the old. With no pool, a new graph.
@@ -486,10 +519,12 @@ class ClumpGraph:
         if (graph is not None and graph.dg is dg and graph.shape == cls._shape_of(*args)
                 and graph.pair_table is (pair_table or graph.pair_table)
                 and graph.edge_buffers is (edge_buffers or graph.edge_buffers)):
-            graph.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core)
+            graph.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core,
+                        singletons)
             return graph
         graph = cls(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
-                    nearest_only=nearest_only, core=core, pair_table=pair_table, edge_buffers=edge_buffers)
+                    nearest_only=nearest_only, core=core, pair_table=pair_table, edge_buffers=edge_buffers,
+                    singletons=singletons)
         if pool is not None:
             pool[role] = graph
         return graph
@@ -540,8 +575,10 @@ class ClumpGraph:
 
     def reset(self, label: wp.array, neighbour_index: wp.array, sliced, curve_length: wp.array,
               sample_start: float, window: int = 3, nearest_only: bool = False,
-              core: wp.array | None = None) -> None:
-        """Make the graph of partition ``label`` in these buffers: the state of a new graph."""
+              core: wp.array | None = None, singletons: bool = False) -> None:
+        """Make the graph of partition ``label`` in these buffers: the state of a new graph.
+        ``singletons``: ``label`` puts every curve alone (``0..C-1``), so the edges and first
+        costs of an earlier reset over the same curves serve again (:class:`FirstEdges`)."""
         device = self.device
         k0 = self.count
         if not self.fresh:
@@ -582,9 +619,29 @@ class ClumpGraph:
         self.edge_bound = 0
         self.edge_threads = 0
         c, k = neighbour_index.shape
+        kept = self.first_edges if singletons and nearest_only else None
+        if kept is not None and kept.sample_start == self.sample_start and kept.slots == c * k:
+            self._restore_first_edges(kept)
+            return
         keys = self.keys[: c * k]
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
         self._rebuild_edges(c * k)
+        if singletons and nearest_only:
+            self.first_edges = FirstEdges.of(self, c * k)
+
+    def _restore_first_edges(self, kept: FirstEdges) -> None:
+        """The state :meth:`_rebuild_edges` leaves on a graph of single curves costed slice to
+        slice, from the edges and costs it left before."""
+        kept.copy_into(self)
+        self._edge_count = None
+        self.edge_bound = kept.slots
+        self.edge_threads = min(kept.slots, max(4 * self.count, 256))
+        if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
+            self.edge_count  # noqa: B018 - the read sets the threads to the count
+        # as _cost_edges leaves a first costing slice to slice
+        self.lowest.fill_(_NO_KEY)
+        self.nearest_only = False
+        self.changed.fill_(1)
 
     # -- graph upkeep ---------------------------------------------------------------------------
 

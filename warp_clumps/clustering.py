@@ -183,7 +183,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          spread_bound=guard, target=target,
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
                          refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
-                         swap_share=0.0 if target is None else BUDGET_SWAP_SHARE, capture=capture,
+                         swap_share=0.0 if target is None else BUDGET_SWAP_SHARE,
+                         singletons=params.max_member_distance != 0.0, capture=capture,
                          progress=progress, pool=graphs)
     if graphs is not None:
         trajectories.give_back_graphs(graphs)
