@@ -47,10 +47,30 @@ def grooms(large: bool = False, random_cases: int = 0):
     return out
 
 
-def decisions(groom, device, params):
+REPLAYED_FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "member_distance")
+
+
+def replay_differs(groom, device, params, want) -> list[str]:
+    """The result fields in which the third call on the groom uploaded once (a replay of the
+    second's recording, see warp_clumps.replay) differs from ``want``, the call on the host groom."""
+    from warp_clumps import extract_clumps, upload_groom
+
+    resident = upload_groom(groom, device)
+    for _ in range(3):
+        got = extract_clumps(resident, **params)
+    differ = [name for name in REPLAYED_FIELDS if not np.array_equal(getattr(got, name), getattr(want, name))]
+    return differ + ([] if np.array_equal(got.guides.points, want.guides.points) else ["guide points"])
+
+
+def decisions(groom, device, params, replay: bool = False):
     from warp_clumps import extract_clumps
 
     selected = extract_clumps(groom, device=device, **params)
+    if replay:
+        differ = replay_differs(groom, device, params, selected)
+        print(f"    replayed call: {'identical' if not differ else 'DIFFERS in ' + ', '.join(differ)}")
+        if differ:
+            raise SystemExit(1)
     generated = extract_clumps(groom, device=device, mode="generate", **params)
     return {"clumpid": selected.clumpid, "guideid": selected.guideid, "clump_radius": selected.clump_radius,
             "generated_clumpid": generated.clumpid, "generated_points": generated.guides.points,
@@ -63,6 +83,8 @@ def main() -> int:
     parser.add_argument("--large", action="store_true", help="add a 1M-curve groom")
     parser.add_argument("--random", type=int, default=0, metavar="N",
                         help="add N seeded random small grooms with random parameters")
+    parser.add_argument("--replay", action="store_true",
+                        help="also check that a replayed call on each groom uploaded once gives the host result")
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--save", metavar="DIR")
     group.add_argument("--compare", metavar="DIR")
@@ -73,7 +95,7 @@ def main() -> int:
     saved = {}
     reference = np.load(os.path.join(args.compare, "decisions.npz")) if args.compare else None
     for name, groom, params in grooms(args.large, args.random):
-        got = decisions(groom, args.device, params)
+        got = decisions(groom, args.device, params, args.replay)
         if args.save:
             saved.update({f"{name}/{key}": value for key, value in got.items()})
             print(f"{name}: {groom.curve_count} curves, {len(np.unique(got['clumpid']))} clumps")
