@@ -23,7 +23,6 @@ from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
 from .quiet import with_quiet_warp
-from .readback import stage_together
 from .resample import resample
 from .select import select_guides, selected_guides
 from .width import measure_widths
@@ -301,8 +300,9 @@ def _recording_buffers(dg: DeviceGroom) -> list:
 
 def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams, clump_ids: Any,
                        progress: ProgressCallback, device_arrays: bool, capture: bool, dev) -> tuple:
-    """The device work of :func:`extract_clumps`, queued: returns the results staged for one read
-    and the function that makes the :class:`ClumpResult` from their host copies."""
+    """The device work of :func:`extract_clumps`, queued: returns the device arrays to read back
+    (together, in one read) and the function that makes the :class:`ClumpResult` from their host
+    copies."""
     # device arrays hold curves in root order (rows); clump ids are numbered in the groom's order
     if clump_ids is not None:
         ids = wp.array(external_clump_labels(dg, clump_ids, params.clump_attribute), dtype=wp.int32, device=dev)
@@ -367,7 +367,7 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
                              selected if params.mode == "select" else None,
                              None if params.mode == "select" else generated,
                              clustering if clump_ids is None else None)
-    return stage_together(*wanted), results.finish
+    return wanted, results.finish
 
 
 @dataclass

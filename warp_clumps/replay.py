@@ -201,8 +201,8 @@ class RecordedCall:
 def _run_unrecorded(device_part: Callable) -> Any:
     # (a call made from inside another's progress callback reads for itself, not for the other)
     with _reading(None):
-        staged, finish = device_part()
-        return finish(staged.fetch())
+        wanted, finish = device_part()
+        return finish(stage_together(*wanted).fetch())
 
 
 def _kept_calls(derived: dict) -> dict:
@@ -212,7 +212,8 @@ def _kept_calls(derived: dict) -> dict:
 def _run_from_host(derived: dict, key: tuple, device, device_part: Callable) -> Any:
     reads = CallReads(device)
     with _reading(reads):
-        staged, finish = device_part()
+        wanted, finish = device_part()
+        staged = stage_together(*wanted)
     result = finish(staged.fetch())
     kept = _kept_calls(derived)
     kept.pop(key, None)
@@ -228,10 +229,10 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
     wp.load_module(replay_kernels, device=device)
     with _reading(reads), _unrouted_work_refused(reads):
         with wp.ScopedCapture(device=device) as capture:
-            staged, finish = device_part()
+            wanted, finish = device_part()
             if len(reads.values) != len(kept.reads):
                 raise NotReplayable(f"the call read {len(reads.values)} times, not {len(kept.reads)}")
-            staged = stage_together(*staged.arrays, reads.differing)
+            staged = stage_together(*wanted, reads.differing)
     kept.graph, kept.staged, kept.finish, kept.differing = capture.graph, staged, finish, reads.differing
     kept.keep = [reads, *keep]
 
@@ -243,9 +244,10 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
         derived: The device groom's kept data (``DeviceGroom.derived``), where the recording lives.
         key: The call's parameters and options; None for a call that is never recorded.
         device: The device.
-        device_part: Queues the call's device work and returns ``(staged, finish)``: the results
-            staged for one read (:func:`~warp_clumps.readback.stage_together`) and the function
-            that makes the call's result from their host copies.
+        device_part: Queues the call's device work and returns ``(wanted, finish)``: the device
+            arrays the result is made from (read back together, see
+            :func:`~warp_clumps.readback.stage_together`) and the function that makes the call's
+            result from their host copies.
         keep: What a recording must keep alive (the buffers its launches use that the device
             groom does not hold itself), asked for after the recording.
 
