@@ -153,3 +153,77 @@ def test_a_replay_computes_again_from_the_groom_on_the_device(groom):
     assert work.reads == 1 and work.launches == 0
     assert_same(replayed, wc.extract_clumps(resident, capture=False))
     assert not np.array_equal(replayed.clump_width, before.clump_width)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_parameter_sets_that_replace_the_kept_clump_graphs(mode):
+    """Parameter sets of other sizes (``min_clump_size``) replace the kept clump graphs between a
+    set's calls: nothing kept for later calls is made inside a recording (there its contents would
+    exist only once the recording replays), so every call decides as on the host groom. With a
+    point attribute (generate mode copies it from the host: not recorded) too."""
+    sg = synthetic.make_groom("head_hair", 800, seed=1).groom
+    grooms = [sg]
+    if mode == "generate":
+        grooms.append(wc.Groom(sg.points, sg.curve_vertex_counts,
+                               {"w": np.linspace(0, 1, sg.point_count, dtype=np.float32)}, {}))
+    a = dict(mode=mode, threshold=0.05, max_member_distance=0.1)
+    b = dict(a, min_clump_size=2)
+    for groom in grooms:
+        want = {"a": wc.extract_clumps(groom, **a), "b": wc.extract_clumps(groom, **b)}
+        resident = wc.upload_groom(groom)
+        for name in ("a", "b", "a", "a", "b", "b", "a", "b", "a"):
+            assert_same(wc.extract_clumps(resident, **(a if name == "a" else b)), want[name])
+
+
+def test_generated_attributes_are_not_shared_between_results():
+    """Each result's guide attributes are its own arrays (a replayed call finishes the same
+    recording each time)."""
+    sg = synthetic.make_groom("head_hair", 600, seed=2).groom
+    groom = wc.Groom(sg.points, sg.curve_vertex_counts, {}, {"tag": (np.arange(sg.curve_count) % 7).astype(np.int32)})
+    resident = wc.upload_groom(groom)
+    results = [wc.extract_clumps(resident, mode="generate") for _ in range(4)]
+    assert results[2].guides.curve_attributes["tag"] is not results[3].guides.curve_attributes["tag"]
+    results[2].guides.curve_attributes["tag"][:] = -1
+    assert (wc.extract_clumps(resident, mode="generate").guides.curve_attributes["tag"] >= 0).all()
+
+
+def test_new_trajectories_drop_the_recordings(groom):
+    """Other ``samples`` replace the kept trajectories, and the recordings made on the old ones go
+    with them (only the last trajectories are kept); the old parameters record again later."""
+    want = wc.extract_clumps(groom)
+    resident = wc.upload_groom(groom)
+    for _ in range(3):
+        wc.extract_clumps(resident)
+    wc.extract_clumps(resident, samples=8)
+    assert list(kept_calls(resident)) == [next(iter(kept_calls(resident)))]  # only the samples=8 call
+    for _ in range(3):
+        assert_same(wc.extract_clumps(resident), want)
+    assert any(call.graph not in (None, False) for call in kept_calls(resident).values())
+
+
+def test_other_threads_read_while_a_call_is_recorded(groom):
+    """A recording refuses unrouted reads only in its own thread: another thread reading Warp
+    arrays meanwhile is not refused."""
+    import threading
+
+    resident = wc.upload_groom(groom)
+    wc.extract_clumps(resident)
+    values = wp.array(np.arange(8, dtype=np.int32), device="cpu")
+    errors, done = [], threading.Event()
+
+    def read_until_done():
+        while not done.is_set():
+            try:
+                assert values.numpy()[3] == 3
+            except Exception as exc:  # noqa: BLE001 - the test collects what the reads raise
+                errors.append(exc)
+
+    reader = threading.Thread(target=read_until_done)
+    reader.start()
+    try:
+        wc.extract_clumps(resident)  # records
+    finally:
+        done.set()
+        reader.join()
+    assert not errors, errors[:3]
+    assert next(iter(kept_calls(resident).values())).graph not in (None, False)

@@ -522,6 +522,8 @@ class ClumpGraph:
             graph.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core,
                         singletons)
             return graph
+        if pool is not None:
+            replay.refuse_while_recording("a clump graph kept for later calls")
         graph = cls(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                     nearest_only=nearest_only, core=core, pair_table=pair_table, edge_buffers=edge_buffers,
                     singletons=singletons)
@@ -627,6 +629,7 @@ class ClumpGraph:
         wp.launch(ak.curve_edge_keys, dim=(c, k), inputs=[label, neighbour_index], outputs=[keys], device=device)
         self._rebuild_edges(c * k)
         if singletons and nearest_only:
+            replay.refuse_while_recording("the first clump graph's kept edges")
             self.first_edges = FirstEdges.of(self, c * k)
 
     def _restore_first_edges(self, kept: FirstEdges) -> None:
@@ -839,6 +842,7 @@ class ClumpGraph:
         (before any capture; an earlier graph's table is reused when it fits)."""
         edges = self.edge_bound if self._edge_count is None else self._edge_count
         if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
+            replay.refuse_while_recording("a pair table kept for later calls")
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
     def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False) -> None:
@@ -1119,12 +1123,7 @@ class ClumpGraph:
         if k_high < k_low or self.live <= 1:
             return 0, 0.0
         rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
-        # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
-        ladder = ("rungs", k_low, k_high)
-        if ladder not in self.recorded:
-            self.recorded[ladder] = wp.array(
-                np.array([min(math.floor(r * _COST_SCALE), _NO_KEY - 1) for r in rungs], dtype=np.int64), device=device)
-        rung_q = self.recorded[ladder]
+        rung_q = _quantised_rungs(device, k_low)[: k_high - k_low + 1]
         level, rounds, live, go, status = (self.loop_level, self.loop_rounds, self.loop_live, self.loop_go,
                                            self.loop_status)
         level.zero_()
@@ -1220,6 +1219,25 @@ class ClumpGraph:
 
 # captured loops a graph keeps (each for one set of settings baked into its launches)
 _RECORDED_KEPT = 8
+
+# every threshold rung from k_low up, quantised, per device (a threshold's rungs are a prefix)
+_RUNG_TABLES: dict = {}
+
+
+def _quantised_rungs(device, k_low: int) -> wp.array:
+    """The quantised costs ``2 ** (k / LADDER_STEPS)`` of the rungs from ``k_low`` to one past the
+    largest quantised cost, on ``device``, made once: a threshold's rungs are a prefix of it, so
+    a call (a recorded one too) copies nothing from the host for them."""
+    key = (str(device), k_low)
+    table = _RUNG_TABLES.get(key)
+    if table is None:
+        replay.refuse_while_recording("the table of threshold rungs")
+        k_top = math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1
+        # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
+        values = [min(math.floor(2.0 ** (k / LADDER_STEPS) * _COST_SCALE), _NO_KEY - 1)
+                  for k in range(k_low, k_top + 1)]
+        table = _RUNG_TABLES[key] = wp.array(np.array(values, dtype=np.int64), device=device)
+    return table
 
 
 def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None,

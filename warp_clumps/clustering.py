@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import warp as wp
 
+from . import replay
 from .agglomerate import agglomerate
 from .centroid import ClumpSlices, MemberSpread, clump_slices, member_spread
 from .device_groom import DeviceGroom
@@ -117,6 +118,7 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
         report(progress, "resample", 1.0)
         report(progress, "neighbours", 1.0)
         return kept
+    replay.refuse_while_recording("the groom's trajectories")
     device = dg.device
     resampled = resample(dg, samples)
     report(progress, "resample", 1.0)
@@ -131,6 +133,8 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     kept = GroomTrajectories(resampled, found.index, spacing, sliced)
     for other in [k for k in dg.derived if k[0] == "trajectories"]:
         del dg.derived[other]
+    # recorded calls ran on the trajectories dropped: they go too (so only the last pair is kept)
+    replay.forget(dg.derived)
     dg.derived[key] = kept
     return kept
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from . import replay
 from .errors import GroomError
 from .groom import Groom, _as_attribute
 from .kernels import device_groom as upload_kernels
@@ -108,6 +109,7 @@ class DeviceGroom:
 
     @functools.cached_property
     def point_curve(self) -> wp.array:
+        replay.refuse_while_recording("the device groom's point_curve")
         out = wp.empty(self.point_count, dtype=wp.int32, device=self.device)
         wp.launch(upload_kernels.label_points, dim=self.curve_count, inputs=[self.curve_offsets, self.curve_rank],
                   outputs=[out], device=self.device)
@@ -115,6 +117,7 @@ class DeviceGroom:
 
     @functools.cached_property
     def point_arc(self) -> wp.array:
+        replay.refuse_while_recording("the device groom's point_arc")
         out = wp.empty(self.point_count, dtype=wp.float32, device=self.device)
         wp.launch(resample_kernels.point_arc_lengths, dim=self.curve_count,
                   inputs=[self.points, self.origin_vec, self.curve_offsets], outputs=[out], device=self.device)

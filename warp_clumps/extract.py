@@ -286,7 +286,7 @@ def extract_clumps(
         result, replayed = replay.run_call(
             dg.derived, key, dev,
             lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),
-            lambda: _recording_buffers(dg))
+            lambda: _recording_buffers(dg), lambda: _forget_clump_graphs(dg))
         # the replayed result's device arrays are the recording's buffers: the next replay overwrites them
         return result.detached() if replayed and device_arrays else result
 
@@ -296,6 +296,12 @@ def _recording_buffers(dg: DeviceGroom) -> list:
     and the clump graphs pooled on them (a later call with other sizes replaces those)."""
     kept = [value for name, value in dg.derived.items() if isinstance(name, tuple) and name[0] == "trajectories"]
     return kept + [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
+
+
+def _forget_clump_graphs(dg: DeviceGroom) -> None:
+    for name, trajectories in dg.derived.items():
+        if isinstance(name, tuple) and name[0] == "trajectories":
+            trajectories.clump_graphs = {}
 
 
 def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams, clump_ids: Any,
@@ -433,7 +439,8 @@ class _QueuedResults:
         else:
             guides = Groom((guide_points_host.astype(np.float64) + dg.origin).astype(np.float32),
                            np.full(clump_count, params.guide_points, np.int32),
-                           dict(generated.point_attributes), dict(generated.curve_attributes))
+                           {name: np.array(values, copy=True) for name, values in generated.point_attributes.items()},
+                           {name: np.array(values, copy=True) for name, values in generated.curve_attributes.items()})
         guides.point_attributes["clumpwidth"] = width_host
         guides.curve_attributes["clumpradius"] = radius_host
         guides.curve_attributes[params.clump_attribute] = np.arange(clump_count, dtype=np.int32)

@@ -35,6 +35,12 @@ class GeneratedGuides:
     curve_attributes: dict[str, np.ndarray]
 
 
+def _device_columns(columns: np.ndarray, device) -> wp.array:
+    if columns.size == 0:
+        return wp.empty(columns.shape, dtype=wp.float32, device=device)
+    return wp.array(columns, dtype=wp.float32, device=device)
+
+
 def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom: np.ndarray, clump_count: int,
                     slices: ClumpSlices, point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
     """A centroid curve through every clump (spec: Guide Generation).
@@ -63,8 +69,10 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     device = dg.device
     bins = params.guide_points
     point_columns, point_layout = float_columns(groom.point_attributes, groom.point_count)
-    attr = wp.array(point_columns, dtype=wp.float32, device=device)
-    attr_q = wp.array(column_inv_quantum(point_columns), dtype=wp.float32, device=device)
+    # (a groom with no point attribute copies nothing from the host: a call can then be recorded)
+    attr = _device_columns(point_columns, device)
+    attr_q = (_device_columns(column_inv_quantum(point_columns), device) if point_columns.shape[1]
+              else wp.full(1, 1.0, dtype=wp.float32, device=device))
     width = point_columns.shape[1]
     bin_attr = wp.zeros((clump_count, bins, max(width, 1)), dtype=wp.int64, device=device)
     bin_count = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)

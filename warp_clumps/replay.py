@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -48,7 +49,20 @@ KEPT_CALLS = 2
 
 class NotReplayable(RuntimeError):
     """The call did something a recording cannot take (a read it was not told of, a library call
-    that runs at once); it runs from the host instead."""
+    that runs at once, data copied from host memory); it runs from the host instead, now and later."""
+
+
+class RecordLater(NotReplayable):
+    """The recording would make something that outlives the call (a clump graph, trajectories or a
+    table kept for later calls): those are made by a call run from the host, and a later call
+    records. Raised by the code that would make them, while :func:`recording`."""
+
+
+def refuse_while_recording(what: str) -> None:
+    """Raise :class:`RecordLater` if a call is being recorded: ``what`` would outlive the call, and
+    made inside a recording its contents would be made only when the recording replays."""
+    if recording():
+        raise RecordLater(f"{what} would be made while the call is recorded")
 
 
 class CallReads:
@@ -146,15 +160,18 @@ def _reading(reads: CallReads | None) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
-    """While a call is recorded, a read that does not go through :func:`read`, and on the CPU a
-    library call (which would run now, not on replay), raise :class:`NotReplayable`."""
+    """While a call is recorded, in its thread: a read that does not go through :func:`read`, an
+    array made from host data, and on the CPU a library call (which would run now, not on replay)
+    raise :class:`NotReplayable`."""
     saved = []
+    # only the recording thread is refused: other threads' Warp work goes on as usual
+    recorder = threading.get_ident()
 
     def refuse(owner, name, allowed=None):
         original = getattr(owner, name)
 
         def refused(*args, **kwargs):
-            if allowed is not None and allowed():
+            if threading.get_ident() != recorder or (allowed is not None and allowed(*args, **kwargs)):
                 return original(*args, **kwargs)
             raise NotReplayable(f"{name} while the call was recorded")
 
@@ -162,7 +179,9 @@ def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
         setattr(owner, name, refused)
 
     try:
-        refuse(wp.array, "numpy", lambda: reads.inside_read)
+        refuse(wp.array, "numpy", lambda *args, **kwargs: reads.inside_read)
+        # an array made from host data copies it when the recording replays, from a buffer gone by then
+        refuse(wp.array, "_init_from_data")
         if reads.device.is_cpu:
             for name in ("radix_sort_pairs", "array_scan", "segmented_sort_pairs", "runlength_encode"):
                 if hasattr(wp.utils, name):
@@ -237,7 +256,13 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
     kept.keep = [reads, *keep]
 
 
-def run_call(derived: dict, key: tuple | None, device, device_part: Callable, keep: Callable[[], list]) -> tuple:
+def forget(derived: dict) -> None:
+    """Drop every recording kept in ``derived`` (the trajectories they ran on were replaced)."""
+    derived.pop(_KEPT, None)
+
+
+def run_call(derived: dict, key: tuple | None, device, device_part: Callable, keep: Callable[[], list],
+             forget_pools: Callable[[], None] = lambda: None) -> tuple:
     """Run one call: from the host, recorded, or replayed (see the module's docstring).
 
     Args:
@@ -250,6 +275,8 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
             result from their host copies.
         keep: What a recording must keep alive (the buffers its launches use that the device
             groom does not hold itself), asked for after the recording.
+        forget_pools: Drops the clump graphs kept for later calls (after a recording that failed
+            part way).
 
     Returns:
         ``(result, replayed)``: the result, and whether it came from a replay (its device arrays
@@ -268,6 +295,13 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
         try:
             _record(kept, device, device_part, keep())
         except Exception as exc:  # noqa: BLE001 - any failure to record leaves the call to the host
+            # what the aborted recording touched was set up by launches that never ran: the clump
+            # graphs it reset are dropped (the call below makes new ones)
+            forget_pools()
+            if isinstance(exc, RecordLater):
+                _log.info("recording deferred (%s): this call runs from the host, the next records", exc)
+                _kept_calls(derived).pop(key, None)
+                return _run_from_host(derived, key, device, device_part), False
             _log.info("this call cannot be replayed (%s); later calls run from the host", exc)
             kept.graph = False
             return _run_unrecorded(device_part), False
