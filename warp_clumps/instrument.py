@@ -64,14 +64,16 @@ class DeviceWork:
 
 
 _WARP_DIR = os.path.dirname(os.path.abspath(wp.__file__))
+# frames that only pass a read on: this module and the replay's read function
+_PASSING = {os.path.abspath(__file__), os.path.join(os.path.dirname(os.path.abspath(__file__)), "replay.py")}
 
 
 def _caller() -> str:
-    """``file:line`` of the innermost frame outside Warp and this module."""
+    """``file:line`` of the innermost frame outside Warp, this module and :mod:`warp_clumps.replay`."""
     frame = sys._getframe(2)
     while frame is not None:
         path = os.path.abspath(frame.f_code.co_filename)
-        if not path.startswith(_WARP_DIR) and path != os.path.abspath(__file__):
+        if not path.startswith(_WARP_DIR) and path not in _PASSING:
             return f"{os.path.basename(path)}:{frame.f_lineno}"
         frame = frame.f_back
     return "?"
