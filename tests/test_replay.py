@@ -227,3 +227,24 @@ def test_other_threads_read_while_a_call_is_recorded(groom):
         reader.join()
     assert not errors, errors[:3]
     assert next(iter(kept_calls(resident).values())).graph not in (None, False)
+
+
+def test_a_call_that_keeps_deferring_its_recording_runs_from_the_host(monkeypatch, groom):
+    """A parameter set whose recordings keep meeting something to be made for later calls
+    (``RecordLater``) stops trying after ``DEFERRALS`` and runs from the host, with the same
+    results throughout."""
+    from warp_clumps import clustering
+
+    trajectories = clustering.groom_trajectories
+
+    def always_deferring(*args, **kwargs):
+        replay.refuse_while_recording("a test's kept object")
+        return trajectories(*args, **kwargs)
+
+    want = wc.extract_clumps(groom)
+    monkeypatch.setattr(clustering, "groom_trajectories", always_deferring)
+    resident = wc.upload_groom(groom)
+    for _ in range(replay.DEFERRALS + 3):
+        assert_same(wc.extract_clumps(resident), want)
+    (call,) = kept_calls(resident).values()
+    assert call.graph is False

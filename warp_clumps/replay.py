@@ -45,6 +45,8 @@ _log = logging.getLogger(__name__)
 # DeviceGroom.derived), and how many: each keeps its call's buffers alive
 _KEPT = "recorded calls"
 KEPT_CALLS = 2
+# recordings a parameter set may put off (RecordLater) before it runs from the host for good
+DEFERRALS = 2
 
 
 class NotReplayable(RuntimeError):
@@ -206,6 +208,8 @@ class RecordedCall:
         finish: Makes the call's result from the host copy of ``staged``.
         differing: Bytes in which a replay's reads differ from ``reads`` (on the device).
         keep: What the recording's launches use that nothing else would keep alive.
+        deferred: Recordings put off so far (:class:`RecordLater`); past :data:`DEFERRALS` the
+            call runs from the host for good.
     """
 
     key: tuple
@@ -215,6 +219,7 @@ class RecordedCall:
     finish: Callable | None = None
     differing: wp.array | None = None
     keep: list = field(default_factory=list)
+    deferred: int = 0
 
 
 def _run_unrecorded(device_part: Callable) -> Any:
@@ -228,7 +233,7 @@ def _kept_calls(derived: dict) -> dict:
     return derived.setdefault(_KEPT, {})
 
 
-def _run_from_host(derived: dict, key: tuple, device, device_part: Callable) -> Any:
+def _run_from_host(derived: dict, key: tuple, device, device_part: Callable, deferred: int = 0) -> Any:
     reads = CallReads(device)
     with _reading(reads):
         wanted, finish = device_part()
@@ -238,7 +243,7 @@ def _run_from_host(derived: dict, key: tuple, device, device_part: Callable) -> 
     kept.pop(key, None)
     while len(kept) >= KEPT_CALLS:
         del kept[next(iter(kept))]
-    kept[key] = RecordedCall(key, reads.values)
+    kept[key] = RecordedCall(key, reads.values, deferred=deferred)
     return result
 
 
@@ -298,10 +303,10 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
             # what the aborted recording touched was set up by launches that never ran: the clump
             # graphs it reset are dropped (the call below makes new ones)
             forget_pools()
-            if isinstance(exc, RecordLater):
+            if isinstance(exc, RecordLater) and kept.deferred < DEFERRALS:
                 _log.info("recording deferred (%s): this call runs from the host, the next records", exc)
                 _kept_calls(derived).pop(key, None)
-                return _run_from_host(derived, key, device, device_part), False
+                return _run_from_host(derived, key, device, device_part, kept.deferred + 1), False
             _log.info("this call cannot be replayed (%s); later calls run from the host", exc)
             kept.graph = False
             return _run_unrecorded(device_part), False
