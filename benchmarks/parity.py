@@ -47,6 +47,8 @@ def grooms(large: bool = False, random_cases: int = 0):
     return out
 
 
+# grooms whose replayed call differed from the host groom's result (parity --replay)
+REPLAY_FAILURES: list[str] = []
 REPLAYED_FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "member_distance")
 
 
@@ -69,8 +71,7 @@ def decisions(groom, device, params, replay: bool = False):
     if replay:
         differ = replay_differs(groom, device, params, selected)
         print(f"    replayed call: {'identical' if not differ else 'DIFFERS in ' + ', '.join(differ)}")
-        if differ:
-            raise SystemExit(1)
+        REPLAY_FAILURES.extend(differ[:1])
     generated = extract_clumps(groom, device=device, mode="generate", **params)
     return {"clumpid": selected.clumpid, "guideid": selected.guideid, "clump_radius": selected.clump_radius,
             "generated_clumpid": generated.clumpid, "generated_points": generated.guides.points,
@@ -124,7 +125,9 @@ def main() -> int:
     if args.save:
         os.makedirs(args.save, exist_ok=True)
         np.savez(os.path.join(args.save, "decisions.npz"), **saved)
-    return 1 if failures else 0
+    if args.replay:
+        print(f"replayed calls differing from the host groom's: {len(REPLAY_FAILURES)}")
+    return 1 if failures or REPLAY_FAILURES else 0
 
 
 if __name__ == "__main__":
