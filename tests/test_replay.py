@@ -248,3 +248,57 @@ def test_a_call_that_keeps_deferring_its_recording_runs_from_the_host(monkeypatc
         assert_same(wc.extract_clumps(resident), want)
     (call,) = kept_calls(resident).values()
     assert call.graph is False
+
+
+def test_a_call_from_a_progress_callback_does_not_replay_into_the_running_call():
+    """A call made from another call's progress callback runs from the host on graphs of its own:
+    a replay there would write the clump graphs the running call is using."""
+    g = synthetic.make_groom("head_hair", 800, seed=1).groom
+    a = dict(min_clump_size=40)
+    b = dict(min_clump_size=2, threshold=0.01, max_member_distance=0.01)
+    want = {"a": wc.extract_clumps(g, **a), "b": wc.extract_clumps(g, **b)}
+    for stage in ("min size", "merge"):
+        resident = wc.upload_groom(g)
+        for _ in range(3):
+            wc.extract_clumps(resident, **a)
+        nested = []
+
+        def progress(name, fraction, stage=stage, resident=resident, nested=nested):
+            if name == stage and 0 < fraction < 1 and not nested:
+                nested.append(wc.extract_clumps(resident, **a))
+
+        assert_same(wc.extract_clumps(resident, progress=progress, **b), want["b"])
+        assert nested, stage
+        assert_same(nested[0], want["a"])
+
+
+def test_generate_mode_with_attributes_reads_them_at_every_call():
+    """Generate mode makes the guides' attributes on the host from the groom's: with attributes,
+    its calls are not recorded, so a change to them shows in the next call."""
+    sg = synthetic.make_groom("head_hair", 600, seed=2).groom
+    tags = (np.arange(sg.curve_count) % 7).astype(np.int32)
+    groom = wc.Groom(sg.points, sg.curve_vertex_counts, {}, {"tag": tags})
+    resident = wc.upload_groom(groom)
+    for _ in range(3):
+        wc.extract_clumps(resident, mode="generate")
+    groom.curve_attributes["tag"][:] = 42
+    assert (wc.extract_clumps(resident, mode="generate").guides.curve_attributes["tag"] == 42).all()
+
+
+def test_a_dropped_device_groom_is_freed_without_the_cycle_collector(groom):
+    """Nothing a recording or a kept clump graph holds refers back to its device groom, so the
+    last reference dropped frees it (and its device memory) at once."""
+    import gc
+    import weakref
+
+    resident = wc.upload_groom(groom)
+    for _ in range(3):
+        wc.extract_clumps(resident)
+    assert any(call.graph not in (None, False) for call in kept_calls(resident).values())
+    gone = weakref.ref(resident)
+    gc.disable()
+    try:
+        del resident
+        assert gone() is None
+    finally:
+        gc.enable()

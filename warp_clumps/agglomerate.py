@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import weakref
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -486,7 +487,8 @@ class ClumpGraph:
                  nearest_only: bool = False, core: wp.array | None = None, pair_table: PairTable | None = None,
                  edge_buffers: EdgeBuffers | None = None, singletons: bool = False):
         self.device = dg.device
-        self.dg = dg
+        # (not a reference: a device groom keeps its pooled graphs, which would keep it)
+        self._groom = weakref.ref(dg)
         self.shape = self._shape_of(label, clump_count, neighbour_index, sliced, curve_length)
         self._allocate(clump_count, label.shape[0], neighbour_index.shape, sliced.samples.shape[1], edge_buffers)
         self.pair_table = pair_table
@@ -574,6 +576,11 @@ class ClumpGraph:
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
         self.fresh = True
+
+    @property
+    def dg(self) -> DeviceGroom:
+        """The device groom of the graph."""
+        return self._groom()
 
     def reset(self, label: wp.array, neighbour_index: wp.array, sliced, curve_length: wp.array,
               sample_start: float, window: int = 3, nearest_only: bool = False,
@@ -984,8 +991,8 @@ class ClumpGraph:
         self._start_round()
         settings = ("minimum-size rounds", k0, self.min_size, self.attach_cost, bool(pair_first), self.edge_threads,
                     self.sample_start, self.window, self.small_below, id(self.core), id(self.pair_table))
-        _run_loop(device, go, round_body, capture, "minimum-size rounds",
-                  None if progress is None else (status, show), recorded=(self.recorded, settings))
+        _run_loop(device, go, round_body, capture, "minimum-size rounds", None if progress is None else (status, show),
+                  recorded=(self.recorded, settings, (self.core, self.pair_table)))
         self.live, done, stranded = (int(v) for v in replay.read(status))
         self.small_below = 0
         if stranded and self.live > 1:
@@ -1162,8 +1169,8 @@ class ClumpGraph:
         self._start_round()
         settings = ("merge rounds", k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound), self.edge_threads,
                     self.sample_start, self.window, int(self.ward), self.small_below, id(self.pair_table))
-        _run_loop(device, go, round_body, capture, "merge rounds",
-                  None if progress is None else (status, show), gather_status, recorded=(self.recorded, settings))
+        _run_loop(device, go, round_body, capture, "merge rounds", None if progress is None else (status, show),
+                  gather_status, recorded=(self.recorded, settings, (self.core, self.pair_table)))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
         live_host, rounds_host, level_host = (int(v) for v in replay.read(status))
         self.live = live_host
@@ -1241,14 +1248,14 @@ def _quantised_rungs(device, k_low: int) -> wp.array:
 
 
 def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None,
-              recorded: tuple[dict, tuple] | None = None) -> None:
+              recorded: tuple[dict, tuple, tuple] | None = None) -> None:
     """Run ``body`` while ``go[0]`` is non-zero: recorded into a graph and replayed with ``capture``
     (on the CPU too), else from the host, which reads the flag each round. If the capture raises
     (a driver without conditional graph nodes), the loop runs from the host.
 
-    ``recorded``: ``(cache, settings)``: a graph recorded earlier for the same settings, over the
-    same buffers (a pooled :class:`ClumpGraph`), is replayed without recording it again; a new
-    recording is kept there.
+    ``recorded``: ``(cache, settings, alive)``: a graph recorded earlier for the same settings,
+    over the same buffers (a pooled :class:`ClumpGraph`), is replayed without recording it again;
+    a new recording is kept there with ``alive``, the buffers the settings name by ``id()``.
 
     ``watch``: ``(status, show)`` to show progress: ``show`` gets ``status`` on the host after every
     round (``before_watch`` fills it first). On the CPU, where a replay saves little, the loop then
@@ -1260,8 +1267,8 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, 
         return
     if watch is not None and not wp.get_device(device).is_cuda:
         capture = False
-    cache, settings = recorded if recorded is not None else ({}, None)
-    graph = cache.get(("graph", settings)) if capture and settings is not None else None
+    cache, settings, alive = recorded if recorded is not None else ({}, None, ())
+    graph = cache.get(("graph", settings), (None,))[0] if capture and settings is not None else None
     if capture and graph is None:
         try:
             with wp.ScopedCapture(device=device) as scope:
@@ -1274,7 +1281,8 @@ def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, 
             kept = [key for key in cache if key[0] == "graph"]
             if len(kept) >= _RECORDED_KEPT:
                 del cache[kept[0]]
-            cache[("graph", settings)] = graph
+            # the buffers named by id() in the settings stay alive with the graph (no id is reused)
+            cache[("graph", settings)] = (graph, alive)
     if graph is not None:
         wp.capture_launch(graph)
         return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -280,8 +281,10 @@ def extract_clumps(
         dg = resident if resident is not None else upload_groom(groom, dev)
         # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
         key = None
+        # (generate mode makes the guides' attributes on the host: not with attributes)
         if (resident is not None and capture and clump_ids is None and progress is None
-                and params.target_clump_count(dg.curve_count) is None):
+                and params.target_clump_count(dg.curve_count) is None
+                and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
             key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU)
         result, replayed = replay.run_call(
             dg.derived, key, dev,
@@ -292,10 +295,13 @@ def extract_clumps(
 
 
 def _recording_buffers(dg: DeviceGroom) -> list:
-    """What a recorded call's launches use that the device groom may drop later: its trajectories
-    and the clump graphs pooled on them (a later call with other sizes replaces those)."""
+    """What a recorded call's launches use that the device groom may drop later: its trajectories,
+    the clump graphs pooled on them (a later call with other sizes replaces those) and what those
+    graphs hold that a later call may replace (a CUDA graph keeps none of its buffers alive)."""
     kept = [value for name, value in dg.derived.items() if isinstance(name, tuple) and name[0] == "trajectories"]
-    return kept + [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
+    graphs = [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
+    # with what a later call may swap out of a graph: its pair table, edge buffers and first edges
+    return kept + graphs + [(graph.pair_table, graph.edge_buffers, graph.first_edges, graph.core) for graph in graphs]
 
 
 def _forget_clump_graphs(dg: DeviceGroom) -> None:
@@ -368,9 +374,11 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
         if params.mode == "select":
             wanted.append(guideid)
 
-    results = _QueuedResults(dg, groom, params, device_arrays, dev, clump_count, label_groom, label_host, guideid,
-                             is_guide, width, radius, sizes_device, spread_groom, len(guide_reads),
-                             selected if params.mode == "select" else None,
+    # the device groom by a weak proxy: a recording kept on it holds these, and would keep it alive
+    groom_proxy = weakref.proxy(dg)
+    results = _QueuedResults(groom_proxy, groom, params, device_arrays, dev, clump_count, label_groom, label_host,
+                             guideid, is_guide, width, radius, sizes_device, spread_groom, len(guide_reads),
+                             replace(selected, device_groom=groom_proxy) if params.mode == "select" else None,
                              None if params.mode == "select" else generated,
                              clustering if clump_ids is None else None)
     return wanted, results.finish
@@ -383,7 +391,7 @@ class _QueuedResults:
     copies of the staged reads. A replayed call (:mod:`warp_clumps.replay`) finishes the same
     object each time, so nothing here is handed out without a copy."""
 
-    dg: DeviceGroom
+    dg: Any
     groom: Groom | None
     params: ClumpParams
     device_arrays: bool

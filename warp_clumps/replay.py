@@ -111,6 +111,8 @@ class CallReads:
 
 
 _active: CallReads | None = None
+# calls under way (a call from a progress callback runs inside another)
+_depth = 0
 
 
 def read(array: wp.array) -> np.ndarray:
@@ -287,8 +289,20 @@ def run_call(derived: dict, key: tuple | None, device, device_part: Callable, ke
         ``(result, replayed)``: the result, and whether it came from a replay (its device arrays
         are then the recording's buffers, which the next replay overwrites).
     """
-    if key is None:
-        return _run_unrecorded(device_part), False
+    global _depth
+    _depth += 1
+    try:
+        if key is None or _depth > 1:
+            # (or a call made from another's progress callback: a replay would write the clump
+            # graphs the other call is using)
+            return _run_unrecorded(device_part), False
+        return _run_call(derived, key, device, device_part, keep, forget_pools)
+    finally:
+        _depth -= 1
+
+
+def _run_call(derived: dict, key: tuple, device, device_part: Callable, keep: Callable[[], list],
+              forget_pools: Callable[[], None]) -> tuple:
     kept = _kept_calls(derived).get(key)
     if kept is None:
         return _run_from_host(derived, key, device, device_part), False
