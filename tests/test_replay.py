@@ -302,3 +302,14 @@ def test_a_dropped_device_groom_is_freed_without_the_cycle_collector(groom):
         assert gone() is None
     finally:
         gc.enable()
+
+
+def test_the_union_find_start_replays_too(groom):
+    """``max_member_distance=0`` starts from the union-find over neighbour pairs, whose passes the
+    host counts by reads: recorded and replayed alike, with the host groom's results."""
+    want = wc.extract_clumps(groom, max_member_distance=0.0, threshold=0.05)
+    resident = wc.upload_groom(groom)
+    for _ in range(3):
+        with count_device_work() as work:
+            assert_same(wc.extract_clumps(resident, max_member_distance=0.0, threshold=0.05), want)
+    assert work.reads == 1 and work.launches == 0

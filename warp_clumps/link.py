@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from . import replay
 from .device_groom import DeviceGroom
 from .kernels import link as link_kernels
 from .labels import iota
@@ -93,6 +94,6 @@ def connected_components(
                       inputs=[neighbour_index, pair_distance, float(threshold)],
                       outputs=[parent, changed], device=device)
         wp.launch(link_kernels.compress_paths, dim=curve_count, inputs=[parent], device=device)
-        if int(changed.numpy()[0]) == 0:
+        if int(replay.read(changed)[0]) == 0:
             break
     return parent
