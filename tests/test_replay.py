@@ -35,19 +35,25 @@ def groom():
 @pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
 @pytest.mark.parametrize("mode", ["select", "generate"])
 @pytest.mark.parametrize("device_arrays", [False, True])
-def test_warm_calls_replay_one_recording_and_read_once(monkeypatch, groom, read_edge_counts, mode, device_arrays):
+@pytest.mark.parametrize("budget", [None, 40], ids=["threshold", "budget"])
+def test_warm_calls_replay_one_recording_and_read_once(monkeypatch, groom, read_edge_counts, mode, device_arrays,
+                                                       budget):
     """The first call runs from the host, the second records the call and replays it, every later
     one replays it: one graph launch, no kernel launch, one read; each gives the results of the
-    same call on the host groom (the path with no recording) to the bit."""
+    same call on the host groom (the path with no recording) to the bit. With a guide budget too
+    (its splits and last round read the device from the host: each read is checked on replay)."""
     from warp_clumps import agglomerate
 
     monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
     # (device results sum the member-distance mean on the device: compared with the same option)
-    want = wc.extract_clumps(groom, mode=mode, device_arrays=device_arrays)
+    options = {"mode": mode, "device_arrays": device_arrays}
+    if budget:
+        options["curves_per_guide"] = budget
+    want = wc.extract_clumps(groom, **options)
     resident = wc.upload_groom(groom)
     for call in range(4):
         with count_device_work() as work:
-            got = wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays)
+            got = wc.extract_clumps(resident, **options)
         assert_same(got, want)
         kept = kept_calls(resident)
         assert len(kept) == 1
@@ -59,7 +65,7 @@ def test_warm_calls_replay_one_recording_and_read_once(monkeypatch, groom, read_
             assert work.graph_launches == 1 and work.reads == 1
             if call > 1:
                 assert work.launches == 0 and work.library_calls == 0
-    assert_same(wc.extract_clumps(resident, mode=mode, device_arrays=device_arrays, capture=False), want)
+    assert_same(wc.extract_clumps(resident, capture=False, **options), want)
 
 
 def test_replayed_device_results_are_copies(groom):
@@ -127,12 +133,11 @@ def test_a_call_that_cannot_be_recorded_runs_from_the_host(monkeypatch, groom):
     assert call.graph is False
 
 
-def test_budget_external_ids_and_progress_calls_are_not_recorded(groom):
-    """A guide budget, external clump ids and a progress callback run from the host each time."""
+def test_external_ids_and_progress_calls_are_not_recorded(groom):
+    """External clump ids and a progress callback run from the host each time."""
     resident = wc.upload_groom(groom)
     seen = []
     for _ in range(2):
-        wc.extract_clumps(resident, curves_per_guide=40)
         wc.extract_clumps(resident, clump_ids=np.arange(groom.curve_count) // 50)
         wc.extract_clumps(resident, progress=lambda stage, fraction: seen.append(stage))
     assert kept_calls(resident) == {}

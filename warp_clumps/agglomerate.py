@@ -382,7 +382,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
                 wp.launch(ak.finish_half_centres, dim=(2 * take, s), inputs=[half_sum, half_hits, inv_quantum, centre],
                           device=device)
         # halves under the minimum size are taken by rank along the lean instead
-        wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
+        wp.launch(label_kernels.iota, dim=c, inputs=[order], device=device)
         replay.sort_pairs(lean, order, c)
         start = wp.full(take, c, dtype=wp.int32, device=device)
         wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, start], device=device)
@@ -430,7 +430,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
             wp.launch(ak.fill_offers, dim=c,
                       inputs=[out, slot_of, size, missing, int(min_size), neighbour_index, sliced.samples, sliced.valid,
                               centre, longest, int(fill >= _FILL_PASSES)], outputs=[offer_slot, lean], device=device)
-            wp.copy(order, wp.array(np.arange(c, dtype=np.int32), device=device), count=c)
+            wp.launch(label_kernels.iota, dim=c, inputs=[order], device=device)
             replay.sort_pairs(lean, order, c)
             donor_start = wp.full(clump_count + take, c, dtype=wp.int32, device=device)
             wp.launch(ak.segment_starts, dim=c, inputs=[lean, c, donor_start], device=device)
@@ -495,6 +495,8 @@ class ClumpGraph:
         # the captured loops over these buffers, by the settings baked into their launches
         self.recorded: dict = {}
         self.first_edges: FirstEdges | None = None
+        # pooled for later calls (pooled() says so): what it makes must not be made in a recording
+        self.kept_for_later = False
         self.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core,
                    singletons)
 
@@ -530,6 +532,7 @@ class ClumpGraph:
                     nearest_only=nearest_only, core=core, pair_table=pair_table, edge_buffers=edge_buffers,
                     singletons=singletons)
         if pool is not None:
+            graph.kept_for_later = True
             pool[role] = graph
         return graph
 
@@ -849,7 +852,8 @@ class ClumpGraph:
         (before any capture; an earlier graph's table is reused when it fits)."""
         edges = self.edge_bound if self._edge_count is None else self._edge_count
         if self.pair_table is None or not self.pair_table.fits(edges, self.capacity):
-            replay.refuse_while_recording("a pair table kept for later calls")
+            if self.kept_for_later:
+                replay.refuse_while_recording("a pair table kept for later calls")
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
     def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False) -> None:
@@ -1026,12 +1030,7 @@ class ClumpGraph:
         # the ladder up to the largest cost a key holds, then a rung above every cost: a capped key
         # (past 214.7 curve lengths) only says the cost is past the cap, so every edge is eligible
         # (a rung read from the cap could lie under every cost, and the rounds would merge nothing)
-        k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
-        k_cap = math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS)
-        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_cap + 1)] + [3.4e38]
-        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs[:-1]] + [_NO_KEY - 1], dtype=np.int64),
-                          device=device)
-        rung_f = wp.array(np.array(rungs, dtype=np.float32), device=device)
+        rungs, rung_q, rung_f = _budget_rungs(device)
         live = wp.empty(1, dtype=wp.int32, device=device)
         rounds_d = wp.zeros(1, dtype=wp.int32, device=device)
         level = wp.zeros(1, dtype=wp.int32, device=device)
@@ -1229,6 +1228,23 @@ _RECORDED_KEPT = 8
 
 # every threshold rung from k_low up, quantised, per device (a threshold's rungs are a prefix)
 _RUNG_TABLES: dict = {}
+
+
+def _budget_rungs(device) -> tuple[list, wp.array, wp.array]:
+    """A budget's ladder (:meth:`ClumpGraph.merge_to`): the levels, and on ``device`` their
+    quantised keys and float32 values, made once per device (so a recorded call copies nothing
+    from the host for them)."""
+    key = (str(device), "budget")
+    kept = _RUNG_TABLES.get(key)
+    if kept is None:
+        replay.refuse_while_recording("the table of budget rungs")
+        k_low = math.ceil(math.log2(1.0 / _COST_SCALE) * LADDER_STEPS - 1e-9)
+        k_cap = math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS)
+        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_cap + 1)] + [3.4e38]
+        rung_q = wp.array(np.array([math.floor(r * _COST_SCALE) for r in rungs[:-1]] + [_NO_KEY - 1],
+                                   dtype=np.int64), device=device)
+        kept = _RUNG_TABLES[key] = (rungs, rung_q, wp.array(np.array(rungs, dtype=np.float32), device=device))
+    return kept
 
 
 def _quantised_rungs(device, k_low: int) -> wp.array:

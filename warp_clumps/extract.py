@@ -244,8 +244,8 @@ def extract_clumps(
             CUDA and on the CPU), so the rounds run with no host read between them; ``False`` runs
             the same rounds from the host, reading a device flag each round (for debugging). Both
             give the same decisions. On the CPU a ``progress`` callback runs them from the host, so
-            that it sees every round. On a ``DeviceGroom`` in threshold mode (no budget, no
-            external ids, no ``progress``), the second call with the same parameters records the
+            that it sees every round. On a ``DeviceGroom`` (no external ids, no ``progress``, no
+            attributes in generate mode), the second call with the same parameters records the
             whole call into one graph and later ones replay it with one read
             (:mod:`warp_clumps.replay`); ``False`` runs every call from the host.
 
@@ -283,7 +283,6 @@ def extract_clumps(
         key = None
         # (generate mode makes the guides' attributes on the host: not with attributes)
         if (resident is not None and capture and clump_ids is None and progress is None
-                and params.target_clump_count(dg.curve_count) is None
                 and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
             key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU)
         result, replayed = replay.run_call(

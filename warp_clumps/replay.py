@@ -1,7 +1,8 @@
 """Whole-call replay: a warm call on a resident groom as one recorded graph and one read.
 
-A call on a :class:`~warp_clumps.device_groom.DeviceGroom` reads the device three times: the
-clumps left after the minimum-size rounds, after the merges, and the results. Each read stops
+A call on a :class:`~warp_clumps.device_groom.DeviceGroom` reads the device three times (more
+with a guide budget, whose splits and last round the host drives): the clumps left after the
+minimum-size rounds, after the merges, and the results. Each read stops
 the host from queuing the next stage until the device is done, and the host's launches between
 them cost more than the kernels on small grooms. A device groom's geometry does not change, so
 a later call with the same parameters makes the same reads with the same values:
