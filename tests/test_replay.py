@@ -318,3 +318,17 @@ def test_the_union_find_start_replays_too(groom):
         with count_device_work() as work:
             assert_same(wc.extract_clumps(resident, max_member_distance=0.0, threshold=0.05), want)
     assert work.reads == 1 and work.launches == 0
+
+
+@pytest.mark.parametrize("other", [{"threshold": 0.05}, {"min_clump_size": 10}], ids=["threshold", "min_size"])
+def test_parameter_sets_of_other_sizes_used_in_turn_both_replay(groom, other):
+    """Two parameter sets whose clump graphs differ in size (a budget and a threshold, or two
+    minimum sizes), used in turn, each keep their graphs and both replay from their third calls."""
+    first = {"clump_count": 30} if "threshold" in other else {}
+    want = [wc.extract_clumps(groom, **first), wc.extract_clumps(groom, **other)]
+    resident = wc.upload_groom(groom)
+    for call in range(8):
+        with count_device_work() as work:
+            assert_same(wc.extract_clumps(resident, **(first if call % 2 == 0 else other)), want[call % 2])
+        if call >= 4:
+            assert work.reads == 1 and work.launches == 0, call

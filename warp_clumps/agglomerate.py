@@ -512,14 +512,16 @@ class ClumpGraph:
                nearest_only: bool = False, core: wp.array | None = None,
                pair_table: PairTable | None = None, edge_buffers: EdgeBuffers | None = None,
                singletons: bool = False) -> ClumpGraph:
-        """The graph of ``role`` for this call: from ``pool`` when the pool's has the same sizes
+        """The graph of ``role`` for this call: from ``pool`` when one kept there has the same sizes
         (its buffers, pair table and recorded loops reused, its state made afresh by launches),
-        else a new one, kept there in place of the old. With no pool, a new graph.
+        else a new one, kept there with the last :data:`POOLED_PER_ROLE` of its role (parameter
+        sets used in turn, whose graphs differ in size, each keep theirs). With no pool, a new graph.
 
         ``core``, ``pair_table`` and ``edge_buffers`` come from the call's earlier graph, which is
         done with its edges once this one is made (the minimum-size graph, before the merges')."""
         args = (label, clump_count, neighbour_index, sliced, curve_length)
-        graph = pool.get(role) if pool is not None else None
+        entry = (role, cls._shape_of(*args))
+        graph = pool.get(entry) if pool is not None else None
         if (graph is not None and graph.dg is dg and graph.shape == cls._shape_of(*args)
                 and graph.pair_table is (pair_table or graph.pair_table)
                 and graph.edge_buffers is (edge_buffers or graph.edge_buffers)):
@@ -533,7 +535,10 @@ class ClumpGraph:
                     singletons=singletons)
         if pool is not None:
             graph.kept_for_later = True
-            pool[role] = graph
+            same_role = [key for key in pool if key[0] == role]
+            for key in same_role[: max(len(same_role) - POOLED_PER_ROLE + 1, 0)]:
+                del pool[key]
+            pool[entry] = graph
         return graph
 
     def _allocate(self, k0: int, c: int, neighbour_shape: tuple, s: int, edge_buffers: EdgeBuffers | None) -> None:
@@ -1225,6 +1230,8 @@ class ClumpGraph:
 
 # captured loops a graph keeps (each for one set of settings baked into its launches)
 _RECORDED_KEPT = 8
+# clump graphs of one role (the first, the second) a groom's trajectories keep, by their sizes
+POOLED_PER_ROLE = 2
 
 # every threshold rung from k_low up, quantised, per device (a threshold's rungs are a prefix)
 _RUNG_TABLES: dict = {}
