@@ -375,7 +375,7 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
 
     # the device groom by a weak proxy: a recording kept on it holds these, and would keep it alive
     groom_proxy = weakref.proxy(dg)
-    results = _QueuedResults(groom_proxy, groom, params, device_arrays, dev, clump_count, label_groom, label_host,
+    results = _QueuedResults(groom_proxy, params, device_arrays, dev, clump_count, label_groom, label_host,
                              guideid, is_guide, width, radius, sizes_device, spread_groom, len(guide_reads),
                              replace(selected, device_groom=groom_proxy) if params.mode == "select" else None,
                              None if params.mode == "select" else generated,
@@ -391,7 +391,6 @@ class _QueuedResults:
     object each time, so nothing here is handed out without a copy."""
 
     dg: Any
-    groom: Groom | None
     params: ClumpParams
     device_arrays: bool
     dev: Any

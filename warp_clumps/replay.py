@@ -173,7 +173,10 @@ def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
     recorder = threading.get_ident()
 
     def refuse(owner, name, allowed=None):
-        original = getattr(owner, name)
+        original = getattr(owner, name, None)
+        if original is None:
+            # (a Warp without it: nothing to refuse)
+            return
 
         def refused(*args, **kwargs):
             if threading.get_ident() != recorder or (allowed is not None and allowed(*args, **kwargs)):
@@ -189,8 +192,7 @@ def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
         refuse(wp.array, "_init_from_data")
         if reads.device.is_cpu:
             for name in ("radix_sort_pairs", "array_scan", "segmented_sort_pairs", "runlength_encode"):
-                if hasattr(wp.utils, name):
-                    refuse(wp.utils, name)
+                refuse(wp.utils, name)
             refuse(wp.HashGrid, "build")
         yield
     finally:
