@@ -172,10 +172,12 @@ def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
     # only the recording thread is refused: other threads' Warp work goes on as usual
     recorder = threading.get_ident()
 
-    def refuse(owner, name, allowed=None):
+    def refuse(owner, name, allowed=None, required=False):
         original = getattr(owner, name, None)
         if original is None:
-            # (a Warp without it: nothing to refuse)
+            if required:
+                # (a Warp whose arrays are made otherwise: no recording can be trusted there)
+                raise NotReplayable(f"this Warp has no {name} to guard")
             return
 
         def refused(*args, **kwargs):
@@ -187,9 +189,9 @@ def _unrouted_work_refused(reads: CallReads) -> Iterator[None]:
         setattr(owner, name, refused)
 
     try:
-        refuse(wp.array, "numpy", lambda *args, **kwargs: reads.inside_read)
+        refuse(wp.array, "numpy", lambda *args, **kwargs: reads.inside_read, required=True)
         # an array made from host data copies it when the recording replays, from a buffer gone by then
-        refuse(wp.array, "_init_from_data")
+        refuse(wp.array, "_init_from_data", required=True)
         if reads.device.is_cpu:
             for name in ("radix_sort_pairs", "array_scan", "segmented_sort_pairs", "runlength_encode"):
                 refuse(wp.utils, name)
