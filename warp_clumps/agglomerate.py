@@ -651,11 +651,7 @@ class ClumpGraph:
         """The state :meth:`_rebuild_edges` leaves on a graph of single curves costed slice to
         slice, from the edges and costs it left before."""
         kept.copy_into(self)
-        self._edge_count = None
-        self.edge_bound = kept.slots
-        self.edge_threads = min(kept.slots, max(4 * self.count, 256))
-        if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
-            self.edge_count  # noqa: B018 - the read sets the threads to the count
+        self._edges_ready(kept.slots)
         # as _cost_edges leaves a first costing slice to slice
         self.lowest.fill_(_NO_KEY)
         self.nearest_only = False
@@ -677,21 +673,26 @@ class ClumpGraph:
         scan = self.head_scan[:key_count]
         replay.inclusive_scan(head, scan)
         wp.launch(ak.edge_total_from_scan, dim=1, inputs=[self.head_scan, key_count, self.edge_total], device=device)
+        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
+                  outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
+        self._edges_ready(key_count)
+        if key_count and not self.all_changed:
+            wp.copy(self.previous_cost, self.cost, count=key_count)
+            wp.launch(ak.carry_costs, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_source, self.previous_cost, self.cost], device=device)
+        self._cost_edges()
+
+    def _edges_ready(self, key_count: int) -> None:
+        """The host's view of a graph whose edges (at most ``key_count``) were just made: their
+        count unknown until read (on the CPU read now, so launches get a thread per edge)."""
         self._edge_count = None if key_count else 0
         self.edge_bound = key_count
         # on CUDA enough threads to keep the GPU busy, few enough that a graph with far fewer edges
         # than key slots (after the minimum-size rounds: ~70x at 20k curves) does not launch a
         # thread per slot
         self.edge_threads = min(key_count, max(4 * self.count, 256))
-        wp.launch(ak.scatter_unique_keys, dim=key_count, inputs=[self.keys, self.key_values, head, scan],
-                  outputs=[self.edge_u, self.edge_v, self.edge_source], device=device)
         if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
             self.edge_count  # noqa: B018 - the read sets the threads to the count
-        if key_count and not self.all_changed:
-            wp.copy(self.previous_cost, self.cost, count=key_count)
-            wp.launch(ak.carry_costs, dim=self.edge_threads,
-                      inputs=[*self._edge_inputs(), self.edge_source, self.previous_cost, self.cost], device=device)
-        self._cost_edges()
 
     @property
     def edge_count(self) -> int:

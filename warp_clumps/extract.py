@@ -297,16 +297,19 @@ def _recording_buffers(dg: DeviceGroom) -> list:
     """What a recorded call's launches use that the device groom may drop later: its trajectories,
     the clump graphs pooled on them (a later call with other sizes replaces those) and what those
     graphs hold that a later call may replace (a CUDA graph keeps none of its buffers alive)."""
-    kept = [value for name, value in dg.derived.items() if isinstance(name, tuple) and name[0] == "trajectories"]
+    kept = _kept_trajectories(dg)
     graphs = [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
     # with what a later call may swap out of a graph: its pair table, edge buffers and first edges
     return kept + graphs + [(graph.pair_table, graph.edge_buffers, graph.first_edges, graph.core) for graph in graphs]
 
 
+def _kept_trajectories(dg: DeviceGroom) -> list:
+    return [value for name, value in dg.derived.items() if isinstance(name, tuple) and name[0] == "trajectories"]
+
+
 def _forget_clump_graphs(dg: DeviceGroom) -> None:
-    for name, trajectories in dg.derived.items():
-        if isinstance(name, tuple) and name[0] == "trajectories":
-            trajectories.clump_graphs = {}
+    for trajectories in _kept_trajectories(dg):
+        trajectories.clump_graphs = {}
 
 
 def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams, clump_ids: Any,
@@ -417,10 +420,9 @@ class _QueuedResults:
         is_guide = self.is_guide.copy() if isinstance(self.is_guide, np.ndarray) else self.is_guide
         selected, generated, clustering = self.selected, self.generated, self.clustering
         sizes_device = self.sizes_device
-        guide_reads = range(self.guide_read_count)
         width_host, radius_host, sizes = host[:3]
-        guide_host = host[3 : 3 + len(guide_reads)]
-        rest = host[3 + len(guide_reads):]
+        guide_host = host[3 : 3 + self.guide_read_count]
+        rest = host[3 + self.guide_read_count:]
         if device_arrays:
             spread_mean, spread_max = rest[0].tolist()
         else:

@@ -37,8 +37,8 @@ import warp as wp
 from .kernels import replay as replay_kernels
 from .readback import StagedRead, stage_together
 
-__all__ = ["CallReads", "RecordedCall", "NotReplayable", "read", "recording", "sort_pairs", "inclusive_scan",
-           "run_call"]
+__all__ = ["CallReads", "RecordedCall", "NotReplayable", "RecordLater", "refuse_while_recording", "read",
+           "recording", "sort_pairs", "inclusive_scan", "forget", "run_call", "KEPT_CALLS", "DEFERRALS"]
 
 _log = logging.getLogger(__name__)
 
@@ -212,8 +212,8 @@ class RecordedCall:
         reads: The values of its host reads, in order.
         graph: The recorded call (None until a second call records it; False: it cannot be).
         staged: The recorded call's results, copied into one buffer on the device.
-        finish: Makes the call's result from the host copy of ``staged``.
-        differing: Bytes in which a replay's reads differ from ``reads`` (on the device).
+        finish: Makes the call's result from the host copy of ``staged`` (whose last array counts
+            the bytes in which a replay's reads differ from ``reads``).
         keep: What the recording's launches use that nothing else would keep alive.
         deferred: Recordings put off so far (:class:`RecordLater`); past :data:`DEFERRALS` the
             call runs from the host for good.
@@ -224,7 +224,6 @@ class RecordedCall:
     graph: Any = None
     staged: StagedRead | None = None
     finish: Callable | None = None
-    differing: wp.array | None = None
     keep: list = field(default_factory=list)
     deferred: int = 0
 
@@ -264,7 +263,7 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
             if len(reads.values) != len(kept.reads):
                 raise NotReplayable(f"the call read {len(reads.values)} times, not {len(kept.reads)}")
             staged = stage_together(*wanted, reads.differing)
-    kept.graph, kept.staged, kept.finish, kept.differing = capture.graph, staged, finish, reads.differing
+    kept.graph, kept.staged, kept.finish = capture.graph, staged, finish
     kept.keep = [reads, *keep]
 
 
