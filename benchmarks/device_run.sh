@@ -21,7 +21,7 @@ step input && timeout 300 python3 device_input.py --device cuda:0 --sizes "${RES
 # from outside the tree: at the repository root the source warp_clumps/ (with no kernels subpackage,
 # which only the install maps) would shadow the installed package; -k: that Warp has no CPU
 # compiler, so only the CUDA cases, not those comparing CUDA with the CPU (parity.py does that)
-step tests && (repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k "cuda and not cpu_and_cuda" "$repo/tests/test_device_input.py" "$repo/tests/test_clustering.py" "$repo/tests/test_kernels.py" >> "$OUT/device_input.txt" 2>&1)
+step tests && (repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k "cuda and not cpu_and_cuda" "$repo/tests/test_device_input.py" "$repo/tests/test_clustering.py" "$repo/tests/test_kernels.py" "$repo/tests/test_replay.py" >> "$OUT/device_input.txt" 2>&1)
 step speed && timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
 step parity && timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 step profile && for curves in ${PROFILE_SIZES:-1000000 100000}; do

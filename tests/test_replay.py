@@ -332,3 +332,54 @@ def test_parameter_sets_of_other_sizes_used_in_turn_both_replay(groom, other):
             assert_same(wc.extract_clumps(resident, **(first if call % 2 == 0 else other)), want[call % 2])
         if call >= 4:
             assert work.reads == 1 and work.launches == 0, call
+
+
+needs_cuda = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
+
+
+@needs_cuda
+@pytest.mark.parametrize("device_arrays", [False, True])
+@pytest.mark.parametrize("budget", [None, 40], ids=["threshold", "budget"])
+def test_cuda_warm_calls_replay_with_the_host_groom_results(groom, device_arrays, budget):
+    """On CUDA: the second call records, later ones replay it with one read, and every call gives
+    the results of the same call on the host groom to the bit."""
+    options = {"device_arrays": device_arrays}
+    if budget:
+        options["curves_per_guide"] = budget
+    want = wc.extract_clumps(groom, device="cuda:0", **options)
+    resident = wc.upload_groom(groom, "cuda:0")
+    for call in range(4):
+        with count_device_work() as work:
+            got = wc.extract_clumps(resident, **options)
+        assert_same(got, want)
+        if call > 0:
+            assert next(iter(kept_calls(resident).values())).graph not in (None, False)
+            assert work.graph_launches == 1 and work.reads == 1
+
+
+@needs_cuda
+def test_cuda_replays_after_a_larger_sort_keep_other_arrays_whole(groom):
+    """Warp's radix sort keeps one scratch buffer per stream and frees it when a larger sort on
+    that stream needs more. A recording made on the device's stream would keep the freed address
+    and its replays would write into memory given to other arrays: after recording, a far larger
+    sort on the device's stream and new arrays filled with a pattern; the replays still give the
+    host groom's results and the new arrays keep their pattern."""
+    device = "cuda:0"
+    want = wc.extract_clumps(groom, device=device)
+    resident = wc.upload_groom(groom, device)
+    wc.extract_clumps(resident)
+    wc.extract_clumps(resident)  # records
+    assert next(iter(kept_calls(resident).values())).graph not in (None, False)
+    count = 4_000_000
+    keys = wp.array(np.random.default_rng(0).integers(0, 2**62, 2 * count), dtype=wp.int64, device=device)
+    values = wp.zeros(2 * count, dtype=wp.int32, device=device)
+    wp.utils.radix_sort_pairs(keys, values, count)
+    del keys, values
+    patterns = [wp.full(1 << 20, 7, dtype=wp.int32, device=device) for _ in range(32)]
+    for _ in range(3):
+        with count_device_work() as work:
+            got = wc.extract_clumps(resident)
+        assert work.graph_launches == 1 and work.reads == 1
+        assert_same(got, want)
+    for array in patterns:
+        assert np.all(array.numpy() == 7)

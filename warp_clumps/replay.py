@@ -257,14 +257,24 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
     reads = CallReads(device, kept.reads)
     # loaded before the recording, so that none loads while it runs
     wp.load_module(replay_kernels, device=device)
-    with _reading(reads), _unrouted_work_refused(reads):
-        with wp.ScopedCapture(device=device) as capture:
+    # On CUDA the call is recorded on a stream of its own: Warp's radix sort keeps one scratch
+    # buffer per stream and frees it when a larger sort on that stream needs more, so a graph
+    # recorded on the device's stream would keep the address of a buffer that any later, larger
+    # sort there frees (and its replays would write memory handed to other arrays). On a stream
+    # only this recording uses, the scratch is allocated in the graph and nothing frees it.
+    stream = wp.Stream(device) if device.is_cuda else None
+    with _reading(reads), _unrouted_work_refused(reads), _current_stream(stream):
+        with wp.ScopedCapture(device=device, stream=stream) as capture:
             wanted, finish = device_part()
             if len(reads.values) != len(kept.reads):
                 raise NotReplayable(f"the call read {len(reads.values)} times, not {len(kept.reads)}")
             staged = stage_together(*wanted, reads.differing)
     kept.graph, kept.staged, kept.finish = capture.graph, staged, finish
-    kept.keep = [reads, *keep]
+    kept.keep = [reads, stream, *keep]
+
+
+def _current_stream(stream) -> contextlib.AbstractContextManager:
+    return contextlib.nullcontext() if stream is None else wp.ScopedStream(stream)
 
 
 def forget(derived: dict) -> None:
