@@ -40,6 +40,17 @@ def print_phases(results, top: int = 12) -> None:
             print(f"{ms:9.3f} ms {n:6d}x  {name}")
 
 
+def print_activity(results, what: str, top: int) -> None:
+    """Device activity summed by kernel or copy, largest first."""
+    totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
+    for r in results:
+        totals[r.name][0] += r.elapsed
+        totals[r.name][1] += 1
+    print(f"## device activity ({what}): {sum(v[0] for v in totals.values()):.2f} ms in {len(results)} activities")
+    for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]:
+        print(f"{ms:9.3f} ms {n:6d}x  {name}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -118,6 +129,14 @@ def main() -> int:
             for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
                 print(f"{ms:9.3f} ms {n:6d}x  {name}")
             print_phases(results)
+
+        # a call from host memory: the upload, the groom's kept data (trajectories, neighbours,
+        # scales) and the loops recorded afresh, which a resident groom's warm call skips
+        wp.synchronize_device(device)
+        wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+        wc.extract_clumps(groom, device=device)
+        results = wp.timing_end()
+        print_activity(results, "one call from host memory", args.top)
 
         print("## upload")
         for _ in range(3):

@@ -466,6 +466,31 @@ def test_read_together_gives_each_array_as_numpy_would_in_one_read():
         read_together(wp.array(np.arange(12, dtype=np.float32).reshape(3, 4))[:, 1])
 
 
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=pytest.mark.skipif(
+    wp.get_cuda_device_count() == 0, reason="needs a CUDA device"))])
+def test_staged_reads_through_a_kept_host_buffer_give_the_same_arrays(device):
+    """A replayed call reads its staged results through one host buffer kept for it (pinned on
+    CUDA): the same arrays as a read into fresh memory, again after the device values change, in
+    one read on CUDA."""
+    from warp_clumps.readback import stage_together
+
+    rng = np.random.default_rng(9)
+    values = wp.array(rng.random((6, 3)).astype(np.float32), dtype=wp.vec3, device=device)
+    ids = wp.array(np.arange(11, dtype=np.int32), device=device)
+    staged = stage_together(values, ids)
+    host_buffer = staged.pinned_host_buffer()
+    for _ in range(2):
+        with count_device_work() as work:
+            got = staged.fetch(host_buffer)
+        if device != "cpu":
+            assert work.reads == 1
+        for array, host in zip((values, ids), got):
+            np.testing.assert_array_equal(host, array.numpy())
+        # the same layout staged again from changed values, read through the same buffer
+        ids.fill_(4)
+        staged = stage_together(values, ids)
+
+
 def test_a_call_made_inside_a_call_on_the_same_resident_groom_makes_its_own_graphs():
     """A progress callback that calls extract_clumps on the groom being clumped: the inner call
     does not reuse the kept clump graphs the outer call is using, and both decide as alone."""

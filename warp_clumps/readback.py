@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,14 +33,35 @@ class StagedRead:
     layouts: list
     offsets: list
 
-    def fetch(self) -> list[np.ndarray]:
-        """The host copies of the arrays, from one read of the buffer."""
-        host = self.buffer.numpy()
+    def fetch(self, pinned: tuple[wp.array, np.ndarray] | None = None) -> list[np.ndarray]:
+        """The host copies of the arrays, from one read of the buffer.
+
+        Args:
+            pinned: A pinned host array of the buffer's size and a numpy view of it
+                (:meth:`pinned_host_buffer`) to read through, for a read made again and again (a
+                replayed call's): a copy into pinned memory is faster than one into the fresh
+                pageable array that ``numpy()`` allocates.
+        """
+        if pinned is None:
+            host = self.buffer.numpy()
+        else:
+            wp.copy(pinned[0], self.buffer)
+            if self.buffer.device.is_cuda:
+                wp.synchronize_stream(wp.get_stream(self.buffer.device))
+            host = pinned[1]
         out = []
         for (dtype, shape), offset in zip(self.layouts, self.offsets):
             count = int(np.prod(shape, dtype=np.int64))
             out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape).copy())
         return out
+
+    def pinned_host_buffer(self) -> tuple[wp.array, np.ndarray]:
+        """A host array the size of the buffer (pinned for a CUDA buffer) and a numpy view of it, for
+        :meth:`fetch`."""
+        size = self.buffer.shape[0]
+        pinned = wp.empty(size, dtype=wp.uint8, device="cpu", pinned=self.buffer.device.is_cuda)
+        view = np.ctypeslib.as_array(ctypes.cast(pinned.ptr, ctypes.POINTER(ctypes.c_uint8)), shape=(size,))
+        return pinned, view
 
 
 def stage_together(*arrays: wp.array) -> StagedRead:

@@ -217,6 +217,7 @@ class RecordedCall:
         keep: What the recording's launches use that nothing else would keep alive.
         deferred: Recordings put off so far (:class:`RecordLater`); past :data:`DEFERRALS` the
             call runs from the host for good.
+        pinned: On CUDA, the pinned host buffer the replays read ``staged`` through.
     """
 
     key: tuple
@@ -226,6 +227,7 @@ class RecordedCall:
     finish: Callable | None = None
     keep: list = field(default_factory=list)
     deferred: int = 0
+    pinned: Any = None
 
 
 def _run_unrecorded(device_part: Callable) -> Any:
@@ -340,7 +342,9 @@ def _run_call(derived: dict, key: tuple, device, device_part: Callable, keep: Ca
             return _run_unrecorded(device_part), False
     try:
         wp.capture_launch(kept.graph)
-        host = kept.staged.fetch()
+        if device.is_cuda and kept.pinned is None:
+            kept.pinned = kept.staged.pinned_host_buffer()
+        host = kept.staged.fetch(kept.pinned)
     except Exception as exc:  # noqa: BLE001 - a recording the device will not replay leaves the call to the host
         _log.info("the recorded call did not replay (%s); later calls run from the host", exc)
         kept.graph = False
