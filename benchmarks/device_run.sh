@@ -3,7 +3,8 @@
 # resident calls, the speed benchmark on cuda:0, parity decisions, a profile of one warm call and
 # the quality figures, most important first. Results go under $OUT. WARP_CLUMPS_DATA points at a
 # copy of shared/data carried along; WARP_CLUMPS_COMMIT names the commit. STEPS picks the steps
-# (default all: "capture input tests speed parity profile"; one call may run at most 10 minutes).
+# (default all: "capture input tests speed parity profile"; one call may run at most 10 minutes);
+# INPUT_TIMEOUT, TESTS_TIMEOUT, PARITY_TIMEOUT and PROFILE_TIMEOUT bound those steps (seconds).
 set -uo pipefail
 STEPS=" ${STEPS:-capture input tests speed parity profile} "
 step() { [[ "$STEPS" == *" $1 "* ]]; }
@@ -17,15 +18,15 @@ step capture && timeout 150 python3 capture_reads.py --device cuda:0 --sizes "${
 # pageable), a groom as PyTorch tensors through DLPack, host reads and launches of a warm call; then
 # the device-input tests on CUDA (staged copies, DLPack, __cuda_array_interface__), in the same file
 # since at most 8 files come back from $OUT
-step input && timeout 300 python3 device_input.py --device cuda:0 --sizes "${RESIDENT_SIZES:-10000,100000,1000000}" --host-sizes "${HOST_SIZES:-1000000}" --repeats 5 > "$OUT/device_input.txt" 2>&1
+step input && timeout "${INPUT_TIMEOUT:-300}" python3 device_input.py --device cuda:0 --sizes "${RESIDENT_SIZES:-10000,100000,1000000}" --host-sizes "${HOST_SIZES:-1000000}" --repeats 5 > "$OUT/device_input.txt" 2>&1
 # from outside the tree: at the repository root the source warp_clumps/ (with no kernels subpackage,
 # which only the install maps) would shadow the installed package; -k: that Warp has no CPU
 # compiler, so only the CUDA cases, not those comparing CUDA with the CPU (parity.py does that)
-step tests && (repo=$(cd .. && pwd) && cd /tmp && timeout 120 python3 -m pytest -q -p no:cacheprovider -k "cuda and not cpu_and_cuda" "$repo/tests/test_device_input.py" "$repo/tests/test_clustering.py" "$repo/tests/test_kernels.py" "$repo/tests/test_replay.py" >> "$OUT/device_input.txt" 2>&1)
+step tests && (repo=$(cd .. && pwd) && cd /tmp && timeout "${TESTS_TIMEOUT:-120}" python3 -m pytest -q -p no:cacheprovider -k "cuda and not cpu_and_cuda" "$repo/tests/test_device_input.py" "$repo/tests/test_clustering.py" "$repo/tests/test_kernels.py" "$repo/tests/test_replay.py" >> "$OUT/device_input.txt" 2>&1)
 step speed && timeout 200 python3 speed.py --device cuda:0 --sizes "${SIZES:-10000,100000,1000000}" --repeats 3 ${COLD:---cold} --json "$OUT/speed_cuda.json" > "$OUT/speed_cuda.txt" 2>&1
-step parity && timeout 150 python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
+step parity && timeout "${PARITY_TIMEOUT:-150}" python3 parity.py --device cuda:0 ${PARITY_ARGS:---large --random 100} --save "$OUT/parity" > "$OUT/parity.txt" 2>&1
 step profile && for curves in ${PROFILE_SIZES:-1000000 100000}; do
-  timeout 90 python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 ${PROFILE_ARGS:-} > "$OUT/profile_$curves.txt" 2>&1
+  timeout "${PROFILE_TIMEOUT:-90}" python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 ${PROFILE_ARGS:-} > "$OUT/profile_$curves.txt" 2>&1
 done
 [ -n "${QUALITY:-}" ] && timeout 120 python3 quality.py --device cuda:0 --json "$OUT/quality_cuda.json" > "$OUT/quality_cuda.txt" 2>&1
 cd "$OUT" && cat gpu.txt && tail -n 30 capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
