@@ -452,7 +452,11 @@ def edge_costs_at(
     # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
     # contend for this one atomic in each of them
     if small_below == 0:
-        wp.atomic_min(lowest, 0, pack_edge_key(cost[e], e))
+        key = pack_edge_key(cost[e], e)
+        # an edge whose key is not under the value read cannot be the least (the value only
+        # falls, and a stale read is larger): most edges skip the atomic that all would queue on
+        if key < lowest[0]:
+            wp.atomic_min(lowest, 0, key)
 
 
 @wp.kernel
