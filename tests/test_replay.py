@@ -383,3 +383,29 @@ def test_cuda_replays_after_a_larger_sort_keep_other_arrays_whole(groom):
         assert_same(got, want)
     for array in patterns:
         assert np.all(array.numpy() == 7)
+
+
+@needs_cuda
+def test_cuda_recordings_dropped_give_their_streams_to_later_ones(groom):
+    """Each CUDA recording has a stream of its own while it is kept; once dropped (here pushed out
+    by other parameter sets) its stream serves a later recording, whose replays still give the
+    host groom's results."""
+    import gc
+
+    device = "cuda:0"
+    resident = wc.upload_groom(groom, device)
+    sets = [{"threshold": t} for t in (0.02, 0.03, 0.04, 0.05)]
+    wants = [wc.extract_clumps(groom, device=device, **options) for options in sets]
+    streams = replay._FREE_STREAMS.setdefault(device, [])
+    for options, want in zip(sets, wants):
+        for _ in range(3):
+            assert_same(wc.extract_clumps(resident, **options), want)
+    gc.collect()
+    # the first two sets' recordings were pushed out (two are kept): their streams wait for reuse
+    assert len(streams) >= 2
+    known = {id(stream) for stream in streams} | {id(kept.keep[1]) for kept in kept_calls(resident).values()}
+    for _ in range(3):
+        assert_same(wc.extract_clumps(resident, **sets[0]), wants[0])
+    recorded = list(kept_calls(resident).values())[-1]
+    assert recorded.graph not in (None, False)
+    assert id(recorded.keep[1]) in known  # no new stream was made

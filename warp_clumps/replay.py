@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -263,8 +264,8 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
     # buffer per stream and frees it when a larger sort on that stream needs more, so a graph
     # recorded on the device's stream would keep the address of a buffer that any later, larger
     # sort there frees (and its replays would write memory handed to other arrays). On a stream
-    # only this recording uses, the scratch is allocated in the graph and nothing frees it.
-    stream = wp.Stream(device) if device.is_cuda else None
+    # that no other work uses while this recording is kept, nothing frees the scratch it holds.
+    stream = _recording_stream(device) if device.is_cuda else None
     with _reading(reads), _unrouted_work_refused(reads), _current_stream(stream):
         with wp.ScopedCapture(device=device, stream=stream) as capture:
             wanted, finish = device_part()
@@ -273,6 +274,19 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
             staged = stage_together(*wanted, reads.differing)
     kept.graph, kept.staged, kept.finish = capture.graph, staged, finish
     kept.keep = [reads, stream, *keep]
+    if stream is not None:
+        # the stream (and the sort scratch Warp keeps for it) goes to the next recording once this
+        # one is dropped: a stream of its own for each would leave each one's scratch behind
+        weakref.finalize(kept, _FREE_STREAMS.setdefault(str(device), []).append, stream)
+
+
+# per CUDA device, streams whose recordings were dropped (see _record)
+_FREE_STREAMS: dict[str, list] = {}
+
+
+def _recording_stream(device) -> wp.Stream:
+    free = _FREE_STREAMS.get(str(device))
+    return free.pop() if free else wp.Stream(device)
 
 
 def _current_stream(stream) -> contextlib.AbstractContextManager:
