@@ -21,6 +21,18 @@ from collections import defaultdict
 from common import commit, device_name, quiet_warp, stamp
 
 
+def print_activity(results, heading: str, top: int) -> None:
+    """``heading``, the device time of ``results`` and their activities summed by kernel or copy,
+    largest first."""
+    totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
+    for r in results:
+        totals[r.name][0] += r.elapsed
+        totals[r.name][1] += 1
+    print(f"{heading}: {sum(v[0] for v in totals.values()):.2f} ms in {len(results)} activities")
+    for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]:
+        print(f"{ms:9.3f} ms {n:6d}x  {name}")
+
+
 def print_phases(results, top: int = 12) -> None:
     """The host-loop activities split where the phases start: the spread bounds' first kernel
     begins the merge phase (what runs before it is the first graph and its minimum-size rounds),
@@ -31,24 +43,7 @@ def print_phases(results, top: int = 12) -> None:
     for title, part in (("first graph and minimum-size rounds", results[:merge_at]),
                         ("second graph and merge rounds", results[merge_at:after_at]),
                         ("after the merges", results[after_at:])):
-        totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
-        for r in part:
-            totals[r.name][0] += r.elapsed
-            totals[r.name][1] += 1
-        print(f"### {title}: {sum(v[0] for v in totals.values()):.2f} ms in {len(part)} activities")
-        for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]:
-            print(f"{ms:9.3f} ms {n:6d}x  {name}")
-
-
-def print_activity(results, what: str, top: int) -> None:
-    """Device activity summed by kernel or copy, largest first."""
-    totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
-    for r in results:
-        totals[r.name][0] += r.elapsed
-        totals[r.name][1] += 1
-    print(f"## device activity ({what}): {sum(v[0] for v in totals.values()):.2f} ms in {len(results)} activities")
-    for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]:
-        print(f"{ms:9.3f} ms {n:6d}x  {name}")
+        print_activity(part, f"### {title}", top)
 
 
 def main() -> int:
@@ -102,14 +97,7 @@ def main() -> int:
         wp.timing_begin(cuda_filter=wp.TIMING_ALL)
         wc.extract_clumps(resident)
         results = wp.timing_end()
-        totals: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
-        for r in results:
-            totals[r.name][0] += r.elapsed
-            totals[r.name][1] += 1
-        device_ms = sum(v[0] for v in totals.values())
-        print(f"## device activity (one warm call, resident groom): {device_ms:.2f} ms in {len(results)} activities")
-        for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
-            print(f"{ms:9.3f} ms {n:6d}x  {name}")
+        print_activity(results, "## device activity (one warm call, resident groom)", args.top)
         # the recorded loops in the order they ran (the minimum-size rounds first, then the merges)
         graphs = [f"{r.elapsed:.3f}" for r in results if r.name == "graph"]
         print(f"graphs in the order they ran (ms): {', '.join(graphs) or 'none'}")
@@ -119,15 +107,7 @@ def main() -> int:
             wp.timing_begin(cuda_filter=wp.TIMING_ALL)
             wc.extract_clumps(resident, capture=False)
             results = wp.timing_end()
-            totals = defaultdict(lambda: [0.0, 0])
-            for r in results:
-                totals[r.name][0] += r.elapsed
-                totals[r.name][1] += 1
-            device_ms = sum(v[0] for v in totals.values())
-            print(f"## device activity, loops run from the host (capture=False): {device_ms:.2f} ms of kernels "
-                  f"and copies in {len(results)} activities")
-            for name, (ms, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])[: args.top]:
-                print(f"{ms:9.3f} ms {n:6d}x  {name}")
+            print_activity(results, "## device activity, loops run from the host (capture=False)", args.top)
             print_phases(results)
 
         # a call from host memory: the upload, the groom's kept data (trajectories, neighbours,
@@ -136,7 +116,7 @@ def main() -> int:
         wp.timing_begin(cuda_filter=wp.TIMING_ALL)
         wc.extract_clumps(groom, device=device)
         results = wp.timing_end()
-        print_activity(results, "one call from host memory", args.top)
+        print_activity(results, "## device activity (one call from host memory)", args.top)
 
         print("## upload")
         for _ in range(3):
