@@ -60,6 +60,7 @@ class StagedRead:
         :meth:`fetch`."""
         size = self.buffer.shape[0]
         pinned = wp.empty(size, dtype=wp.uint8, device="cpu", pinned=self.buffer.device.is_cuda)
+        # a view over its memory, made once (no numpy() call: the device-work counter counts those)
         view = np.ctypeslib.as_array(ctypes.cast(pinned.ptr, ctypes.POINTER(ctypes.c_uint8)), shape=(size,))
         return pinned, view
 
