@@ -403,9 +403,9 @@ def test_cuda_recordings_dropped_give_their_streams_to_later_ones(groom):
     gc.collect()
     # the first two sets' recordings were pushed out (two are kept): their streams wait for reuse
     assert len(streams) >= 2
-    known = {id(stream) for stream in streams} | {id(kept.keep[1]) for kept in kept_calls(resident).values()}
+    known = {id(stream) for stream in streams} | {id(kept.stream) for kept in kept_calls(resident).values()}
     for _ in range(3):
         assert_same(wc.extract_clumps(resident, **sets[0]), wants[0])
     recorded = list(kept_calls(resident).values())[-1]
     assert recorded.graph not in (None, False)
-    assert id(recorded.keep[1]) in known  # no new stream was made
+    assert id(recorded.stream) in known  # no new stream was made

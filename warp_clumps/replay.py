@@ -218,6 +218,7 @@ class RecordedCall:
         keep: What the recording's launches use that nothing else would keep alive.
         deferred: Recordings put off so far (:class:`RecordLater`); past :data:`DEFERRALS` the
             call runs from the host for good.
+        stream: On CUDA, the stream the call was recorded on (see :func:`_record`).
         pinned: On CUDA, the pinned host buffer the replays read ``staged`` through.
     """
 
@@ -228,6 +229,7 @@ class RecordedCall:
     finish: Callable | None = None
     keep: list = field(default_factory=list)
     deferred: int = 0
+    stream: Any = None
     pinned: Any = None
 
 
@@ -273,8 +275,9 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
                 raise NotReplayable(f"the call read {len(reads.values)} times, not {len(kept.reads)}")
             staged = stage_together(*wanted, reads.differing)
     kept.graph, kept.staged, kept.finish = capture.graph, staged, finish
-    kept.keep = [reads, stream, *keep]
+    kept.keep = [reads, *keep]
     if stream is not None:
+        kept.stream, kept.pinned = stream, staged.pinned_host_buffer()
         # the stream (and the sort scratch Warp keeps for it) goes to the next recording once this
         # one is dropped: a stream of its own for each would leave each one's scratch behind
         weakref.finalize(kept, _FREE_STREAMS.setdefault(str(device), []).append, stream)
@@ -356,8 +359,6 @@ def _run_call(derived: dict, key: tuple, device, device_part: Callable, keep: Ca
             return _run_unrecorded(device_part), False
     try:
         wp.capture_launch(kept.graph)
-        if device.is_cuda and kept.pinned is None:
-            kept.pinned = kept.staged.pinned_host_buffer()
         host = kept.staged.fetch(kept.pinned)
     except Exception as exc:  # noqa: BLE001 - a recording the device will not replay leaves the call to the host
         _log.info("the recorded call did not replay (%s); later calls run from the host", exc)
