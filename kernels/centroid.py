@@ -3,7 +3,7 @@ the member-distance figures (orchestrator: ``warp_clumps/centroid.py``)."""
 
 import warp as wp
 
-from .fixedpoint import add_slice_position, from_fixed
+from .fixedpoint import from_fixed, to_fixed
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -32,25 +32,36 @@ def slice_spacing(
 
 
 @wp.kernel
-def accumulate_slices(
-    label: wp.array(dtype=wp.int32),
+def sum_slices(
+    member_rows: wp.array(dtype=wp.int32),
+    member_start: wp.array(dtype=wp.int32),
     slice_samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
     inv_quantum: float,
-    dirty_clump: wp.array(dtype=wp.int32),
     # outputs
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
 ):
-    """Adds each member's position at every slice it reaches to its clump's slice sum (only for
-    clumps flagged in ``dirty_clump``; the others keep their sums)."""
-    c, j = wp.tid()
-    if j >= valid_samples[c]:
-        return
-    k = label[c]
-    if dirty_clump[k] == 0:
-        return
-    add_slice_position(slice_sum, slice_count, k, j, slice_samples[c, j], inv_quantum)
+    """Clump ``k``'s fixed-point sum of its members' positions at slice ``j``, over the members that
+    reach it, and their count: a thread per (clump, slice) walks the clump's members, so no
+    two threads add to one sum."""
+    k, j = wp.tid()
+    x = wp.int64(0)
+    y = wp.int64(0)
+    z = wp.int64(0)
+    n = int(0)
+    for m in range(member_start[k], member_start[k + 1]):
+        c = member_rows[m]
+        if j < valid_samples[c]:
+            p = slice_samples[c, j]
+            x += to_fixed(p[0], inv_quantum)
+            y += to_fixed(p[1], inv_quantum)
+            z += to_fixed(p[2], inv_quantum)
+            n += 1
+    slice_sum[k, j, 0] = x
+    slice_sum[k, j, 1] = y
+    slice_sum[k, j, 2] = z
+    slice_count[k, j] = n
 
 
 @wp.kernel

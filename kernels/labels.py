@@ -53,3 +53,28 @@ def gather(source: wp.array(dtype=Any), index: wp.array(dtype=wp.int32), out: wp
 def iota(out: wp.array(dtype=wp.int32)):
     i = wp.tid()
     out[i] = i
+
+
+@wp.kernel
+def member_sort_keys(label: wp.array(dtype=wp.int32), keys: wp.array(dtype=wp.int64), rows: wp.array(dtype=wp.int32)):
+    """Sort keys of the rows by clump: the clump id, with the row as its value."""
+    r = wp.tid()
+    keys[r] = wp.int64(label[r])
+    rows[r] = r
+
+
+@wp.kernel
+def member_starts(sorted_keys: wp.array(dtype=wp.int64), count: int, start: wp.array(dtype=wp.int32)):
+    """``start[k]``: the first position of clump ``k`` in the sorted keys (a lower bound by
+    bisection, so a clump with no member gets an empty range; ``start[K]`` is ``count``)."""
+    k = wp.tid()
+    key = wp.int64(k)
+    lo = int(0)
+    hi = count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if sorted_keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    start[k] = lo

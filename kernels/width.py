@@ -37,15 +37,33 @@ def guide_tangents(
         half_thickness[i] = 0.5 * slab_fraction * length
 
 
+@wp.func
+def clump_of_guide_point(guide_offsets: wp.array(dtype=wp.int32), clump_count: int, g: int) -> int:
+    """The clump ``k`` whose guide holds point ``g`` (``guide_offsets[k] <= g < guide_offsets[k + 1]``,
+    by bisection; ``g`` below ``guide_offsets[clump_count]``)."""
+    lo = int(0)
+    hi = clump_count
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if guide_offsets[mid] <= g:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 @wp.kernel
-def accumulate_slabs(
+def slab_sums(
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
-    point_curve: wp.array(dtype=wp.int32),
-    label: wp.array(dtype=wp.int32),
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
+    member_rows: wp.array(dtype=wp.int32),
+    member_start: wp.array(dtype=wp.int32),
     skip_curve: wp.array(dtype=wp.int32),
     guide_points: wp.array(dtype=wp.vec3),
     guide_offsets: wp.array(dtype=wp.int32),
+    clump_count: int,
     tangent: wp.array(dtype=wp.vec3),
     half_thickness: wp.array(dtype=wp.float32),
     inv_quantum: float,
@@ -55,27 +73,41 @@ def accumulate_slabs(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
 ):
-    """Each point of the groom adds its distance to every point of its clump's guide whose slab
-    holds it, measured perpendicular to the guide's tangent there. The guide curve itself
-    (``skip_curve``, selection mode) is left out. One thread per point (``point_curve``: its
-    curve's row), so the threads of a CUDA warp, neighbouring points of one curve, mostly add to
-    different guide points (a thread per curve had a warp of neighbouring members all adding to
-    the same guide point at once); the sums are fixed point, so their order does not matter."""
-    i = wp.tid()
-    c = point_curve[i]
-    k = label[c]
-    if skip_curve[k] == c:
+    """For guide point ``g``: the sums, over every point of its clump's members that its slab
+    holds, of the point's distance to ``g`` measured perpendicular to the guide's tangent there,
+    and of its square, and how many there are. The guide curve itself (``skip_curve``, selection
+    mode) is left out. A thread per guide point walks its clump's members (``member_rows`` from
+    ``member_start``), so no two threads add to one sum: the threads of a clump read the same
+    member point at once, where a thread per point had all of a clump's members adding to the
+    same guide point's sums (atomics that queue). The sums are fixed point, as those were."""
+    g = wp.tid()
+    if g >= guide_offsets[clump_count]:
         return
-    p = local_point(points, i, origin)
-    for g in range(guide_offsets[k], guide_offsets[k + 1]):
-        d = p - guide_points[g]
-        along = wp.dot(d, tangent[g])
-        if wp.abs(along) <= half_thickness[g]:
-            # measured in the slab's plane, so the slab's own thickness does not widen the clump
-            r = wp.length(d - along * tangent[g])
-            wp.atomic_add(distance_sum, g, to_fixed(r, inv_quantum))
-            wp.atomic_add(distance_sq_sum, g, to_fixed(r * r, inv_quantum_sq))
-            wp.atomic_add(hit_count, g, 1)
+    k = clump_of_guide_point(guide_offsets, clump_count, g)
+    centre = guide_points[g]
+    t = tangent[g]
+    half = half_thickness[g]
+    skip = skip_curve[k]
+    total = wp.int64(0)
+    total_sq = wp.int64(0)
+    hits = int(0)
+    for m in range(member_start[k], member_start[k + 1]):
+        row = member_rows[m]
+        if row == skip:
+            continue
+        curve = curve_order[row]
+        for i in range(curve_offsets[curve], curve_offsets[curve + 1]):
+            d = local_point(points, i, origin) - centre
+            along = wp.dot(d, t)
+            if wp.abs(along) <= half:
+                # measured in the slab's plane, so the slab's own thickness does not widen the clump
+                r = wp.length(d - along * t)
+                total += to_fixed(r, inv_quantum)
+                total_sq += to_fixed(r * r, inv_quantum_sq)
+                hits += 1
+    distance_sum[g] = total
+    distance_sq_sum[g] = total_sq
+    hit_count[g] = hits
 
 
 @wp.kernel

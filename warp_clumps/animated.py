@@ -28,7 +28,7 @@ from .extract import ClumpResult, extract_clumps
 from .generate import generate_guides
 from .groom import Groom
 from .io import read_groom
-from .labels import gather
+from .labels import clump_members, gather
 from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
@@ -318,6 +318,7 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
         dg = upload_groom(groom, device)
         dev = dg.device
         label = gather(wp.array(result.clumpid, dtype=wp.int32, device=dev), dg.curve_order)
+        members = clump_members(label, k)
         if params.mode == "select":
             guide_curve = wp.array(decision.guide_curves.astype(np.int32), dtype=wp.int32, device=dev)
             selected = selected_guides(dg, guide_curve)
@@ -326,13 +327,13 @@ def frame_guides(decision: RestDecision, time: float, points: np.ndarray, *, dev
             guide_points = selected.groom.points
         else:
             resampled = resample(dg, params.samples)
-            slices = clump_slices(dg, label, k, resampled.length, params.samples)
+            slices = clump_slices(dg, label, members, k, resampled.length, params.samples)
             generated = generate_guides(dg, groom, label, result.clumpid, k, slices, dg.point_curve, params)
             guide_local = generated.points.flatten()
             guide_points = (guide_local.numpy().astype(np.float64) + dg.origin).astype(np.float32)
             guide_offsets = wp.array(result.guides.curve_offsets, dtype=wp.int32, device=dev)
             skip = wp.full(k, -1, dtype=wp.int32, device=dev)
-        widths = measure_widths(dg, label, k, guide_local, guide_offsets, skip, params)
+        widths = measure_widths(dg, members, k, guide_local, guide_offsets, skip, params)
         width_host, radius_host = read_together(widths.width, widths.radius)
         # a selection's buffers hold room for the groom's longest curves; the tail is unused
         width_host = width_host[: len(guide_points)]

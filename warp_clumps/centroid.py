@@ -10,6 +10,7 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import centroid as centroid_kernels
+from .labels import ClumpMembers
 from .resample import Resampled, resample
 
 __all__ = ["ClumpSlices", "clump_slices", "MemberSpread", "member_spread"]
@@ -19,7 +20,7 @@ __all__ = ["ClumpSlices", "clump_slices", "MemberSpread", "member_spread"]
 class ClumpSlices:
     """Per clump: longest member length and centroid trajectory at ``S`` arc slices; per member:
     its positions at those slices (the tip past its end), how many slices it reaches, and the
-    slice spacing they were taken at."""
+    slice spacing they were taken at; the clumps' rows they were made from."""
 
     clump_length: wp.array
     centroid: wp.array
@@ -27,16 +28,29 @@ class ClumpSlices:
     spacing: wp.array
     slice_sum: wp.array
     slice_hits: wp.array
+    members: ClumpMembers
 
     @property
     def slice_samples(self) -> wp.array:
         return self.sliced.samples
 
 
-def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_length: wp.array,
+def clump_slices(dg: DeviceGroom, label: wp.array, members: ClumpMembers, clump_count: int, curve_length: wp.array,
                  slice_count: int) -> ClumpSlices:
     """Centroid trajectories of all clumps: members resampled at their clump's arc slices and
-    averaged per slice in order-independent fixed point."""
+    averaged per slice in order-independent fixed point.
+
+    Args:
+        dg: The device groom.
+        label: int32 ``[C]`` clump of each row.
+        members: The same clumps' rows (:func:`warp_clumps.labels.clump_members`).
+        clump_count: K.
+        curve_length: float32 ``[C]`` arc length of each row's curve.
+        slice_count: S, slices per clump.
+
+    Returns:
+        The :class:`ClumpSlices`.
+    """
     device = dg.device
     c = dg.curve_count
     clump_length = wp.zeros(clump_count, dtype=wp.float32, device=device)
@@ -46,15 +60,15 @@ def clump_slices(dg: DeviceGroom, label: wp.array, clump_count: int, curve_lengt
               device=device)
     sliced = resample(dg, slice_count, spacing, known_length=curve_length)
     every_clump = wp.full(clump_count, 1, dtype=wp.int32, device=device)
-    slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
-    slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
+    slice_sum = wp.empty((clump_count, slice_count, 3), dtype=wp.int64, device=device)
+    slice_hits = wp.empty((clump_count, slice_count), dtype=wp.int32, device=device)
     centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
-    wp.launch(centroid_kernels.accumulate_slices, dim=(c, slice_count),
-              inputs=[label, sliced.samples, sliced.valid, dg.inv_quantum, every_clump],
+    wp.launch(centroid_kernels.sum_slices, dim=(clump_count, slice_count),
+              inputs=[members.rows, members.start, sliced.samples, sliced.valid, dg.inv_quantum],
               outputs=[slice_sum, slice_hits], device=device)
     wp.launch(centroid_kernels.finish_centroids, dim=clump_count,
               inputs=[slice_sum, slice_hits, dg.inv_quantum, every_clump], outputs=[centroid], device=device)
-    return ClumpSlices(clump_length, centroid, sliced, spacing, slice_sum, slice_hits)
+    return ClumpSlices(clump_length, centroid, sliced, spacing, slice_sum, slice_hits, members)
 
 
 @dataclass

@@ -19,7 +19,7 @@ from .generate import generate_guides
 from .groom import Groom
 from .guides import clump_colors
 from .kernels import extract as extract_kernels
-from .labels import clump_sizes, dense_labels, gather
+from .labels import clump_members, clump_sizes, dense_labels, gather
 from .locking import one_at_a_time
 from .params import ClumpParams
 from .progress import ProgressCallback, report
@@ -333,7 +333,8 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
         v.dtype.kind != "f" for v in (*dg.point_attributes.values(), *dg.curve_attributes.values()))
     label_host = replay.read(label_groom) if early_labels else None
     # centroid trajectories of the final clumps serve the guides and the member distances
-    slices = clump_slices(dg, label, clump_count, resampled.length, params.samples)
+    members = clump_members(label, clump_count)
+    slices = clump_slices(dg, label, members, clump_count, resampled.length, params.samples)
     if params.mode == "select":
         guide_row = select_guides(dg, label, clump_count, resampled, slices, params)
         guide_curve = gather(dg.curve_order, guide_row)
@@ -358,7 +359,7 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
             dg.curve_count, dtype=bool)
         skip = wp.full(clump_count, -1, dtype=wp.int32, device=dev)
     report(progress, "guides", 1.0)
-    widths = measure_widths(dg, label, clump_count, guide_local, guide_offsets, skip, params)
+    widths = measure_widths(dg, members, clump_count, guide_local, guide_offsets, skip, params)
     width, radius = widths.width, widths.radius
     report(progress, "width", 1.0)
     spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve

@@ -79,7 +79,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     point_bin = wp.empty(dg.point_count, dtype=wp.int32, device=device)
     if params.generate_binning == "arc":
         trajectory = slices if slices.centroid.shape[1] == bins else clump_slices(
-            dg, label, clump_count, slices.sliced.length, bins)
+            dg, label, slices.members, clump_count, slices.sliced.length, bins)
         # the guide walks the members' mean step slice by slice, pulled towards the centroid of
         # those reaching each slice (integrate_slice_steps), so it does not jump sideways or back
         # where shorter members end

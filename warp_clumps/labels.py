@@ -3,12 +3,14 @@ the union-find over neighbour links is in :mod:`warp_clumps.link`)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import warp as wp
 
 from . import replay
 from .kernels import labels as label_kernels
 
-__all__ = ["dense_labels", "smallest_members", "clump_sizes", "gather", "iota"]
+__all__ = ["dense_labels", "smallest_members", "clump_sizes", "ClumpMembers", "clump_members", "gather", "iota"]
 
 
 def smallest_members(label: wp.array, label_count: int) -> wp.array:
@@ -50,6 +52,32 @@ def clump_sizes(label: wp.array, clump_count: int) -> wp.array:
     size = wp.zeros(clump_count, dtype=wp.int32, device=label.device)
     wp.launch(label_kernels.count_members, dim=label.shape[0], inputs=[label, size], device=label.device)
     return size
+
+
+@dataclass
+class ClumpMembers:
+    """The rows of every clump, together: clump ``k``'s members are ``rows[start[k]:start[k + 1]]``,
+    in increasing row order. Stages that sum over a clump's members read them here, a thread per
+    clump (or per clump and slice), instead of a thread per member adding to its clump's sums with
+    atomics that the members of a clump queue on."""
+
+    rows: wp.array
+    start: wp.array
+
+
+def clump_members(label: wp.array, clump_count: int) -> ClumpMembers:
+    """The members of each clump (:class:`ClumpMembers`) of int32 labels ``[C]`` in ``[0, clump_count)``:
+    one stable sort of the rows by label and one bisection per clump."""
+    device = label.device
+    c = label.shape[0]
+    # the sort uses the second half of its arrays as scratch
+    keys = wp.empty(2 * c, dtype=wp.int64, device=device)
+    rows = wp.empty(2 * c, dtype=wp.int32, device=device)
+    wp.launch(label_kernels.member_sort_keys, dim=c, inputs=[label], outputs=[keys, rows], device=device)
+    replay.sort_pairs(keys, rows, c)
+    start = wp.empty(clump_count + 1, dtype=wp.int32, device=device)
+    wp.launch(label_kernels.member_starts, dim=clump_count + 1, inputs=[keys, c], outputs=[start], device=device)
+    return ClumpMembers(rows[:c], start)
 
 
 def gather(source: wp.array, index: wp.array) -> wp.array:

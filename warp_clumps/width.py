@@ -9,6 +9,7 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import width as width_kernels
+from .labels import ClumpMembers
 from .params import ClumpParams
 
 __all__ = ["ClumpWidths", "measure_widths", "distance_scale", "squared_distance_scale"]
@@ -42,7 +43,7 @@ def squared_distance_scale(dg: DeviceGroom) -> float:
     return float(2.0**31 / (largest * largest))
 
 
-def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
+def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
                    guide_points: wp.array, guide_offsets: wp.array, skip_curve: wp.array,
                    params: ClumpParams) -> ClumpWidths:
     """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
@@ -55,6 +56,16 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
     filled tube with that spread), averaged over the guide points whose slab
     holds points.
 
+    Args:
+        dg: The device groom.
+        members: The rows of each clump (:func:`warp_clumps.labels.clump_members`).
+        clump_count: K.
+        guide_points: The guides' points, float32 vec3, in the groom's local frame.
+        guide_offsets: int32 ``[K + 1]``: guide ``k``'s points start at ``guide_offsets[k]``.
+        skip_curve: int32 ``[K]``: the row of a member to leave out of clump ``k`` (its selected
+            guide), or -1.
+        params: ``slab_fraction`` sets the slabs' thickness.
+
     Returns:
         A :class:`ClumpWidths`: ``width`` float32 ``[guide points]``, ``radius`` float32 ``[clump_count]``.
     """
@@ -66,12 +77,13 @@ def measure_widths(dg: DeviceGroom, label: wp.array, clump_count: int,
               inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[tangent, half], device=device)
     inv_q = distance_scale(dg)
     inv_q_sq = squared_distance_scale(dg)
-    dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
-    dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
-    hits = wp.zeros(n, dtype=wp.int32, device=device)
-    wp.launch(width_kernels.accumulate_slabs, dim=dg.point_count,
-              inputs=[dg.points, dg.origin_vec, dg.point_curve, label, skip_curve, guide_points, guide_offsets,
-                      tangent, half, inv_q, inv_q_sq],
+    # every guide point's sums are written (those past guide_offsets[K] are not read)
+    dist_sum = wp.empty(n, dtype=wp.int64, device=device)
+    dist_sq_sum = wp.empty(n, dtype=wp.int64, device=device)
+    hits = wp.empty(n, dtype=wp.int32, device=device)
+    wp.launch(width_kernels.slab_sums, dim=n,
+              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, members.rows, members.start,
+                      skip_curve, guide_points, guide_offsets, clump_count, tangent, half, inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
