@@ -9,7 +9,7 @@ from warp_clumps.kernels import neighbours as nk
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
-from warp_clumps.labels import dense_labels
+from warp_clumps.labels import clump_members, dense_labels
 from warp_clumps.link import connected_components
 from warp_clumps.params import ClumpParams
 
@@ -382,3 +382,17 @@ def test_groom_scales_are_numpys_median_and_quantile(device, seed):
         got = groom_scales(wp.array(dist2, dtype=wp.float32, device=device),
                            wp.array(length, dtype=wp.float32, device=device), 0.95)
         assert got == expected, (curves, columns)
+
+
+@pytest.mark.parametrize("clumps, curves", [(1, 1), (7, 500), (300, 300), (40, 5000)])
+def test_clump_members_are_each_clumps_rows_in_order(device, clumps, curves):
+    """Every clump's rows, in increasing order, against a stable numpy argsort; clumps with no
+    member (labels drawn at random leave some) get empty ranges."""
+    rng = np.random.default_rng(clumps)
+    label = rng.integers(0, clumps, curves).astype(np.int32)
+    members = clump_members(wp.array(label, dtype=wp.int32, device=device), clumps)
+    rows, start = members.rows.numpy(), members.start.numpy()
+    np.testing.assert_array_equal(rows, np.argsort(label, kind="stable"))
+    np.testing.assert_array_equal(start, np.searchsorted(np.sort(label), np.arange(clumps + 1)))
+    for k in range(clumps):
+        assert (label[rows[start[k]:start[k + 1]]] == k).all()
