@@ -4,6 +4,7 @@ the member-distance figures (orchestrator: ``warp_clumps/centroid.py``)."""
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
+from .labels import MEMBER_CHUNK
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -33,8 +34,11 @@ def slice_spacing(
 
 @wp.kernel
 def sum_slices(
-    member_rows: wp.array(dtype=wp.int32),
+    chunk_total: wp.array(dtype=wp.int32),
+    chunk_first: wp.array(dtype=wp.int32),
+    chunk_clump: wp.array(dtype=wp.int32),
     member_start: wp.array(dtype=wp.int32),
+    member_rows: wp.array(dtype=wp.int32),
     slice_samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
     inv_quantum: float,
@@ -42,15 +46,18 @@ def sum_slices(
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
 ):
-    """Clump ``k``'s fixed-point sum of its members' positions at slice ``j``, over the members that
-    reach it, and their count: a thread per (clump, slice) walks the clump's members, so no
-    two threads add to one sum."""
-    k, j = wp.tid()
+    """Adds the positions at slice ``j`` of a chunk of a clump's members (those that reach it)
+    to the clump's fixed-point slice sum (zeroed first), and counts them: a thread per (chunk,
+    slice), so a few threads add to each sum (see ``warp_clumps.labels.ClumpMembers``)."""
+    q, j = wp.tid()
+    if q >= chunk_total[0]:
+        return
+    k = chunk_clump[q]
     x = wp.int64(0)
     y = wp.int64(0)
     z = wp.int64(0)
     n = int(0)
-    for m in range(member_start[k], member_start[k + 1]):
+    for m in range(chunk_first[q], wp.min(chunk_first[q] + MEMBER_CHUNK, member_start[k + 1])):
         c = member_rows[m]
         if j < valid_samples[c]:
             p = slice_samples[c, j]
@@ -58,10 +65,11 @@ def sum_slices(
             y += to_fixed(p[1], inv_quantum)
             z += to_fixed(p[2], inv_quantum)
             n += 1
-    slice_sum[k, j, 0] = x
-    slice_sum[k, j, 1] = y
-    slice_sum[k, j, 2] = z
-    slice_count[k, j] = n
+    if n > 0:
+        wp.atomic_add(slice_sum, k, j, 0, x)
+        wp.atomic_add(slice_sum, k, j, 1, y)
+        wp.atomic_add(slice_sum, k, j, 2, z)
+        wp.atomic_add(slice_count, k, j, n)
 
 
 @wp.kernel

@@ -10,6 +10,9 @@ import warp as wp
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
+# members a thread of a per-clump sum takes at most (``warp_clumps.labels.ClumpMembers``)
+MEMBER_CHUNK = wp.constant(32)
+
 
 @wp.kernel
 def mark_smallest_member(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32)):
@@ -78,3 +81,33 @@ def member_starts(sorted_keys: wp.array(dtype=wp.int64), count: int, start: wp.a
         else:
             hi = mid
     start[k] = lo
+
+
+@wp.kernel
+def chunks_per_clump(start: wp.array(dtype=wp.int32), chunk: int, chunks: wp.array(dtype=wp.int32)):
+    """How many runs of at most ``chunk`` members clump ``k`` splits into."""
+    k = wp.tid()
+    chunks[k] = (start[k + 1] - start[k] + chunk - 1) // chunk
+
+
+@wp.kernel
+def fill_chunks(
+    sorted_keys: wp.array(dtype=wp.int64),
+    start: wp.array(dtype=wp.int32),
+    chunk_end: wp.array(dtype=wp.int32),
+    chunk: int,
+    # outputs
+    chunk_first: wp.array(dtype=wp.int32),
+    chunk_clump: wp.array(dtype=wp.int32),
+):
+    """The member at the head of each chunk writes where the chunk starts and whose it is (the
+    chunks of a clump are consecutive, in member order, ending at ``chunk_end[k]``)."""
+    m = wp.tid()
+    k = int(sorted_keys[m])
+    local = m - start[k]
+    if local % chunk != 0:
+        return
+    total = start[k + 1] - start[k]
+    q = chunk_end[k] - (total + chunk - 1) // chunk + local // chunk
+    chunk_first[q] = m
+    chunk_clump[q] = k

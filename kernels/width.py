@@ -3,6 +3,7 @@
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
+from .labels import MEMBER_CHUNK
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -37,33 +38,24 @@ def guide_tangents(
         half_thickness[i] = 0.5 * slab_fraction * length
 
 
-@wp.func
-def clump_of_guide_point(guide_offsets: wp.array(dtype=wp.int32), clump_count: int, g: int) -> int:
-    """The clump ``k`` whose guide holds point ``g`` (``guide_offsets[k] <= g < guide_offsets[k + 1]``,
-    by bisection; ``g`` below ``guide_offsets[clump_count]``)."""
-    lo = int(0)
-    hi = clump_count
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if guide_offsets[mid] <= g:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+# threads per chunk of members: each takes every GUIDE_LANES-th point of the clump's guide
+GUIDE_LANES = wp.constant(32)
 
 
 @wp.kernel
 def slab_sums(
+    chunk_total: wp.array(dtype=wp.int32),
+    chunk_first: wp.array(dtype=wp.int32),
+    chunk_clump: wp.array(dtype=wp.int32),
+    member_start: wp.array(dtype=wp.int32),
+    member_rows: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
     curve_offsets: wp.array(dtype=wp.int32),
     curve_order: wp.array(dtype=wp.int32),
-    member_rows: wp.array(dtype=wp.int32),
-    member_start: wp.array(dtype=wp.int32),
     skip_curve: wp.array(dtype=wp.int32),
     guide_points: wp.array(dtype=wp.vec3),
     guide_offsets: wp.array(dtype=wp.int32),
-    clump_count: int,
     tangent: wp.array(dtype=wp.vec3),
     half_thickness: wp.array(dtype=wp.float32),
     inv_quantum: float,
@@ -73,41 +65,47 @@ def slab_sums(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
 ):
-    """For guide point ``g``: the sums, over every point of its clump's members that its slab
-    holds, of the point's distance to ``g`` measured perpendicular to the guide's tangent there,
-    and of its square, and how many there are. The guide curve itself (``skip_curve``, selection
-    mode) is left out. A thread per guide point walks its clump's members (``member_rows`` from
-    ``member_start``), so no two threads add to one sum: the threads of a clump read the same
-    member point at once, where a thread per point had all of a clump's members adding to the
-    same guide point's sums (atomics that queue). The sums are fixed point, as those were."""
-    g = wp.tid()
-    if g >= guide_offsets[clump_count]:
+    """For a guide point ``g`` and a chunk of its clump's members: the sums, over the members'
+    points that ``g``'s slab holds, of their distance to ``g`` measured perpendicular to the
+    guide's tangent there and of its square, and how many there are, added to ``g``'s (zeroed
+    first). The guide curve itself (``skip_curve``, selection mode) is left out. A thread per
+    (chunk, lane) takes the guide points ``lane``, ``lane + GUIDE_LANES``, ... (see
+    ``warp_clumps.labels.ClumpMembers``): the threads of a warp read the same member point at
+    once, and a few threads add to each sum, where a thread per point had all of a clump's
+    members adding to the same guide point's sums. The sums are fixed point, so their order
+    does not matter."""
+    q, lane = wp.tid()
+    if q >= chunk_total[0]:
         return
-    k = clump_of_guide_point(guide_offsets, clump_count, g)
-    centre = guide_points[g]
-    t = tangent[g]
-    half = half_thickness[g]
+    k = chunk_clump[q]
     skip = skip_curve[k]
-    total = wp.int64(0)
-    total_sq = wp.int64(0)
-    hits = int(0)
-    for m in range(member_start[k], member_start[k + 1]):
-        row = member_rows[m]
-        if row == skip:
-            continue
-        curve = curve_order[row]
-        for i in range(curve_offsets[curve], curve_offsets[curve + 1]):
-            d = local_point(points, i, origin) - centre
-            along = wp.dot(d, t)
-            if wp.abs(along) <= half:
-                # measured in the slab's plane, so the slab's own thickness does not widen the clump
-                r = wp.length(d - along * t)
-                total += to_fixed(r, inv_quantum)
-                total_sq += to_fixed(r * r, inv_quantum_sq)
-                hits += 1
-    distance_sum[g] = total
-    distance_sq_sum[g] = total_sq
-    hit_count[g] = hits
+    first = chunk_first[q]
+    last = wp.min(first + MEMBER_CHUNK, member_start[k + 1])
+    for g in range(guide_offsets[k] + lane, guide_offsets[k + 1], GUIDE_LANES):
+        centre = guide_points[g]
+        t = tangent[g]
+        half = half_thickness[g]
+        total = wp.int64(0)
+        total_sq = wp.int64(0)
+        hits = int(0)
+        for m in range(first, last):
+            row = member_rows[m]
+            if row == skip:
+                continue
+            curve = curve_order[row]
+            for i in range(curve_offsets[curve], curve_offsets[curve + 1]):
+                d = local_point(points, i, origin) - centre
+                along = wp.dot(d, t)
+                if wp.abs(along) <= half:
+                    # measured in the slab's plane, so the slab's own thickness does not widen the clump
+                    r = wp.length(d - along * t)
+                    total += to_fixed(r, inv_quantum)
+                    total_sq += to_fixed(r * r, inv_quantum_sq)
+                    hits += 1
+        if hits > 0:
+            wp.atomic_add(distance_sum, g, total)
+            wp.atomic_add(distance_sq_sum, g, total_sq)
+            wp.atomic_add(hit_count, g, hits)
 
 
 @wp.kernel

@@ -399,6 +399,22 @@ def test_width_and_radius_match_the_oracle_around_each_kind_of_guide(mode, binni
     np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
 
 
+@pytest.mark.parametrize("clumps", [1, 3, 90])
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps):
+    """Given clumps (one of all 700 curves, a few of hundreds, many small ones): each clump's sums
+    are added by many threads, a chunk of its members each, so a clump of any size is summed
+    whole, once."""
+    groom = synthetic.make_groom("curly_hair", 700, seed=2).groom
+    ids = np.random.default_rng(clumps).permutation(np.arange(700) % clumps)
+    result = extract_clumps(groom, mode=mode, clump_ids=ids, slab_fraction=0.08)
+    assert result.clump_count == clumps
+    skip = np.flatnonzero(result.is_guide) if mode == "select" else None
+    width, radius = width_oracle(groom, result.clumpid, result.guides, 0.08, skip)
+    np.testing.assert_allclose(result.clump_width, width, rtol=2e-3, atol=1e-4)
+    np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
+
+
 def test_generation_is_deterministic_and_binning_is_validated(device):
     groom = synthetic.make_groom("head_hair", 1500, seed=5).groom
     runs = [extract_clumps(groom, device=device, mode="generate", generate_binning=b) for b in ("arc", "arc", "planes")]

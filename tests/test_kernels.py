@@ -9,7 +9,7 @@ from warp_clumps.kernels import neighbours as nk
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
-from warp_clumps.labels import clump_members, dense_labels
+from warp_clumps.labels import MEMBER_CHUNK, clump_members, dense_labels
 from warp_clumps.link import connected_components
 from warp_clumps.params import ClumpParams
 
@@ -396,3 +396,9 @@ def test_clump_members_are_each_clumps_rows_in_order(device, clumps, curves):
     np.testing.assert_array_equal(start, np.searchsorted(np.sort(label), np.arange(clumps + 1)))
     for k in range(clumps):
         assert (label[rows[start[k]:start[k + 1]]] == k).all()
+    # the chunks cover every clump's members once, in order, at most MEMBER_CHUNK each
+    total = int(members.chunk_total.numpy()[0])
+    assert total <= members.chunk_bound
+    first, owner = members.chunk_first.numpy()[:total], members.chunk_clump.numpy()[:total]
+    want = [(k, m) for k in range(clumps) for m in range(start[k], start[k + 1], MEMBER_CHUNK)]
+    assert list(zip(owner.tolist(), first.tolist())) == want

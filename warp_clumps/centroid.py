@@ -60,11 +60,11 @@ def clump_slices(dg: DeviceGroom, label: wp.array, members: ClumpMembers, clump_
               device=device)
     sliced = resample(dg, slice_count, spacing, known_length=curve_length)
     every_clump = wp.full(clump_count, 1, dtype=wp.int32, device=device)
-    slice_sum = wp.empty((clump_count, slice_count, 3), dtype=wp.int64, device=device)
-    slice_hits = wp.empty((clump_count, slice_count), dtype=wp.int32, device=device)
+    slice_sum = wp.zeros((clump_count, slice_count, 3), dtype=wp.int64, device=device)
+    slice_hits = wp.zeros((clump_count, slice_count), dtype=wp.int32, device=device)
     centroid = wp.empty((clump_count, slice_count), dtype=wp.vec3, device=device)
-    wp.launch(centroid_kernels.sum_slices, dim=(clump_count, slice_count),
-              inputs=[members.rows, members.start, sliced.samples, sliced.valid, dg.inv_quantum],
+    wp.launch(centroid_kernels.sum_slices, dim=(members.chunk_bound, slice_count),
+              inputs=[*members.chunk_inputs(), sliced.samples, sliced.valid, dg.inv_quantum],
               outputs=[slice_sum, slice_hits], device=device)
     wp.launch(centroid_kernels.finish_centroids, dim=clump_count,
               inputs=[slice_sum, slice_hits, dg.inv_quantum, every_clump], outputs=[centroid], device=device)

@@ -54,20 +54,38 @@ def clump_sizes(label: wp.array, clump_count: int) -> wp.array:
     return size
 
 
+# members a thread of a per-clump sum takes at most: a clump of any size is summed by many
+# threads, a few adding to each sum
+MEMBER_CHUNK = int(label_kernels.MEMBER_CHUNK)
+
+
 @dataclass
 class ClumpMembers:
     """The rows of every clump, together: clump ``k``'s members are ``rows[start[k]:start[k + 1]]``,
-    in increasing row order. Stages that sum over a clump's members read them here, a thread per
-    clump (or per clump and slice), instead of a thread per member adding to its clump's sums with
-    atomics that the members of a clump queue on."""
+    in increasing row order, cut into chunks of at most :data:`MEMBER_CHUNK` consecutive members
+    (``chunk_first``: where chunk ``q`` starts in ``rows``; ``chunk_clump``: its clump;
+    ``chunk_total``: how many there are, on the device; ``chunk_bound``: a host bound of it).
+    A stage that sums over clumps' members gives a thread to each chunk (and slice, or guide
+    point), which adds its chunk's sum to the clump's: where a thread per member added to its
+    clump's sums, all the clump's members queued on the same atomics, and where a thread per
+    clump walked all its members, one large clump held the whole launch."""
 
     rows: wp.array
     start: wp.array
+    chunk_first: wp.array
+    chunk_clump: wp.array
+    chunk_total: wp.array
+    chunk_bound: int
+
+    def chunk_inputs(self) -> list:
+        """The leading inputs of a kernel over chunks: their count, first members, clumps, the
+        clumps' member ranges and the members' rows."""
+        return [self.chunk_total, self.chunk_first, self.chunk_clump, self.start, self.rows]
 
 
 def clump_members(label: wp.array, clump_count: int) -> ClumpMembers:
     """The members of each clump (:class:`ClumpMembers`) of int32 labels ``[C]`` in ``[0, clump_count)``:
-    one stable sort of the rows by label and one bisection per clump."""
+    one stable sort of the rows by label, a bisection per clump and a scan of the clumps' chunks."""
     device = label.device
     c = label.shape[0]
     # the sort uses the second half of its arrays as scratch
@@ -77,7 +95,19 @@ def clump_members(label: wp.array, clump_count: int) -> ClumpMembers:
     replay.sort_pairs(keys, rows, c)
     start = wp.empty(clump_count + 1, dtype=wp.int32, device=device)
     wp.launch(label_kernels.member_starts, dim=clump_count + 1, inputs=[keys, c], outputs=[start], device=device)
-    return ClumpMembers(rows[:c], start)
+    # chunk_end[k]: the end of clump k's chunks; [0] stays 0 so chunk_end[K] is the total
+    chunks = wp.empty(max(clump_count, 1), dtype=wp.int32, device=device)
+    chunk_end = wp.zeros(clump_count + 1, dtype=wp.int32, device=device)
+    bound = clump_count + (c + MEMBER_CHUNK - 1) // MEMBER_CHUNK
+    chunk_first = wp.empty(max(bound, 1), dtype=wp.int32, device=device)
+    chunk_clump = wp.empty(max(bound, 1), dtype=wp.int32, device=device)
+    if clump_count:
+        wp.launch(label_kernels.chunks_per_clump, dim=clump_count, inputs=[start, MEMBER_CHUNK], outputs=[chunks],
+                  device=device)
+        replay.inclusive_scan(chunks, chunk_end[1:])
+        wp.launch(label_kernels.fill_chunks, dim=c, inputs=[keys, start, chunk_end[1:], MEMBER_CHUNK],
+                  outputs=[chunk_first, chunk_clump], device=device)
+    return ClumpMembers(rows[:c], start, chunk_first, chunk_clump, chunk_end[clump_count:], bound)
 
 
 def gather(source: wp.array, index: wp.array) -> wp.array:

@@ -77,13 +77,12 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
               inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[tangent, half], device=device)
     inv_q = distance_scale(dg)
     inv_q_sq = squared_distance_scale(dg)
-    # every guide point's sums are written (those past guide_offsets[K] are not read)
-    dist_sum = wp.empty(n, dtype=wp.int64, device=device)
-    dist_sq_sum = wp.empty(n, dtype=wp.int64, device=device)
-    hits = wp.empty(n, dtype=wp.int32, device=device)
-    wp.launch(width_kernels.slab_sums, dim=n,
-              inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, members.rows, members.start,
-                      skip_curve, guide_points, guide_offsets, clump_count, tangent, half, inv_q, inv_q_sq],
+    dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
+    hits = wp.zeros(n, dtype=wp.int32, device=device)
+    wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, int(width_kernels.GUIDE_LANES)),
+              inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
+                      guide_points, guide_offsets, tangent, half, inv_q, inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
