@@ -84,30 +84,29 @@ def member_starts(sorted_keys: wp.array(dtype=wp.int64), count: int, start: wp.a
 
 
 @wp.kernel
-def chunks_per_clump(start: wp.array(dtype=wp.int32), chunk: int, chunks: wp.array(dtype=wp.int32)):
-    """How many runs of at most ``chunk`` members clump ``k`` splits into."""
+def chunks_per_clump(start: wp.array(dtype=wp.int32), chunks: wp.array(dtype=wp.int32)):
+    """How many runs of at most ``MEMBER_CHUNK`` members clump ``k`` splits into."""
     k = wp.tid()
-    chunks[k] = (start[k + 1] - start[k] + chunk - 1) // chunk
+    chunks[k] = (start[k + 1] - start[k] + MEMBER_CHUNK - 1) // MEMBER_CHUNK
 
 
 @wp.kernel
 def fill_chunks(
     sorted_keys: wp.array(dtype=wp.int64),
     start: wp.array(dtype=wp.int32),
+    chunks: wp.array(dtype=wp.int32),
     chunk_end: wp.array(dtype=wp.int32),
-    chunk: int,
     # outputs
     chunk_first: wp.array(dtype=wp.int32),
     chunk_clump: wp.array(dtype=wp.int32),
 ):
     """The member at the head of each chunk writes where the chunk starts and whose it is (the
-    chunks of a clump are consecutive, in member order, ending at ``chunk_end[k]``)."""
+    ``chunks[k]`` chunks of a clump are consecutive, in member order, ending at ``chunk_end[k]``)."""
     m = wp.tid()
     k = int(sorted_keys[m])
     local = m - start[k]
-    if local % chunk != 0:
+    if local % MEMBER_CHUNK != 0:
         return
-    total = start[k + 1] - start[k]
-    q = chunk_end[k] - (total + chunk - 1) // chunk + local // chunk
+    q = chunk_end[k] - chunks[k] + local // MEMBER_CHUNK
     chunk_first[q] = m
     chunk_clump[q] = k

@@ -102,10 +102,9 @@ def clump_members(label: wp.array, clump_count: int) -> ClumpMembers:
     chunk_first = wp.empty(max(bound, 1), dtype=wp.int32, device=device)
     chunk_clump = wp.empty(max(bound, 1), dtype=wp.int32, device=device)
     if clump_count:
-        wp.launch(label_kernels.chunks_per_clump, dim=clump_count, inputs=[start, MEMBER_CHUNK], outputs=[chunks],
-                  device=device)
+        wp.launch(label_kernels.chunks_per_clump, dim=clump_count, inputs=[start], outputs=[chunks], device=device)
         replay.inclusive_scan(chunks, chunk_end[1:])
-        wp.launch(label_kernels.fill_chunks, dim=c, inputs=[keys, start, chunk_end[1:], MEMBER_CHUNK],
+        wp.launch(label_kernels.fill_chunks, dim=c, inputs=[keys, start, chunks, chunk_end[1:]],
                   outputs=[chunk_first, chunk_clump], device=device)
     return ClumpMembers(rows[:c], start, chunk_first, chunk_clump, chunk_end[clump_count:], bound)
 
