@@ -95,7 +95,7 @@ def clump_members(label: wp.array, clump_count: int) -> ClumpMembers:
     replay.sort_pairs(keys, rows, c)
     start = wp.empty(clump_count + 1, dtype=wp.int32, device=device)
     wp.launch(label_kernels.member_starts, dim=clump_count + 1, inputs=[keys, c], outputs=[start], device=device)
-    # chunk_end[k]: the end of clump k's chunks; [0] stays 0 so chunk_end[K] is the total
+    # chunk_end[k + 1]: where clump k's chunks end; [0] stays 0, so chunk_end[K] is the total
     chunks = wp.empty(max(clump_count, 1), dtype=wp.int32, device=device)
     chunk_end = wp.zeros(clump_count + 1, dtype=wp.int32, device=device)
     bound = clump_count + (c + MEMBER_CHUNK - 1) // MEMBER_CHUNK
