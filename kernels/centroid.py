@@ -4,7 +4,7 @@ the member-distance figures (orchestrator: ``warp_clumps/centroid.py``)."""
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
-from .labels import MEMBER_CHUNK
+from .labels import chunk_stop
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -57,7 +57,7 @@ def sum_slices(
     y = wp.int64(0)
     z = wp.int64(0)
     n = int(0)
-    for m in range(chunk_first[q], wp.min(chunk_first[q] + MEMBER_CHUNK, member_start[k + 1])):
+    for m in range(chunk_first[q], chunk_stop(chunk_first, member_start, q, k)):
         c = member_rows[m]
         if j < valid_samples[c]:
             p = slice_samples[c, j]

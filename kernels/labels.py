@@ -110,3 +110,10 @@ def fill_chunks(
     q = chunk_end[k] - chunks[k] + local // MEMBER_CHUNK
     chunk_first[q] = m
     chunk_clump[q] = k
+
+
+@wp.func
+def chunk_stop(chunk_first: wp.array(dtype=wp.int32), member_start: wp.array(dtype=wp.int32), q: int, k: int) -> int:
+    """One past the last member position of chunk ``q`` of clump ``k``: at most ``MEMBER_CHUNK``
+    members, and none past the clump's own."""
+    return wp.min(chunk_first[q] + MEMBER_CHUNK, member_start[k + 1])

@@ -3,7 +3,7 @@
 import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
-from .labels import MEMBER_CHUNK
+from .labels import chunk_stop
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -80,7 +80,7 @@ def slab_sums(
     k = chunk_clump[q]
     skip = skip_curve[k]
     first = chunk_first[q]
-    last = wp.min(first + MEMBER_CHUNK, member_start[k + 1])
+    last = chunk_stop(chunk_first, member_start, q, k)
     for g in range(guide_offsets[k] + lane, guide_offsets[k + 1], GUIDE_LANES):
         centre = guide_points[g]
         t = tangent[g]
