@@ -46,6 +46,44 @@ def print_phases(results, top: int = 12) -> None:
         print_activity(part, f"### {title}", top)
 
 
+def compare_recosts(wc, wp, groom, device, repeats: int = 5) -> None:
+    """Warm resident calls (best of ``repeats``) and the loops' recost kernels run from the host,
+    with ``agglomerate.LIST_RECOSTS`` on and off; the clump ids of the two must agree."""
+    from warp_clumps import agglomerate
+    from warp_clumps.device_groom import upload_groom
+
+    kept = agglomerate.LIST_RECOSTS
+    labels = {}
+    print("## recosts listed against inline (warm calls on a groom uploaded afresh, best of "
+          f"{repeats}; recost kernels with the loops run from the host)")
+    try:
+        for listed in (True, False):
+            agglomerate.LIST_RECOSTS = listed
+            resident = upload_groom(groom, device)
+            for _ in range(3):
+                result = wc.extract_clumps(resident)
+            best = float("inf")
+            for _ in range(repeats):
+                wp.synchronize_device(device)
+                start = time.perf_counter()
+                wc.extract_clumps(resident)
+                wp.synchronize_device(device)
+                best = min(best, time.perf_counter() - start)
+            labels[listed] = result.clumpid
+            wc.extract_clumps(resident, capture=False)
+            wp.synchronize_device(device)
+            wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+            wc.extract_clumps(resident, capture=False)
+            results = wp.timing_end()
+            names = ("drop_duplicates_and_cost", "drop_duplicates_and_list", "cost_listed_edges")
+            parts = {n: sum(r.elapsed for r in results if r.name.startswith(f"forward kernel {n}_")) for n in names}
+            shown = ", ".join(f"{n} {ms:.3f} ms" for n, ms in parts.items() if ms)
+            print(f"{'listed' if listed else 'inline'}: warm call {best * 1000:.2f} ms; {shown}")
+    finally:
+        agglomerate.LIST_RECOSTS = kept
+    print(f"same clump ids: {bool((labels[True] == labels[False]).all())}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -55,6 +93,9 @@ def main() -> int:
     parser.add_argument("--host-loop", action="store_true",
                         help="also time the device activity with the loops run from the host (capture=False): each "
                              "round's kernels then show one by one, where a captured loop shows as one graph")
+    parser.add_argument("--compare-recosts", action="store_true",
+                        help="also time warm resident calls with the loops' recosts listed and with them inline "
+                             "(agglomerate.LIST_RECOSTS), each on a groom uploaded afresh (CUDA)")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
@@ -109,6 +150,9 @@ def main() -> int:
             results = wp.timing_end()
             print_activity(results, "## device activity, loops run from the host (capture=False)", args.top)
             print_phases(results)
+
+        if args.compare_recosts:
+            compare_recosts(wc, wp, groom, device)
 
         # a call from host memory: the upload, the groom's kept data (trajectories, neighbours,
         # scales) and the loops recorded afresh, which a resident groom's warm call skips

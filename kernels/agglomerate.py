@@ -1052,6 +1052,7 @@ def start_next_round(t: int, clumps: int, parent: wp.array(dtype=wp.int32), best
         counts[0] = 0
         counts[1] = 0
         counts[2] = 0
+        counts[3] = 0
     if t < clumps:
         best[t] = NO_KEY
         parent_before[t] = parent[t]
@@ -1303,6 +1304,149 @@ def drop_duplicates_and_cost(
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
                       full_extent, small_below, cost, lowest)
+
+
+@wp.func
+def needs_recost(
+    a: int,
+    b: int,
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    small_below: int,
+) -> bool:
+    """Whether :func:`edge_costs_at` (``all_changed`` 0) computes the cost of live edge ``(a, b)``."""
+    if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
+        return False
+    return changed[a] != 0 or changed[b] != 0
+
+
+@wp.func
+def drop_duplicates_and_list_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    small_below: int,
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    if needs_recost(a, b, changed, size, small_below):
+        recost_list[wp.atomic_add(counts, 3, 1)] = e
+    elif small_below == 0:
+        # the edges costed in the list launch add their own keys there
+        key = pack_edge_key(cost[e], e)
+        if key < lowest[0]:
+            wp.atomic_min(lowest, 0, key)
+
+
+@wp.kernel
+def drop_duplicates_and_list(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    small_below: int,
+    # outputs
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """:func:`drop_duplicate_edges` on each edge, then the live edges whose cost must be made
+    again (an end changed) listed for :func:`cost_listed_edges` (``counts[3]`` counts them; their
+    order in the list varies, what each costs does not), and the cheapest key of the others. Costs
+    made in a second launch over a dense list keep a warp's threads on edges that need the work:
+    inline, one edge of 32 to recost holds its warp as long as 32 would."""
+    t = wp.tid()
+    if contiguous != 0:
+        if t < edge_total[0]:
+            drop_duplicates_and_list_at(t, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
+                                        counts, recost_list, lowest)
+        return
+    for e in range(t, edge_total[0], threads):
+        drop_duplicates_and_list_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
+                                    counts, recost_list, lowest)
+
+
+@wp.func
+def cost_listed_edge(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    small_below: int,
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    a = edge_u[e]
+    b = edge_v[e]
+    d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+    if ward != 0:
+        na = float(size[a])
+        nb = float(size[b])
+        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+    cost[e] = d
+    if small_below == 0:
+        key = pack_edge_key(d, e)
+        if key < lowest[0]:
+            wp.atomic_min(lowest, 0, key)
+
+
+@wp.kernel
+def cost_listed_edges(
+    counts: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    recost_list: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    small_below: int,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+):
+    """The costs of the edges :func:`drop_duplicates_and_list` listed (``counts[3]`` of them), as
+    :func:`edge_costs_at` makes them, and their keys into the cheapest."""
+    t = wp.tid()
+    listed = counts[3]
+    if contiguous != 0:
+        if t < listed:
+            cost_listed_edge(recost_list[t], edge_u, edge_v, centroid, reach, longest, sample_start, window, size,
+                             ward, full_extent, small_below, cost, lowest)
+        return
+    for i in range(t, listed, threads):
+        cost_listed_edge(recost_list[i], edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
+                         full_extent, small_below, cost, lowest)
 
 
 @wp.func

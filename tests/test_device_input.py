@@ -532,3 +532,22 @@ def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
         if options.get("threshold"):
             # a host-run call on the kept graphs: the second graph's build alone sorts
             assert work.kernels["same_slice_costs"] == 0 and work.kernels["curve_edge_keys"] == 1
+
+
+@pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
+def test_recosts_listed_or_inline_give_the_same_results(monkeypatch, read_edge_counts):
+    """The loops' rounds cost their changed edges in a second launch over a list of them
+    (``LIST_RECOSTS``) or where they find them: the same costs, so the same clumps, guides, widths
+    and radii, for a threshold and for a budget (Ward-weighted costs, the cheapest edge kept) in
+    both modes, captured and from the host, with either edge-count path."""
+    from warp_clumps import agglomerate
+
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
+    g = synthetic.head_hair(2500, seed=6).groom
+    for kwargs in (dict(mode="select"), dict(mode="generate", capture=False), dict(clump_count=40)):
+        monkeypatch.setattr(agglomerate, "LIST_RECOSTS", False)
+        want = wc.extract_clumps(g, **kwargs)
+        monkeypatch.setattr(agglomerate, "LIST_RECOSTS", True)
+        got = wc.extract_clumps(g, **kwargs)
+        assert got.clump_count > 10
+        assert_same_result(got, want)

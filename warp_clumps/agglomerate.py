@@ -66,6 +66,10 @@ _FILL_PASSES = 4
 # loop in a kernel); on CUDA the count stays on the device. Tests turn it off to check, on the CPU,
 # the path CUDA takes.
 READ_EDGE_COUNTS_ON_CPU = True
+# A device loop's round lists the edges it must cost again and costs them in a second launch over
+# the dense list (True), or costs them where it finds them (False: a warp waits for its slowest
+# edge); the same costs either way.
+LIST_RECOSTS = True
 # a threshold's merge rounds at one rung of the ladder below the threshold's, at most (0: no
 # cap). A rung's rounds merge fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1);
 # past the cap, what is left merges in the next rung's first round, and the threshold's rung runs
@@ -117,6 +121,8 @@ class EdgeBuffers:
     cost: wp.array
     previous_cost: wp.array
     edge_source: wp.array
+    # the edges a device loop's round costs again (``drop_duplicates_and_list``)
+    recost_list: wp.array
 
     @staticmethod
     def for_slots(slots: int, device) -> EdgeBuffers:
@@ -125,7 +131,8 @@ class EdgeBuffers:
                            *(wp.empty(slots, dtype=wp.int32, device=device) for _ in range(4)),
                            wp.empty(slots, dtype=wp.float32, device=device),
                            wp.empty(slots, dtype=wp.float32, device=device),
-                           wp.zeros(slots, dtype=wp.int32, device=device))
+                           wp.zeros(slots, dtype=wp.int32, device=device),
+                           wp.empty(slots, dtype=wp.int32, device=device))
 
     @property
     def slots(self) -> int:
@@ -558,7 +565,8 @@ class ClumpGraph:
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
-        self.counts = wp.zeros(3, dtype=wp.int32, device=device)
+        # hooks, mutual pairs, stranded small clumps, and the edges listed to cost again this round
+        self.counts = wp.zeros(4, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
@@ -572,7 +580,8 @@ class ClumpGraph:
             edge_buffers = EdgeBuffers.for_slots(self.capacity, device)
         self.edge_buffers = edge_buffers
         (self.keys, self.key_values, self.head, self.head_scan, self.edge_u, self.edge_v, self.cost,
-         self.previous_cost, self.edge_source) = (getattr(edge_buffers, f.name) for f in fields(EdgeBuffers))
+         self.previous_cost, self.edge_source, self.recost_list) = (getattr(edge_buffers, f.name)
+                                                                    for f in fields(EdgeBuffers))
         self.changed = wp.ones(k0, dtype=wp.int32, device=device)
         # the edge count on the device
         self.edge_total = wp.zeros(1, dtype=wp.int32, device=device)
@@ -766,7 +775,7 @@ class ClumpGraph:
                   outputs=[*self._hook_outputs()], device=self.device)
         if not read:
             return -1, -1, -1
-        hooks, mutual, stranded = (int(v) for v in replay.read(self.counts))
+        hooks, mutual, stranded = (int(v) for v in replay.read(self.counts)[:3])
         return hooks, mutual, stranded
 
     def _hook_outputs(self) -> list:
@@ -877,7 +886,17 @@ class ClumpGraph:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                               table.owner, table.edge_slot], device=device)
-        if recost:
+        if recost and LIST_RECOSTS:
+            wp.launch(ak.drop_duplicates_and_list, dim=dim,
+                      inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
+                              self.changed, self.size, self.small_below],
+                      outputs=[self.counts, self.recost_list, self.lowest], device=device)
+            wp.launch(ak.cost_listed_edges, dim=dim,
+                      inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
+                              self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
+                              int(self.ward), int(self.ward), self.small_below],
+                      outputs=[self.cost, self.lowest], device=device)
+        elif recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
@@ -999,8 +1018,9 @@ class ClumpGraph:
             report(progress, "min size", min(0.99, (start - int(values[0])) / max(start - start / min_size, 1.0)))
 
         self._start_round()
-        settings = ("minimum-size rounds", k0, self.min_size, self.attach_cost, bool(pair_first), self.edge_threads,
-                    self.sample_start, self.window, self.small_below, id(self.core), id(self.pair_table))
+        settings = ("minimum-size rounds", LIST_RECOSTS, k0, self.min_size, self.attach_cost, bool(pair_first),
+                    self.edge_threads, self.sample_start, self.window, self.small_below, id(self.core),
+                    id(self.pair_table))
         _run_loop(device, go, round_body, capture, "minimum-size rounds", None if progress is None else (status, show),
                   recorded=(self.recorded, settings, (self.core, self.pair_table)))
         self.live, done, stranded = (int(v) for v in replay.read(status))
@@ -1172,8 +1192,9 @@ class ClumpGraph:
             wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
 
         self._start_round()
-        settings = ("merge rounds", k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound), self.edge_threads,
-                    self.sample_start, self.window, int(self.ward), self.small_below, id(self.pair_table))
+        settings = ("merge rounds", LIST_RECOSTS, k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound),
+                    self.edge_threads, self.sample_start, self.window, int(self.ward), self.small_below,
+                    id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds", None if progress is None else (status, show),
                   gather_status, recorded=(self.recorded, settings, (self.core, self.pair_table)))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
