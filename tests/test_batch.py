@@ -134,6 +134,9 @@ def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path
     err = capsys.readouterr().err
     assert "[6/6]" in err and "6 items: 4 ok, 2 failed, 0 skipped" in err
     assert "failed: " + str(source / "bad_header.hair") in err
+    # one line an item: the path once, no worker's traceback for an input the library refused
+    assert f"{source / 'bad_header.hair'}: {source / 'bad_header.hair'}" not in err
+    assert "Traceback" not in err and "Compute Failed" not in err
     assert len(glob.glob(str(tmp_path / "cli" / "groom_*.npz"))) == 4
 
 
@@ -231,6 +234,12 @@ def test_bad_inputs_are_refused_before_anything_runs(grooms, tmp_path):
                         + json.dumps({"input": str(grooms / "groom_01.npz"), "output": "a.usd"}) + "\n")
     with pytest.raises(wc.GroomError, match="would both be written"):
         collect_items([str(manifest)], tmp_path / "out")
+    for outside in ("../a.usd", "sub/../../a.usd", str(tmp_path / "elsewhere.usd")):
+        manifest.write_text(json.dumps({"input": str(grooms / "groom_00.npz"), "output": outside}) + "\n")
+        with pytest.raises(wc.GroomError, match="line 1: 'output' .* lies outside the output folder"):
+            collect_items([str(manifest)], tmp_path / "out")
+    manifest.write_text(json.dumps({"input": str(grooms / "groom_00.npz"), "output": "sub/../a.usd"}) + "\n")
+    assert collect_items([str(manifest)], tmp_path / "out")[0].output == str(tmp_path / "out" / "a.usd")
     manifest.write_text("{not json\n")
     with pytest.raises(wc.GroomError, match="line 1: not JSON"):
         collect_items([str(manifest)], tmp_path / "out")

@@ -130,3 +130,19 @@ def test_warnings_name_the_request_and_the_parameter_to_change():
     assert tight.stats["mean_clump_size"] < 12
     assert any("did little" in w and "--max-member-distance" in w and "--threshold" in w
                for w in tight.stats["warnings"])
+
+
+def test_curves_per_guide_rounds_down_where_rounding_up_cannot_be_filled():
+    """``round(C / M)`` clumps, but ``C // M`` where the rounding up would need more curves than
+    clumps of ``min_clump_size`` hold (3000 curves, 7 a guide, at least 7 a clump: 428, not 429),
+    so a natural request is met; a budget finer than the minimum size still warns."""
+    from warp_clumps import ClumpParams
+
+    assert ClumpParams(curves_per_guide=7, min_clump_size=5).target_clump_count(3000) == 429
+    assert ClumpParams(curves_per_guide=7, min_clump_size=7).target_clump_count(3000) == 428
+    assert ClumpParams(curves_per_guide=7, min_clump_size=7).target_clump_count(3) == 1
+    g = synthetic.head_hair(3000, seed=0).groom
+    result = extract_clumps(g, curves_per_guide=7, min_clump_size=7)
+    assert result.clump_count == 428 and not any("budget not met" in w for w in result.stats["warnings"])
+    result = extract_clumps(g, curves_per_guide=5, min_clump_size=7)
+    assert any("budget not met" in w for w in result.stats["warnings"])

@@ -700,3 +700,55 @@ def test_crate_reads_keep_their_server_when_the_caller_ignores_sigchld(tmp_path)
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "same server True" in done.stdout
+
+
+@pytest.mark.parametrize("interpolation,values,per", [("vertex", "[1, 2, 3]", "point, 4"),
+                                                       ("uniform", "[1, 2, 3]", "curve, 2")])
+def test_usd_primvar_of_the_wrong_length_names_it(tmp_path, interpolation, values, per):
+    """A vertex or uniform primvar whose length is not the points' or the curves' is refused,
+    named, not dropped; one with ``elementSize`` values a point reads as ``[P, elementSize]``."""
+    path = tmp_path / "bad.usda"
+    path.write_text(f"""#usda 1.0
+def BasisCurves "c" {{
+    uniform token type = "linear"
+    int[] curveVertexCounts = [2, 2]
+    point3f[] points = [(0, 0, 0), (0, 0, 1), (1, 0, 0), (1, 0, 1)]
+    float[] primvars:w = {values} (interpolation = "{interpolation}")
+}}
+""")
+    with pytest.raises(GroomError, match=f"prim /c: primvar 'w' \\({interpolation}\\) has 3 values; it needs "
+                                         f"one per {per}"):
+        read_groom(str(path))
+    path.write_text("""#usda 1.0
+def BasisCurves "c" {
+    uniform token type = "linear"
+    int[] curveVertexCounts = [2, 2]
+    point3f[] points = [(0, 0, 0), (0, 0, 1), (1, 0, 0), (1, 0, 1)]
+    float[] primvars:uv2 = [0, 1, 2, 3, 4, 5, 6, 7] (interpolation = "vertex"
+                                                     elementSize = 2)
+}
+""")
+    groom = read_groom(str(path))
+    np.testing.assert_array_equal(groom.point_attributes["uv2"], np.arange(8, dtype=np.float32).reshape(4, 2))
+
+
+def test_values_past_float32_are_refused_before_the_cast():
+    """Float64 points or attributes that float32 cannot hold are refused, naming the point, with
+    no numpy overflow warning on the way (a cast would make them infinities)."""
+    import warnings
+
+    points = np.zeros((4, 3))
+    points[:, 2] = [0.0, 1.0, 0.0, 1.0]
+    points[:2, 0] = 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        big = points.copy()
+        big[3, 1] = 1e300
+        with pytest.raises(GroomError, match=r"point 3 \(.*\) lies beyond float32's range"):
+            Groom(big, [2, 2])
+        with pytest.raises(GroomError, match="point attribute 'd' has a value of magnitude 1e\\+300 at point 1, "
+                                             "beyond float32's range"):
+            Groom(points, [2, 2], point_attributes={"d": np.array([0.0, 1e300, 0.0, 0.0])})
+        with pytest.raises(GroomError, match="curve attribute 'e' has a value of magnitude 1e\\+40 at curve 0"):
+            Groom(points, [2, 2], curve_attributes={"e": np.array([[1e40, 0.0], [0.0, 0.0]])})
+    assert Groom(points, [2, 2], point_attributes={"d": np.full(4, 3e38)}).point_attributes["d"].max() == 3e38

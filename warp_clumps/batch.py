@@ -201,6 +201,10 @@ def _read_item_manifest(path: str, output_dir: str, output_format: str, base: Cl
             output = _default_output(source, output_dir, "usd" if frames else output_format, strip_frame=bool(frames))
         elif not isinstance(output, str) or not output.lower().endswith(tuple("." + x for x in _OUTPUT_FORMATS)):
             raise GroomFileError(f"{where}: 'output' must be a path ending in .usd, .usda, .usdc or .npz")
+        elif not _inside(output_dir, os.path.join(output_dir, output)):
+            # a manifest made elsewhere must not write where the user did not point -o
+            raise GroomFileError(f"{where}: 'output' {output!r} lies outside the output folder {output_dir}; "
+                                 f"give a path relative to it, without '..'")
         rest = record.get("rest_frame")
         if rest is not None and (isinstance(rest, bool) or not isinstance(rest, (int, float))):
             raise GroomFileError(f"{where}: 'rest_frame' must be a number")
@@ -236,6 +240,12 @@ def _frame_files(value: Any, folder: str, where: str) -> list[str]:
     except GroomError as exc:
         raise GroomFileError(f"{where}: {exc}") from None
     return [os.path.abspath(p) for p in ordered]
+
+
+def _inside(folder: str, path: str) -> bool:
+    """Whether ``path`` lies inside ``folder`` (both made absolute and normalised; links are not followed)."""
+    folder, path = os.path.abspath(folder), os.path.abspath(path)
+    return os.path.commonpath([folder, path]) == folder and path != folder
 
 
 def _default_output(source: str, output_dir: str, output_format: str, strip_frame: bool = False) -> str:
@@ -460,7 +470,18 @@ def _quiet_extract_warnings():
 
 
 def _task_item(item: BatchItem, device: str) -> dict[str, Any]:
-    """Dask task: one static groom end to end, or the rest frame of an animated one."""
+    """Dask task: one static groom end to end, or the rest frame of an animated one. A groom the
+    library refuses (a ``GroomError``) comes back as ``{"kind": "refused", "error": line}``: an
+    ordinary outcome of a batch, which Dask would otherwise log with its traceback as a failed
+    computation."""
+    try:
+        return _run_item(item, device)
+    except GroomError as exc:
+        return {"kind": "refused", "error": _one_line(exc)}
+
+
+def _run_item(item: BatchItem, device: str) -> dict[str, Any]:
+    """One static groom end to end, or the rest frame of an animated one (see :func:`_task_item`)."""
     device = _worker_device(device)
     from .animated import decide_on_rest, is_animated
     from .extract import extract_clumps
@@ -811,7 +832,9 @@ def _drive(client, items: list[BatchItem], to_run: list[int], entries: list, man
             finish(work.item, "failed", error=f"its task was {future.status}")
         elif work.stage == "item":
             info = future.result()
-            if info["kind"] == "done":
+            if info["kind"] == "refused":
+                finish(work.item, "failed", error=info["error"])
+            elif info["kind"] == "done":
                 finish(work.item, "ok", info)
             else:
                 state.rest = future

@@ -23,10 +23,11 @@ _HELP = {
     "neighbours": "K nearest roots compared per curve",
     "samples": "arc-length samples per curve",
     "sample_start": "arc fraction skipped at the root when comparing trajectories, in [0, 1)",
-    "threshold": "relative trajectory distance (fraction of curve length) under which curves link",
+    "threshold": "relative trajectory distance (fraction of curve length) under which clumps merge; "
+                 "--max-member-distance often stops merges first, so larger clumps need both raised",
     "min_clump_size": "clumps with fewer curves are dissolved into the nearest larger clump",
-    "max_member_distance": "chaining guard: split clumps whose members stray further than this from "
-                           "the centroid trajectory (fraction of length); 0 = plain union-find",
+    "max_member_distance": "chaining guard: no merge whose clump's mean member distance to its centroid "
+                           "trajectory would pass this (fraction of length); 0 = plain union-find",
     "search_window": "pair distance: segments searched either side of the same arc length; 0 = all (exact)",
     "straightness_bias": "selection: weight preferring straighter guides",
     "length_bias": "selection: weight preferring longer guides",
@@ -399,7 +400,10 @@ def _run_batch(args: argparse.Namespace, bar: _Bar) -> int:
                         frames_per_task=args.frames_per_task, manifest=args.manifest, progress=progress)
     bar.say(summary.describe())
     for entry in summary.failed:
-        print(f"warp-clumps: failed: {entry['input']}: {entry.get('error', '')}", file=sys.stderr)
+        error = entry.get("error", "")
+        # most errors name the file themselves
+        where = "" if error.startswith(entry["input"]) else f"{entry['input']}: "
+        print(f"warp-clumps: failed: {where}{error}", file=sys.stderr)
     return summary.exit_code
 
 

@@ -28,6 +28,9 @@ def _as_array(value: Any, what: str) -> np.ndarray:
     return array
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _as_mapping(value: Any, what: str) -> Mapping[str, Any]:
     if value is None:
         return {}
@@ -46,9 +49,17 @@ def _as_attribute(name: str, value: Any, expected_len: int, kind: str) -> np.nda
             f"(one value per {'point' if kind == 'point' else 'curve'})"
         )
     if array.dtype.kind == "f" and expected_len:
-        bad_rows = np.flatnonzero(~np.isfinite(array.reshape(expected_len, -1)).all(axis=1))
+        rows = array.reshape(expected_len, -1)
+        bad_rows = np.flatnonzero(~np.isfinite(rows).all(axis=1))
         if bad_rows.size:
             raise GroomError(f"{kind} attribute '{name}' has a non-finite value at {kind} {int(bad_rows[0])}")
+        if array.dtype.itemsize > 4:
+            # attributes are computed on and written as float32
+            big = np.flatnonzero((np.abs(rows) > _FLOAT32_MAX).any(axis=1))
+            if big.size:
+                value = float(np.abs(rows[big[0]]).max())
+                raise GroomError(f"{kind} attribute '{name}' has a value of magnitude {value:.6g} at {kind} "
+                                 f"{int(big[0])}, beyond float32's range ({_FLOAT32_MAX:.6g})")
     if array.dtype.kind not in "biufU":
         raise GroomError(f"{kind} attribute '{name}' has unsupported dtype {array.dtype}; expected numbers or strings")
     return array
@@ -93,6 +104,12 @@ class Groom:
             raise GroomError(f"points have dtype {pts.dtype}; expected float32 numbers")
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise GroomError(f"points have shape {pts.shape}; expected [P, 3]")
+        if pts.dtype.kind == "f" and pts.dtype.itemsize > 4 and pts.size:
+            # checked before the cast, which would turn them into infinities (with a numpy warning)
+            big = np.flatnonzero((np.abs(pts) > _FLOAT32_MAX).any(axis=1))
+            if big.size:
+                raise GroomError(f"point {int(big[0])} ({pts[big[0]].tolist()}) lies beyond float32's range "
+                                 f"({_FLOAT32_MAX:.6g}); points are float32")
         pts = np.ascontiguousarray(pts, dtype=np.float32)
         counts = _as_array(curve_vertex_counts, "curve_vertex_counts")
         if counts.ndim != 1:

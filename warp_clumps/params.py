@@ -67,7 +67,9 @@ class ClumpParams:
         clump_count: Guide budget: exactly this many clumps (whenever the
             groom has enough curves), in place of the threshold cut. 0: off.
         curves_per_guide: Guide budget as curves per clump: ``round(C / M)``
-            clumps. 0: off. At most one of the two budgets may be set.
+            clumps (``C // M`` where rounding up would leave too few curves
+            for clumps of ``min_clump_size``). 0: off. At most one of the two
+            budgets may be set.
     """
 
     neighbours: int = 16
@@ -149,7 +151,12 @@ class ClumpParams:
         if self.clump_count:
             return min(self.clump_count, curve_count)
         if self.curves_per_guide:
-            return max(1, min(curve_count, int(round(curve_count / self.curves_per_guide))))
+            target = int(round(curve_count / self.curves_per_guide))
+            if target * self.min_clump_size > curve_count:
+                # rounded up past what clumps of min_clump_size can fill (3000 curves, 7 a guide and at
+                # least 7 a clump: 428, not 429)
+                target = curve_count // self.curves_per_guide
+            return max(1, min(curve_count, target))
         return None
 
     def replace(self, **changes: Any) -> "ClumpParams":

@@ -445,7 +445,8 @@ def read_ply(data: bytes, name: str) -> Groom:
     if (vertex is None or strand is None or not {"x", "y", "z"} <= set(vertex.dtype.names)
             or "nsegs" not in strand.dtype.names):
         raise GroomFileError(f"{name}: expected a 'vertex' element with x, y, z and a 'strand' element with nsegs")
-    points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float32)
+    # (Groom checks the values fit float32 before it casts them)
+    points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
     nsegs = np.asarray(strand["nsegs"])
     whole = np.isfinite(nsegs) & (nsegs == np.round(nsegs)) & (nsegs >= 0) & (nsegs < 2**31)
     if not whole.all():

@@ -128,12 +128,23 @@ def _read_prim(UsdGeom, cache, code, p):
         if array.dtype == object:
             array = np.asarray([str(v) for v in value])
         interp = pv.GetInterpolation()
+        element = max(int(pv.GetElementSize()), 1)
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying, UsdGeom.Tokens.uniform) and element > 1:
+            # elementSize values per point or curve, flattened
+            if array.ndim == 1 and array.size % element == 0:
+                array = array.reshape(-1, element)
         if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
             pa[name] = array
         elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
             ca[name] = array
         elif interp == UsdGeom.Tokens.constant:
             constants[name] = array.tolist() if array.ndim else array.item()
+        elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.uniform):
+            per = "point" if interp == UsdGeom.Tokens.vertex else "curve"
+            want = pts.shape[0] if interp == UsdGeom.Tokens.vertex else counts.size
+            raise StageError(f"prim {p.GetPath()}: primvar '{name}' ({interp}) has {len(array)} values; it needs one "
+                             f"per {per}, {want}")
+        # (varying values of cubic curves, one per segment end, do not map to points: left out)
     return world, counts, pa, ca, constants
 
 
