@@ -337,3 +337,15 @@ def test_an_upload_from_another_thread_waits_for_an_extraction_in_progress():
     got = uploads[0]
     for name in ("points", "roots", "curve_order", "curve_offsets"):
         np.testing.assert_array_equal(getattr(got, name).numpy(), getattr(want, name).numpy(), err_msg=name)
+
+
+def test_a_curve_far_from_the_rest_is_warned_of():
+    """One stray curve 1e8 units from 2k curves 28 units long makes the fixed-point step of the
+    position sums 0.05 units: the call says so (with the step and the remedy) instead of
+    returning coarse widths in silence; the groom without it gets no such warning."""
+    groom = wc.synthetic.head_hair(2000, seed=9).groom
+    assert not any("summed in steps" in w for w in wc.extract_clumps(groom).stats["warnings"])
+    stray = np.array([[1e8, 0, 0], [1e8, 0, 1], [1e8, 0, 2]], np.float32)
+    far = wc.Groom(np.concatenate([groom.points, stray]), np.append(groom.curve_vertex_counts, 3))
+    warnings = wc.extract_clumps(far).stats["warnings"]
+    assert any("positions are summed in steps of 0.0466 scene units" in w and "remove them" in w for w in warnings)

@@ -64,6 +64,8 @@ class Clustering:
     spacing: float = 0.0
     budget_met: bool = True
     rounds: dict | None = None
+    # the 95th-percentile curve length
+    long_length: float = 0.0
 
 
 @dataclass
@@ -79,6 +81,7 @@ class GroomTrajectories:
             :func:`~warp_clumps.neighbours.root_spacing`).
         sliced: The curves sliced at one arc step, ``samples - 1`` steps spanning the
             95th-percentile curve length, so slice j lies at the same arc length on every curve.
+        long_length: That 95th-percentile curve length.
         clump_graphs: The last call's first two clump graphs over these trajectories
             (:meth:`~warp_clumps.agglomerate.ClumpGraph.pooled`): a later call whose graphs have the
             same sizes reuses their buffers and replays their recorded loops. A call takes them
@@ -90,6 +93,7 @@ class GroomTrajectories:
     neighbour_index: wp.array
     spacing: float
     sliced: Resampled
+    long_length: float = 0.0
     clump_graphs: dict = field(default_factory=dict, repr=False, compare=False)
 
     def take_graphs(self) -> dict:
@@ -130,7 +134,7 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     step = long_length / (samples - 1) if dg.curve_count else 1.0
     local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
     sliced = resample(dg, samples, local_spacing, known_length=resampled.length)
-    kept = GroomTrajectories(resampled, found.index, spacing, sliced)
+    kept = GroomTrajectories(resampled, found.index, spacing, sliced, long_length)
     for other in [k for k in dg.derived if k[0] == "trajectories"]:
         del dg.derived[other]
     # recorded calls ran on the trajectories dropped: they go too (so only the last pair is kept)
@@ -195,4 +199,5 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     report(progress, "merge", 1.0)
     rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,
-                      threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds)
+                      threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds,
+                      long_length=trajectories.long_length)

@@ -34,6 +34,9 @@ _log = logging.getLogger(__name__)
 
 # threads of the reductions behind the member-distance statistics of device results
 _PARTIAL_SUMS = 16384
+# a fixed-point step of the position sums past this share of the curves' length is warned of (one
+# far stray curve by 2k head-hair curves: at 8e-4 1 % of the widths fall to 0, at 5e-4 none do)
+COARSE_SUMS = 4.0e-4
 
 
 @dataclass
@@ -184,6 +187,20 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
         warnings.append(f"clumping did little: mean clump size {stats['mean_clump_size']:.1f} curves is under "
                         f"2 x min_clump_size ({2 * params.min_clump_size}); {hint}")
     return warnings
+
+
+def _precision_warnings(dg: DeviceGroom, long_length: float) -> list[str]:
+    """Say when the fixed-point step of the position sums is coarse against the curves: a groom
+    whose extent is many times its curves' length (curves stray far from the rest) gets centroids,
+    widths and radii in steps too large for its clumps."""
+    quantum = 1.0 / dg.inv_quantum
+    if not long_length > 0.0 or quantum <= COARSE_SUMS * long_length:
+        return []
+    extent = 2.0**31 * quantum
+    return [f"positions are summed in steps of {quantum:.3g} scene units, {quantum / long_length:.2g} of the "
+            f"curves' length ({long_length:.3g}, 95th percentile): the groom reaches {extent:.3g} units from its "
+            f"bounding box's corner, far more than its curves, so clumps, widths and radii are coarse; curves far "
+            f"from the rest (stray or misplaced) do this: remove them, or clump the groom in parts"]
 
 
 def _mean_and_max(values: wp.array) -> wp.array:
@@ -468,6 +485,8 @@ class _QueuedResults:
                          rounds=dict(clustering.rounds))
         stats["warnings"] = _quality_warnings(dg.curve_count, clump_count, stats, params,
                                               clustering.budget_met if clustering is not None else True)
+        if clustering is not None:
+            stats["warnings"] += _precision_warnings(dg, clustering.long_length)
         for message in stats["warnings"]:
             _log.warning(message)
         colors = clump_colors(clump_count)
