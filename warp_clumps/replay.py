@@ -13,8 +13,8 @@ a later call with the same parameters makes the same reads with the same values:
    becomes a launch that counts the bytes in which the device's value differs from the kept one;
 3. that call and every later one replay the graph and read once: the results with the count.
 
-A count that is not zero (a groom whose points were changed in place) drops the recording and the
-call runs again as in 1, so a replayed call decides what a call run from the host decides. A call
+A count that is not zero (a kept value no longer holds) drops the recording and the call runs
+again as in 1, so a replayed call decides what a call run from the host decides. A call
 that cannot be recorded (a read or a library call the recording cannot take) is run from the
 host from then on. On the CPU, Warp's sort and scan run when called instead of being recorded:
 :func:`sort_pairs` and :func:`inclusive_scan` launch kernels there while a call is recorded.
