@@ -101,7 +101,7 @@ def test_npz_round_trip(tmp_path):
         np.testing.assert_array_equal(guides.curve_vertex_counts, result.guides.curve_vertex_counts)
         np.testing.assert_array_equal(data["guides:point:clumpwidth"], result.clump_width)
         np.testing.assert_array_equal(data["guides:curve:clumpradius"], result.clump_radius)
-        np.testing.assert_array_equal(data["guides:curve:Cd"], result.clump_color)
+        np.testing.assert_array_equal(data["guides:curve:displayColor"], result.clump_color)
 
 
 @pytest.mark.parametrize("payload, match", [
@@ -752,3 +752,34 @@ def test_values_past_float32_are_refused_before_the_cast():
         with pytest.raises(GroomError, match="curve attribute 'e' has a value of magnitude 1e\\+40 at curve 0"):
             Groom(points, [2, 2], curve_attributes={"e": np.array([[1e40, 0.0], [0.0, 0.0]])})
     assert Groom(points, [2, 2], point_attributes={"d": np.full(4, 3e38)}).point_attributes["d"].max() == 3e38
+
+
+def test_usd_keeps_wide_attributes_and_refuses_a_name_on_points_and_curves(tmp_path):
+    """An attribute of more than 4 values a curve is written as a primvar with ``elementSize``
+    and reads back as it was; a name that is both a point and a curve attribute (one primvar
+    namespace a prim) is refused, naming it, and no file is left; the npz writer's clump colour
+    (``displayColor``) leaves a groom's own vertex colour ``Cd`` as it was, through USD too."""
+    rng = np.random.default_rng(0)
+    points = rng.random((40, 3)).astype(np.float32)
+    wide = rng.random((10, 5)).astype(np.float32)
+    groom = Groom(points, np.full(10, 4, np.int32), point_attributes={"Cd": rng.random((40, 3)).astype(np.float32)},
+                  curve_attributes={"v5": wide, "ids6": np.arange(60).reshape(10, 6)})
+    result = extract_clumps(groom, min_clump_size=1)
+    write_usd(str(tmp_path / "wide.usda"), groom, result)
+    back = read_groom(str(tmp_path / "wide.usda"))
+    np.testing.assert_array_equal(back.curve_attributes["v5"], wide)
+    np.testing.assert_array_equal(back.curve_attributes["ids6"], np.arange(60).reshape(10, 6))
+    np.testing.assert_array_equal(back.point_attributes["Cd"], groom.point_attributes["Cd"])
+
+    write_npz(str(tmp_path / "step1.npz"), groom, result)
+    step1 = read_groom(str(tmp_path / "step1.npz"))
+    np.testing.assert_array_equal(step1.point_attributes["Cd"], groom.point_attributes["Cd"])
+    write_usd(str(tmp_path / "step2.usda"), step1, extract_clumps(step1, min_clump_size=1))
+    np.testing.assert_array_equal(read_groom(str(tmp_path / "step2.usda")).point_attributes["Cd"],
+                                  groom.point_attributes["Cd"])
+
+    clash = Groom(points, np.full(10, 4, np.int32), point_attributes={"foo": np.ones(40, np.float32)},
+                  curve_attributes={"foo": np.arange(10, dtype=np.float32)})
+    with pytest.raises(GroomError, match="attribute 'foo' is both a point and a curve attribute"):
+        write_usd(str(tmp_path / "clash.usda"), clash, extract_clumps(clash, min_clump_size=1))
+    assert sorted(os.listdir(tmp_path)) == ["step1.npz", "step2.usda", "wide.usda"]

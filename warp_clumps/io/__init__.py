@@ -127,9 +127,11 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
 
     The groom in the layout :func:`read_groom` reads (``points``, ``curve_vertex_counts``,
     ``point:NAME``, ``curve:NAME``); with a result, the curve arrays ``clumpid``, ``guideid``,
-    ``guide``, ``guide_curve_index`` and ``Cd``, and the guides in the same layout under
+    ``guide``, ``guide_curve_index`` and the clump colour ``displayColor`` (USD's name, so a
+    groom's own vertex colour ``Cd`` keeps its name), and the guides in the same layout under
     ``guides:`` (``guides:points``, ``guides:curve_vertex_counts``, ``guides:point:clumpwidth``,
-    ``guides:curve:clumpradius``, ``guides:curve:Cd``, ...). Reading the file back gives the groom.
+    ``guides:curve:clumpradius``, ``guides:curve:displayColor``, ...). Reading the file back gives
+    the groom.
     """
     path = os.fspath(path)
     if result is not None:
@@ -145,14 +147,14 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
         arrays["curve:guideid"] = result.guideid
         arrays["curve:guide"] = result.is_guide.astype(np.int32)
         arrays["curve:guide_curve_index"] = result.clumpid
-        arrays["curve:Cd"] = result.clump_color[result.clumpid]
+        arrays["curve:displayColor"] = result.clump_color[result.clumpid]
         # the guides, one curve per clump in clump order, in the same layout under "guides:"
         guides = result.guides
         arrays["guides:points"] = guides.points
         arrays["guides:curve_vertex_counts"] = guides.curve_vertex_counts
         arrays.update({f"guides:point:{k}": v for k, v in guides.point_attributes.items()})
         arrays.update({f"guides:curve:{k}": v for k, v in guides.curve_attributes.items()})
-        arrays["guides:curve:Cd"] = result.clump_color
+        arrays["guides:curve:displayColor"] = result.clump_color
     for name in arrays:
         try:
             name.encode("utf-8")

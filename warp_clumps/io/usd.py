@@ -272,14 +272,17 @@ def _vt_array(values: np.ndarray):
         return Sdf.ValueTypeNames.Float3Array, Vt.Vec3fArray.FromNumpy(flat)
     if width == 4:
         return Sdf.ValueTypeNames.Float4Array, Vt.Vec4fArray.FromNumpy(flat)
-    return None, None  # no USD array type for this shape: the attribute is not written
+    # no USD vector type this wide: a float primvar of ``width`` values an element (elementSize)
+    return Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(flat).reshape(-1))
 
 
 def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> None:
     _, _, _, UsdGeom, _ = _pxr()
     type_name, value = _vt_array(values)
-    if type_name is None:
-        return
+    values = np.asarray(values)
+    element = int(np.prod(values.shape[1:])) if values.ndim > 1 and values.dtype.kind in "fiu" else 1
+    if element in (2, 3, 4):
+        element = 1  # a vector type holds them
     if name == "displayColor" and type_name == _pxr()[1].ValueTypeNames.Float3Array:
         type_name = _pxr()[1].ValueTypeNames.Color3fArray
     api = UsdGeom.PrimvarsAPI(curves.GetPrim())
@@ -288,7 +291,7 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
         # a primvar of that name and another type (float ids read from a file, a groom attribute
         # that a result replaces): the new values replace it whole
         api.RemovePrimvar(name)
-    pv = api.CreatePrimvar(name, type_name, interpolation)
+    pv = api.CreatePrimvar(name, type_name, interpolation, element if element > 1 else -1)
     pv.Set(value)
 
 
@@ -316,6 +319,10 @@ def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | 
             _set_primvar(curves, name, values, UsdGeom.Tokens.vertex)
     for name, values in groom.curve_attributes.items():
         if name not in skip:
+            if name in groom.point_attributes:
+                # one primvar namespace a prim: the second would replace the first
+                raise GroomError(f"attribute '{name}' is both a point and a curve attribute; a USD prim has one "
+                                 f"primvar of a name: rename one of them before writing")
             _set_primvar(curves, name, values, UsdGeom.Tokens.uniform)
     return curves
 
