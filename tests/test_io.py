@@ -783,3 +783,18 @@ def test_usd_keeps_wide_attributes_and_refuses_a_name_on_points_and_curves(tmp_p
     with pytest.raises(GroomError, match="attribute 'foo' is both a point and a curve attribute"):
         write_usd(str(tmp_path / "clash.usda"), clash, extract_clumps(clash, min_clump_size=1))
     assert sorted(os.listdir(tmp_path)) == ["step1.npz", "step2.usda", "wide.usda"]
+
+
+def test_usdz_packages_read_and_time_codes_must_be_finite(tmp_path):
+    """A ``.usdz`` package reads as the layer inside it; a time code that is not finite is
+    refused, naming it, before the stage opens."""
+    from pxr import Usd, UsdUtils
+
+    groom = synthetic.head_hair(40, seed=0).groom
+    write_usd(str(tmp_path / "g.usdc"), groom, extract_clumps(groom, min_clump_size=1))
+    assert UsdUtils.CreateNewUsdzPackage(str(tmp_path / "g.usdc"), str(tmp_path / "g.usdz"))
+    assert Usd.Stage.Open(str(tmp_path / "g.usdz"))
+    np.testing.assert_array_equal(read_groom(str(tmp_path / "g.usdz")).points, groom.points)
+    for bad in (float("nan"), float("inf"), "soon"):
+        with pytest.raises(GroomFileError, match="is not a finite time code"):
+            read_groom(str(tmp_path / "g.usdz"), time=bad)

@@ -150,7 +150,8 @@ def time_codes(path: str | os.PathLike, *, prim: str | None = None) -> list[floa
 
 def is_animated(path: str | os.PathLike, *, prim: str | None = None) -> bool:
     """True for a USD file whose curve points have more than one time sample."""
-    return os.fspath(path).lower().endswith((".usd", ".usda", ".usdc")) and len(time_codes(path, prim=prim)) > 1
+    usd = os.fspath(path).lower().endswith((".usd", ".usda", ".usdc", ".usdz"))
+    return usd and len(time_codes(path, prim=prim)) > 1
 
 
 def frame_file_times(paths: Sequence[str | os.PathLike]) -> dict[float, str]:

@@ -271,7 +271,7 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         output = args.output
         if not output.lower().endswith((".usd", ".usda", ".usdc", ".npz")):
             raise GroomError(f"{output}: the output must end in .usd, .usda, .usdc or .npz")
-        usd_input = args.input.lower().endswith((".usd", ".usda", ".usdc"))
+        usd_input = args.input.lower().endswith((".usd", ".usda", ".usdc", ".usdz"))
         if not usd_input and (args.prim is not None or args.time is not None):
             raise GroomError(f"{args.input}: --prim and --time apply to USD input only")
         preview = args.preview

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -84,8 +85,8 @@ def _read_npz(path: str) -> Groom:
 def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float | None = None) -> Groom:
     """Read a groom from a file, by its extension.
 
-    Formats: USD (``.usd``, ``.usda``, ``.usdc``; ``prim`` and ``time``
-    apply), cyHair ``.hair``, USC-HairSalon ``.data``, CT2Hair ``.bin``,
+    Formats: USD (``.usd``, ``.usda``, ``.usdc``, and ``.usdz`` packages to read; ``prim`` and
+    ``time`` apply), cyHair ``.hair``, USC-HairSalon ``.data``, CT2Hair ``.bin``,
     TressFX ``.tfx``, hairutil's PLY strands ``.ply``, and ``.npz`` in the
     library's own layout (``points``, ``curve_vertex_counts``,
     ``point:NAME``, ``curve:NAME``).
@@ -100,13 +101,20 @@ def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float 
         raise GroomFileError(f"{path}: is a folder, not a groom file")
     if not os.path.isfile(path):
         raise GroomFileError(f"{path}: no such file")
-    if ext in (".usd", ".usda", ".usdc"):
+    if time is not None:
+        try:
+            finite = math.isfinite(float(time))
+        except (TypeError, ValueError):
+            finite = False
+        if not finite:
+            raise GroomFileError(f"{path}: time {time!r} is not a finite time code")
+    if ext in (".usd", ".usda", ".usdc", ".usdz"):
         return read_usd(path, prim=prim, time=time)
     if ext == ".npz":
         return _read_npz(path)
     if ext not in READERS:
         raise GroomFileError(f"{path}: unknown groom format '{ext}'; expected one of "
-                             f".usd .usda .usdc .npz {' '.join(READERS)}")
+                             f".usd .usda .usdc .usdz .npz {' '.join(READERS)}")
     size = os.path.getsize(path)
     if size > _MAX_FILE_BYTES:
         raise GroomFileError(f"{path}: {size} bytes is larger than the {_MAX_FILE_BYTES}-byte limit")
