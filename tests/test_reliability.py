@@ -26,7 +26,7 @@ EXAMPLES = int(os.environ.get("WARP_CLUMPS_PROPERTY_EXAMPLES", "40"))
     (np.zeros((4, 3), np.float32), [5, -1], "curve 1 has -1 vertices"),
     (np.zeros((4, 2), np.float32), [4], r"shape \(4, 2\)"),
     (np.zeros((4, 3), np.float32), [[4]], "curve_vertex_counts has shape"),
-    (np.zeros((4, 3), np.float32), np.array([2.5, 1.5]), "dtype float64; expected integers"),
+    (np.zeros((4, 3), np.float32), np.array([2.5, 1.5]), "curve 0 has 2.5 vertices; a vertex count is a whole number"),
     (np.array([["a", "b", "c"]]), [1], "dtype <U1"),
     (np.zeros((0, 3), np.float32), [], "no curves"),
 ])

@@ -115,8 +115,12 @@ class Groom:
         if counts.ndim != 1:
             raise GroomError(f"curve_vertex_counts has shape {counts.shape}; expected [C]")
         if counts.size and counts.dtype.kind not in "iu":
-            if counts.dtype.kind != "f" or not np.all(np.isfinite(counts)) or not np.all(counts == np.round(counts)):
+            if counts.dtype.kind != "f":
                 raise GroomError(f"curve_vertex_counts has dtype {counts.dtype}; expected integers")
+            whole = np.isfinite(counts) & (counts == np.round(counts))
+            if not whole.all():
+                bad = int(np.flatnonzero(~whole)[0])
+                raise GroomError(f"curve {bad} has {float(counts[bad])!r} vertices; a vertex count is a whole number")
         if counts.size == 0:
             raise GroomError("the groom has no curves (curve_vertex_counts is empty)")
         # compared in their own dtype before any cast, so no count wraps or overflows a sum:
