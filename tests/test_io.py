@@ -798,3 +798,18 @@ def test_usdz_packages_read_and_time_codes_must_be_finite(tmp_path):
     for bad in (float("nan"), float("inf"), "soon"):
         with pytest.raises(GroomFileError, match="is not a finite time code"):
             read_groom(str(tmp_path / "g.usdz"), time=bad)
+
+
+def test_attributes_added_after_reading_usd_are_written_on_its_prims(tmp_path):
+    """A groom read from USD and given new attributes in memory keeps them on the copied source
+    prims (each prim its share of the curves and points), beside the source's own primvars."""
+    groom = synthetic.head_hair(60, seed=1).groom
+    write_usd(str(tmp_path / "src.usda"), groom, extract_clumps(groom, min_clump_size=1))
+    read = read_groom(str(tmp_path / "src.usda"))
+    read.curve_attributes["newattr"] = np.arange(read.curve_count, dtype=np.float32)
+    read.point_attributes["pnew"] = np.arange(read.point_count, dtype=np.int32)
+    write_usd(str(tmp_path / "out.usda"), read, extract_clumps(read, min_clump_size=1))
+    back = read_groom(str(tmp_path / "out.usda"))
+    np.testing.assert_array_equal(back.curve_attributes["newattr"], read.curve_attributes["newattr"])
+    np.testing.assert_array_equal(back.point_attributes["pnew"], read.point_attributes["pnew"])
+    np.testing.assert_array_equal(back.points, read.points)

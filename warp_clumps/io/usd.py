@@ -327,6 +327,25 @@ def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | 
     return curves
 
 
+def _added_primvars(curves, groom: Groom, info: dict) -> None:
+    """The groom's attributes that a prim copied from the source stage lacks (added in memory after
+    reading), on that prim's share of the curves and points; the source's own primvars stay as
+    the source wrote them."""
+    _, _, _, UsdGeom, _ = _pxr()
+    api = UsdGeom.PrimvarsAPI(curves.GetPrim())
+    c0, c1 = info["curve_start"], info["curve_start"] + info["curve_count"]
+    p0, p1 = info["point_start"], info["point_start"] + info["point_count"]
+    for name, values in groom.point_attributes.items():
+        if name != "width" and not api.HasPrimvar(name):
+            _set_primvar(curves, name, values[p0:p1], UsdGeom.Tokens.vertex)
+    for name, values in groom.curve_attributes.items():
+        if not api.HasPrimvar(name):
+            if name in groom.point_attributes:
+                raise GroomError(f"attribute '{name}' is both a point and a curve attribute; a USD prim has one "
+                                 f"primvar of a name: rename one of them before writing")
+            _set_primvar(curves, name, values[c0:c1], UsdGeom.Tokens.uniform)
+
+
 def _result_primvars(curves, result, start: int, stop: int) -> None:
     _, _, _, UsdGeom, _ = _pxr()
     clump = result.clumpid[start:stop]
@@ -373,7 +392,8 @@ def write_usd(path: str, groom: Groom, result) -> None:
     ``warp_clumps:role = "guides"`` (which :func:`read_usd` skips). When the
     groom was read from USD, the source stage is copied whole (prim paths,
     transforms, up axis and units kept) and the primvars are added to its
-    curve prims; a default prim (the curves' root prim), ``upAxis`` and
+    curve prims, with the groom's attributes that they lack (added after
+    reading; the source's own primvars stay as it wrote them); a default prim (the curves' root prim), ``upAxis`` and
     ``metersPerUnit`` are added where the source lacks them. Otherwise a new
     stage is made, with all three. The file is written beside the target and renamed over it,
     so a failure leaves no partial file and the input is never touched.
@@ -406,6 +426,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
             stage = Usd.Stage.Open(temp)
             for info in meta["prims"]:
                 curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
+                _added_primvars(curves, groom, info)
                 _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
             default = stage.GetDefaultPrim()
             if not default:  # a stage without a default prim fails validation: name the curves' root prim
