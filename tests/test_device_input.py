@@ -551,3 +551,25 @@ def test_recosts_listed_or_inline_give_the_same_results(monkeypatch, read_edge_c
         got = wc.extract_clumps(g, **kwargs)
         assert got.clump_count > 10
         assert_same_result(got, want)
+
+
+def test_parameter_sets_of_two_sample_starts_used_in_turn_both_replay(cuda_read_path):
+    """Two parameter sets that differ in ``sample_start``, used in turn on one resident groom, each
+    keep the first clump graph's edges for their own ``sample_start`` (``FIRST_EDGES_KEPT``), so
+    both record and replay (one read, one graph launch) from their second call on, with the
+    results of a host groom; a third ``sample_start`` takes the oldest one's place."""
+    g = synthetic.head_hair(1500, seed=2).groom
+    resident = wc.upload_groom(g)
+    sets = [{}, {"sample_start": 0.5}]
+    want = [wc.extract_clumps(g, **options) for options in sets]
+    for call in range(6):
+        with count_device_work() as work:
+            got = wc.extract_clumps(resident, **sets[call % 2])
+        assert_same_result(got, want[call % 2])
+        if call >= 2:
+            assert (work.reads, work.graph_launches) == (1, 1), (call, work.read_sites)
+    third = {"sample_start": 0.25}
+    assert_same_result(wc.extract_clumps(resident, **third), wc.extract_clumps(g, **third))
+    graph = next(graph for trajectories in resident.derived.values() if hasattr(trajectories, "clump_graphs")
+                 for graph in trajectories.clump_graphs.values() if graph.first_edges)
+    assert sorted(graph.first_edges) == [0.25, 0.5]

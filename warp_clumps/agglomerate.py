@@ -501,7 +501,8 @@ class ClumpGraph:
         self.pair_table = pair_table
         # the captured loops over these buffers, by the settings baked into their launches
         self.recorded: dict = {}
-        self.first_edges: FirstEdges | None = None
+        # by sample_start, the last FIRST_EDGES_KEPT (parameter sets used in turn keep theirs)
+        self.first_edges: dict[float, FirstEdges] = {}
         # pooled for later calls (pooled() says so): what it makes must not be made in a recording
         self.kept_for_later = False
         self.reset(label, neighbour_index, sliced, curve_length, sample_start, window, nearest_only, core,
@@ -645,8 +646,8 @@ class ClumpGraph:
         self.edge_bound = 0
         self.edge_threads = 0
         c, k = neighbour_index.shape
-        kept = self.first_edges if singletons and nearest_only else None
-        if kept is not None and kept.sample_start == self.sample_start and kept.slots == c * k:
+        kept = self.first_edges.get(self.sample_start) if singletons and nearest_only else None
+        if kept is not None and kept.slots == c * k:
             self._restore_first_edges(kept)
             return
         keys = self.keys[: c * k]
@@ -654,7 +655,10 @@ class ClumpGraph:
         self._rebuild_edges(c * k)
         if singletons and nearest_only:
             replay.refuse_while_recording("the first clump graph's kept edges")
-            self.first_edges = FirstEdges.of(self, c * k)
+            self.first_edges.pop(self.sample_start, None)
+            while len(self.first_edges) >= FIRST_EDGES_KEPT:
+                del self.first_edges[next(iter(self.first_edges))]
+            self.first_edges[self.sample_start] = FirstEdges.of(self, c * k)
 
     def _restore_first_edges(self, kept: FirstEdges) -> None:
         """The state :meth:`_rebuild_edges` leaves on a graph of single curves costed slice to
@@ -1254,6 +1258,8 @@ class ClumpGraph:
 _RECORDED_KEPT = 8
 # clump graphs of one role (the first, the second) a groom's trajectories keep, by their sizes
 POOLED_PER_ROLE = 2
+# first edges a pooled graph keeps, by sample_start (16 bytes a root-neighbour pair each)
+FIRST_EDGES_KEPT = 2
 
 # every threshold rung from k_low up, quantised, per device (a threshold's rungs are a prefix)
 _RUNG_TABLES: dict = {}

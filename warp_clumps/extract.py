@@ -317,7 +317,8 @@ def _recording_buffers(dg: DeviceGroom) -> list:
     kept = _kept_trajectories(dg)
     graphs = [graph for trajectories in kept for graph in trajectories.clump_graphs.values()]
     # with what a later call may swap out of a graph: its pair table, edge buffers and first edges
-    return kept + graphs + [(graph.pair_table, graph.edge_buffers, graph.first_edges, graph.core) for graph in graphs]
+    return kept + graphs + [(graph.pair_table, graph.edge_buffers, tuple(graph.first_edges.values()), graph.core)
+                            for graph in graphs]
 
 
 def _kept_trajectories(dg: DeviceGroom) -> list:

@@ -109,6 +109,8 @@ class ClumpParams:
             if value < low or too_high:
                 bound = f">= {low}" if high is None else f"in [{low}, {high}{')' if open_high else ']'}"
                 raise GroomError(f"parameter {name}={value} must be {bound}")
+            # one type whatever was passed: 1 and 1.0 are one parameter set, reported alike
+            object.__setattr__(self, name, float(value))
 
         integer("neighbours", 1, 256)
         integer("samples", 2, 1024)
