@@ -106,7 +106,8 @@ class Groom:
             raise GroomError(f"points have shape {pts.shape}; expected [P, 3]")
         if pts.dtype.kind == "f" and pts.dtype.itemsize > 4 and pts.size:
             # checked before the cast, which would turn them into infinities (with a numpy warning)
-            big = np.flatnonzero((np.abs(pts) > _FLOAT32_MAX).any(axis=1))
+            with np.errstate(invalid="ignore"):
+                big = np.flatnonzero((np.isfinite(pts) & (np.abs(pts) > _FLOAT32_MAX)).any(axis=1))
             if big.size:
                 raise GroomError(f"point {int(big[0])} ({pts[big[0]].tolist()}) lies beyond float32's range "
                                  f"({_FLOAT32_MAX:.6g}); points are float32")
