@@ -418,6 +418,38 @@ def carry_costs(
 
 
 @wp.func
+def clump_pair_cost(
+    a: int,
+    b: int,
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+) -> float:
+    """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
+    d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+    if ward != 0:
+        na = float(size[a])
+        nb = float(size[b])
+        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+    return d
+
+
+@wp.func
+def keep_lowest_key(d: float, e: int, lowest: wp.array(dtype=wp.int64)):
+    """Fold edge ``e`` of cost ``d`` into the cheapest key. An edge whose key is not under the
+    value read cannot be the least (the value only falls, and a stale read is larger): most edges
+    skip the atomic that all would queue on."""
+    key = pack_edge_key(d, e)
+    if key < lowest[0]:
+        wp.atomic_min(lowest, 0, key)
+
+
+@wp.func
 def edge_costs_at(
     e: int,
     edge_u: wp.array(dtype=wp.int32),
@@ -443,20 +475,11 @@ def edge_costs_at(
     if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
         return
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
-        if ward != 0:
-            na = float(size[a])
-            nb = float(size[b])
-            d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
-        cost[e] = d
+        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward, full_extent)
     # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
     # contend for this one atomic in each of them
     if small_below == 0:
-        key = pack_edge_key(cost[e], e)
-        # an edge whose key is not under the value read cannot be the least (the value only
-        # falls, and a stale read is larger): most edges skip the atomic that all would queue on
-        if key < lowest[0]:
-            wp.atomic_min(lowest, 0, key)
+        keep_lowest_key(cost[e], e, lowest)
 
 
 @wp.kernel
@@ -1344,9 +1367,7 @@ def drop_duplicates_and_list_at(
         recost_list[wp.atomic_add(counts, 3, 1)] = e
     elif small_below == 0:
         # the edges costed in the list launch add their own keys there
-        key = pack_edge_key(cost[e], e)
-        if key < lowest[0]:
-            wp.atomic_min(lowest, 0, key)
+        keep_lowest_key(cost[e], e, lowest)
 
 
 @wp.kernel
@@ -1400,18 +1421,11 @@ def cost_listed_edge(
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
-    a = edge_u[e]
-    b = edge_v[e]
-    d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
-    if ward != 0:
-        na = float(size[a])
-        nb = float(size[b])
-        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward,
+                        full_extent)
     cost[e] = d
     if small_below == 0:
-        key = pack_edge_key(d, e)
-        if key < lowest[0]:
-            wp.atomic_min(lowest, 0, key)
+        keep_lowest_key(d, e, lowest)
 
 
 @wp.kernel
