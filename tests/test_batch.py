@@ -134,10 +134,22 @@ def test_a_corrupt_item_is_reported_while_the_rest_land(client, grooms, tmp_path
     err = capsys.readouterr().err
     assert "[6/6]" in err and "6 items: 4 ok, 2 failed, 0 skipped" in err
     assert "failed: " + str(source / "bad_header.hair") in err
-    # one line an item: the path once, no worker's traceback for an input the library refused
+    # one line an item: the path once
     assert f"{source / 'bad_header.hair'}: {source / 'bad_header.hair'}" not in err
-    assert "Traceback" not in err and "Compute Failed" not in err
     assert len(glob.glob(str(tmp_path / "cli" / "groom_*.npz"))) == 4
+
+
+def test_a_refused_item_comes_back_as_a_result_not_a_failed_task(tmp_path):
+    """A groom the library refuses is an ordinary outcome of a batch: the task returns its one
+    line (Dask would log a raised error with its traceback from the worker, past ``-q``)."""
+    from warp_clumps import batch
+
+    bad = tmp_path / "bad_header.hair"
+    bad.write_bytes(b"HAIR" + b"\xff" * 20)
+    item = collect_items([str(bad)], tmp_path / "out")[0]
+    outcome = batch._task_item(item, "cpu")
+    assert outcome["kind"] == "refused" and outcome["error"].startswith(f"{bad}: byte ")
+    assert "\n" not in outcome["error"] and not (tmp_path / "out").exists()
 
 
 class DieWhileCommitting(distributed.WorkerPlugin):
