@@ -445,6 +445,75 @@ def test_a_frame_with_other_vertex_counts_is_named(animated_groom, tmp_path):
         animated.decide_on_rest(path, rest_frame=40)
 
 
+def test_animated_output_keeps_write_usds_promises(animated_groom, tmp_path):
+    """extract_animated's output: the guides prim tagged (a later read gives the hair alone), not
+    nested under a gprim, the stage's units and default prim added; its input never replaced, and
+    a bad output refused before any frame is computed."""
+    from pxr import Usd, UsdGeom, Vt
+
+    groom, _ = animated_groom
+    path = tmp_path / "bare.usda"  # no default prim, no up axis or units, the curves at the root
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    for f in range(1, 4):
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(frame_points(groom, f).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+    before = sha256(path)
+    with pytest.raises(wc.GroomFileError, match="never replaced"):
+        animated.extract_animated(path, path)
+    assert sha256(path) == before
+    calls = []
+    with pytest.raises(wc.GroomFileError, match=r"must end in \.usd"):
+        animated.extract_animated(path, tmp_path / "out.txt", progress=lambda *a: calls.append(a))
+    assert calls == []
+    out = tmp_path / "out.usda"
+    decision, _ = animated.extract_animated(path, out)
+    written = Usd.Stage.Open(str(out))
+    assert written.GetDefaultPrim().GetPath() == "/hair"
+    assert written.HasAuthoredMetadata("upAxis") and written.HasAuthoredMetadata("metersPerUnit")
+    assert written.GetPrimAtPath("/guides").IsA(UsdGeom.BasisCurves)
+    assert not written.GetPrimAtPath("/hair/guides")
+    assert wc.read_groom(out, time=2).curve_count == groom.curve_count
+    assert wc.read_groom(out, prim="/guides", time=2).curve_count == decision.result.clump_count
+    del written
+    # the output read again is the same groom: running on it again gives the same clumps
+    again, _ = animated.extract_animated(out, tmp_path / "again.usda")
+    np.testing.assert_array_equal(again.result.clumpid, decision.result.clumpid)
+
+
+def test_a_refused_frame_in_a_batch_is_one_line(client, animated_groom, tmp_path):
+    """A frame the library refuses (a curve count that changes at frame 3) fails its item with one
+    line; its task returns the line (a raised error would be logged by the worker with its
+    traceback, past ``-q``), and the write task passes it on."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from warp_clumps import batch
+
+    groom, _ = animated_groom
+    path = tmp_path / "topo.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+    small = groom.subset(np.arange(groom.curve_count - 1))
+    for f in range(1, 5):
+        g = small if f == 3 else groom
+        points = frame_points(groom, f)[: g.point_count].astype(np.float32)
+        curves.GetCurveVertexCountsAttr().Set(Vt.IntArray.FromNumpy(g.curve_vertex_counts), f)
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(points), f)
+    stage.GetRootLayer().Save()
+    summary = run_batch([str(path)], tmp_path / "out", client=client, frames_per_task=2)
+    (entry,) = summary.entries
+    assert entry["status"] == "failed" and "\n" not in entry["error"] and "frame 3" in entry["error"], entry
+    assert not (tmp_path / "out" / "topo.usd").exists()
+    rest = {"decision": animated.decide_on_rest(path)}
+    outcome = batch._task_frames(rest, [3.0], "cpu")
+    assert outcome["kind"] == "refused" and "frame 3" in outcome["error"] and "\n" not in outcome["error"]
+    item = collect_items([str(path)], tmp_path / "out")[0]
+    assert batch._task_write_animated(item, rest, batch._task_frames(rest, [1.0], "cpu"), outcome) == outcome
+
+
 def test_item_warnings_go_into_the_manifest_named_by_input(client, grooms, tmp_path, caplog):
     """A guide budget finer than the groom allows warns; the batch records the warning in the item's
     manifest entry and logs it with the item's input (workers log none of their own)."""

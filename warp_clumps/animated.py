@@ -361,6 +361,23 @@ def frames_chunk(decision: RestDecision, times: Sequence[float], *, device: str 
     return out
 
 
+def check_animated_output(path: str | os.PathLike, decision: RestDecision | None = None,
+                          sources: Sequence[str] = ()) -> str:
+    """Raise GroomFileError unless ``path`` can be an animated groom's output: a USD file in an
+    existing folder that is none of the groom's input files (``decision``'s, or ``sources``).
+    Returns the partial file's path beside it. Called before any frame is computed, so a bad
+    output fails at once."""
+    from .io.usd import check_usd_output, refuse_sources
+
+    path = os.fspath(path)
+    temp = check_usd_output(path, "an animated groom is written as USD: the output")
+    inputs = list(sources)
+    if decision is not None:
+        inputs += [decision.source, *(decision.frame_files or {}).values()]
+    refuse_sources(path, [os.fspath(p) for p in inputs])
+    return temp
+
+
 def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: Sequence[FrameGuides]) -> None:
     """Write the animated groom with its clumps, and time-sampled guides beside it.
 
@@ -379,36 +396,31 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
     """
     from pxr import Sdf, Usd, UsdGeom, Vt
 
-    from .io.usd import _define_curves, _result_primvars, _set_primvar
+    from .io.usd import (
+        _INPUT_CURVE_RESULTS,
+        _define_curves,
+        _result_primvars,
+        free_guides_path,
+        mark_guides,
+        prepare_copied_stage,
+    )
 
     path = os.fspath(path)
+    temp = check_animated_output(path, decision)
     result = decision.result
     guide_point_count = result.guides.point_count
     for f in frames:
         if f.points.shape != (guide_point_count, 3) or f.clump_radius.shape != (result.clump_count,):
             raise GroomError(f"frame {f.time:g} has {f.points.shape[0]} guide points and {f.clump_radius.shape[0]} "
                              f"radii; the rest frame has {guide_point_count} and {result.clump_count}")
-    directory, base = os.path.split(os.path.abspath(path))
-    stem, ext = os.path.splitext(base)
-    if ext.lower() not in (".usd", ".usda", ".usdc"):
-        raise GroomFileError(f"{path}: an animated groom is written as USD: "
-                             f"the output must end in .usd, .usda or .usdc")
-    if not os.path.isdir(directory):
-        raise GroomFileError(f"{path}: the folder {directory} does not exist")
-    temp = os.path.join(directory, f".{stem}.{os.getpid()}.partial{ext}")
     try:
         _open_stage(decision.source).Flatten().Export(temp)
         stage = Usd.Stage.Open(temp)
         for info in decision.metadata["prims"]:
             curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
             _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
-        default = stage.GetDefaultPrim()
-        parent = str(default.GetPath()) if default else ""
-        guides_path = f"{parent}/guides"
-        n = 1
-        while stage.GetPrimAtPath(guides_path):
-            guides_path = f"{parent}/guides{n}"
-            n += 1
+        parent = prepare_copied_stage(stage, decision.metadata)
+        guides_path = free_guides_path(stage, parent)
         parent_prim = stage.GetPrimAtPath(parent) if parent else None
 
         def world_to_local(code) -> np.ndarray | None:
@@ -418,8 +430,9 @@ def write_animated_usd(path: str | os.PathLike, decision: RestDecision, frames: 
             return np.asarray(matrix.GetInverse(), dtype=np.float64)
 
         rest_code = Usd.TimeCode(decision.rest_time)
-        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local(rest_code))
-        _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
+        guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local(rest_code),
+                                    skip=_INPUT_CURVE_RESULTS)
+        mark_guides(guide_prim, result)
         points_attr = guide_prim.GetPointsAttr()
         extent_attr = guide_prim.GetExtentAttr()
         primvars = UsdGeom.PrimvarsAPI(guide_prim.GetPrim())
@@ -480,6 +493,8 @@ def extract_animated(path: str | os.PathLike | None, output: str | os.PathLike |
         GroomFileError: Unreadable file, or a frame whose counts differ from the rest frame's.
         GroomError: Bad parameters.
     """
+    if output is not None:
+        check_animated_output(output, sources=[path] if path is not None else list(frames or ()))
     decision = decide_on_rest(path, frames=frames, params=params, rest_frame=rest_frame, prim=prim, device=device,
                               clump_ids=clump_ids, progress=progress)
     frames: list[FrameGuides] = []

@@ -520,16 +520,32 @@ def _run_item(item: BatchItem, device: str) -> dict[str, Any]:
     return out
 
 
-def _task_frames(rest: dict[str, Any], times: Sequence[float], device: str) -> list:
-    """Dask task: guides, widths and radii of a chunk of frames of an animated groom."""
+def _task_frames(rest: dict[str, Any], times: Sequence[float], device: str) -> list | dict[str, Any]:
+    """Dask task: guides, widths and radii of a chunk of frames of an animated groom. A frame the
+    library refuses comes back as ``{"kind": "refused", "error": line}`` (see :func:`_task_item`),
+    which the write task passes on."""
     device = _worker_device(device)
     from .animated import frames_chunk
 
-    return frames_chunk(rest["decision"], times, device=device)
+    try:
+        return frames_chunk(rest["decision"], times, device=device)
+    except GroomError as exc:
+        return {"kind": "refused", "error": _one_line(exc)}
 
 
-def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list) -> dict[str, Any]:
-    """Dask task: write an animated groom's output from its rest decision and every frame chunk."""
+def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list | dict[str, Any]) -> dict[str, Any]:
+    """Dask task: write an animated groom's output from its rest decision and every frame chunk
+    (or pass on the first chunk's refusal, or the writer's)."""
+    for chunk in chunks:
+        if isinstance(chunk, dict):
+            return chunk
+    try:
+        return _write_animated(item, rest, chunks)
+    except GroomError as exc:
+        return {"kind": "refused", "error": _one_line(exc)}
+
+
+def _write_animated(item: BatchItem, rest: dict[str, Any], chunks: Sequence[list]) -> dict[str, Any]:
     from .animated import write_animated_usd
 
     started = time.perf_counter()
@@ -859,6 +875,10 @@ def _drive(client, items: list[BatchItem], to_run: list[int], entries: list, man
                 queue.appendleft(_Work(work.item, "write", _task_write_animated,
                                        (items[work.item], state.rest, *state.chunks)))
         elif work.stage == "write":
-            finish(work.item, "ok", future.result())
+            info = future.result()
+            if info["kind"] == "refused":
+                finish(work.item, "failed", error=info["error"])
+            else:
+                finish(work.item, "ok", info)
         fill()
     return entries

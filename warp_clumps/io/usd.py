@@ -375,9 +375,69 @@ def check_result(groom: Groom, result) -> None:
 
 def refuse_source(path: str, groom: Groom) -> None:
     """Raise GroomFileError if ``path`` is the file ``groom`` was read from: it is never replaced."""
-    source = groom.metadata.get("source")
-    if isinstance(source, str) and os.path.exists(source) and os.path.exists(path) and os.path.samefile(path, source):
-        raise GroomFileError(f"{path}: is the file the groom was read from; the input is never replaced")
+    refuse_sources(path, [groom.metadata.get("source")])
+
+
+def refuse_sources(path: str, sources) -> None:
+    """Raise GroomFileError if ``path`` is one of the files ``sources`` (paths or None): inputs are
+    never replaced."""
+    if not os.path.exists(path):
+        return
+    for source in sources:
+        if isinstance(source, str) and os.path.exists(source) and os.path.samefile(path, source):
+            raise GroomFileError(f"{path}: is the file the groom was read from; the input is never replaced")
+
+
+def check_usd_output(path: str, what: str = "a USD output") -> str:
+    """Raise GroomFileError unless ``path`` can be a USD output (its extension, an existing folder);
+    returns the partial file's path beside it, to be renamed over ``path`` once written."""
+    directory, base = os.path.split(os.path.abspath(path))
+    stem, ext = os.path.splitext(base)
+    if ext.lower() not in (".usd", ".usda", ".usdc"):
+        raise GroomFileError(f"{path}: {what} must end in .usd, .usda or .usdc")
+    if not os.path.isdir(directory):
+        raise GroomFileError(f"{path}: the folder {directory} does not exist")
+    return os.path.join(directory, f".{stem}.{os.getpid()}.partial{ext}")
+
+
+def prepare_copied_stage(stage, meta: dict) -> str:
+    """On a stage copied whole from the source: a default prim (the curves' root prim), ``upAxis``
+    and ``metersPerUnit`` where the source lacks them (a stage without them fails validation).
+    Returns the path the guides go under: the default prim, unless it is itself a gprim (gprims do
+    not nest), then the root (``""``)."""
+    _, Sdf, _, UsdGeom, _ = _pxr()
+    default = stage.GetDefaultPrim()
+    if not default:
+        default = stage.GetPrimAtPath(Sdf.Path(meta["prims"][0]["path"]).GetPrefixes()[0])
+        stage.SetDefaultPrim(default)
+    set_stage_units(stage, meta)
+    return "" if default.IsA(UsdGeom.Gprim) else str(default.GetPath())
+
+
+def set_stage_units(stage, meta: dict) -> None:
+    """``upAxis`` and ``metersPerUnit`` from the groom's metadata where the stage has none."""
+    _, _, _, UsdGeom, _ = _pxr()
+    if not stage.HasAuthoredMetadata("upAxis"):
+        UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
+    if not stage.HasAuthoredMetadata("metersPerUnit"):
+        UsdGeom.SetStageMetersPerUnit(stage, float(meta.get("meters_per_unit", 0.01)))
+
+
+def free_guides_path(stage, parent: str) -> str:
+    """``{parent}/guides``, or ``guides1``, ``guides2``, ... where the stage already has it."""
+    guides_path = f"{parent}/guides"
+    n = 1
+    while stage.GetPrimAtPath(guides_path):
+        guides_path = f"{parent}/guides{n}"
+        n += 1
+    return guides_path
+
+
+def mark_guides(guide_prim, result) -> None:
+    """The guides prim's clump colours and its ``warp_clumps:role`` tag, which :func:`read_usd` skips."""
+    _, _, _, UsdGeom, _ = _pxr()
+    _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
+    guide_prim.GetPrim().SetCustomDataByKey(GUIDES_ROLE_KEY, "guides")
 
 
 def write_usd(path: str, groom: Groom, result) -> None:
@@ -411,13 +471,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
     if result.clumpid.shape[0] != groom.curve_count:
         raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "
                          f"{groom.curve_count} curves: it belongs to another groom")
-    directory, base = os.path.split(os.path.abspath(path))
-    stem, ext = os.path.splitext(base)
-    if ext.lower() not in (".usd", ".usda", ".usdc"):
-        raise GroomFileError(f"{path}: a USD output must end in .usd, .usda or .usdc")
-    if not os.path.isdir(directory):
-        raise GroomFileError(f"{path}: the folder {directory} does not exist")
-    temp = os.path.join(directory, f".{stem}.{os.getpid()}.partial{ext}")
+    temp = check_usd_output(path)
     meta = groom.metadata
     try:
         if meta.get("source_format") == "usd" and os.path.exists(meta.get("source", "")):
@@ -428,12 +482,7 @@ def write_usd(path: str, groom: Groom, result) -> None:
                 curves = UsdGeom.BasisCurves(stage.GetPrimAtPath(info["path"]))
                 _added_primvars(curves, groom, info)
                 _result_primvars(curves, result, info["curve_start"], info["curve_start"] + info["curve_count"])
-            default = stage.GetDefaultPrim()
-            if not default:  # a stage without a default prim fails validation: name the curves' root prim
-                default = stage.GetPrimAtPath(Sdf.Path(meta["prims"][0]["path"]).GetPrefixes()[0])
-                stage.SetDefaultPrim(default)
-            # the guides go under the default prim, unless it is itself a gprim (gprims do not nest)
-            parent = "" if default.IsA(UsdGeom.Gprim) else str(default.GetPath())
+            parent = prepare_copied_stage(stage, meta)
         else:
             stage = Usd.Stage.CreateNew(temp)
             UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
@@ -443,23 +492,14 @@ def write_usd(path: str, groom: Groom, result) -> None:
             curves = _define_curves(stage, "/groom/curves", groom)
             _result_primvars(curves, result, 0, groom.curve_count)
             parent = "/groom"
-        if not stage.HasAuthoredMetadata("upAxis"):
-            UsdGeom.SetStageUpAxis(stage, meta.get("up_axis", "Y"))
-        if not stage.HasAuthoredMetadata("metersPerUnit"):
-            UsdGeom.SetStageMetersPerUnit(stage, float(meta.get("meters_per_unit", 0.01)))
-        guides_path = f"{parent}/guides"
-        n = 1
-        while stage.GetPrimAtPath(guides_path):
-            guides_path = f"{parent}/guides{n}"
-            n += 1
+        guides_path = free_guides_path(stage, parent)
         # guides are in world space, as the groom was read; their parent may carry a transform
         world_to_local = None
         if parent:
             matrix = UsdGeom.XformCache().GetLocalToWorldTransform(stage.GetPrimAtPath(parent))
             world_to_local = np.asarray(matrix.GetInverse(), dtype=np.float64)
         guide_prim = _define_curves(stage, guides_path, result.guides, world_to_local, skip=_INPUT_CURVE_RESULTS)
-        _set_primvar(guide_prim, "displayColor", result.clump_color, UsdGeom.Tokens.uniform)
-        guide_prim.GetPrim().SetCustomDataByKey(GUIDES_ROLE_KEY, "guides")
+        mark_guides(guide_prim, result)
         stage.GetRootLayer().Save()
         del stage
         os.replace(temp, path)
