@@ -228,32 +228,47 @@ def subset_kth_distance(
 
 
 @wp.kernel
+def length_sort_keys(
+    curve_length: wp.array(dtype=wp.float32),
+    # outputs
+    length_keys: wp.array(dtype=wp.float32),
+    length_values: wp.array(dtype=wp.int32),
+):
+    """Every curve's length as a float32 sort key."""
+    c = wp.tid()
+    length_keys[c] = curve_length[c]
+    length_values[c] = c
+
+
+@wp.kernel
 def spacing_sort_keys(
     neighbour_dist2: wp.array2d(dtype=wp.float32),
     curve_length: wp.array(dtype=wp.float32),
     column: int,
+    sorted_lengths: wp.array(dtype=wp.float32),
+    long_place: int,
+    short_share: float,
     # outputs
     ratio_keys: wp.array(dtype=wp.int64),
     ratio_values: wp.array(dtype=wp.int32),
-    length_keys: wp.array(dtype=wp.float32),
-    length_values: wp.array(dtype=wp.int32),
     ratio_count: wp.array(dtype=wp.int32),
 ):
     """Per curve, in float64 as the host would compute it: the distance to its ``column``-th
     nearest root over its length, as sort keys (the bits of a non-negative float64 sort as its
-    value; no ratio where there is no such root or the curve has no length: the largest key, and
-    not counted in ``ratio_count``); and its length, as float32 sort keys."""
+    value). No ratio (the largest key, not counted in ``ratio_count``) where there is no such
+    root, the curve has no length, or it is shorter than ``short_share`` of the length at sorted
+    place ``long_place``: short curves among long ones (an undercoat, vellus, fuzz) have large
+    ratios, and once they are the most curves the median would be theirs."""
     c = wp.tid()
     d2 = wp.float64(neighbour_dist2[c, column])
     length = wp.float64(curve_length[c])
     key = wp.int64(9223372036854775807)
     if d2 < wp.float64(1.0e38) and length > wp.float64(0.0):
-        key = wp.cast(wp.sqrt(d2) / length, wp.int64)
-        wp.atomic_add(ratio_count, 0, 1)
+        if length >= wp.float64(short_share) * wp.float64(sorted_lengths[long_place]):
+            key = wp.cast(wp.sqrt(d2) / length, wp.int64)
+            wp.atomic_add(ratio_count, 0, 1)
     ratio_keys[c] = key
     ratio_values[c] = c
-    length_keys[c] = curve_length[c]
-    length_values[c] = c
 
 
 @wp.kernel

@@ -38,6 +38,14 @@ def guide_tangents(
         half_thickness[i] = 0.5 * slab_fraction * length
 
 
+@wp.func
+def nearer(nearest: float, r: float) -> float:
+    """The smaller of ``r`` and ``nearest`` (-1 for none yet)."""
+    if nearest < 0.0 or r < nearest:
+        return r
+    return nearest
+
+
 # threads per chunk of members: each takes every GUIDE_LANES-th point of the clump's guide
 GUIDE_LANES = wp.constant(32)
 
@@ -65,11 +73,14 @@ def slab_sums(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
 ):
-    """For a guide point ``g`` and a chunk of its clump's members: the sums, over the members'
-    points that ``g``'s slab holds, of their distance to ``g`` measured perpendicular to the
-    guide's tangent there and of its square, and how many there are, added to ``g``'s (zeroed
-    first). The guide curve itself (``skip_curve``, selection mode) is left out. A thread per
-    (chunk, lane) takes the guide points ``lane``, ``lane + GUIDE_LANES``, ... (see
+    """For a guide point ``g`` and a chunk of its clump's members: the sums, over the members that
+    reach ``g``'s slab, of each member's distance to ``g`` (measured perpendicular to the guide's
+    tangent there) and of its square, and how many members there are, added to ``g``'s (zeroed
+    first). A member's distance is that of its nearest place in the slab: its points inside it and
+    the points where its segments cross the slab's middle plane (so a member whose points all
+    step over a thin slab still counts, and the other turns of a coil, which cross the same plane
+    further away, do not). The guide curve itself (``skip_curve``, selection mode) is left out. A
+    thread per (chunk, lane) takes the guide points ``lane``, ``lane + GUIDE_LANES``, ... (see
     ``warp_clumps.labels.ClumpMembers``): the threads of a warp read the same member point at
     once, and a few threads add to each sum, where a thread per point had all of a clump's
     members adding to the same guide point's sums. The sums are fixed point, so their order
@@ -93,15 +104,25 @@ def slab_sums(
             if row == skip:
                 continue
             curve = curve_order[row]
-            for i in range(curve_offsets[curve], curve_offsets[curve + 1]):
+            start = curve_offsets[curve]
+            nearest = float(-1.0)
+            before = wp.vec3(0.0)
+            before_along = float(0.0)
+            for i in range(start, curve_offsets[curve + 1]):
                 d = local_point(points, i, origin) - centre
                 along = wp.dot(d, t)
                 if wp.abs(along) <= half:
                     # measured in the slab's plane, so the slab's own thickness does not widen the clump
-                    r = wp.length(d - along * t)
-                    total += to_fixed(r, inv_quantum)
-                    total_sq += to_fixed(r * r, inv_quantum_sq)
-                    hits += 1
+                    nearest = nearer(nearest, wp.length(d - along * t))
+                if i > start and ((before_along < 0.0 and along > 0.0) or (before_along > 0.0 and along < 0.0)):
+                    cross = before + (before_along / (before_along - along)) * (d - before)
+                    nearest = nearer(nearest, wp.length(cross - wp.dot(cross, t) * t))
+                before = d
+                before_along = along
+            if nearest >= 0.0:
+                total += to_fixed(nearest, inv_quantum)
+                total_sq += to_fixed(nearest * nearest, inv_quantum_sq)
+                hits += 1
         if hits > 0:
             wp.atomic_add(distance_sum, g, total)
             wp.atomic_add(distance_sq_sum, g, total_sq)
@@ -120,7 +141,7 @@ def finish_widths(
     width: wp.array(dtype=wp.float32),
     radius: wp.array(dtype=wp.float32),
 ):
-    """Width: mean slab distance per guide point (0 for an empty slab). Radius per clump:
+    """Width: mean member distance per guide point (0 where no member reaches the slab). Radius per clump:
     sqrt(2) x the slab's RMS distance, which is the radius of a
     uniformly filled disc with that RMS, averaged over the guide points whose slab holds points
     (a mean rather than a maximum, so one stray member does not set the clump's radius)."""

@@ -122,6 +122,36 @@ def test_synthetic_grooms_recover_known_clumps(kind):
     assert adjusted_rand_index(sg.truth_labels(), result.clumpid) > 0.85
 
 
+def with_fuzz(groom, count, rng):
+    """The groom with ``count`` short curves (3 points, 2 % of the median length) at its roots, as
+    an undercoat or vellus would sit among long hair."""
+    offsets = groom.curve_offsets
+    lengths = np.array([np.linalg.norm(np.diff(groom.points[offsets[c]:offsets[c + 1]], axis=0), axis=1).sum()
+                        for c in range(groom.curve_count)])
+    short = 0.02 * np.median(lengths)
+    roots = groom.points[offsets[rng.integers(0, groom.curve_count, count)]].astype(np.float64)
+    roots += rng.normal(0, 0.2 * short, roots.shape)
+    direction = rng.normal(0, 1, (count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    fuzz = roots[:, None] + np.linspace(0, short, 3)[None, :, None] * direction[:, None]
+    points = np.concatenate([groom.points, fuzz.reshape(-1, 3).astype(np.float32)])
+    return Groom(points, np.concatenate([groom.curve_vertex_counts, np.full(count, 3)]))
+
+
+@pytest.mark.parametrize("share", [0.4, 0.55, 0.8])
+def test_short_curves_among_long_ones_leave_the_long_ones_clumps(share):
+    """Fuzz under long hair: once the short curves were the most, the root spacing was theirs (a
+    median of root gap over length), the threshold floor 14 times higher, and the long hair fell
+    into a few clumps (7 for 57, ARI 0.14). Short curves now leave the spacing to the long ones."""
+    long = synthetic.make_groom("head_hair", 1500, seed=5).groom
+    alone = extract_clumps(long)
+    count = int(round(share / (1 - share) * long.curve_count))
+    mixed = extract_clumps(with_fuzz(long, count, np.random.default_rng(1)))
+    # (the short curves' roots sit among the long ones': the gaps, and so the floor, only shrink)
+    assert mixed.stats["threshold_used"] <= alone.stats["threshold_used"]
+    assert adjusted_rand_index(alone.clumpid, mixed.clumpid[:long.curve_count]) > 0.9
+
+
 def test_chaining_guard_bounds_member_distance():
     # a smooth comb with no gaps: plain union-find chains it into one clump; centroid linkage with
     # the guard keeps clumps whose members stay near their centroid

@@ -363,30 +363,91 @@ def test_arc_bins_that_no_point_reaches_are_interpolated():
     np.testing.assert_allclose(result.guides.point_attributes["width"], want, atol=1e-5)
 
 
+def member_slab_distance(member, centre, tangent, half):
+    """A member's distance to a guide point from the definition: the nearest, measured in the
+    slab's plane, of its points inside the slab and of the points where its segments cross the
+    slab's middle plane; None if it has neither."""
+    rel = member - centre
+    along = rel @ tangent
+    inside = np.abs(along) <= half
+    candidates = list(np.linalg.norm(rel[inside] - along[inside, None] * tangent, axis=1))
+    for i in np.flatnonzero(along[:-1] * along[1:] < 0):
+        cross = rel[i] + along[i] / (along[i] - along[i + 1]) * (rel[i + 1] - rel[i])
+        candidates.append(np.linalg.norm(cross - (cross @ tangent) * tangent))
+    return min(candidates) if candidates else None
+
+
 def width_oracle(groom, clumpid, guides, slab_fraction, skip=None):
-    """Clump width at every guide point and radius per clump, in float64, from the definition."""
+    """Clump width at every guide point and radius per clump, in float64, from the definition: at
+    each guide point the members' distances (:func:`member_slab_distance`), their mean the width,
+    sqrt(2) x their RMS averaged along the guide the radius."""
     width, radius = [], []
     offsets = guides.curve_offsets
-    point_clump = clumpid[groom.curve_index_per_point]
-    keep = np.ones(groom.point_count, bool) if skip is None else ~np.isin(groom.curve_index_per_point, skip)
+    skip = set() if skip is None else set(np.asarray(skip).tolist())
     points = groom.points.astype(np.float64)
     for k in range(guides.curve_count):
         g = guides.points[offsets[k]:offsets[k + 1]].astype(np.float64)
         arc = np.linalg.norm(np.diff(g, axis=0), axis=1).sum()
-        member = points[(point_clump == k) & keep]
+        members = [points[groom.curve_offsets[c]:groom.curve_offsets[c + 1]]
+                   for c in np.flatnonzero(clumpid == k) if c not in skip]
         rms = []
         for i in range(len(g)):
             d = g[min(i + 1, len(g) - 1)] - g[max(i - 1, 0)]
             tangent = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else np.array([0, 0, 1.0])
-            rel = member - g[i]
-            along = rel @ tangent
-            inside = np.abs(along) <= 0.5 * slab_fraction * arc
-            r = np.linalg.norm(rel[inside] - along[inside, None] * tangent, axis=1)
+            found = [member_slab_distance(m, g[i], tangent, 0.5 * slab_fraction * arc) for m in members]
+            r = np.array([x for x in found if x is not None])
             width.append(r.mean() if r.size else 0.0)
             if r.size:
                 rms.append(np.sqrt(2) * np.sqrt(np.mean(r * r)))
         radius.append(np.mean(rms) if rms else 0.0)
     return np.array(width), np.array(radius)
+
+
+def helix_tube(turns=6.0, members=12, offset=0.1, points=200):
+    """A coil (radius 1, 0.6 a turn) and ``members`` curves ``offset`` from it in its normal plane."""
+    t = np.linspace(0, 2 * np.pi * turns, points)
+    axis = np.stack([np.cos(t), t / (2 * np.pi) * 0.6, np.sin(t)], 1)
+    tangent = np.gradient(axis, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([np.cos(t), np.zeros_like(t), np.sin(t)], 1)
+    binormal = np.cross(tangent, normal)
+    curves = []
+    for a in np.linspace(0, 2 * np.pi, members, endpoint=False):
+        curves.append(axis + offset * (np.cos(a) * normal + np.sin(a) * binormal))
+    return Groom(np.concatenate(curves).astype(np.float32), [points] * members)
+
+
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_a_coils_width_is_its_tubes_not_its_turns(mode):
+    """Members 0.1 around a coil of 6 turns: the other turns cross every slab's plane too, about 2
+    away; each member counts at its nearest place in the slab, so the selected guide (a member)
+    measures the tube: the others lie 2 x 0.1 x sin(angle / 2) from it, 0.13 on average (the
+    turns counted, the median width was 1.68). Both modes match the oracle."""
+    groom = helix_tube()
+    result = extract_clumps(groom, mode=mode, guide_points=64, **ONE_CLUMP)
+    assert result.clump_count == 1
+    skip = np.flatnonzero(result.is_guide) if mode == "select" else None
+    width, radius = width_oracle(groom, result.clumpid, result.guides, 0.05, skip)
+    np.testing.assert_allclose(result.clump_width, width, rtol=2e-3, atol=1e-4)
+    np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
+    if mode == "select":
+        inner = result.clump_width[2:-2]  # the ends' tangents lean: their slabs cut the tube aslant
+        assert 0.11 < np.median(inner) < 0.15 and inner.max() < 0.2
+        assert result.clump_radius[0] < 0.25
+
+
+def test_members_whose_points_step_over_a_thin_slab_still_count():
+    """Four curves of 11 points 0.3 from a straight guide's line and four short ones: the slabs
+    (0.5 thick) past the short ones' ends hold no point of the long ones at some guide points, but
+    the long ones cross every slab's plane."""
+    long = [np.stack([np.full(11, x), np.full(11, y), np.linspace(0, 10, 11)], 1)
+            for x, y in ((0.3, 0), (-0.3, 0), (0, 0.3), (0, -0.3))]
+    short = [np.stack([np.full(6, x), np.full(6, y), np.linspace(0, 5, 6)], 1)
+             for x, y in ((0.3, 0), (-0.3, 0), (0, 0.3), (0, -0.3))]
+    groom = Groom(np.concatenate(long + short).astype(np.float32), [11] * 4 + [6] * 4)
+    result = extract_clumps(groom, mode="generate", guide_points=21, slab_fraction=0.05, **ONE_CLUMP)
+    assert np.all(result.clump_width[1:-1] > 0.29), result.clump_width
+    np.testing.assert_allclose(result.clump_width[1:-1], 0.3, atol=0.02)
 
 
 @pytest.mark.parametrize("mode,binning", [("select", "arc"), ("generate", "arc"), ("generate", "planes")])

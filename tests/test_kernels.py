@@ -358,9 +358,10 @@ def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device
 @pytest.mark.parametrize("seed", range(4))
 def test_groom_scales_are_numpys_median_and_quantile(device, seed):
     """The order statistics taken on the device are numpy's, to the bit: the median of the
-    distance-to-4th-root over length ratios (curves with no such root or no length left out)
-    and the linear 95th-percentile length, with ties, zero lengths and missing neighbours."""
-    from warp_clumps.neighbours import groom_scales
+    distance-to-4th-root over length ratios (curves with no such root, no length, or shorter than
+    a quarter of the length at the 95th percentile's lower sorted place left out) and the linear
+    95th-percentile length, with ties, zero lengths and missing neighbours."""
+    from warp_clumps.neighbours import SPACING_SHORT_SHARE, groom_scales
 
     rng = np.random.default_rng(seed)
     for curves, columns in ((1, 1), (2, 4), (7, 0), (64, 2), (999, 8), (1000, 16)):
@@ -375,7 +376,8 @@ def test_groom_scales_are_numpys_median_and_quantile(device, seed):
         if columns:
             d2 = dist2[:, min(3, columns - 1)].astype(np.float64)
             arc = length.astype(np.float64)
-            ok = (d2 < 1e38) & (arc > 0.0)
+            long = np.float64(np.sort(length)[int(np.floor(0.95 * (curves - 1)))])
+            ok = (d2 < 1e38) & (arc > 0.0) & (arc >= np.float64(np.float32(SPACING_SHORT_SHARE)) * long)
             if curves >= 2 and ok.any():
                 spacing = float(np.median(np.sqrt(d2[ok]) / arc[ok]) * 0.5)
         expected = (spacing, float(np.quantile(length, 0.95)))

@@ -207,6 +207,11 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     return RootNeighbours(index, dist2)
 
 
+# curves shorter than this share of the long length (the 95th percentile's lower sorted place)
+# leave the root spacing to the others: see spacing_sort_keys
+SPACING_SHORT_SHARE = 0.25
+
+
 def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array,
                  length_quantile: float = 0.95) -> tuple[float, float]:
     """The groom's root spacing relative to its curves' length (see :func:`root_spacing`) and the
@@ -232,10 +237,13 @@ def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array,
     picked = wp.zeros(5, dtype=wp.float64, device=device)
     # with no neighbour column there is no ratio: a zero distance column stands in, never counted
     dist2 = neighbour_dist2 if k else wp.full((c, 1), 3.4e38, dtype=wp.float32, device=device)
-    wp.launch(neighbour_kernels.spacing_sort_keys, dim=c, inputs=[dist2, curve_length, min(3, max(k - 1, 0))],
-              outputs=[ratio_keys, ratio_values, length_keys, length_values, ratio_count], device=device)
-    wp.utils.radix_sort_pairs(ratio_keys, ratio_values, c)
+    wp.launch(neighbour_kernels.length_sort_keys, dim=c, inputs=[curve_length], outputs=[length_keys, length_values],
+              device=device)
     wp.utils.radix_sort_pairs(length_keys, length_values, c)
+    wp.launch(neighbour_kernels.spacing_sort_keys, dim=c,
+              inputs=[dist2, curve_length, min(3, max(k - 1, 0)), length_keys, below, SPACING_SHORT_SHARE],
+              outputs=[ratio_keys, ratio_values, ratio_count], device=device)
+    wp.utils.radix_sort_pairs(ratio_keys, ratio_values, c)
     wp.launch(neighbour_kernels.pick_order_statistics, dim=1,
               inputs=[ratio_keys, ratio_count, length_keys, below, above], outputs=[picked], device=device)
     host = picked.numpy()
@@ -251,5 +259,7 @@ def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array,
 def root_spacing(neighbour_dist2: wp.array, curve_length: wp.array) -> float:
     """The groom's root spacing relative to its curves' length: the median over curves of the
     distance to the 4th nearest root (half of it: about the gap between neighbouring roots) over
-    the curve's length. Medians keep outlier points and duplicated roots from moving it."""
+    the curve's length. Medians keep outlier points and duplicated roots from moving it; curves
+    shorter than a quarter of the groom's long length (the 95th percentile) are left out, so an
+    undercoat or fuzz among long hair, however many, does not set it."""
     return groom_scales(neighbour_dist2, curve_length)[0]

@@ -48,13 +48,18 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
                    params: ClumpParams) -> ClumpWidths:
     """Clump width at every guide point and a radius per clump (spec: Clump Width, Clump Radius).
 
-    Width at a guide point: the mean distance to that point, measured in the
-    slab's plane (perpendicular to the tangent), of the clump's points inside
-    the slab through it, perpendicular to the local tangent and
-    ``slab_fraction`` x the guide's arc length thick; 0 where the slab holds
-    none. Radius: sqrt(2) x the slab's RMS distance (the radius of a uniformly
-    filled tube with that spread), averaged over the guide points whose slab
-    holds points.
+    Width at a guide point: the mean over the clump's members that reach the
+    slab through it (perpendicular to the local tangent, ``slab_fraction`` x
+    the guide's arc length thick) of each member's distance to that point,
+    measured in the slab's plane: the distance of the member's nearest place
+    in the slab (its points inside, and the points where its segments cross
+    the slab's middle plane); 0 where no member reaches the slab. The spec
+    averages every point in the slab: that counts a coil's other turns, which
+    cross the same plane further out (a radius of 2.73 for members 0.1 around
+    a coil of 6 turns, 0.207 this way), and misses members whose points step
+    over a thin slab. Radius:
+    sqrt(2) x the members' RMS distance (the radius of a uniformly filled
+    tube with that spread), averaged over the guide points that members reach.
 
     Args:
         dg: The device groom.
