@@ -46,19 +46,36 @@ def print_phases(results, top: int = 12) -> None:
         print_activity(part, f"### {title}", top)
 
 
-def compare_recosts(wc, wp, groom, device, repeats: int = 5) -> None:
-    """Warm resident calls (best of ``repeats``) and the loops' recost kernels run from the host,
-    with ``agglomerate.LIST_RECOSTS`` on and off; the clump ids of the two must agree."""
+# the round settings of warp_clumps.agglomerate compared by --compare-rounds: the defaults, then
+# each change of the round kernels undone in turn, then all of them (the rounds as at e9f7dae)
+ROUND_VARIANTS = (
+    ("defaults", {}),
+    ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
+    ("proposals in their own launch", {"PROPOSE_IN_RECOST": False}),
+    ("hook and fold in two launches", {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False}),
+    ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
+    ("recosts inline", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False}),
+    ("rounds as at e9f7dae", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False,
+                              "CAP_LAUNCH_BLOCKS": False, "LIST_RECOSTS_MIN_THREADS": 0}),
+)
+
+
+def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
+    """Warm resident calls (best of ``repeats``) and the loops' kernels run from the host, for each
+    of ``ROUND_VARIANTS`` (``warp_clumps.agglomerate`` settings), each on a groom uploaded afresh;
+    every variant's clump ids must be the defaults'."""
     from warp_clumps import agglomerate
     from warp_clumps.device_groom import upload_groom
 
-    kept = agglomerate.LIST_RECOSTS
+    names = [name for _, changes in ROUND_VARIANTS for name in changes]
+    kept = {name: getattr(agglomerate, name) for name in names}
     labels = {}
-    print("## recosts listed against inline (warm calls on a groom uploaded afresh, best of "
-          f"{repeats}; recost kernels with the loops run from the host)")
+    print(f"## round kernels: warm calls on a groom uploaded afresh (best of {repeats}), and the device time "
+          "of the loops' kernels with the loops run from the host")
     try:
-        for listed in (True, False):
-            agglomerate.LIST_RECOSTS = listed
+        for title, changes in ROUND_VARIANTS:
+            for name, value in kept.items():
+                setattr(agglomerate, name, changes.get(name, value))
             resident = upload_groom(groom, device)
             for _ in range(3):
                 result = wc.extract_clumps(resident)
@@ -69,19 +86,20 @@ def compare_recosts(wc, wp, groom, device, repeats: int = 5) -> None:
                 wc.extract_clumps(resident)
                 wp.synchronize_device(device)
                 best = min(best, time.perf_counter() - start)
-            labels[listed] = result.clumpid
+            labels[title] = result.clumpid
             wc.extract_clumps(resident, capture=False)
             wp.synchronize_device(device)
             wp.timing_begin(cuda_filter=wp.TIMING_ALL)
             wc.extract_clumps(resident, capture=False)
             results = wp.timing_end()
-            names = ("drop_duplicates_and_cost", "drop_duplicates_and_list", "cost_listed_edges")
-            parts = {n: sum(r.elapsed for r in results if r.name.startswith(f"forward kernel {n}_")) for n in names}
-            shown = ", ".join(f"{n} {ms:.3f} ms" for n, ms in parts.items() if ms)
-            print(f"{'listed' if listed else 'inline'}: warm call {best * 1000:.2f} ms; {shown}")
+            kernels = sum(r.elapsed for r in results if r.name.startswith("forward kernel"))
+            launches = sum(1 for r in results if r.name.startswith("forward kernel"))
+            same = bool((result.clumpid == labels["defaults"]).all())
+            print(f"{title}: warm call {best * 1000:.2f} ms; host-run call's kernels {kernels:.2f} ms in "
+                  f"{launches} launches; clump ids as the defaults': {same}")
     finally:
-        agglomerate.LIST_RECOSTS = kept
-    print(f"same clump ids: {bool((labels[True] == labels[False]).all())}")
+        for name, value in kept.items():
+            setattr(agglomerate, name, value)
 
 
 def main() -> int:
@@ -93,9 +111,9 @@ def main() -> int:
     parser.add_argument("--host-loop", action="store_true",
                         help="also time the device activity with the loops run from the host (capture=False): each "
                              "round's kernels then show one by one, where a captured loop shows as one graph")
-    parser.add_argument("--compare-recosts", action="store_true",
-                        help="also time warm resident calls with the loops' recosts listed and with them inline "
-                             "(agglomerate.LIST_RECOSTS), each on a groom uploaded afresh (CUDA)")
+    parser.add_argument("--compare-rounds", action="store_true",
+                        help="also time warm resident calls with each change of the round kernels undone in turn "
+                             "(agglomerate's settings, ROUND_VARIANTS), each on a groom uploaded afresh (CUDA)")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
@@ -151,8 +169,8 @@ def main() -> int:
             print_activity(results, "## device activity, loops run from the host (capture=False)", args.top)
             print_phases(results)
 
-        if args.compare_recosts:
-            compare_recosts(wc, wp, groom, device)
+        if args.compare_rounds:
+            compare_rounds(wc, wp, groom, device)
 
         # a call from host memory: the upload, the groom's kept data (trajectories, neighbours,
         # scales) and the loops recorded afresh, which a resident groom's warm call skips

@@ -757,6 +757,95 @@ def merge_into_parents(
                                       key_cost(best[k]))
 
 
+@wp.kernel
+def hook_and_merge(
+    best: wp.array(dtype=wp.int64),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
+    mode: int,
+    min_size: int,
+    attach_min_size: int,
+    attach_cost: float,
+    update_spread: int,
+    rung_q: wp.array(dtype=wp.int64),
+    level: wp.array(dtype=wp.int32),
+    use_level: int,
+    # outputs
+    parent: wp.array(dtype=wp.int32),
+    mutual_key: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
+    merged_now: wp.array(dtype=wp.int32),
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+):
+    """:func:`hook_clumps` (``key_cutoff`` NO_KEY) and :func:`merge_into_parents` in one launch of a
+    device loop's round: every (clump, slice) thread decides its clump's hook from the proposals and
+    the sizes and spread bounds the round started with (``size_before``, ``spread_before``, kept by
+    the last round's end), which no thread of this launch writes; a clump that hooks is never hooked
+    onto, so its own sums are not being added to while they are read."""
+    k, j = wp.tid()
+    key = best[k]
+    cut = NO_KEY
+    if use_level != 0:
+        # proposals made at no level (the last round's recost launches): a clump's least key over
+        # edges within the guard is its least within the rung too when its cost is at most the
+        # rung's, else no edge within the rung is left to it (keys order by cost first)
+        cut = rung_q[level[0]]
+        if key != NO_KEY and (key >> wp.int64(32)) > cut:
+            key = NO_KEY
+    hooks = int(0)
+    partner = int(-1)
+    mutual = False
+    if key != NO_KEY:
+        partner = key_partner(key, k)
+        mutual = best[partner] == key
+        if mode == 0:
+            if size_before[partner] >= min_size or (mutual and k > partner):
+                hooks = 1
+        elif mutual and k > partner:
+            hooks = 1
+    if j == 0:
+        mutual_key[k] = NO_KEY
+        merged_now[k] = hooks
+        if key == NO_KEY:
+            if parent[k] == k and size_before[k] < min_size:
+                wp.atomic_add(counts, 2, 1)
+        else:
+            if mutual and k < partner:
+                mutual_key[k] = key
+                wp.atomic_add(counts, 1, 1)
+            if hooks != 0:
+                parent[k] = partner
+                wp.atomic_add(counts, 0, 1)
+    if hooks == 0:
+        return
+    r = partner
+    if attach_min_size > 0 and size_before[r] >= attach_min_size and key_cost(key) > attach_cost:
+        if j == 0:
+            wp.atomic_add(size, r, size_before[k])
+            attached[k] = 1
+            changed[r] = 1
+        return
+    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
+    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
+    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
+    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
+    if j == 0:
+        wp.atomic_add(size, r, size_before[k])
+        wp.atomic_max(longest, r, longest[k])
+        dirty[r] = 1
+        changed[r] = 1
+        if update_spread != 0:
+            spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]),
+                                      spread_before[k], key_cost(key))
+
+
 @wp.func
 def root_of(parent: wp.array(dtype=wp.int32), k: int) -> int:
     """Clump ``k``'s root: parents followed until one points at itself (hooks form no cycles; a
@@ -782,17 +871,19 @@ def settle_hooked(parent: wp.array(dtype=wp.int32)):
 
 @wp.kernel
 def start_round(
-    parent: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
     # outputs
     best: wp.array(dtype=wp.int64),
-    parent_before: wp.array(dtype=wp.int32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
 ):
     """A device loop's round starts: no proposals, parents kept, counts zero and no cheapest edge
     yet (the last round's was read when it ended)."""
     k = wp.tid()
-    start_next_round(k, best.shape[0], parent, best, parent_before, counts)
+    start_next_round(k, best.shape[0], best, size, spread, size_before, spread_before, counts, 0)
     if k == 0:
         lowest[0] = NO_KEY
 
@@ -1067,8 +1158,10 @@ def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot
 
 
 @wp.func
-def start_next_round(t: int, clumps: int, parent: wp.array(dtype=wp.int32), best: wp.array(dtype=wp.int64),
-                     parent_before: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+def start_next_round(t: int, clumps: int, best: wp.array(dtype=wp.int64), size: wp.array(dtype=wp.int32),
+                     spread: wp.array(dtype=wp.float32), size_before: wp.array(dtype=wp.int32),
+                     spread_before: wp.array(dtype=wp.float32), counts: wp.array(dtype=wp.int32),
+                     keep_best: int):
     """Thread ``t``'s share of the next round's start (as :func:`start_round`; thread 0 zeroes the
     counts once it has read them, and a merge round's end resets the cheapest edge)."""
     if t == 0:
@@ -1077,8 +1170,11 @@ def start_next_round(t: int, clumps: int, parent: wp.array(dtype=wp.int32), best
         counts[2] = 0
         counts[3] = 0
     if t < clumps:
-        best[t] = NO_KEY
-        parent_before[t] = parent[t]
+        if keep_best == 0:
+            best[t] = NO_KEY
+        # the round's sizes and spread bounds as they start (what hook_and_merge decides by)
+        size_before[t] = size[t]
+        spread_before[t] = spread[t]
 
 
 @wp.func
@@ -1120,9 +1216,12 @@ def finish_min_size_round(
     max_rounds: int,
     go: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
-    parent: wp.array(dtype=wp.int32),
     best: wp.array(dtype=wp.int64),
-    parent_before: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
+    keep_best: int,
 ):
     """:func:`finish_min_size_round_at` in thread 0; every thread also ends the round's relabelling
     (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
@@ -1130,7 +1229,7 @@ def finish_min_size_round(
     if t == 0:
         finish_min_size_round_at(counts, live, rounds, max_rounds, go, status)
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
-    start_next_round(t, clumps, parent, best, parent_before, counts)
+    start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 
 @wp.func
@@ -1151,10 +1250,11 @@ def relabel_and_claim_pairs_at(
     table_owner: wp.array(dtype=wp.int32),
     edge_slot: wp.array(dtype=wp.int32),
 ):
-    edge_slot[e] = -1
     u0 = edge_u[e]
     if u0 < 0:
+        # a dead edge's slot is already -1 (released and cleared by release_pair_slots_at)
         return
+    edge_slot[e] = -1
     a = parent[u0]
     b = parent[edge_v[e]]
     if a == b:
@@ -1226,11 +1326,13 @@ def relabel_and_finish_clumps(
     curves: int,
     merged_now: wp.array(dtype=wp.int32),
     attached: wp.array(dtype=wp.int32),
+    reset_best: int,
     # outputs
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
     current: wp.array(dtype=wp.int32),
     core: wp.array(dtype=wp.int32),
+    best: wp.array(dtype=wp.int64),
 ):
     """A device loop round's work after the fold, in one launch of at least
     ``max(threads, clumps, curves)`` threads: :func:`relabel_and_claim_pairs` over the edges,
@@ -1243,6 +1345,9 @@ def relabel_and_finish_clumps(
     if t < clumps:
         parent[t] = parent[parent[t]]
         finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
+        if reset_best != 0:
+            # the hooks have read the proposals: the recost launches make the next round's
+            best[t] = NO_KEY
     if t < curves:
         follow_curve_at(t, merged_now, attached, parent, current, core)
     if contiguous != 0:
@@ -1262,6 +1367,8 @@ def drop_duplicate_edges_at(
     table_owner: wp.array(dtype=wp.int32),
     edge_slot: wp.array(dtype=wp.int32),
 ):
+    if edge_u[e] < 0:
+        return
     slot = edge_slot[e]
     if slot >= 0 and table_owner[slot] != e:
         edge_u[e] = -1
@@ -1290,6 +1397,21 @@ def drop_duplicate_edges(
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
 
 
+@wp.func
+def propose_next(a: int, b: int, d: float, mode: int, min_size: int, size: wp.array(dtype=wp.int32),
+                 spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64)):
+    """The next round's proposal along live edge ``(a, b)`` of cost ``d``, at no level (see
+    :func:`hook_and_merge`): mode 0 as :func:`propose_merges` mode 0, mode 1 its mode 1 with every
+    cost eligible, -1 none."""
+    if mode == 0:
+        if size[a] < min_size:
+            wp.atomic_min(best, a, pack_partner_key(d, a, b))
+        if size[b] < min_size:
+            wp.atomic_min(best, b, pack_partner_key(d, b, a))
+    elif mode == 1:
+        propose_within_guard(a, b, d, size, spread, spread_bound, best)
+
+
 @wp.kernel
 def drop_duplicates_and_cost(
     edge_total: wp.array(dtype=wp.int32),
@@ -1309,9 +1431,14 @@ def drop_duplicates_and_cost(
     ward: int,
     full_extent: int,
     small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
 ):
     """:func:`drop_duplicate_edges` then :func:`edge_costs` (with ``all_changed`` 0) on each edge, in
     one launch of a device loop's round: an edge reads only its own pair slot, which no thread
@@ -1322,11 +1449,15 @@ def drop_duplicates_and_cost(
             drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
                           full_extent, small_below, cost, lowest)
+            if mode >= 0 and edge_u[t] >= 0:
+                propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best)
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
                       full_extent, small_below, cost, lowest)
+        if mode >= 0 and edge_u[e] >= 0:
+            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
 
 
 @wp.func
@@ -1368,6 +1499,76 @@ def drop_duplicates_and_list_at(
     elif small_below == 0:
         # the edges costed in the list launch add their own keys there
         keep_lowest_key(cost[e], e, lowest)
+
+
+@wp.func
+def drop_list_and_propose_at(
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
+):
+    drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
+    a = edge_u[e]
+    if a < 0:
+        return
+    b = edge_v[e]
+    if needs_recost(a, b, changed, size, small_below):
+        recost_list[wp.atomic_add(counts, 3, 1)] = e
+    else:
+        d = cost[e]
+        if small_below == 0:
+            keep_lowest_key(d, e, lowest)
+        propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best)
+
+
+@wp.kernel
+def drop_list_and_propose(
+    edge_total: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    table_owner: wp.array(dtype=wp.int32),
+    edge_slot: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    changed: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
+    # outputs
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
+):
+    """:func:`drop_duplicates_and_list`, and the next round's proposals along the edges it does not
+    list (:func:`propose_next`; the listed ones propose once costed, in :func:`sum_listed_slice_costs`)."""
+    t = wp.tid()
+    if contiguous != 0:
+        if t < edge_total[0]:
+            drop_list_and_propose_at(t, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
+                                     mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
+        return
+    for e in range(t, edge_total[0], threads):
+        drop_list_and_propose_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
+                                 mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
 
 
 @wp.kernel
@@ -1463,6 +1664,134 @@ def cost_listed_edges(
                          full_extent, small_below, cost, lowest)
 
 
+@wp.kernel
+def listed_slice_distances(
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    sample_start: float,
+    window: int,
+    full_extent: int,
+    # outputs
+    slice_dist: wp.array3d(dtype=wp.float32),
+):
+    """For the first ``slice_dist.shape[0]`` listed edges, each term of :func:`centroid_distance`
+    (direction ``d``, slice ``j``) in its own thread, so that one edge's cost is not one thread's
+    ``2 x slices x (2 window + 1)`` segment tests in a row; :func:`sum_listed_slice_costs` adds them
+    in the order :func:`centroid_distance` does (the same float32 sum)."""
+    i, d, j = wp.tid()
+    if i >= counts[3]:
+        return
+    e = recost_list[i]
+    a = edge_u[e]
+    b = edge_v[e]
+    p_clump = a
+    q_clump = b
+    if d == 1:
+        p_clump = b
+        q_clump = a
+    n = wp.min(reach[a], reach[b])
+    if full_extent != 0:
+        n = reach[p_clump]
+    first = first_compared_slice(n, sample_start)
+    if j >= first and j < n:
+        slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+
+
+@wp.func
+def sum_listed_slice_cost(
+    i: int,
+    e: int,
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    slice_dist: wp.array3d(dtype=wp.float32),
+) -> float:
+    """:func:`clump_pair_cost` of edge ``e`` from its terms in ``slice_dist[i]``."""
+    a = edge_u[e]
+    b = edge_v[e]
+    common = wp.min(reach[a], reach[b])
+    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    count = float(0.0)
+    total = float(0.0)
+    for direction in range(2):
+        p_clump = a
+        if direction == 1:
+            p_clump = b
+        n = common
+        if full_extent != 0:
+            n = reach[p_clump]
+        first = first_compared_slice(n, sample_start)
+        count += float(n - first)
+        for j in range(first, n):
+            total += slice_dist[i, direction, j]
+    d = total / (count * scale)
+    if ward != 0:
+        na = float(size[a])
+        nb = float(size[b])
+        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+    return d
+
+
+@wp.kernel
+def sum_listed_slice_costs(
+    counts: wp.array(dtype=wp.int32),
+    threads: int,
+    contiguous: int,
+    recost_list: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    full_extent: int,
+    small_below: int,
+    slice_dist: wp.array3d(dtype=wp.float32),
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
+):
+    """:func:`cost_listed_edges`, the first ``slice_dist.shape[0]`` listed edges from the terms
+    :func:`listed_slice_distances` made (the others as :func:`cost_listed_edge` does)."""
+    t = wp.tid()
+    listed = counts[3]
+    rows = slice_dist.shape[0]
+    start = t
+    stride = threads
+    if contiguous != 0:
+        stride = listed + 1
+    for i in range(start, listed, stride):
+        e = recost_list[i]
+        if i < rows:
+            d = sum_listed_slice_cost(i, e, edge_u, edge_v, reach, longest, sample_start, size, ward, full_extent,
+                                      slice_dist)
+            cost[e] = d
+            if small_below == 0:
+                keep_lowest_key(d, e, lowest)
+        else:
+            cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
+                             full_extent, small_below, cost, lowest)
+        if mode >= 0:
+            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
+
+
 @wp.func
 def release_pair_slots_at(
     e: int,
@@ -1474,6 +1803,7 @@ def release_pair_slots_at(
     if slot >= 0:
         table_key[slot] = NO_KEY
         table_owner[slot] = 2147483647
+        edge_slot[e] = -1
 
 
 @wp.kernel
@@ -1759,9 +2089,12 @@ def end_merge_round(
     rounds: wp.array(dtype=wp.int32),
     level: wp.array(dtype=wp.int32),
     go: wp.array(dtype=wp.int32),
-    parent: wp.array(dtype=wp.int32),
     best: wp.array(dtype=wp.int64),
-    parent_before: wp.array(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+    size_before: wp.array(dtype=wp.int32),
+    spread_before: wp.array(dtype=wp.float32),
+    keep_best: int,
 ):
     """:func:`end_merge_round_at` in thread 0; every thread also ends the round's relabelling
     (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
@@ -1770,7 +2103,7 @@ def end_merge_round(
         end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
         lowest[0] = NO_KEY
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
-    start_next_round(t, clumps, parent, best, parent_before, counts)
+    start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 
 # -- a budget's splits: when the minimum-size rounds leave fewer clumps than asked for, the largest

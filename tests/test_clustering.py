@@ -239,8 +239,9 @@ def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
         extract_clumps(groom, device=device, capture=False)
     assert host_loop.graph_launches == 0
     rounds = captured.stats["rounds"]["merge"] + captured.stats["rounds"]["min_size"]
-    # a round launches 6 kernels (rounds that the host runs for stranded small clumps count in both)
-    assert host_loop.launches - work.launches >= 5 * rounds
+    # a round launches 5 kernels on a small graph (rounds that the host runs for stranded small
+    # clumps count in both)
+    assert host_loop.launches - work.launches >= 4 * rounds
 
 
 def test_progress_sees_every_round_on_the_cpu_with_the_same_decisions():

@@ -534,23 +534,38 @@ def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
             assert work.kernels["same_slice_costs"] == 0 and work.kernels["curve_edge_keys"] == 1
 
 
+# each change of the loops' round kernels undone in turn, then all of them (the rounds as at e9f7dae)
+ROUND_VARIANTS = (
+    {"SLICED_RECOSTS": False},
+    {"PROPOSE_IN_RECOST": False},
+    {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
+    {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
+    {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
+)
+
+
 @pytest.mark.parametrize("read_edge_counts", [True, False], ids=["cpu_path", "device_counts"])
-def test_recosts_listed_or_inline_give_the_same_results(monkeypatch, read_edge_counts):
-    """The loops' rounds cost their changed edges in a second launch over a list of them
-    (``LIST_RECOSTS``) or where they find them: the same costs, so the same clumps, guides, widths
-    and radii, for a threshold and for a budget (Ward-weighted costs, the cheapest edge kept) in
-    both modes, captured and from the host, with either edge-count path."""
+@pytest.mark.parametrize("variant", range(len(ROUND_VARIANTS)))
+def test_round_kernel_settings_give_the_same_results(monkeypatch, read_edge_counts, variant):
+    """The loops' rounds with their kernels split or fused differently (the changed edges costed a
+    term a thread or an edge a thread, listed or where they are found; proposals made in the
+    recost launches or in their own; hooks and folds in one launch or two): the same costs and
+    hooks, so the same clumps, guides, widths and radii, for a threshold and for a budget
+    (Ward-weighted costs, the cheapest edge kept) in both modes, captured and from the host, with
+    either edge-count path."""
     from warp_clumps import agglomerate
 
     monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", read_edge_counts)
     g = synthetic.head_hair(2500, seed=6).groom
-    for kwargs in (dict(mode="select"), dict(mode="generate", capture=False), dict(clump_count=40)):
-        monkeypatch.setattr(agglomerate, "LIST_RECOSTS", False)
-        want = wc.extract_clumps(g, **kwargs)
-        monkeypatch.setattr(agglomerate, "LIST_RECOSTS", True)
+    # (a budget's minimum-size rounds pair small clumps first: the rounds without early proposals)
+    runs = (dict(mode="select"), dict(mode="generate", capture=False), dict(clump_count=40), dict(min_clump_size=8))
+    want = [wc.extract_clumps(g, **kwargs) for kwargs in runs]
+    for name, value in ROUND_VARIANTS[variant].items():
+        monkeypatch.setattr(agglomerate, name, value)
+    for kwargs, expected in zip(runs, want):
         got = wc.extract_clumps(g, **kwargs)
         assert got.clump_count > 10
-        assert_same_result(got, want)
+        assert_same_result(got, expected)
 
 
 def test_parameter_sets_of_two_sample_starts_used_in_turn_both_replay(cuda_read_path):

@@ -70,6 +70,16 @@ READ_EDGE_COUNTS_ON_CPU = True
 # the dense list (True), or costs them where it finds them (False: a warp waits for its slowest
 # edge); the same costs either way.
 LIST_RECOSTS = True
+# ... only for launches over edges of at least this many threads: below about one wave of the GPU
+# a warp waits for its slowest edge either way, and the list costs a launch a round
+LIST_RECOSTS_MIN_THREADS = 1 << 17
+# below that, the listed edges' costs are made a term (direction, slice) a thread and added in order
+# per edge (the same float32 sums), for the first SLICE_RECOST_ROWS listed edges of a round
+SLICED_RECOSTS = True
+# a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
+# the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
+PROPOSE_IN_RECOST = True
+SLICE_RECOST_ROWS = 1 << 16
 # a threshold's merge rounds at one rung of the ladder below the threshold's, at most (0: no
 # cap). A rung's rounds merge fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1);
 # past the cap, what is left merges in the next rung's first round, and the threshold's rung runs
@@ -78,6 +88,19 @@ LIST_RECOSTS = True
 # hair, with the same clumps on 13 of 14 grooms at the defaults (ARI 0.976 on the 4-part
 # ponytail, the same count)
 ROUNDS_PER_RUNG = 1
+# a device loop's round hooks and folds in one launch (hook_and_merge), not two
+FUSED_HOOKS = True
+# on CUDA, the loops' launches (over capacities: every key slot, clump and slice of the graph, most
+# threads with nothing to do) take at most 16 blocks a multiprocessor, which walk the threads in
+# Warp's grid stride; the thread ids, so the results, are the same
+CAP_LAUNCH_BLOCKS = True
+
+
+def _round_settings() -> tuple:
+    """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
+    return LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS
+
+
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
 # place: merged pairs die and duplicates wait for the rebuild)
 _ROUNDS_PER_REBUILD = 16
@@ -593,7 +616,13 @@ class ClumpGraph:
         self.loop_go = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
+        self.slice_dist = wp.zeros((max(min(self.capacity, SLICE_RECOST_ROWS), 1), 2, s), dtype=wp.float32,
+                                   device=device)
         self.fresh = True
+        # a round's launches cover capacities (every key slot, clump and slice of the graph), most
+        # threads with nothing to do: on CUDA about two waves of blocks walk them (Warp's grid stride)
+        cuda = wp.get_device(device).is_cuda
+        self.max_blocks = wp.get_device(device).sm_count * 16 if cuda and CAP_LAUNCH_BLOCKS else 0
 
     @property
     def dg(self) -> DeviceGroom:
@@ -766,7 +795,7 @@ class ClumpGraph:
         wp.launch(ak.propose_merges, dim=self.edge_threads,
                   inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread, mode,
                           int(min_size), float(level), float(spread_bound)],
-                  outputs=[self.best], device=self.device)
+                  outputs=[self.best], max_blocks=self.max_blocks, device=self.device)
 
     def _hook(self, mode: int, key_cutoff: int, min_size: int = 0, read: bool = True) -> tuple[int, int, int]:
         """Hook clumps onto their proposals (see ``hook_clumps``); returns (hooks, mutual pairs,
@@ -803,7 +832,7 @@ class ClumpGraph:
                           self.best, self.attach_cost, self.spread_before, int(mode == 1)],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
                            self.attached, self.spread],
-                  device=device)
+                  max_blocks=self.max_blocks, device=device)
         if not finish:
             return
         if mode == 0:
@@ -833,10 +862,25 @@ class ClumpGraph:
 
     def _start_round(self) -> None:
         """A device loop's round starts (see ``start_round``): one launch over clumps."""
-        wp.launch(ak.start_round, dim=self.count, inputs=[self.parent],
-                  outputs=[self.best, self.parent_before, self.counts, self.lowest], device=self.device)
+        wp.launch(ak.start_round, dim=self.count, inputs=[self.size, self.spread],
+                  outputs=[self.best, self.size_before, self.spread_before, self.counts, self.lowest],
+                  max_blocks=self.max_blocks, device=self.device)
 
-    def _fold_and_recost(self, mode: int) -> None:
+    def _hook_and_merge(self, mode: int, rung_q: wp.array | None = None, level: wp.array | None = None) -> None:
+        """A device loop round's hooks and fold in one launch (``hook_and_merge``): what
+        ``hook_clumps`` (no key cutoff) then :meth:`_fold_hooked` without ``finish`` do. With
+        ``rung_q`` and ``level``, the proposals were made at no level and the rung is applied here."""
+        use_level = rung_q is not None
+        wp.launch(ak.hook_and_merge, dim=(self.count, self.slice_hits.shape[1]),
+                  inputs=[self.best, self.size_before, self.spread_before, mode,
+                          self.min_size if mode == 0 else 0, self.min_size if mode == 0 else 0, self.attach_cost,
+                          int(mode == 1), rung_q if use_level else self.lowest,
+                          level if use_level else self.loop_level, int(use_level)],
+                  outputs=[self.parent, self.mutual_key, self.counts, self.merged_now, self.slice_sum,
+                           self.slice_hits, self.size, self.longest, self.dirty, self.changed, self.attached,
+                           self.spread], max_blocks=self.max_blocks, device=self.device)
+
+    def _fold_and_recost(self, mode: int, folded: bool = False, propose: tuple | None = None) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
         edges in place (:meth:`_relabel_in_place`, its duplicate edges dropped in the same launch
         that recosts the edges whose ends changed: Ward-weighted over each whole path in a budget;
@@ -846,16 +890,19 @@ class ClumpGraph:
         changed flags (``round_tail``, :meth:`_round_tail_inputs`). Kernel launches only, so it can
         be captured."""
         device = self.device
-        self._fold_hooked(mode, finish=False)
+        if not folded:
+            self._fold_hooked(mode, finish=False)
         # the edges' relabelling, the centroids' finish and the curves' follow in one launch
         curves = self.label.shape[0] if mode == 0 else 0
         table = self.pair_table
         wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
-                          self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached],
-                  outputs=[self.centroid, self.reach, self.current, self.core], device=device)
-        self._relabel_in_place(recost=True, release=False, claimed=True)
+                          self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached,
+                          int(propose is not None)],
+                  outputs=[self.centroid, self.reach, self.current, self.core, self.best], max_blocks=self.max_blocks,
+                  device=device)
+        self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose)
 
     def _round_tail_inputs(self) -> list:
         """The leading inputs of a device loop's end-of-round launch, which also ends the round's
@@ -875,7 +922,8 @@ class ClumpGraph:
                 replay.refuse_while_recording("a pair table kept for later calls")
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
-    def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False) -> None:
+    def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False,
+                          propose: tuple | None = None) -> None:
         """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
         of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
         pair is costed twice. With ``recost``, the launch that drops the duplicates also recosts
@@ -889,30 +937,57 @@ class ClumpGraph:
         if not claimed:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
-                              table.owner, table.edge_slot], device=device)
-        if recost and LIST_RECOSTS:
+                              table.owner, table.edge_slot], max_blocks=self.max_blocks, device=device)
+        sliced = recost and SLICED_RECOSTS
+        # (cost_listed_edges makes no proposals: with them the inline launch serves)
+        listed = recost and not sliced and LIST_RECOSTS and dim >= LIST_RECOSTS_MIN_THREADS and propose is None
+        # the next round's proposals, made as the costs are final: (mode, min_size, spread_bound)
+        mode, min_size, spread_bound = propose if propose is not None else (-1, 0, 0.0)
+        if propose is not None and sliced:
+            wp.launch(ak.drop_list_and_propose, dim=dim,
+                      inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
+                              self.changed, self.size, self.small_below, mode, int(min_size), self.spread,
+                              float(spread_bound)],
+                      outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
+                      device=device)
+        elif recost and (sliced or listed):
             wp.launch(ak.drop_duplicates_and_list, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
                               self.changed, self.size, self.small_below],
-                      outputs=[self.counts, self.recost_list, self.lowest], device=device)
+                      outputs=[self.counts, self.recost_list, self.lowest], max_blocks=self.max_blocks, device=device)
+        if recost and sliced:
+            # one thread per term of an edge's cost, then the terms added in order per edge
+            wp.launch(ak.listed_slice_distances, dim=self.slice_dist.shape,
+                      inputs=[self.counts, self.recost_list, self.edge_u, self.edge_v, self.centroid, self.reach,
+                              self.sample_start, self.window, int(self.ward)],
+                      outputs=[self.slice_dist], max_blocks=self.max_blocks, device=device)
+            wp.launch(ak.sum_listed_slice_costs, dim=dim,
+                      inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
+                              self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
+                              int(self.ward), int(self.ward), self.small_below, self.slice_dist, mode, int(min_size),
+                              self.spread, float(spread_bound)],
+                      outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
+        elif listed:
             wp.launch(ak.cost_listed_edges, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
                               int(self.ward), int(self.ward), self.small_below],
-                      outputs=[self.cost, self.lowest], device=device)
+                      outputs=[self.cost, self.lowest], max_blocks=self.max_blocks, device=device)
         elif recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
-                              self.size, int(self.ward), int(self.ward), self.small_below],
-                      outputs=[self.cost, self.lowest], device=device)
+                              self.size, int(self.ward), int(self.ward), self.small_below, mode, int(min_size),
+                              self.spread, float(spread_bound)],
+                      outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         else:
             wp.launch(ak.drop_duplicate_edges, dim=dim,
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
-                      device=device)
+                      max_blocks=self.max_blocks, device=device)
         if release:
             wp.launch(ak.release_pair_slots, dim=dim,
-                      inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner], device=device)
+                      inputs=[*self._edge_inputs(), table.edge_slot, table.key, table.owner],
+                      max_blocks=self.max_blocks, device=device)
 
     def enforce_min_size(self, min_size: int, attach_cost: float = 3.4e38, pair_first: bool = False,
                          progress: ProgressCallback = None) -> int:
@@ -982,7 +1057,8 @@ class ClumpGraph:
         def propose_and_hook(mode: int):
             wp.launch(ak.propose_merges, dim=self.edge_threads,
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
-                              2 if mode == 1 else 0, self.min_size, 0.0, 0.0], outputs=[self.best], device=device)
+                              2 if mode == 1 else 0, self.min_size, 0.0, 0.0], outputs=[self.best],
+                      max_blocks=self.max_blocks, device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, self.spread, mode, wp.int64(_NO_KEY),
                               0 if mode == 1 else self.min_size],
@@ -991,9 +1067,24 @@ class ClumpGraph:
         def fold_and_recost():
             self._fold_and_recost(0)
 
+        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and not pair_first
+
         def join_round(restart: bool):
             if restart:
                 self._start_round()
+            if propose_early and not restart:
+                # the proposals were made by the last round's recost launches (or before the loop)
+                self._hook_and_merge(0)
+                self._fold_and_recost(0, folded=True, propose=(0, self.min_size, 0.0))
+                return
+            if FUSED_HOOKS and not restart:
+                wp.launch(ak.propose_merges, dim=self.edge_threads,
+                          inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                                  0, self.min_size, 0.0, 0.0], outputs=[self.best], max_blocks=self.max_blocks,
+                          device=device)
+                self._hook_and_merge(0)
+                self._fold_and_recost(0, folded=True)
+                return
             propose_and_hook(0)
             self._fold_and_recost(0)
 
@@ -1010,8 +1101,9 @@ class ClumpGraph:
                 join_round(False)
             wp.launch(ak.finish_min_size_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status,
-                              self.parent, self.best, self.parent_before],
-                      device=device)
+                              self.best, self.size, self.spread, self.size_before, self.spread_before,
+                              int(propose_early)],
+                      max_blocks=self.max_blocks, device=device)
 
         self._allocate_pair_table()
         report(progress, "min size", 0.0)
@@ -1022,7 +1114,12 @@ class ClumpGraph:
             report(progress, "min size", min(0.99, (start - int(values[0])) / max(start - start / min_size, 1.0)))
 
         self._start_round()
-        settings = ("minimum-size rounds", LIST_RECOSTS, k0, self.min_size, self.attach_cost, bool(pair_first),
+        if propose_early:
+            wp.launch(ak.propose_merges, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                              0, self.min_size, 0.0, 0.0], outputs=[self.best], max_blocks=self.max_blocks,
+                      device=device)
+        settings = ("minimum-size rounds", *_round_settings(), k0, self.min_size, self.attach_cost, bool(pair_first),
                     self.edge_threads, self.sample_start, self.window, self.small_below, id(self.core),
                     id(self.pair_table))
         _run_loop(device, go, round_body, capture, "minimum-size rounds", None if progress is None else (status, show),
@@ -1089,7 +1186,7 @@ class ClumpGraph:
                 wp.launch(ak.propose_budget_merges, dim=self.edge_threads,
                           inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                                   rung_f, level],
-                          outputs=[self.best], device=device)
+                          outputs=[self.best], max_blocks=self.max_blocks, device=device)
                 wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, self.spread, 1, wp.int64(-1), 0],
                           outputs=[*self._hook_outputs()], device=device)
                 wp.launch(ak.check_budget_round, dim=1, inputs=[self.counts, live, target, cutoff, last],
@@ -1100,7 +1197,7 @@ class ClumpGraph:
                 wp.launch(ak.end_budget_round, dim=self._round_tail_threads(),
                           inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, target, _MAX_ROUNDS,
                                   last],
-                          outputs=[live, rounds_d, level, go, status], device=device)
+                          outputs=[live, rounds_d, level, go, status], max_blocks=self.max_blocks, device=device)
 
             def show(values):
                 if start > target:
@@ -1173,19 +1270,33 @@ class ClumpGraph:
             wp.launch(ak.choose_rung, dim=1, inputs=[self.lowest, rung_q, live, rounds, _MAX_ROUNDS],
                       outputs=[level, go], device=device)
 
+        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS
+
         def round_body():
             # each round starts where the last one's end launch left it (or the start before the loop)
-            wp.launch(ak.propose_merges_at_rung, dim=self.edge_threads,
-                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
-                              rung_q, level, float(spread_bound)], outputs=[self.best], device=device)
-            wp.launch(ak.hook_clumps, dim=k0,
-                      inputs=[self.best, self.size, self.spread, 1, wp.int64(_NO_KEY), 0],
-                      outputs=[*self._hook_outputs()], device=device)
-            self._fold_and_recost(1)
+            if propose_early:
+                self._hook_and_merge(1, rung_q, level)
+                self._fold_and_recost(1, folded=True, propose=(1, 0, float(spread_bound)))
+            else:
+                wp.launch(ak.propose_merges_at_rung, dim=self.edge_threads,
+                          inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
+                                  rung_q, level, float(spread_bound)], outputs=[self.best],
+                          max_blocks=self.max_blocks, device=device)
+            if propose_early:
+                pass
+            elif FUSED_HOOKS:
+                self._hook_and_merge(1)
+                self._fold_and_recost(1, folded=True)
+            else:
+                wp.launch(ak.hook_clumps, dim=k0,
+                          inputs=[self.best, self.size, self.spread, 1, wp.int64(_NO_KEY), 0],
+                          outputs=[*self._hook_outputs()], device=device)
+                self._fold_and_recost(1)
             wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, self.lowest, rung_q, _MAX_ROUNDS,
                               ROUNDS_PER_RUNG],
-                      outputs=[live, rounds, level, go, self.parent, self.best, self.parent_before], device=device)
+                      outputs=[live, rounds, level, go, self.best, self.size, self.spread, self.size_before,
+                               self.spread_before, int(propose_early)], max_blocks=self.max_blocks, device=device)
 
         self._allocate_pair_table()
         choose()
@@ -1196,7 +1307,13 @@ class ClumpGraph:
             wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)
 
         self._start_round()
-        settings = ("merge rounds", LIST_RECOSTS, k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound),
+        if propose_early:
+            # the first round's proposals at no level (hook_and_merge applies the rung)
+            wp.launch(ak.propose_merges, dim=self.edge_threads,
+                      inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread, 1, 0,
+                              3.4e38, float(spread_bound)], outputs=[self.best], max_blocks=self.max_blocks,
+                      device=device)
+        settings = ("merge rounds", *_round_settings(), k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound),
                     self.edge_threads, self.sample_start, self.window, int(self.ward), self.small_below,
                     id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds", None if progress is None else (status, show),
