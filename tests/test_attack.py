@@ -258,17 +258,43 @@ def test_usda_that_is_not_utf8_names_the_byte(tmp_path, small):
 
 
 def test_usd_with_points_only_as_time_samples_suggests_time(tmp_path):
+    """Points only as time samples: one sample (a frame of a cache) is the groom; with two or more
+    a time must be named, inside their range."""
     from pxr import Usd, UsdGeom, Vt
 
     path = tmp_path / "animated.usda"
     stage = Usd.Stage.CreateNew(str(path))
     curves = UsdGeom.BasisCurves.Define(stage, "/hair")
     curves.CreateCurveVertexCountsAttr(Vt.IntArray([2]))
-    curves.CreatePointsAttr().Set(Vt.Vec3fArray([(0, 0, 0), (0, 0, 1)]), 1.0)
+    curves.CreatePointsAttr().Set(Vt.Vec3fArray([(0, 0, 0), (0, 0, 1)]), 1001.0)
+    stage.GetRootLayer().Save()
+    np.testing.assert_array_equal(read_groom(path).points, [[0, 0, 0], [0, 0, 1]])
+    curves.GetPointsAttr().Set(Vt.Vec3fArray([(0, 0, 0), (0, 0, 2)]), 1002.0)
     stage.GetRootLayer().Save()
     with pytest.raises(GroomFileError, match="only as time samples: pass a time"):
         read_groom(path)
-    assert read_groom(path, time=1.0).curve_count == 1
+    assert read_groom(path, time=1002.0).points[1, 2] == 2.0
+    with pytest.raises(GroomFileError, match=r"time 99 lies outside the time samples of prim /hair's points "
+                                             r"\(1001 to 1002\)"):
+        read_groom(path, time=99)
+
+
+def test_a_one_sample_cache_frame_goes_through_the_batch(tmp_path):
+    from pxr import Usd, UsdGeom, Vt
+
+    from warp_clumps.batch import run_batch
+
+    groom = synthetic.head_hair(300, seed=1).groom
+    path = tmp_path / "walk.1001.usd"
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(groom.points), 1001.0)
+    stage.GetRootLayer().Save()
+    summary = run_batch([str(path)], tmp_path / "out", workers=1, device="cpu")
+    (entry,) = summary.entries
+    assert entry["status"] == "ok", entry
+    assert read_groom(tmp_path / "out" / "walk.1001.usd").curve_count == 300
 
 
 # ---- reader fuzzing for USD (the other readers' are in test_reliability.py) --------------------

@@ -514,6 +514,28 @@ def test_a_refused_frame_in_a_batch_is_one_line(client, animated_groom, tmp_path
     assert batch._task_write_animated(item, rest, batch._task_frames(rest, [1.0], "cpu"), outcome) == outcome
 
 
+def test_frame_numbers_in_file_names(tmp_path, caplog):
+    assert [animated.frame_number(n) for n in ("walk.1001.usd", "walk.0007.usdc", "walk.1001.5.usd", "walk.-5.usd",
+                                               "walk_v2.1001.usd", "walk_1001.usd", "walk.usd")] == \
+        [1001.0, 7.0, 1001.5, -5.0, 1001.0, 1001.0, None]
+    for f in (1001, 1002, 1004, 1005):
+        (tmp_path / f"walk.{f}.usd").write_text("#usda 1.0\n")
+    names = [str(tmp_path / f"walk.{f}.usd") for f in (1001, 1002, 1004, 1005)]
+    with caplog.at_level(logging.WARNING, logger="warp_clumps.animated"):
+        assert list(animated.frame_file_times(names)) == [1001.0, 1002.0, 1004.0, 1005.0]
+    assert any("skip frames (1002 to 1004" in r.getMessage() for r in caplog.records)
+    with pytest.raises(wc.GroomFileError, match=r"walk\.1003\.usd: no such file"):
+        animated.frame_file_times([*names, str(tmp_path / "walk.1003.usd")])
+
+
+def test_a_prim_that_is_not_curves_is_named(animated_groom):
+    _, path = animated_groom
+    with pytest.raises(wc.GroomFileError, match="/groom is a prim of type Xform, not a BasisCurves prim"):
+        animated.extract_animated(path, prim="/groom")
+    with pytest.raises(wc.GroomFileError, match="/nothing is no prim, not a BasisCurves prim"):
+        animated.time_codes(path, prim="/nothing")
+
+
 def test_item_warnings_go_into_the_manifest_named_by_input(client, grooms, tmp_path, caplog):
     """A guide budget finer than the groom allows warns; the batch records the warning in the item's
     manifest entry and logs it with the item's input (workers log none of their own)."""

@@ -813,3 +813,21 @@ def test_attributes_added_after_reading_usd_are_written_on_its_prims(tmp_path):
     np.testing.assert_array_equal(back.curve_attributes["newattr"], read.curve_attributes["newattr"])
     np.testing.assert_array_equal(back.point_attributes["pnew"], read.point_attributes["pnew"])
     np.testing.assert_array_equal(back.points, read.points)
+
+
+def test_cli_refusals_are_one_line_before_anything_is_written(tmp_path):
+    """A missing id attribute, a batch of no workers and (on a machine without CUDA) a CUDA batch
+    are each one line on stderr, exit 2, and no output or folder."""
+    import warp as wp
+
+    src = tmp_path / "g.npz"
+    write_npz(src, synthetic.head_hair(100, seed=1).groom)
+    cases = [("extract", str(src), "-o", str(tmp_path / "out.usda"), "--clump-attribute", "clumpid"),
+             ("batch", str(src), "-o", str(tmp_path / "o1"), "--workers", "0")]
+    if not wp.get_cuda_device_count():
+        cases.append(("batch", str(src), "-o", str(tmp_path / "o2"), "--device", "cuda:0"))
+    for args in cases:
+        done = run_cli(*args, cwd=tmp_path)
+        assert done.returncode == 2 and done.stdout == "", (args, done.stdout)
+        assert len(done.stderr.strip().splitlines()) == 1, (args, done.stderr)
+    assert sorted(os.listdir(tmp_path)) == ["g.npz"]

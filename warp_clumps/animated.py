@@ -110,12 +110,15 @@ def _pxr():
 
 
 def _open_stage(path: str):
+    from .io.usd_stage import describe
+
     Usd, _ = _pxr()
+    if not os.path.isfile(path):
+        raise GroomFileError(f"{path}: no such file")
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as exc:  # noqa: BLE001  (pxr raises Tf.ErrorException)
-        message = str(exc).strip().splitlines()[-1] if str(exc).strip() else str(exc)
-        raise GroomFileError(f"{path}: not a readable USD file: {message}") from None
+        raise GroomFileError(f"{path}: not a readable USD file: {describe(exc)}") from None
     if stage is None:
         raise GroomFileError(f"{path}: not a readable USD file")
     return stage
@@ -138,8 +141,14 @@ def time_codes(path: str | os.PathLike, *, prim: str | None = None) -> list[floa
     _, UsdGeom = _pxr()
     stage = _open_stage(os.fspath(path))
     if prim is not None:
-        found = stage.GetPrimAtPath(prim)
-        prims = [found] if found and found.IsA(UsdGeom.BasisCurves) else []
+        try:
+            found = stage.GetPrimAtPath(prim)
+        except Exception:  # noqa: BLE001 - pxr raises for a string that is not a prim path
+            found = None
+        if not found or not found.IsA(UsdGeom.BasisCurves):
+            kind = f"a prim of type {found.GetTypeName() or 'none'}" if found else "no prim"
+            raise GroomFileError(f"{path}: {prim} is {kind}, not a BasisCurves prim")
+        prims = [found]
     else:
         prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
     codes: set[float] = set()
@@ -154,22 +163,47 @@ def is_animated(path: str | os.PathLike, *, prim: str | None = None) -> bool:
     return usd and len(time_codes(path, prim=prim)) > 1
 
 
+def frame_number(path: str) -> float | None:
+    """The frame number in a per-frame file's name: its last dot-separated part before the
+    extension (``walk.1001.usd``: 1001; ``walk.-5.usd``: -5), with the part before it as a
+    subframe's whole part (``walk.1001.5.usd``: 1001.5); else the last number in the name
+    (``walk_1001.usd``); None if it holds none."""
+    parts = os.path.splitext(os.path.basename(path))[0].split(".")
+    whole = re.compile(r"-?\d+")
+    if len(parts) > 1 and whole.fullmatch(parts[-1]):
+        if len(parts) > 2 and whole.fullmatch(parts[-2]):
+            return float(f"{parts[-2]}.{parts[-1]}")
+        return float(parts[-1])
+    numbers = re.findall(r"\d+", ".".join(parts))
+    return float(numbers[-1]) if numbers else None
+
+
 def frame_file_times(paths: Sequence[str | os.PathLike]) -> dict[float, str]:
-    """Time codes of a sequence of per-frame files: the last number in each file's name
-    (``walk.1001.usd`` is frame 1001).
+    """Time codes of a sequence of per-frame files (see :func:`frame_number`), in order. Warns
+    where whole frames skip one (1001, 1003): a missing file.
 
     Raises:
-        GroomError: A name holds no number, or two files name the same frame.
+        GroomError: A name holds no number, two files name the same frame, or a file is missing.
     """
     out: dict[float, str] = {}
     for path in map(os.fspath, paths):
-        numbers = re.findall(r"\d+", os.path.splitext(os.path.basename(path))[0])
-        if not numbers:
+        t = frame_number(path)
+        if t is None:
             raise GroomError(f"{path}: a per-frame file's name must end in its frame number (walk.1001.usd)")
-        t = float(numbers[-1])
         if t in out:
             raise GroomError(f"{path} and {out[t]} are both frame {t:g}")
+        if not os.path.isfile(path):
+            raise GroomFileError(f"{path}: no such file")
         out[t] = path
+    times = sorted(out)
+    if len(times) > 2 and all(t == int(t) for t in times):
+        steps = np.diff(times)
+        step = steps.min()
+        gaps = [(a, b) for a, b, d in zip(times, times[1:], steps) if d > step]
+        if gaps:
+            shown = ", ".join(f"{a:g} to {b:g}" for a, b in gaps[:5])
+            _log.warning("the frame files skip frames (%s%s; the others are %g apart): are files missing?", shown,
+                         ", ..." if len(gaps) > 5 else "", step)
     if not out:
         raise GroomError("an animated groom given as one file per frame needs at least one file")
     return dict(sorted(out.items()))

@@ -589,6 +589,15 @@ def per_gpu_cluster(count: int):
     return SpecCluster(workers=specs, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}})
 
 
+def _check_embedded_cluster(workers: int | None, device: str) -> None:
+    """Raise GroomError for fewer than one worker, or a CUDA device on a machine with none."""
+    if workers is not None and workers < 1:
+        raise GroomError(f"workers={workers}: an embedded cluster needs at least one worker")
+    if device.startswith("cuda") and not _cuda_device_count():
+        raise GroomError(f"device {device}: this machine has no CUDA device for the embedded cluster's workers "
+                         f"(--device cpu, or --scheduler for a cluster with GPUs)")
+
+
 def start_cluster(workers: int | None = None, *, device: str = "auto"):
     """An embedded Dask cluster of worker processes and a client to it.
 
@@ -604,10 +613,14 @@ def start_cluster(workers: int | None = None, *, device: str = "auto"):
 
     Returns:
         ``(client, cluster)``; close both when done.
+
+    Raises:
+        GroomError: Fewer than one worker, or a CUDA device asked for on a machine with none.
     """
     import dask
     from distributed import Client, LocalCluster
 
+    _check_embedded_cluster(workers, device)
     config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
     gpus = 0 if device == "cpu" else _cuda_device_count()
     with dask.config.set(config):
@@ -720,6 +733,8 @@ def run_batch(inputs: Iterable[str | os.PathLike] | Sequence[BatchItem], output_
         raise GroomError(f"frames_per_task is {frames_per_task}; it must be at least 1")
     if retries < 0:
         raise GroomError(f"retries is {retries}; it must be 0 or more")
+    if client is None and not scheduler:
+        _check_embedded_cluster(workers, device)
     begun = time.perf_counter()
     output_dir = os.path.abspath(os.fspath(output_dir))
     inputs = list(inputs)

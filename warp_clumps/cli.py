@@ -249,7 +249,7 @@ def _sizes_line(result, params: ClumpParams) -> str:
 def _run(args: argparse.Namespace, bar: _Bar) -> int:
     if args.command == "batch":
         return _run_batch(args, bar)
-    from .extract import extract_clumps
+    from .extract import external_clump_labels, extract_clumps
     from .io import read_groom, write_npz, write_usd
     from .preview import write_preview
     from .synthetic import make_groom
@@ -294,6 +294,9 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     else:
         groom = read_groom(args.input, prim=args.prim, time=args.time)
     bar("read", 1.0)
+    if clump_attribute:
+        # a missing or malformed id attribute is the one line this run prints
+        external_clump_labels(groom, True, params.clump_attribute)
     bar.say(f"{groom.curve_count} curves, {groom.point_count} points on {args.device}")
     started = time.perf_counter()
     result = extract_clumps(groom, device=args.device, params=params,

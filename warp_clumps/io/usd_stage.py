@@ -206,6 +206,19 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
                              f"({names}); name one with prim= to read it")
     if not prims:
         raise StageError(f"{path}: the stage has no BasisCurves prim")
+    sample_times = {p.GetPath(): UsdGeom.BasisCurves(p).GetPointsAttr().GetTimeSamples() for p in prims}
+    if time is None:
+        defaults = [p for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().Get(Usd.TimeCode.Default()) is not None]
+        only = {t for times in sample_times.values() for t in times}
+        if not defaults and len(only) == 1:
+            # points written only as one time sample (a frame of a cache): that sample is the groom
+            time = float(next(iter(only)))
+            code = Usd.TimeCode(time)
+    else:
+        for p, times in sample_times.items():
+            if len(times) > 1 and not times[0] <= float(time) <= times[-1]:
+                raise StageError(f"{path}: time {float(time):g} lies outside the time samples of prim {p}'s "
+                                 f"points ({times[0]:g} to {times[-1]:g})")
     cache = UsdGeom.XformCache(code)
     all_points, all_counts, sources = [], [], []
     point_attrs: list[dict[str, np.ndarray]] = []
