@@ -293,6 +293,7 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         groom = make_groom(args.kind, args.curves).groom
     else:
         groom = read_groom(args.input, prim=args.prim, time=args.time)
+        _say_if_animated(args, bar)
     bar("read", 1.0)
     if clump_attribute:
         # a missing or malformed id attribute is the one line this run prints
@@ -369,6 +370,17 @@ def _add_batch_parser(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     _add_parameters(p)
+
+
+def _say_if_animated(args: argparse.Namespace, bar: _Bar) -> None:
+    """Say when the input is an animated USD groom: extract clumps one frame of it."""
+    from .animated import is_animated, time_codes
+
+    if args.input.lower().endswith((".usd", ".usda", ".usdc", ".usdz")) and is_animated(args.input, prim=args.prim):
+        times = time_codes(args.input, prim=args.prim)
+        at = "its default points" if args.time is None else f"time {args.time:g}"
+        bar.say(f"{args.input} is animated ({len(times)} time samples, {times[0]:g} to {times[-1]:g}): clumping "
+                f"{at} only; 'warp-clumps batch' decides on a rest frame and writes guides on every frame")
 
 
 def _run_batch(args: argparse.Namespace, bar: _Bar) -> int:

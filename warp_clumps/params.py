@@ -37,11 +37,11 @@ class ClumpParams:
             curves are linked.
         min_clump_size: Clumps with fewer curves are dissolved into the
             nearest larger clump. 1 keeps every clump.
-        max_member_distance: Chaining guard. After union-find a clump whose
-            members lie, on average over their arc, further than this from the
-            clump's centroid trajectory (relative to the clump's longest curve)
-            is split around seed curves. 0 turns the guard off and gives the
-            spec's plain union-find.
+        max_member_distance: Chaining guard: a merge must keep the merged
+            clump's members, on average over their arc, within this of its
+            centroid trajectory (relative to the clump's longest curve), a
+            bound on merges that splits nothing. 0 turns the guard off and
+            gives the spec's plain union-find (then the minimum size).
         search_window: Pair distance: each sample is compared with the other
             curve's segments within this many of the one at the same arc
             length from the root; 0 compares with every segment (exact,
@@ -59,7 +59,7 @@ class ClumpParams:
             the clump (the guide is its centroid trajectory); ``"planes"`` cuts
             the clump with planes perpendicular to its overall direction.
         smoothing_iterations: Generation: Laplacian smoothing passes.
-        smoothing_strength: Generation: step of each smoothing pass, in (0, 1].
+        smoothing_strength: Generation: step of each smoothing pass, in [0, 1] (0: none).
         slab_fraction: Clump width: slab thickness as a fraction of the
             guide's arc length.
         clump_attribute: Name of the curve attribute read as external clump
