@@ -534,8 +534,10 @@ def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
             assert work.kernels["same_slice_costs"] == 0 and work.kernels["curve_edge_keys"] == 1
 
 
-# each change of the loops' round kernels undone in turn, then all of them (the rounds as at e9f7dae)
+# the loops' round kernels shaped for CUDA, then each change of them undone in turn, then all of
+# them (the rounds as at e9f7dae, which the CPU runs by default)
 ROUND_VARIANTS = (
+    {},
     {"SLICED_RECOSTS": False},
     {"PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
@@ -560,6 +562,7 @@ def test_round_kernel_settings_give_the_same_results(monkeypatch, read_edge_coun
     # (a budget's minimum-size rounds pair small clumps first: the rounds without early proposals)
     runs = (dict(mode="select"), dict(mode="generate", capture=False), dict(clump_count=40), dict(min_clump_size=8))
     want = [wc.extract_clumps(g, **kwargs) for kwargs in runs]
+    monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
     for name, value in ROUND_VARIANTS[variant].items():
         monkeypatch.setattr(agglomerate, name, value)
     for kwargs, expected in zip(runs, want):

@@ -90,6 +90,11 @@ SLICE_RECOST_ROWS = 1 << 16
 ROUNDS_PER_RUNG = 1
 # a device loop's round hooks and folds in one launch (hook_and_merge), not two
 FUSED_HOOKS = True
+# SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS and LIST_RECOSTS_MIN_THREADS shape the rounds for
+# CUDA's threads; Warp's CPU runs a launch's threads one after another, where they cost more (a
+# warm 100k head-hair call: 3.13 s with them, 2.40 s without), so the CPU keeps the rounds without
+# them unless this is set (tests do, to check them there). The decisions are the same either way.
+CUDA_ROUNDS_ON_CPU = False
 # on CUDA, the loops' launches (over capacities: every key slot, clump and slice of the graph, most
 # threads with nothing to do) take at most 16 blocks a multiprocessor, which walk the threads in
 # Warp's grid stride; the thread ids, so the results, are the same
@@ -98,7 +103,8 @@ CAP_LAUNCH_BLOCKS = True
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
-    return LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS
+    return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
+            CUDA_ROUNDS_ON_CPU)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -616,12 +622,14 @@ class ClumpGraph:
         self.loop_go = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
-        self.slice_dist = wp.zeros((max(min(self.capacity, SLICE_RECOST_ROWS), 1), 2, s), dtype=wp.float32,
-                                   device=device)
+        cuda = wp.get_device(device).is_cuda
+        # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
+        self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
+        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS else 0
+        self.slice_dist = wp.zeros((max(rows, 1), 2, s), dtype=wp.float32, device=device)
         self.fresh = True
         # a round's launches cover capacities (every key slot, clump and slice of the graph), most
         # threads with nothing to do: on CUDA about two waves of blocks walk them (Warp's grid stride)
-        cuda = wp.get_device(device).is_cuda
         self.max_blocks = wp.get_device(device).sm_count * 16 if cuda and CAP_LAUNCH_BLOCKS else 0
 
     @property
@@ -938,9 +946,10 @@ class ClumpGraph:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                               table.owner, table.edge_slot], max_blocks=self.max_blocks, device=device)
-        sliced = recost and SLICED_RECOSTS
+        sliced = recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1
         # (cost_listed_edges makes no proposals: with them the inline launch serves)
-        listed = recost and not sliced and LIST_RECOSTS and dim >= LIST_RECOSTS_MIN_THREADS and propose is None
+        least = LIST_RECOSTS_MIN_THREADS if self.cuda_rounds else 0
+        listed = recost and not sliced and LIST_RECOSTS and dim >= least and propose is None
         # the next round's proposals, made as the costs are final: (mode, min_size, spread_bound)
         mode, min_size, spread_bound = propose if propose is not None else (-1, 0, 0.0)
         if propose is not None and sliced:
@@ -1067,7 +1076,7 @@ class ClumpGraph:
         def fold_and_recost():
             self._fold_and_recost(0)
 
-        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and not pair_first
+        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and self.cuda_rounds and not pair_first
 
         def join_round(restart: bool):
             if restart:
@@ -1077,7 +1086,7 @@ class ClumpGraph:
                 self._hook_and_merge(0)
                 self._fold_and_recost(0, folded=True, propose=(0, self.min_size, 0.0))
                 return
-            if FUSED_HOOKS and not restart:
+            if FUSED_HOOKS and self.cuda_rounds and not restart:
                 wp.launch(ak.propose_merges, dim=self.edge_threads,
                           inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                                   0, self.min_size, 0.0, 0.0], outputs=[self.best], max_blocks=self.max_blocks,
@@ -1270,7 +1279,7 @@ class ClumpGraph:
             wp.launch(ak.choose_rung, dim=1, inputs=[self.lowest, rung_q, live, rounds, _MAX_ROUNDS],
                       outputs=[level, go], device=device)
 
-        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS
+        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and self.cuda_rounds
 
         def round_body():
             # each round starts where the last one's end launch left it (or the start before the loop)
@@ -1284,7 +1293,7 @@ class ClumpGraph:
                           max_blocks=self.max_blocks, device=device)
             if propose_early:
                 pass
-            elif FUSED_HOOKS:
+            elif FUSED_HOOKS and self.cuda_rounds:
                 self._hook_and_merge(1)
                 self._fold_and_recost(1, folded=True)
             else:
