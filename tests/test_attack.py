@@ -271,9 +271,20 @@ def test_usd_with_points_only_as_time_samples_suggests_time(tmp_path):
     np.testing.assert_array_equal(read_groom(path).points, [[0, 0, 0], [0, 0, 1]])
     curves.GetPointsAttr().Set(Vt.Vec3fArray([(0, 0, 0), (0, 0, 2)]), 1002.0)
     stage.GetRootLayer().Save()
-    with pytest.raises(GroomFileError, match="only as time samples: pass a time"):
+    with pytest.raises(GroomFileError,
+                       match=r"points of /hair exist only as time samples \(1001 to 1002\): pass a time"):
         read_groom(path)
     assert read_groom(path, time=1002.0).points[1, 2] == 2.0
+    # beside it, a prim of one sample is static: it is read at any time, and with no time the
+    # animated one is named, not skipped
+    still = UsdGeom.BasisCurves.Define(stage, "/still")
+    still.CreateCurveVertexCountsAttr(Vt.IntArray([2]))
+    still.CreatePointsAttr().Set(Vt.Vec3fArray([(1, 0, 0), (1, 0, 1)]), 5.0)
+    stage.GetRootLayer().Save()
+    with pytest.raises(GroomFileError, match="points of /hair exist only as time samples"):
+        read_groom(path)
+    both = read_groom(path, time=1001.5)
+    assert both.curve_count == 2 and both.points[2:].tolist() == [[1, 0, 0], [1, 0, 1]]
     with pytest.raises(GroomFileError, match=r"time 99 lies outside the time samples of prim /hair's points "
                                              r"\(1001 to 1002\)"):
         read_groom(path, time=99)
@@ -462,3 +473,30 @@ def test_cli_usage_and_path_errors_are_one_line(tmp_path, hair_file, argv, says)
     done = subprocess.run([sys.executable, "-m", "warp_clumps", *argv], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert says in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_no_writer_replaces_a_layer_the_input_is_composed_from(tmp_path):
+    """The output named as a sublayer of the input stage (its data) is refused by both writers."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from warp_clumps import animated
+
+    groom = synthetic.head_hair(200, seed=2).groom
+    data = tmp_path / "data.usda"
+    stage = Usd.Stage.CreateNew(str(data))
+    curves = UsdGeom.BasisCurves.Define(stage, "/root/hair")
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    for t in (1, 2, 3):
+        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(groom.points + np.float32(t)), t)
+    stage.GetRootLayer().Save()
+    top = tmp_path / "top.usda"
+    layer = Usd.Stage.CreateNew(str(top))
+    layer.GetRootLayer().subLayerPaths.append("data.usda")
+    layer.GetRootLayer().Save()
+    before = data.read_bytes()
+    with pytest.raises(GroomFileError, match=r"data\.usda: is a layer of .*top\.usda; the input is never replaced"):
+        animated.extract_animated(top, data)
+    static = read_groom(top, time=2)
+    with pytest.raises(GroomFileError, match="is a layer of"):
+        write_usd(data, static, extract_clumps(static))
+    assert data.read_bytes() == before

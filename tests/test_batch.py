@@ -548,3 +548,29 @@ def test_item_warnings_go_into_the_manifest_named_by_input(client, grooms, tmp_p
     assert any("did little" in w for w in entry["warnings"])
     assert any(record.getMessage().startswith(str(grooms / "groom_00.npz")) and "did little" in record.getMessage()
                for record in caplog.records)
+
+
+def test_a_batch_never_writes_over_a_layer_of_its_input(tmp_path):
+    """A manifest whose output is a sublayer of its input (in the output folder): the item fails
+    with one line and the layer is untouched."""
+    from pxr import Usd, UsdGeom, Vt
+
+    groom = wc.synthetic.head_hair(200, seed=2).groom
+    data = tmp_path / "data.usda"
+    stage = Usd.Stage.CreateNew(str(data))
+    curves = UsdGeom.BasisCurves.Define(stage, "/root/hair")
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(groom.points))
+    stage.GetRootLayer().Save()
+    top = Usd.Stage.CreateNew(str(tmp_path / "top.usda"))
+    top.GetRootLayer().subLayerPaths.append("data.usda")
+    top.GetRootLayer().Save()
+    before = data.read_bytes()
+    manifest = tmp_path / "items.jsonl"
+    manifest.write_text(json.dumps({"input": "top.usda", "output": "data.usda"}) + "\n")
+    from warp_clumps import batch
+
+    item = collect_items([str(manifest)], tmp_path)[0]
+    outcome = batch._task_item(item, "cpu")
+    assert outcome["kind"] == "refused" and "is a layer of" in outcome["error"], outcome
+    assert data.read_bytes() == before

@@ -486,6 +486,7 @@ def _run_item(item: BatchItem, device: str) -> dict[str, Any]:
     from .animated import decide_on_rest, is_animated
     from .extract import extract_clumps
     from .io import read_groom, write_npz, write_usd
+    from .io.usd import refuse_sources
 
     started = time.perf_counter()
     cpu_started = time.process_time()
@@ -507,6 +508,7 @@ def _run_item(item: BatchItem, device: str) -> dict[str, Any]:
     with _quiet_extract_warnings():  # the item's warnings go into its manifest entry, named by input
         result = extract_clumps(groom, device=device, params=params, clump_ids=clump_ids)
     extract_done = time.perf_counter()
+    refuse_sources(item.output, [item.input])  # (hard links, symbolic links, layers of the input)
     if item.output.lower().endswith(".npz"):
         size, digest = _finish_output(lambda temp: write_npz(temp, groom, result), item.output)
     else:
@@ -546,7 +548,9 @@ def _task_write_animated(item: BatchItem, rest: dict[str, Any], *chunks: list | 
 
 
 def _write_animated(item: BatchItem, rest: dict[str, Any], chunks: Sequence[list]) -> dict[str, Any]:
-    from .animated import write_animated_usd
+    from .animated import check_animated_output, write_animated_usd
+
+    check_animated_output(item.output, rest["decision"])  # the input and its frames and layers, never
 
     started = time.perf_counter()
     cpu_started = time.process_time()

@@ -378,14 +378,32 @@ def refuse_source(path: str, groom: Groom) -> None:
     refuse_sources(path, [groom.metadata.get("source")])
 
 
+def _composed_files(source: str) -> list[str]:
+    """``source`` and, for a USD file, every layer its stage is composed from (sublayers,
+    references, payloads, value clips)."""
+    files = [source]
+    if source.lower().endswith((".usd", ".usda", ".usdc")):
+        _, _, Usd, _, _ = _pxr()
+        try:
+            stage = Usd.Stage.Open(source)
+        except Exception:  # noqa: BLE001 - unreadable: the reader says so
+            return files
+        files += [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath]
+    return files
+
+
 def refuse_sources(path: str, sources) -> None:
-    """Raise GroomFileError if ``path`` is one of the files ``sources`` (paths or None): inputs are
-    never replaced."""
+    """Raise GroomFileError if ``path`` is one of the files ``sources`` (paths or None), or a layer
+    a USD source is composed from: inputs are never replaced."""
     if not os.path.exists(path):
         return
     for source in sources:
-        if isinstance(source, str) and os.path.exists(source) and os.path.samefile(path, source):
-            raise GroomFileError(f"{path}: is the file the groom was read from; the input is never replaced")
+        if not (isinstance(source, str) and os.path.exists(source)):
+            continue
+        for used in _composed_files(source):
+            if os.path.exists(used) and os.path.samefile(path, used):
+                what = "the file the groom was read from" if used == source else f"a layer of {source}"
+                raise GroomFileError(f"{path}: is {what}; the input is never replaced")
 
 
 def check_usd_output(path: str, what: str = "a USD output") -> str:

@@ -206,20 +206,22 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
                              f"({names}); name one with prim= to read it")
     if not prims:
         raise StageError(f"{path}: the stage has no BasisCurves prim")
+    # a prim whose points are one time sample and no default value (a frame of a cache) is static:
+    # that sample is its groom at any time; a time must lie within an animated prim's samples
     sample_times = {p.GetPath(): UsdGeom.BasisCurves(p).GetPointsAttr().GetTimeSamples() for p in prims}
-    if time is None:
-        defaults = [p for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().Get(Usd.TimeCode.Default()) is not None]
-        only = {t for times in sample_times.values() for t in times}
-        if not defaults and len(only) == 1:
-            # points written only as one time sample (a frame of a cache): that sample is the groom
-            time = float(next(iter(only)))
-            code = Usd.TimeCode(time)
-    else:
-        for p, times in sample_times.items():
-            if len(times) > 1 and not times[0] <= float(time) <= times[-1]:
-                raise StageError(f"{path}: time {float(time):g} lies outside the time samples of prim {p}'s "
-                                 f"points ({times[0]:g} to {times[-1]:g})")
-    cache = UsdGeom.XformCache(code)
+    prim_codes = {}
+    for p in prims:
+        times = sample_times[p.GetPath()]
+        if len(times) == 1 and UsdGeom.BasisCurves(p).GetPointsAttr().Get(Usd.TimeCode.Default()) is None:
+            prim_codes[p.GetPath()] = Usd.TimeCode(times[0]) if time is None else code
+        elif len(times) > 1 and time is None:
+            if UsdGeom.BasisCurves(p).GetPointsAttr().Get(Usd.TimeCode.Default()) is None:
+                raise StageError(f"{path}: the points of {p.GetPath()} exist only as time samples "
+                                 f"({times[0]:g} to {times[-1]:g}): pass a time (--time)")
+        elif len(times) > 1 and not times[0] <= float(time) <= times[-1]:
+            raise StageError(f"{path}: time {float(time):g} lies outside the time samples of prim {p.GetPath()}'s "
+                             f"points ({times[0]:g} to {times[-1]:g})")
+    caches = {}
     all_points, all_counts, sources = [], [], []
     point_attrs: list[dict[str, np.ndarray]] = []
     curve_attrs: list[dict[str, np.ndarray]] = []
@@ -230,7 +232,12 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
             # values are unpacked here, from counts in the file: under a memory cap (opening the
             # stage above, which starts usd-core's threads, is not)
             with bounded_memory(file_size):
-                prim_data = _read_prim(UsdGeom, cache, code, p)
+                prim_code = prim_codes.get(p.GetPath(), code)
+                key = (prim_code.IsDefault(), prim_code.GetValue())
+                if key not in caches:
+                    caches[key] = UsdGeom.XformCache(prim_code)
+                cache = caches[key]
+                prim_data = _read_prim(UsdGeom, cache, prim_code, p)
         except StageError as exc:
             raise StageError(f"{path}: {exc}") from None
         except MemoryError:
@@ -250,7 +257,7 @@ def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool =
         curve_start += int(counts.size)
         point_start += int(world.shape[0])
     if not all_points:
-        sampled = [str(p.GetPath()) for p in prims if UsdGeom.BasisCurves(p).GetPointsAttr().GetNumTimeSamples()]
+        sampled = [str(p) for p, times in sample_times.items() if len(times) > 1]
         hint = (f"; the points of {sampled[0]} exist only as time samples: pass a time (--time)"
                 if sampled and time is None else "")
         raise StageError(f"{path}: the stage's BasisCurves prims hold no curves{hint}")
