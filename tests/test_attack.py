@@ -499,4 +499,8 @@ def test_no_writer_replaces_a_layer_the_input_is_composed_from(tmp_path):
     static = read_groom(top, time=2)
     with pytest.raises(GroomFileError, match="is a layer of"):
         write_usd(data, static, extract_clumps(static))
+    # the command line writes through a partial file: it checks before the job
+    done = subprocess.run([sys.executable, "-m", "warp_clumps", "extract", str(top), "-o", str(data), "--time", "2"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2 and "is a layer of" in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert data.read_bytes() == before

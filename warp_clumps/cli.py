@@ -165,8 +165,10 @@ def _remove_stale_partials(path: str) -> None:
 
 
 def _check_outputs(outputs: dict[str, str], inputs: list[str], make_folder: str | None = None) -> None:
-    """Every output resolved and checked before the job: not an input, not another output, its
-    folder existing (or ``make_folder``, made later) and writable."""
+    """Every output resolved and checked before the job: not an input nor a layer of one, not
+    another output, its folder existing (or ``make_folder``, made later) and writable."""
+    from .io.usd import refuse_sources
+
     seen: dict[str, str] = {}
     resolved_inputs = [os.path.realpath(i) for i in inputs]
     for label, path in outputs.items():
@@ -174,6 +176,7 @@ def _check_outputs(outputs: dict[str, str], inputs: list[str], make_folder: str 
         if real in resolved_inputs or any(os.path.exists(i) and os.path.exists(real) and os.path.samefile(i, real)
                                           for i in inputs):
             raise GroomError(f"{path}: the {label} would overwrite the input")
+        refuse_sources(path, inputs)  # a layer a USD input is composed from
         if real in seen:
             raise GroomError(f"{path}: the {label} and the {seen[real]} are the same file")
         seen[real] = label
