@@ -706,6 +706,52 @@ def hook_mutual_pairs_up_to(
                size_before, spread_before)
 
 
+@wp.func
+def fold_into(
+    k: int,
+    r: int,
+    j: int,
+    size_k: int,
+    size_start: wp.array(dtype=wp.int32),
+    cost: float,
+    attach_min_size: int,
+    attach_cost: float,
+    update_spread: int,
+    spread_before: wp.array(dtype=wp.float32),
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+):
+    """Clump ``k`` (``size_k`` members), hooked at ``cost`` onto ``r``, adds its slice ``j`` sums to
+    ``r``'s (and, for slice 0, its size, longest curve, flags and, with ``update_spread``, the
+    merged spread bound, from the sizes the round started with), or is attached (see
+    :func:`merge_into_parents`)."""
+    if attach_min_size > 0 and size_start[r] >= attach_min_size and cost > attach_cost:
+        if j == 0:
+            wp.atomic_add(size, r, size_k)
+            attached[k] = 1
+            # its centroid is unchanged, but the attached clump's edges now end at it: recost them
+            changed[r] = 1
+        return
+    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
+    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
+    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
+    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
+    if j == 0:
+        wp.atomic_add(size, r, size_k)
+        wp.atomic_max(longest, r, longest[k])
+        dirty[r] = 1
+        changed[r] = 1
+        if update_spread != 0:
+            spread[r] = merged_spread(float(size_start[r]), spread_before[r], float(size_start[k]), spread_before[k],
+                                      cost)
+
+
 @wp.kernel
 def merge_into_parents(
     parent: wp.array(dtype=wp.int32),
@@ -735,26 +781,8 @@ def merge_into_parents(
     k, j = wp.tid()
     if merged_now[k] == 0:
         return
-    r = parent[k]
-    if attach_min_size > 0 and size_start[r] >= attach_min_size and key_cost(best[k]) > attach_cost:
-        if j == 0:
-            wp.atomic_add(size, r, size[k])
-            attached[k] = 1
-            # its centroid is unchanged, but the attached clump's edges now end at it: recost them
-            changed[r] = 1
-        return
-    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
-    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
-    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
-    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
-    if j == 0:
-        wp.atomic_add(size, r, size[k])
-        wp.atomic_max(longest, r, longest[k])
-        dirty[r] = 1
-        changed[r] = 1
-        if update_spread != 0:
-            spread[r] = merged_spread(float(size_start[r]), spread_before[r], float(size_start[k]), spread_before[k],
-                                      key_cost(best[k]))
+    fold_into(k, parent[k], j, size[k], size_start, key_cost(best[k]), attach_min_size, attach_cost, update_spread,
+              spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
 
 
 @wp.kernel
@@ -825,25 +853,8 @@ def hook_and_merge(
                 wp.atomic_add(counts, 0, 1)
     if hooks == 0:
         return
-    r = partner
-    if attach_min_size > 0 and size_before[r] >= attach_min_size and key_cost(key) > attach_cost:
-        if j == 0:
-            wp.atomic_add(size, r, size_before[k])
-            attached[k] = 1
-            changed[r] = 1
-        return
-    wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
-    wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
-    wp.atomic_add(slice_sum, r, j, 2, slice_sum[k, j, 2])
-    wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
-    if j == 0:
-        wp.atomic_add(size, r, size_before[k])
-        wp.atomic_max(longest, r, longest[k])
-        dirty[r] = 1
-        changed[r] = 1
-        if update_spread != 0:
-            spread[r] = merged_spread(float(size_before[r]), spread_before[r], float(size_before[k]),
-                                      spread_before[k], key_cost(key))
+    fold_into(k, partner, j, size_before[k], size_before, key_cost(key), attach_min_size, attach_cost, update_spread,
+              spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
 
 
 @wp.func

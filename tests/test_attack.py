@@ -290,18 +290,25 @@ def test_usd_with_points_only_as_time_samples_suggests_time(tmp_path):
         read_groom(path, time=99)
 
 
-def test_a_one_sample_cache_frame_goes_through_the_batch(tmp_path):
+def sampled_curves(path, prim, groom, times):
+    """A USD file of one BasisCurves prim whose points are time samples only (moved by ``t``)."""
     from pxr import Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    curves = UsdGeom.BasisCurves.Define(stage, prim)
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
+    attr = curves.CreatePointsAttr()
+    for t in times:
+        attr.Set(Vt.Vec3fArray.FromNumpy(groom.points + np.float32(t if len(times) > 1 else 0.0)), t)
+    stage.GetRootLayer().Save()
+
+
+def test_a_one_sample_cache_frame_goes_through_the_batch(tmp_path):
 
     from warp_clumps.batch import run_batch
 
-    groom = synthetic.head_hair(300, seed=1).groom
     path = tmp_path / "walk.1001.usd"
-    stage = Usd.Stage.CreateNew(str(path))
-    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
-    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
-    curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(groom.points), 1001.0)
-    stage.GetRootLayer().Save()
+    sampled_curves(path, "/hair", synthetic.head_hair(300, seed=1).groom, [1001.0])
     summary = run_batch([str(path)], tmp_path / "out", workers=1, device="cpu")
     (entry,) = summary.entries
     assert entry["status"] == "ok", entry
@@ -477,18 +484,12 @@ def test_cli_usage_and_path_errors_are_one_line(tmp_path, hair_file, argv, says)
 
 def test_no_writer_replaces_a_layer_the_input_is_composed_from(tmp_path):
     """The output named as a sublayer of the input stage (its data) is refused by both writers."""
-    from pxr import Usd, UsdGeom, Vt
+    from pxr import Usd
 
     from warp_clumps import animated
 
-    groom = synthetic.head_hair(200, seed=2).groom
     data = tmp_path / "data.usda"
-    stage = Usd.Stage.CreateNew(str(data))
-    curves = UsdGeom.BasisCurves.Define(stage, "/root/hair")
-    curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(groom.curve_vertex_counts))
-    for t in (1, 2, 3):
-        curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(groom.points + np.float32(t)), t)
-    stage.GetRootLayer().Save()
+    sampled_curves(data, "/root/hair", synthetic.head_hair(200, seed=2).groom, [1.0, 2.0, 3.0])
     top = tmp_path / "top.usda"
     layer = Usd.Stage.CreateNew(str(top))
     layer.GetRootLayer().subLayerPaths.append("data.usda")
