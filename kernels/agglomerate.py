@@ -1496,9 +1496,14 @@ def drop_duplicates_and_list_at(
     changed: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
     counts: wp.array(dtype=wp.int32),
     recost_list: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
 ):
     drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
     a = edge_u[e]
@@ -1507,79 +1512,13 @@ def drop_duplicates_and_list_at(
     b = edge_v[e]
     if needs_recost(a, b, changed, size, small_below):
         recost_list[wp.atomic_add(counts, 3, 1)] = e
-    elif small_below == 0:
+        return
+    d = cost[e]
+    if small_below == 0:
         # the edges costed in the list launch add their own keys there
-        keep_lowest_key(cost[e], e, lowest)
-
-
-@wp.func
-def drop_list_and_propose_at(
-    e: int,
-    edge_u: wp.array(dtype=wp.int32),
-    edge_v: wp.array(dtype=wp.int32),
-    table_owner: wp.array(dtype=wp.int32),
-    edge_slot: wp.array(dtype=wp.int32),
-    cost: wp.array(dtype=wp.float32),
-    changed: wp.array(dtype=wp.int32),
-    size: wp.array(dtype=wp.int32),
-    small_below: int,
-    mode: int,
-    min_size: int,
-    spread: wp.array(dtype=wp.float32),
-    spread_bound: float,
-    counts: wp.array(dtype=wp.int32),
-    recost_list: wp.array(dtype=wp.int32),
-    lowest: wp.array(dtype=wp.int64),
-    best: wp.array(dtype=wp.int64),
-):
-    drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
-    a = edge_u[e]
-    if a < 0:
-        return
-    b = edge_v[e]
-    if needs_recost(a, b, changed, size, small_below):
-        recost_list[wp.atomic_add(counts, 3, 1)] = e
-    else:
-        d = cost[e]
-        if small_below == 0:
-            keep_lowest_key(d, e, lowest)
+        keep_lowest_key(d, e, lowest)
+    if mode >= 0:
         propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best)
-
-
-@wp.kernel
-def drop_list_and_propose(
-    edge_total: wp.array(dtype=wp.int32),
-    threads: int,
-    contiguous: int,
-    table_owner: wp.array(dtype=wp.int32),
-    edge_slot: wp.array(dtype=wp.int32),
-    edge_u: wp.array(dtype=wp.int32),
-    edge_v: wp.array(dtype=wp.int32),
-    cost: wp.array(dtype=wp.float32),
-    changed: wp.array(dtype=wp.int32),
-    size: wp.array(dtype=wp.int32),
-    small_below: int,
-    mode: int,
-    min_size: int,
-    spread: wp.array(dtype=wp.float32),
-    spread_bound: float,
-    # outputs
-    counts: wp.array(dtype=wp.int32),
-    recost_list: wp.array(dtype=wp.int32),
-    lowest: wp.array(dtype=wp.int64),
-    best: wp.array(dtype=wp.int64),
-):
-    """:func:`drop_duplicates_and_list`, and the next round's proposals along the edges it does not
-    list (:func:`propose_next`; the listed ones propose once costed, in :func:`sum_listed_slice_costs`)."""
-    t = wp.tid()
-    if contiguous != 0:
-        if t < edge_total[0]:
-            drop_list_and_propose_at(t, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
-                                     mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
-        return
-    for e in range(t, edge_total[0], threads):
-        drop_list_and_propose_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
-                                 mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
 
 
 @wp.kernel
@@ -1595,25 +1534,32 @@ def drop_duplicates_and_list(
     changed: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
     # outputs
     counts: wp.array(dtype=wp.int32),
     recost_list: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
 ):
     """:func:`drop_duplicate_edges` on each edge, then the live edges whose cost must be made
-    again (an end changed) listed for :func:`cost_listed_edges` (``counts[3]`` counts them; their
-    order in the list varies, what each costs does not), and the cheapest key of the others. Costs
-    made in a second launch over a dense list keep a warp's threads on edges that need the work:
-    inline, one edge of 32 to recost holds its warp as long as 32 would."""
+    again (an end changed) listed for :func:`cost_listed_edges` or :func:`sum_listed_slice_costs`
+    (``counts[3]`` counts them; their order in the list varies, what each costs does not), and
+    the cheapest key of the others; with ``mode`` 0 or more, the next round's proposals along the
+    edges not listed (:func:`propose_next`; the listed ones propose once costed). Costs made in a
+    second launch over a dense list keep a warp's threads on edges that need the work: inline,
+    one edge of 32 to recost holds its warp as long as 32 would."""
     t = wp.tid()
     if contiguous != 0:
         if t < edge_total[0]:
             drop_duplicates_and_list_at(t, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
-                                        counts, recost_list, lowest)
+                                        mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicates_and_list_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
-                                    counts, recost_list, lowest)
+                                    mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
 
 
 @wp.func

@@ -952,18 +952,14 @@ class ClumpGraph:
         listed = recost and not sliced and LIST_RECOSTS and dim >= least and propose is None
         # the next round's proposals, made as the costs are final: (mode, min_size, spread_bound)
         mode, min_size, spread_bound = propose if propose is not None else (-1, 0, 0.0)
-        if propose is not None and sliced:
-            wp.launch(ak.drop_list_and_propose, dim=dim,
-                      inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
-                              self.changed, self.size, self.small_below, mode, int(min_size), self.spread,
-                              float(spread_bound)],
-                      outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
-                      device=device)
-        elif recost and (sliced or listed):
+        if recost and (sliced or listed):
+            # (with proposals only before the term-a-thread costs, which propose along what they cost)
             wp.launch(ak.drop_duplicates_and_list, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
-                              self.changed, self.size, self.small_below],
-                      outputs=[self.counts, self.recost_list, self.lowest], max_blocks=self.max_blocks, device=device)
+                              self.changed, self.size, self.small_below, mode if sliced else -1, int(min_size),
+                              self.spread, float(spread_bound)],
+                      outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
+                      device=device)
         if recost and sliced:
             # one thread per term of an edge's cost, then the terms added in order per edge
             wp.launch(ak.listed_slice_distances, dim=self.slice_dist.shape,
