@@ -431,11 +431,17 @@ def clump_pair_cost(
     full_extent: int,
 ) -> float:
     """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
-    d = centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent)
+    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent),
+                         a, b, size, ward)
+
+
+@wp.func
+def ward_weighted(d: float, a: int, b: int, size: wp.array(dtype=wp.int32), ward: int) -> float:
+    """Distance ``d`` between clumps ``a`` and ``b``, Ward-weighted by their sizes when ``ward``."""
     if ward != 0:
         na = float(size[a])
         nb = float(size[b])
-        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
+        return d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
     return d
 
 
@@ -1690,12 +1696,7 @@ def sum_listed_slice_cost(
         count += float(n - first)
         for j in range(first, n):
             total += slice_dist[i, direction, j]
-    d = total / (count * scale)
-    if ward != 0:
-        na = float(size[a])
-        nb = float(size[b])
-        d = d * wp.sqrt(2.0 * na * nb / wp.max(na + nb, 1.0))
-    return d
+    return ward_weighted(total / (count * scale), a, b, size, ward)
 
 
 @wp.kernel
