@@ -574,3 +574,14 @@ def test_a_batch_never_writes_over_a_layer_of_its_input(tmp_path):
     outcome = batch._task_item(item, "cpu")
     assert outcome["kind"] == "refused" and "is a layer of" in outcome["error"], outcome
     assert data.read_bytes() == before
+
+
+def test_extract_on_an_animated_groom_says_which_frame_it_clumps(animated_groom, tmp_path):
+    import subprocess
+
+    _, path = animated_groom
+    done = subprocess.run([sys.executable, "-m", "warp_clumps", "extract", str(path), "-o", str(tmp_path / "o.usda"),
+                           "--time", "9"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert f"is animated ({FRAMES} time samples, 1 to {FRAMES}): clumping time 9 only; 'warp-clumps batch'" \
+        in done.stderr, done.stderr
