@@ -135,6 +135,14 @@ def test_identical_curves_settle_in_few_rounds(budget):
     assert rounds["min_size"] < 64 and rounds["merge"] < 200, rounds
 
 
+def test_a_budgets_split_rounds_are_counted():
+    """Identical curves under a budget of 7 a guide: the minimum-size rounds leave fewer clumps than
+    asked, and the cuts that make up the count are counted in the stats (0 without a budget)."""
+    groom = _identical_curves(1000)
+    assert extract_clumps(groom, curves_per_guide=7).stats["rounds"]["splits"] > 0
+    assert extract_clumps(groom).stats["rounds"]["splits"] == 0
+
+
 # ---- Groom.subset -----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("curves", [["a"], [[0, 1]], [2**70], None])

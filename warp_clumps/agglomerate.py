@@ -207,6 +207,7 @@ class Agglomeration:
         merge_rounds: Rounds of the threshold or budget phase.
         level: The last level the merges ran at.
         budget_met: False when ``target`` was asked for and could not be reached.
+        split_rounds: A budget's rounds of cuts (:func:`split_clumps`), its exchange's included.
     """
 
     label: wp.array
@@ -215,6 +216,7 @@ class Agglomeration:
     merge_rounds: int
     level: float
     budget_met: bool
+    split_rounds: int = 0
 
 
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
@@ -273,6 +275,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph = ClumpGraph.pooled(pool, "second", dg, label, clump_count, neighbour_index, sliced, curve_length,
                                   sample_start, window, core=graph.core, pair_table=graph.pair_table,
                                   edge_buffers=graph.edge_buffers)
+    split_rounds = 0
     if target is None:
         graph.exact_spreads()
         rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
@@ -285,9 +288,9 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             # the minimum-size rounds overshot: cut clumps in two along their trajectories until the
             # count is met (the rounds counted the clumps left, so no read)
             label, clump_count = dense_labels(graph.final_label(), graph.live)
-            label, clump_count, splits = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length,
-                                                       target, min_size)
-            _log.debug("splits: %d clumps after %d rounds", clump_count, splits)
+            label, clump_count, split_rounds = split_clumps(dg, label, clump_count, neighbour_index, sliced,
+                                                            curve_length, target, min_size)
+            _log.debug("splits: %d clumps after %d rounds", clump_count, split_rounds)
             graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                                core=graph.core)
             graph.ward = True
@@ -297,8 +300,9 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         # clumps that hold two trajectories give their place to two that are close
         label, clump_count = dense_labels(graph.final_label(), graph.live)
         more = clump_count + max(1, int(math.ceil(swap_share * clump_count)))
-        label, clump_count, _ = split_clumps(dg, label, clump_count, neighbour_index, sliced, curve_length, more,
-                                             min_size)
+        label, clump_count, exchange_splits = split_clumps(dg, label, clump_count, neighbour_index, sliced,
+                                                           curve_length, more, min_size)
+        split_rounds += exchange_splits
         if clump_count > target:
             cut = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                              core=graph.core)
@@ -322,7 +326,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         _log.debug("refinement: %d curves moved in the last pass", moved)
     _log.debug("merges: %d clumps after %d rounds (level %g)", graph.live, rounds, level)
     return Agglomeration(graph.final_label(), graph.live, min_rounds, rounds, level,
-                         target is None or graph.live == target)
+                         target is None or graph.live == target, split_rounds)
 
 
 def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,

@@ -197,7 +197,8 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
     if graphs is not None:
         trajectories.give_back_graphs(graphs)
     report(progress, "merge", 1.0)
-    rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "level": merged.level}
+    rounds = {"min_size": merged.min_size_rounds, "merge": merged.merge_rounds, "splits": merged.split_rounds,
+              "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,
                       threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds,
                       long_length=trajectories.long_length)
