@@ -548,6 +548,16 @@ def propose_within_guard(a: int, b: int, d: float, size: wp.array(dtype=wp.int32
 
 
 @wp.func
+def propose_from_small_ends(a: int, b: int, d: float, min_size: int, size: wp.array(dtype=wp.int32),
+                            best: wp.array(dtype=wp.int64)):
+    """Each end of edge ``(a, b)`` under ``min_size`` proposes it (minimum-size rounds)."""
+    if size[a] < min_size:
+        wp.atomic_min(best, a, pack_partner_key(d, a, b))
+    if size[b] < min_size:
+        wp.atomic_min(best, b, pack_partner_key(d, b, a))
+
+
+@wp.func
 def propose_merges_at(
     e: int,
     edge_u: wp.array(dtype=wp.int32),
@@ -567,10 +577,7 @@ def propose_merges_at(
     b = edge_v[e]
     d = cost[e]
     if mode == 0:
-        if size[a] < min_size:
-            wp.atomic_min(best, a, pack_partner_key(d, a, b))
-        if size[b] < min_size:
-            wp.atomic_min(best, b, pack_partner_key(d, b, a))
+        propose_from_small_ends(a, b, d, min_size, size, best)
         return
     if mode == 2:
         if size[a] < min_size and size[b] < min_size:
@@ -1421,10 +1428,7 @@ def propose_next(a: int, b: int, d: float, mode: int, min_size: int, size: wp.ar
     :func:`hook_and_merge`): mode 0 as :func:`propose_merges` mode 0, mode 1 its mode 1 with every
     cost eligible, -1 none."""
     if mode == 0:
-        if size[a] < min_size:
-            wp.atomic_min(best, a, pack_partner_key(d, a, b))
-        if size[b] < min_size:
-            wp.atomic_min(best, b, pack_partner_key(d, b, a))
+        propose_from_small_ends(a, b, d, min_size, size, best)
     elif mode == 1:
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
 
