@@ -369,3 +369,157 @@ def finish_curve_attributes(
 ):
     k, a = wp.tid()
     clump_mean[k, a] = from_fixed(clump_sum[k, a], wp.max(clump_count[k], 1), attribute_inv_quantum[a])
+
+
+@wp.func
+def mean_step(step_sum: wp.array3d(dtype=wp.int64), step_hits: wp.array2d(dtype=wp.int32), k: int, j: int,
+              inv_quantum: float) -> wp.vec3:
+    """The members' mean step to slice ``j`` (zero where none reaches it, or for ``j`` past the end)."""
+    n = wp.where(j < step_hits.shape[1], step_hits[k, wp.min(j, step_hits.shape[1] - 1)], 0)
+    if n == 0:
+        return wp.vec3(0.0)
+    return wp.vec3(from_fixed(step_sum[k, j, 0], n, inv_quantum), from_fixed(step_sum[k, j, 1], n, inv_quantum),
+                   from_fixed(step_sum[k, j, 2], n, inv_quantum))
+
+
+@wp.kernel
+def guide_plane_frames(
+    guide_points: wp.array2d(dtype=wp.vec3),
+    centroid: wp.array2d(dtype=wp.vec3),
+    slice_step_sum: wp.array3d(dtype=wp.int64),
+    slice_step_hits: wp.array2d(dtype=wp.int32),
+    spread_sum: wp.array2d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    inv_quantum_sq: float,
+    reach_spreads: float,
+    # outputs
+    normal: wp.array2d(dtype=wp.vec3),
+    reach: wp.array2d(dtype=wp.float32),
+    spread: wp.array2d(dtype=wp.float32),
+):
+    """Per guide point: the normal of the plane its members are cut by, the way the members go
+    there (their mean steps to and from the slice; the guide's own central difference where
+    none), and how far from the point a member's crossing of that plane may lie to count:
+    ``reach_spreads`` times the RMS distance of the members' slice samples from their centroid
+    there (``spread``), plus the point's distance from that centroid and the guide's step.
+    (Planes normal to the guide itself lean where it closes in on longer members, and cut them
+    behind it.)"""
+    k, b = wp.tid()
+    bins = guide_points.shape[1]
+    d = mean_step(slice_step_sum, slice_step_hits, k, b, inv_quantum) + mean_step(
+        slice_step_sum, slice_step_hits, k, b + 1, inv_quantum)
+    if wp.length(d) == 0.0:
+        d = guide_points[k, wp.min(b + 1, bins - 1)] - guide_points[k, wp.max(b - 1, 0)]
+    if wp.length(d) > 0.0:
+        normal[k, b] = wp.normalize(d)
+    else:
+        normal[k, b] = wp.vec3(0.0, 0.0, 1.0)
+    n = slice_hits[k, b]
+    rms = float(0.0)
+    if n > 0:
+        rms = wp.sqrt(wp.max(from_fixed(spread_sum[k, b], n, inv_quantum_sq), 0.0))
+    step = wp.length(guide_points[k, b] - guide_points[k, wp.max(b - 1, 0)])
+    spread[k, b] = rms
+    reach[k, b] = reach_spreads * rms + wp.length(guide_points[k, b] - centroid[k, b]) + step
+
+
+@wp.kernel
+def accumulate_plane_crossings(
+    label: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
+    guide_points: wp.array2d(dtype=wp.vec3),
+    normal: wp.array2d(dtype=wp.vec3),
+    reach: wp.array2d(dtype=wp.float32),
+    inv_quantum: float,
+    inv_quantum_sq: float,
+    # outputs
+    offset_sum: wp.array3d(dtype=wp.int64),
+    offset_sq_sum: wp.array2d(dtype=wp.int64),
+    hits: wp.array2d(dtype=wp.int32),
+):
+    """A thread per member: walking its segments from the root, the first place past the last one
+    found where it crosses the plane through guide point ``b`` (``b = 1, 2, ...``) with the
+    ``normal`` there, within ``reach`` of the point. Its offset from the point and the offset's squared
+    length are added to ``(clump, b)``, and where it crossed plane ``b - 1`` too (its root for
+    ``b = 1``), its step from there (fixed point). A member that does not cross a plane within
+    reach (it ends before it, or leaves the clump) adds nothing there and is searched from the same
+    place for the next plane, so every member is matched to the guide in order along both: a
+    coil's other turns, which cross the same plane further on, are not taken for this one."""
+    c = wp.tid()
+    k = label[c]
+    curve = curve_order[c]
+    start = curve_offsets[curve]
+    end = curve_offsets[curve + 1]
+    cursor = start
+    for b in range(1, guide_points.shape[1]):
+        g = guide_points[k, b]
+        t = normal[k, b]
+        r = reach[k, b]
+        s = cursor
+        before = local_point(points, s, origin) - g
+        before_along = wp.dot(before, t)
+        while s + 1 < end:
+            d = local_point(points, s + 1, origin) - g
+            along = wp.dot(d, t)
+            if (before_along <= 0.0 and along > 0.0) or (before_along >= 0.0 and along < 0.0):
+                x = before + (before_along / (before_along - along)) * (d - before)
+                if wp.length(x) <= r:
+                    wp.atomic_add(offset_sum, k, b, 0, to_fixed(x[0], inv_quantum))
+                    wp.atomic_add(offset_sum, k, b, 1, to_fixed(x[1], inv_quantum))
+                    wp.atomic_add(offset_sum, k, b, 2, to_fixed(x[2], inv_quantum))
+                    wp.atomic_add(offset_sq_sum, k, b, to_fixed(wp.dot(x, x), inv_quantum_sq))
+                    wp.atomic_add(hits, k, b, 1)
+                    cursor = s
+                    break
+            before = d
+            before_along = along
+            s += 1
+
+
+@wp.kernel
+def finish_plane_centres(
+    slice_spread: wp.array2d(dtype=wp.float32),
+    offset_sum: wp.array3d(dtype=wp.int64),
+    offset_sq_sum: wp.array2d(dtype=wp.int64),
+    hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    inv_quantum_sq: float,
+    # outputs
+    guide_points: wp.array2d(dtype=wp.vec3),
+    bound: wp.array2d(dtype=wp.float32),
+):
+    """Every guide point between the root and the tip that members crossed moves towards the mean
+    of their crossings where the members' slice samples there are spread more than their
+    crossings: a slice then mixes places along the clump (the turns of a curl, whose outer
+    members are longer), and the crossings mend it. The share taken grows from none, at the
+    same spread, to all of it at twice the crossings' spread, so a clump whose slices are as
+    tight as its crossings keeps its slices' path; the move is at most the slices' RMS spread.
+    The smoothing bound goes the same share of the way to the crossings' standard error along
+    one direction (as :func:`centroid_uncertainty`)."""
+    k, b = wp.tid()
+    n = hits[k, b]
+    if b == 0 or b == guide_points.shape[1] - 1 or n == 0:
+        return
+    mean = wp.vec3(from_fixed(offset_sum[k, b, 0], n, inv_quantum), from_fixed(offset_sum[k, b, 1], n, inv_quantum),
+                   from_fixed(offset_sum[k, b, 2], n, inv_quantum))
+    # (the difference of two means loses what the fixed point and float32 rounded off; a bound
+    # made of the square root of that noise let the guide of one member move by 1e-3)
+    square = wp.dot(mean, mean)
+    noise = 1.0 / inv_quantum_sq + 4.0e-7 * square
+    crossing_spread = wp.sqrt(wp.max(from_fixed(offset_sq_sum[k, b], n, inv_quantum_sq) - square - noise, 0.0))
+    slices = slice_spread[k, b]
+    share = float(0.0)
+    if slices > crossing_spread:
+        share = wp.min(slices / wp.max(crossing_spread, 1.0e-30) - 1.0, 1.0)
+    if share <= 0.0:
+        return
+    shift = share * mean
+    if wp.length(shift) > slices:
+        shift = shift * (slices / wp.length(shift))
+    guide_points[k, b] = guide_points[k, b] + shift
+    crossing_bound = crossing_spread / wp.sqrt(3.0 * float(n))
+    bound[k, b] = bound[k, b] + share * (crossing_bound - bound[k, b])

@@ -19,8 +19,9 @@ def guide_tangents(
     tangent: wp.array(dtype=wp.vec3),
     half_thickness: wp.array(dtype=wp.float32),
 ):
-    """Central-difference unit tangents; every point of guide k gets half the slab thickness
-    (``slab_fraction`` x the guide's arc length / 2)."""
+    """Central-difference unit tangents (between the nearest distinct points either side where
+    points repeat; +z for a guide of one place); every point of guide k gets half the slab
+    thickness (``slab_fraction`` x the guide's arc length / 2)."""
     k = wp.tid()
     start = guide_offsets[k]
     end = guide_offsets[k + 1]
@@ -28,9 +29,15 @@ def guide_tangents(
     for i in range(start + 1, end):
         length += wp.length(guide_points[i] - guide_points[i - 1])
     for i in range(start, end):
-        a = guide_points[wp.max(i - 1, start)]
-        b = guide_points[wp.min(i + 1, end - 1)]
-        d = b - a
+        low = wp.max(i - 1, start)
+        high = wp.min(i + 1, end - 1)
+        d = guide_points[high] - guide_points[low]
+        # repeated points (a guide whose tip vertex is doubled): the nearest distinct ones either
+        # side stand in (a tangent along +z there measured the clump across its length)
+        while wp.length(d) == 0.0 and (low > start or high < end - 1):
+            low = wp.max(low - 1, start)
+            high = wp.min(high + 1, end - 1)
+            d = guide_points[high] - guide_points[low]
         if wp.length(d) > 0.0:
             tangent[i] = wp.normalize(d)
         else:

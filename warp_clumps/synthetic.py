@@ -40,11 +40,14 @@ class SyntheticGroom:
         groom: The curves.
         truth: int ``[C]`` true clump per curve; -1 for stray curves.
         kind: Which generator made it.
+        centre_lines: float64 ``[K, N, 3]`` each true clump's centre path, densely sampled, where
+            the generator knows it (``curly_hair``); None elsewhere.
     """
 
     groom: Groom
     truth: np.ndarray
     kind: str
+    centre_lines: np.ndarray | None = None
 
     def truth_labels(self) -> np.ndarray:
         """True labels with every stray curve in a clump of its own (for scoring)."""
@@ -265,17 +268,23 @@ def curly_hair(curves: int = 20000, *, clumps: int | None = None, seed: int = 0)
     curve, u = _parameters(counts, rng)
     s = (u * cut[curve])
     kk = truth[curve]
-    angle = phase[kk] + 2 * np.pi * turns[kk] * s
-    ramp = np.clip(s / 0.15, 0, 1)[:, None]
-    axis = (centre[kk] + normal[kk] * (length * 0.25 * (1 - np.exp(-5 * s)))[:, None]
-            + down * (length * 0.8 * s)[:, None])
-    helix = helix_r * ramp * (np.cos(angle)[:, None] * e1[kk] + np.sin(angle)[:, None] * e2[kk])
+
+    def centre_path(kk, s):
+        angle = phase[kk] + 2 * np.pi * turns[kk] * s
+        ramp = np.clip(s / 0.15, 0, 1)[:, None]
+        axis = (centre[kk] + normal[kk] * (length * 0.25 * (1 - np.exp(-5 * s)))[:, None]
+                + down * (length * 0.8 * s)[:, None])
+        return axis + helix_r * ramp * (np.cos(angle)[:, None] * e1[kk] + np.sin(angle)[:, None] * e2[kk])
+
     # members wind around the clump's centre path, closing in on it
     m_angle = member_phase[curve] + 2 * np.pi * turns[kk] * s
     m_r = (member_r[curve] * (0.25 + 0.75 * (1 - np.clip(s / 0.3, 0, 1)) ** 2))[:, None]
     wind = m_r * (np.cos(m_angle)[:, None] * e1[kk] + np.sin(m_angle)[:, None] * e2[kk])
-    points = axis + helix + wind + rng.normal(0, 0.02, axis.shape)
-    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "curly_hair")
+    points = centre_path(kk, s) + wind + rng.normal(0, 0.02, wind.shape)
+    dense = np.linspace(0.0, 1.0, 2000)
+    lines = centre_path(np.repeat(np.arange(clumps), dense.size), np.tile(dense, clumps)).reshape(clumps, -1, 3)
+    return SyntheticGroom(Groom(points.astype(np.float32), counts, metadata=_METADATA), truth, "curly_hair",
+                          centre_lines=lines)
 
 
 def partial_fur(curves: int = 20000, *, clumps: int | None = None, seed: int = 0) -> SyntheticGroom:

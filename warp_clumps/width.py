@@ -30,17 +30,25 @@ def _largest_distance(dg: DeviceGroom) -> float:
     return 2.0**31 / dg.inv_quantum * 3.5
 
 
+def _term_room(dg: DeviceGroom) -> float:
+    """What one term of a fixed-point sum over members may reach: a sum adds at most one term
+    per curve, so ``curve_count`` terms of it fit an int64."""
+    return 2.0**62 / max(dg.curve_count, 1)
+
+
 def distance_scale(dg: DeviceGroom) -> float:
-    """Fixed-point scale for sums of distances between points of the groom: the largest distance
-    maps to 2**31, so 2**32 terms fit an int64."""
-    return float(2.0**31 / _largest_distance(dg))
+    """Fixed-point scale for sums over members of distances between points of the groom: the
+    largest distance maps to :func:`_term_room`."""
+    return float(_term_room(dg) / _largest_distance(dg))
 
 
 def squared_distance_scale(dg: DeviceGroom) -> float:
-    """Fixed-point scale for sums of squared distances between points of the groom: the largest
-    square maps to 2**31, so 2**32 terms fit an int64."""
+    """Fixed-point scale for sums over members of squared distances between points of the groom:
+    the largest square maps to :func:`_term_room`. (Mapping it to 2**31 rounded the squares of
+    distances under 1/13,000 of the groom's extent to 0: a clump's radius was 0 where the groom
+    was 10,000 times as wide as its clumps.)"""
     largest = _largest_distance(dg)
-    return float(2.0**31 / (largest * largest))
+    return float(_term_room(dg) / (largest * largest))
 
 
 def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
