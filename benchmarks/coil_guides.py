@@ -4,11 +4,11 @@
 on curls: a curl's outer members are longer than its inner ones, so at one arc length they lie at
 different places around the turn. Here the reference is the centre path itself
 (``synthetic.curly_hair``'s ``centre_lines``, 16,000 points a path), for every found clump whose
-members come from one true clump (90 % or more): the mean distance of the guide's points to that path, divided by the
-median member's (its points' mean distance to the same path); median and 90th percentile over
-clumps, for the selected guide and the generated ones (every binning). Same for coils of 3, 6 and
-10 turns (12 members 0.1 around a path of radius 1, the tests' ``helix_tube``), in one clump:
-the guide points' distance to the coil's axis.
+members come from one true clump (90 % or more): the mean distance of the guide's points to
+that path, divided by the median member's (its points' mean distance to the same path); median
+and 90th percentile over clumps, for the selected guide and the generated ones (both binnings).
+Same for coils of 3, 6 and 10 turns (12 members 0.1 around a path of radius 1, the tests'
+``helix_tube``), in one clump: the guide points' distance to the coil's axis.
 
     python coil_guides.py [--device cpu] [--curves 20000]
 """
@@ -82,7 +82,7 @@ def main() -> int:
     groom = made.groom
     select = extract_clumps(groom, device=args.device)
     rows = {"select": select}
-    for binning in ("arc", "planes", "curls"):
+    for binning in ("arc", "planes"):
         rows[f"generate {binning}"] = extract_clumps(groom, device=args.device, clump_ids=select.clumpid,
                                                      mode="generate", generate_binning=binning)
     print(f"curly_hair {args.curves} curves, {select.clump_count} clumps")
@@ -92,7 +92,7 @@ def main() -> int:
     one = {"min_clump_size": 1, "max_member_distance": 0.0, "threshold": 10.0}
     for turns in (3.0, 6.0, 10.0):
         coil, line = helix_tube(turns)
-        for mode, binning in (("select", "arc"), ("generate", "arc"), ("generate", "curls")):
+        for mode, binning in (("select", "arc"), ("generate", "arc"), ("generate", "planes")):
             result = extract_clumps(coil, device=args.device, mode=mode, generate_binning=binning, guide_points=64,
                                     **one)
             d = distance_to_line(result.guides.points.astype(np.float64), line)

@@ -1,6 +1,6 @@
 """How sharply generated guides bend, beside the curves they stand for, on the real grooms.
 
-For every groom of ``shared/data`` (defaults, ``mode="generate"``, every binning): the largest
+For every groom of ``shared/data`` (defaults, ``mode="generate"``, both binnings): the largest
 angle between consecutive segments of each input curve and of each generated guide, as the
 median and 95th percentile over curves, the largest, and how many guides turn by more than 90
 degrees somewhere (a guide folding back on itself, which a simulation cannot use).
@@ -42,11 +42,11 @@ def main() -> int:
 
     print(f"# generated guide bends, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
     print(f"{'groom':24s} {'input p50/p95/max':>18s}  {'arc guides p50/p95/max':>23s} {'>90':>4s}  "
-          f"{'planes p50/p95/max':>19s} {'>90':>4s}  {'curls p50/p95/max':>18s} {'>90':>4s}")
+          f"{'planes p50/p95/max':>19s} {'>90':>4s}")
     for name, groom in real_grooms():
         row = sharpest_turns(groom.points, groom.curve_vertex_counts)
         line = f"{name:24s} {np.median(row):5.0f} {np.percentile(row, 95):5.0f} {row.max():5.0f}   "
-        for binning in ("arc", "planes", "curls"):
+        for binning in ("arc", "planes"):
             guides = extract_clumps(groom, device=args.device, mode="generate", generate_binning=binning).guides
             turn = sharpest_turns(guides.points, guides.curve_vertex_counts)
             line += (f"{np.median(turn):7.0f} {np.percentile(turn, 95):5.0f} {turn.max():5.0f} "

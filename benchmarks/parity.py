@@ -73,10 +73,8 @@ def decisions(groom, device, params, replay: bool = False):
         print(f"    replayed call: {'identical' if not differ else 'DIFFERS in ' + ', '.join(differ)}")
         REPLAY_FAILURES.extend(differ[:1])
     generated = extract_clumps(groom, device=device, mode="generate", **params)
-    curls = extract_clumps(groom, device=device, mode="generate", generate_binning="curls", clump_ids=generated.clumpid)
     return {"clumpid": selected.clumpid, "guideid": selected.guideid, "clump_radius": selected.clump_radius,
             "generated_clumpid": generated.clumpid, "generated_points": generated.guides.points,
-            "curls_points": curls.guides.points,
             "clump_width": selected.clump_width, "member_distance": selected.member_distance}
 
 
@@ -113,8 +111,6 @@ def main() -> int:
         same_generated = np.array_equal(got["generated_clumpid"], other["generated_clumpid"])
         point_gap = (float(np.abs(got["generated_points"] - other["generated_points"]).max())
                      if same_generated else float("nan"))
-        if same_generated and "curls_points" in other:
-            point_gap = max(point_gap, float(np.abs(got["curls_points"] - other["curls_points"]).max()))
         width_gap = float(np.abs(got["clump_width"] - other["clump_width"]).max()) if same_guides else float("nan")
         radius_gap = float(np.abs(got["clump_radius"] - other["clump_radius"]).max()) if same_guides else float("nan")
         spread_gap = (float(np.abs(got["member_distance"] - other["member_distance"]).max())
@@ -124,8 +120,8 @@ def main() -> int:
         print(f"{name}: clump ids {'identical' if same_ids else 'DIFFER'}, selected guides "
               f"{'identical' if same_guides else 'DIFFER'}, generate-mode ids "
               f"{'identical' if same_generated else 'DIFFER'}; "
-              f"generated points (arc and curls) max gap {point_gap:.2e}, width max gap {width_gap:.2e}, "
-              f"radius max gap {radius_gap:.2e}, member distance max gap {spread_gap:.2e}")
+              f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}, radius max gap "
+              f"{radius_gap:.2e}, member distance max gap {spread_gap:.2e}")
     if args.save:
         os.makedirs(args.save, exist_ok=True)
         np.savez(os.path.join(args.save, "decisions.npz"), **saved)

@@ -116,6 +116,8 @@ def nearest_grouped_roots(
     query_curves: wp.array(dtype=wp.int32),
     radius: float,
     budget: int,
+    per_group: int,
+    covers_all: int,
     # outputs
     neighbour_index: wp.array2d(dtype=wp.int32),
     neighbour_dist2: wp.array2d(dtype=wp.float32),
@@ -124,10 +126,13 @@ def nearest_grouped_roots(
     """Keeps the K nearest other roots within ``radius``, sorted by (distance, index).
 
     The grid holds one point per group of coincident roots, and a group's members are listed in
-    index order, so a group adds at most the members that enter the list (then the first that
-    does not): a root shared by a million curves costs K, not a million. The curve's own group
-    (distance 0) gives the members that follow it in index order, wrapping around, so curves
-    sharing a root link along their group instead of all to its first K members. A query that
+    index order; a group adds at most its first ``per_group`` members, so the list reaches
+    ``K / per_group`` places even where every root has copies (with four copies of every curve,
+    the 16 nearest were the curve's copies and those of two or three other roots), and a root
+    shared by a million curves costs K, not a million. The curve's own group (distance 0) gives
+    the ``per_group`` members that follow it in index order, wrapping around, so curves sharing
+    a root link along their group instead of all to its first members; at a radius that covers
+    every root (``covers_all``), it fills what room is left with the members that follow those. A query that
     meets more than ``budget`` groups stops and reports ``DENSE`` (asked again at a smaller
     radius)."""
     t = wp.tid()
@@ -138,7 +143,7 @@ def nearest_grouped_roots(
     first = group_start[own]
     size = group_start[own + 1] - first
     n = int(0)
-    for step in range(1, wp.min(size, k + 1)):
+    for step in range(1, wp.min(size, per_group + 1)):
         j = members[first + (place_of_row[c] - first + step) % size]
         n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
     r2 = radius * radius
@@ -155,12 +160,20 @@ def nearest_grouped_roots(
         d2 = wp.length_sq(group_position[g] - p)
         if d2 > r2:
             continue
-        for m in range(group_start[g], group_start[g + 1]):
+        for m in range(group_start[g], wp.min(group_start[g + 1], group_start[g] + per_group)):
             j = members[m]
             if n == k:
                 if not precedes(d2, j, neighbour_dist2[c, k - 1], neighbour_index[c, k - 1]):
                     break  # the group's later members have larger indices: none enters
             n = insert_nearest(neighbour_index, neighbour_dist2, c, n, d2, j)
+    if covers_all != 0:
+        # the radius covers every root and the list is not full: the curve's own place gives more,
+        # as they follow in row order (a million curves at one root each take the 16 that follow)
+        step = per_group + 1
+        while n < k and step < size:
+            j = members[first + (place_of_row[c] - first + step) % size]
+            n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
+            step += 1
     for m in range(n, k):
         neighbour_index[c, m] = -1
         neighbour_dist2[c, m] = FAR
@@ -253,14 +266,27 @@ def spacing_sort_keys(
     ratio_values: wp.array(dtype=wp.int32),
     ratio_count: wp.array(dtype=wp.int32),
 ):
-    """Per curve, in float64 as the host would compute it: the distance to its ``column``-th
-    nearest root over its length, as sort keys (the bits of a non-negative float64 sort as its
-    value). No ratio (the largest key, not counted in ``ratio_count``) where there is no such
-    root, the curve has no length, or it is shorter than ``short_share`` of the length at sorted
-    place ``long_place``: short curves among long ones (an undercoat, vellus, fuzz) have large
-    ratios, and once they are the most curves the median would be theirs."""
+    """Per curve, in float64 as the host would compute it: the distance to the ``column``-th
+    nearest place (other than its own) that roots are at, over its length, as sort keys (the
+    bits of a non-negative float64 sort as its value). No ratio (the largest key, not counted in
+    ``ratio_count``) where there is no such place, the curve has no length, or it is shorter
+    than ``short_share`` of the length at sorted place ``long_place``: short curves among long
+    ones (an undercoat, vellus, fuzz) have large ratios, and once they are the most curves the
+    median would be theirs."""
     c = wp.tid()
-    d2 = wp.float64(neighbour_dist2[c, column])
+    # the column-th nearest other place a root is at: coincident roots (duplicated curves, hairs
+    # sharing a follicle) are not the gap to the neighbouring roots (with four copies of every
+    # curve the spacing was 0)
+    # (the list is sorted by distance: copies of one root sit together at one distance)
+    d2 = wp.float64(3.4e38)
+    seen = int(0)
+    last = float(0.0)
+    for m in range(neighbour_dist2.shape[1]):
+        if neighbour_dist2[c, m] > last and d2 > wp.float64(1.0e38):
+            if seen == column:
+                d2 = wp.float64(neighbour_dist2[c, m])
+            seen += 1
+            last = neighbour_dist2[c, m]
     length = wp.float64(curve_length[c])
     key = wp.int64(9223372036854775807)
     if d2 < wp.float64(1.0e38) and length > wp.float64(0.0):

@@ -523,7 +523,11 @@ def test_frame_numbers_in_file_names(tmp_path, caplog):
     names = [str(tmp_path / f"walk.{f}.usd") for f in (1001, 1002, 1004, 1005)]
     with caplog.at_level(logging.WARNING, logger="warp_clumps.animated"):
         assert list(animated.frame_file_times(names)) == [1001.0, 1002.0, 1004.0, 1005.0]
-    assert any("skip frames (1002 to 1004" in r.getMessage() for r in caplog.records)
+    assert sum("skip frames (1002 to 1004" in r.getMessage() for r in caplog.records) == 1
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="warp_clumps.animated"):
+        animated.frame_file_times(names, warn=False)  # the batch's ordering: the item warns once
+    assert not any("skip frames" in r.getMessage() for r in caplog.records)
     with pytest.raises(wc.GroomFileError, match=r"walk\.1003\.usd: no such file"):
         animated.frame_file_times([*names, str(tmp_path / "walk.1003.usd")])
 

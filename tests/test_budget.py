@@ -146,3 +146,27 @@ def test_curves_per_guide_rounds_down_where_rounding_up_cannot_be_filled():
     assert result.clump_count == 428 and not any("budget not met" in w for w in result.stats["warnings"])
     result = extract_clumps(g, curves_per_guide=5, min_clump_size=7)
     assert any("budget not met" in w for w in result.stats["warnings"])
+
+
+def test_loose_clumps_strays_and_given_clumps_are_each_said_once():
+    """Issue 15's outside trial: on ct2hair's Curly_100 every clump came from minimum-size joins
+    (no merge round), members 0.33 of a strand from their centroid, and nothing was said; a curve
+    1000 units from a 65-unit ponytail was joined to a clump in silence; clumps given as ids were
+    told to raise the threshold, which does not run for them."""
+    from pathlib import Path
+
+    from warp_clumps import read_groom
+
+    data = Path(__file__).parent / "data"
+    curly = extract_clumps(read_groom(data / "ct2hair_samples" / "Curly_100.ply")).stats["warnings"]
+    assert sum("clumps are loose" in w and "lower min_clump_size" in w for w in curly) == 1
+    ponytail = read_groom(data / "tressfx" / "ponytail_side.tfx")
+    plain = extract_clumps(ponytail)
+    assert plain.stats["warnings"] == []
+    stray = ponytail.points[:16] + np.float32([1000.0, 0.0, 0.0])
+    far = Groom(np.concatenate([ponytail.points, stray]), np.r_[ponytail.curve_vertex_counts, 16])
+    joined = extract_clumps(far)
+    assert joined.member_distance[-1] > 10
+    assert sum("stray curve joined" in w for w in joined.stats["warnings"]) == 1
+    tiny = extract_clumps(ponytail, clump_ids=np.arange(ponytail.curve_count) // 2)
+    assert tiny.clump_count == ponytail.curve_count // 2 and tiny.stats["warnings"] == []

@@ -439,70 +439,6 @@ def test_a_coils_width_is_its_tubes_not_its_turns(mode):
         assert result.clump_radius[0] < 0.25
 
 
-def coil_axis(turns, samples=20000):
-    t = np.linspace(0, 2 * np.pi * turns, samples)
-    return np.stack([np.cos(t), t / (2 * np.pi) * 0.6, np.sin(t)], 1)
-
-
-@pytest.mark.parametrize("turns", [3.0, 6.0, 10.0])
-def test_curls_binning_puts_a_coils_guide_on_its_axis(device, turns):
-    """12 members 0.1 around a coil of radius 1: the outer ones are 20% longer than the inner
-    ones, so at one arc length they lie at different places around the turn, and the arc
-    centroid falls inside the coil (0.69 from the axis at 6 turns, the tube's radius 0.1). The
-    curls binning centres each point on the members' crossings of a plane through it, each
-    member matched in order along it, so other turns crossing the same plane are not taken."""
-    groom = helix_tube(turns=turns, points=int(34 * turns))
-    axis = coil_axis(turns)
-    arc, curls = (extract_clumps(groom, device=device, mode="generate", generate_binning=b, guide_points=64,
-                                 **ONE_CLUMP) for b in ("arc", "curls"))
-    assert arc.clump_count == curls.clump_count == 1
-    off_arc = nearest_distance(arc.guides.points, axis)
-    off_curls = nearest_distance(curls.guides.points, axis)
-    assert np.median(off_arc) > 0.2
-    assert np.median(off_curls) < 0.03 and off_curls[1:-1].max() < 0.1
-    np.testing.assert_array_equal(curls.guides.points[0], arc.guides.points[0])  # root and tip are arc's
-    np.testing.assert_array_equal(curls.guides.points[-1], arc.guides.points[-1])
-
-
-def test_curls_binning_keeps_the_arc_path_where_slices_are_as_tight_as_crossings(device):
-    """Straight parallel members of equal length: a slice and a plane cut them at the same
-    places, so the curls guide is the arc guide; where shorter members end it closes in on the
-    others the same way (no jump)."""
-    groom = Groom(np.concatenate([np.stack([np.full(20, x), np.full(20, y), np.linspace(0, 1, 20)], 1)
-                                  for x, y in ((0.1, 0), (-0.1, 0), (0, 0.1), (0, -0.1))]).astype(np.float32),
-                  [20] * 4)
-    arc, curls = (extract_clumps(groom, device=device, mode="generate", generate_binning=b, **ONE_CLUMP).guides.points
-                  for b in ("arc", "curls"))
-    np.testing.assert_allclose(curls, arc, atol=1e-6)
-    pts, counts = [], []
-    for i in range(8):
-        x, y = (0.2, 0.01 * i) if i < 6 else (-0.2, 0.01 * (i - 6))
-        t = np.linspace(0, 0.5 if i < 6 else 1.0, 30)
-        pts.append(np.stack([x + 0 * t, y + 0 * t, t], 1))
-        counts.append(30)
-    groom = Groom(np.concatenate(pts).astype(np.float32), counts)
-    guide = extract_clumps(groom, device=device, mode="generate", generate_binning="curls", smoothing_iterations=0,
-                           **ONE_CLUMP).guides.points
-    assert turn_degrees(guide) < 60.0
-    assert abs(guide[-1, 2] - 1.0) < 1e-5 and np.linalg.norm(guide[-1, :2] - [-0.2, 0.005]) < 0.05
-
-
-def test_curls_guides_move_rigidly_with_their_groom():
-    """A turned and moved groom gives the turned and moved guides: the crossings' reach and the
-    share taken are continuous in the points (a bound once made of the square root of rounding
-    noise moved the guide of a one-member tip by 1e-3)."""
-    groom = synthetic.make_groom("curly_hair", 900, seed=3).groom
-    c, s = np.cos(0.3), np.sin(0.3)
-    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    moved = Groom((groom.points.astype(np.float64) @ turn.T + [2.4, 0.8, 0.0]).astype(np.float32),
-                  groom.curve_vertex_counts)
-    first = extract_clumps(groom, mode="generate", generate_binning="curls")
-    second = extract_clumps(moved, mode="generate", generate_binning="curls", clump_ids=first.clumpid)
-    expect = first.guides.points.astype(np.float64) @ turn.T + [2.4, 0.8, 0.0]
-    scale = float(np.ptp(groom.points, axis=0).max())
-    np.testing.assert_allclose(second.guides.points, expect, atol=1e-5 * scale)
-
-
 def test_members_whose_points_step_over_a_thin_slab_still_count():
     """Four curves of 11 points 0.3 from a straight guide's line and four short ones: the slabs
     (0.5 thick) past the short ones' ends hold no point of the long ones at some guide points, but
@@ -517,8 +453,7 @@ def test_members_whose_points_step_over_a_thin_slab_still_count():
     np.testing.assert_allclose(result.clump_width[1:-1], 0.3, atol=0.02)
 
 
-@pytest.mark.parametrize("mode,binning", [("select", "arc"), ("generate", "arc"), ("generate", "planes"),
-                                          ("generate", "curls")])
+@pytest.mark.parametrize("mode,binning", [("select", "arc"), ("generate", "arc"), ("generate", "planes")])
 def test_width_and_radius_match_the_oracle_around_each_kind_of_guide(mode, binning):
     groom = synthetic.make_groom("curly_hair", 700, seed=4).groom
     result = extract_clumps(groom, mode=mode, generate_binning=binning, slab_fraction=0.08)
@@ -546,13 +481,10 @@ def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps):
 
 def test_generation_is_deterministic_and_binning_is_validated(device):
     groom = synthetic.make_groom("head_hair", 1500, seed=5).groom
-    runs = [extract_clumps(groom, device=device, mode="generate", generate_binning=b)
-            for b in ("arc", "arc", "planes", "curls", "curls")]
+    runs = [extract_clumps(groom, device=device, mode="generate", generate_binning=b) for b in ("arc", "arc", "planes")]
     np.testing.assert_array_equal(runs[0].guides.points, runs[1].guides.points)
     np.testing.assert_array_equal(runs[0].clump_width, runs[1].clump_width)
-    np.testing.assert_array_equal(runs[3].guides.points, runs[4].guides.points)
     assert not np.array_equal(runs[0].guides.points, runs[2].guides.points)
-    assert not np.array_equal(runs[0].guides.points, runs[3].guides.points)
     with pytest.raises(GroomError, match="generate_binning"):
         extract_clumps(groom, mode="generate", generate_binning="spiral")
 

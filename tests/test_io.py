@@ -80,7 +80,9 @@ def test_usd_input_keeps_prim_paths_and_passes_validators(tmp_path):
     from pxr import Usd, UsdValidation
 
     stage = Usd.Stage.Open(str(second))
-    assert stage.GetPrimAtPath("/groom/curves") and stage.GetPrimAtPath("/groom/guides1")
+    # the first run's guides are replaced, not kept beside the new ones
+    assert stage.GetPrimAtPath("/groom/curves") and stage.GetPrimAtPath("/groom/guides")
+    assert not stage.GetPrimAtPath("/groom/guides1")
     registry = UsdValidation.ValidationRegistry()
     context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
     errors = [e for e in context.Validate(stage) if e.GetType() == UsdValidation.ValidationErrorType.Error]
@@ -163,6 +165,23 @@ def test_cli_extract_on_usd_and_hair_and_bad_input(tmp_path):
     assert not [p for p in os.listdir(tmp_path) if "partial" in p]
     done = run_cli("extract", str(src), "-o", str(target), "--threshold", "-1", cwd=tmp_path)
     assert done.returncode != 0 and "threshold" in done.stderr and not target.exists()
+
+
+def test_preview_stands_a_groom_without_an_up_axis_the_way_its_curves_run():
+    """A .npz, .hair or .ply has no up axis: z-up fur was drawn as seen from above (a sliver).
+    Without one in the metadata, up is whichever of y and z the curves run along more."""
+    from warp_clumps.preview import _up_axis
+
+    rng = np.random.default_rng(1)
+    roots = np.c_[rng.uniform(-20, 20, (400, 2)), np.zeros(400)]  # a patch of skin, fur growing up z
+    tilt = np.c_[rng.normal(0, 0.4, (400, 2)), np.ones(400)]
+    points = (roots[:, None] + np.linspace(0, 1.5, 5)[None, :, None] * tilt[:, None]).reshape(-1, 3)
+    fur = Groom(points.astype(np.float32), np.full(400, 5))
+    bare = Groom(fur.points, fur.curve_vertex_counts)
+    assert _up_axis(bare) == 2
+    hanging = Groom((fur.points[:, [0, 2, 1]] * [1, -1, 1]).astype(np.float32), fur.curve_vertex_counts)
+    assert _up_axis(hanging) == 1
+    assert _up_axis(Groom(fur.points, fur.curve_vertex_counts, metadata={"up_axis": "Y"})) == 1
 
 
 def test_cli_demo_writes_usd_and_preview(tmp_path):
@@ -454,7 +473,7 @@ def test_every_usd_writer_path_passes_usd_validators(tmp_path, case):
     stage = Usd.Stage.Open(str(out))
     assert stage.GetDefaultPrim() and stage.HasAuthoredMetadata("upAxis") and stage.HasAuthoredMetadata("metersPerUnit")
     guides = [p for p in stage.Traverse() if p.GetCustomDataByKey("warp_clumps:role") == "guides"]
-    assert len(guides) == (2 if case == "copy of our output" else 1)  # an input's guides prim is kept
+    assert len(guides) == 1  # an earlier run's guides prim is replaced
     assert len(UsdGeom.BasisCurves(guides[-1]).GetCurveVertexCountsAttr().Get()) == result.clump_count
     assert not guides[-1].GetParent().IsA(UsdGeom.Gprim)
 
@@ -484,6 +503,36 @@ def test_usd_output_reads_back_as_the_groom_with_every_result_primvar(tmp_path):
         read_groom(only_guides)
 
 
+def test_an_output_clumped_again_has_only_the_new_guides(tmp_path):
+    """Clumping an output again kept its old ``/groom/guides`` (the old clumps) beside the new
+    ``guides1``, both tagged as guides: a pipeline reading ``/groom/guides`` got guides that do
+    not match the curves' clump ids. The earlier run's guides are replaced; a prim of the
+    user's own named ``guides`` is not."""
+    from pxr import Usd, UsdGeom
+
+    groom = synthetic.head_hair(300, seed=4).groom
+    first = tmp_path / "first.usda"
+    write_usd(first, groom, extract_clumps(groom))
+    again = read_groom(first)
+    result = extract_clumps(again, clump_count=7)
+    second = tmp_path / "second.usda"
+    write_usd(second, again, result)
+    stage = Usd.Stage.Open(str(second))
+    tagged = [p for p in stage.Traverse() if p.GetCustomDataByKey("warp_clumps:role") == "guides"]
+    assert [str(p.GetPath()) for p in tagged] == ["/groom/guides"]
+    assert len(UsdGeom.BasisCurves(tagged[0]).GetCurveVertexCountsAttr().Get()) == result.clump_count == 7
+    own = tmp_path / "own.usda"
+    stage = Usd.Stage.Open(str(first))
+    stage.GetPrimAtPath("/groom/guides").SetCustomData({})  # the user's own prim now
+    stage.GetRootLayer().Export(str(own))
+    mine = read_groom(own, prim="/groom/curves")
+    third = tmp_path / "third.usda"
+    write_usd(third, mine, extract_clumps(mine, clump_count=7))
+    stage = Usd.Stage.Open(str(third))
+    assert stage.GetPrimAtPath("/groom/guides") and stage.GetPrimAtPath("/groom/guides1")
+    assert stage.GetPrimAtPath("/groom/guides1").GetCustomDataByKey("warp_clumps:role") == "guides"
+
+
 @pytest.mark.parametrize("mode", ["select", "generate"])
 def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode):
     src = tmp_path / "src.usda"
@@ -502,7 +551,7 @@ def test_cli_output_clumpids_as_external_ids_give_the_same_clumps(tmp_path, mode
     assert done.returncode == 0, done.stderr
     np.testing.assert_array_equal(read_groom(second).curve_attributes["clumpid"], back.curve_attributes["clumpid"])
     # the guides prim describes guides only, not the input curves' guide of an earlier run
-    guides = read_groom(second, prim="/World/guides1")
+    guides = read_groom(second, prim="/World/guides")
     assert guides.curve_count == again.clump_count and "guideid" not in guides.curve_attributes
 
 

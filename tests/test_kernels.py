@@ -263,13 +263,17 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
         np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
 
 
+@pytest.mark.parametrize("k", [9, 16])
 @pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
-def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout):
+def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout, k):
     """Roots on an integer lattice (exact squared distances, many ties), all at one point, every
     root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly,
-    coincident roots giving the rows that follow in row order."""
+    at most K // 8 of any one place (its first rows; of the curve's own, the rows that follow
+    it in row order), so the list reaches 8 places however many copies roots have; where the
+    places cannot fill it, more of the curve's own."""
     rng = np.random.default_rng(5)
-    n, k = 600, 9
+    n = 600
+    per = max(1, k // 8)
     if layout == "lattice":
         roots = rng.integers(0, 6, (n, 3)).astype(np.float64)
     elif layout == "one_point":
@@ -287,20 +291,40 @@ def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, l
     local = dg.roots_host.astype(np.float64)
     d2 = ((local[:, None] - local[None]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)
+    # the order is by the float32 squared distance the kernel computes (ties in the dense patch)
+    gap = (dg.roots_host[:, None] - dg.roots_host[None]).astype(np.float32)
+    d2_32 = (gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]) + gap[..., 2] * gap[..., 2]
+    np.fill_diagonal(d2_32, np.inf)
     rows = np.arange(n)
     want = np.empty((n, k), np.int64)
     for r in range(n):
         # coincident rows: those after r in row order, wrapping; then the rest by (distance, row)
         same = rows[(local == local[r]).all(axis=1)]
-        ring = np.roll(same, -int(np.flatnonzero(same == r)[0]))[1:k + 1]
-        rest = [j for j in np.lexsort((rows, d2[r])) if not (local[j] == local[r]).all()]
-        want[r] = np.concatenate([ring, rest])[:k]
+        ring = np.roll(same, -int(np.flatnonzero(same == r)[0]))[1:per + 1]
+        taken: dict[tuple, int] = {}
+        rest = []
+        for j in np.lexsort((rows, d2_32[r])):
+            place = tuple(local[j])
+            if (local[j] == local[r]).all() or taken.get(place, 0) >= per:
+                continue
+            taken[place] = taken.get(place, 0) + 1
+            rest.append(j)
+        # a list the places cannot fill (the search then covers every root): more of its own
+        more = np.roll(same, -int(np.flatnonzero(same == r)[0]))[per + 1:]
+        want[r] = np.concatenate([ring, rest, more[:max(0, k - ring.size - len(rest))], np.full(k, -1)])[:k]
     got = index.numpy()
-    # the list is sorted by (distance, row): coincident rows first, in row order
-    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
-    np.testing.assert_array_equal(got, np.array([np.array(w)[np.lexsort((w, d2[r, w]))] for r, w in enumerate(want)]))
+    # the list is sorted by (distance, row): coincident rows first, in row order; -1 past the
+    # places there are (every root at one point: the curve's own place gives K // 8)
+    ordered = []
+    for r, w in enumerate(want):
+        w = w[w >= 0]
+        ordered.append(np.concatenate([w[np.lexsort((w, d2_32[r, w]))], np.full(k - w.size, -1)]))
+    np.testing.assert_array_equal(got, np.array(ordered))
     # float32 squared distances (exact on the lattices, rounded in the dense patch)
-    np.testing.assert_allclose(dist2.numpy(), np.take_along_axis(d2, want, axis=1), rtol=1e-6)
+    valid = got >= 0
+    np.testing.assert_allclose(dist2.numpy()[valid], np.take_along_axis(d2, np.maximum(got, 0), axis=1)[valid],
+                               rtol=1e-6)
+    assert (dist2.numpy()[~valid] > 1e38).all()
 
 
 @pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
@@ -358,23 +382,30 @@ def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device
 @pytest.mark.parametrize("seed", range(4))
 def test_groom_scales_are_numpys_median_and_quantile(device, seed):
     """The order statistics taken on the device are numpy's, to the bit: the median of the
-    distance-to-4th-root over length ratios (curves with no such root, no length, or shorter than
-    a quarter of the length at the 95th percentile's lower sorted place left out) and the linear
-    95th-percentile length, with ties, zero lengths and missing neighbours."""
+    distance-to-4th-place (other than the curve's own) over length ratios (curves with no such
+    place, no length, or shorter than a quarter of the length at the 95th percentile's lower
+    sorted place left out) and the linear 95th-percentile length, with ties, zero lengths,
+    coincident roots and missing neighbours."""
     from warp_clumps.neighbours import SPACING_SHORT_SHARE, groom_scales
 
     rng = np.random.default_rng(seed)
     for curves, columns in ((1, 1), (2, 4), (7, 0), (64, 2), (999, 8), (1000, 16)):
         dist2 = (rng.random((curves, max(columns, 1))) ** 3 * 10.0 ** rng.integers(-4, 3)).astype(np.float32)
         dist2[rng.random(dist2.shape) < 0.1] = 3.4e38
-        dist2 = dist2[:, :columns]
+        dist2[rng.random(dist2.shape) < 0.1] = 0.0  # coincident roots
+        repeat = rng.random(dist2.shape) < 0.2  # copies of one root: the same distance twice
+        dist2[:, 1:][repeat[:, 1:]] = dist2[:, :-1][repeat[:, 1:]]
+        dist2 = np.sort(dist2[:, :columns], axis=1)  # a neighbour list is sorted by distance
         length = (rng.random(curves) * 10.0 ** rng.integers(-1, 2)).astype(np.float32)
         if seed % 2:
             length = np.round(length, 1)  # many ties
         length[rng.random(curves) < 0.1] = 0.0
         spacing = 0.0
         if columns:
-            d2 = dist2[:, min(3, columns - 1)].astype(np.float64)
+            # the column-th nearest other place: distinct positive distances in order
+            column = min(3, columns - 1)
+            places = [np.unique(row[row > 0]) for row in dist2]
+            d2 = np.array([p[column] if p.size > column else 3.4e38 for p in places], dtype=np.float64)
             arc = length.astype(np.float64)
             long = np.float64(np.sort(length)[int(np.floor(0.95 * (curves - 1)))])
             ok = (d2 < 1e38) & (arc > 0.0) & (arc >= np.float64(np.float32(SPACING_SHORT_SHARE)) * long)

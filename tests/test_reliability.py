@@ -67,6 +67,31 @@ def test_duplicate_curves_share_a_clump():
     assert result.clump_count == 1 and result.is_guide.sum() == 1 and result.is_guide[0]
 
 
+@pytest.mark.parametrize("copies", [2, 5, 20])
+def test_a_groom_of_copies_clumps_its_strands_together_and_says_so(copies):
+    """Every curve of a groom present several times (instanced, or merged in twice): the 4th
+    nearest root was a copy (spacing 0 from 4 copies on), and the 16 nearest roots were copies
+    of three or four places, so clumps were single strands (ponytail_side x10: 2516 clumps of
+    1.2 strands). Now the spacing is the groom's own, every copy set sits in one clump with
+    other strands, and a warning names the shared roots."""
+    from pathlib import Path
+
+    from warp_clumps import read_groom
+
+    groom = read_groom(Path(__file__).parent / "data" / "tressfx" / "ponytail_side.tfx")
+    once = extract_clumps(groom)
+    c = groom.curve_count
+    tiled = Groom(np.tile(groom.points, (copies, 1)), np.tile(groom.curve_vertex_counts, copies))
+    result = extract_clumps(tiled)
+    assert result.stats["root_spacing"] == pytest.approx(once.stats["root_spacing"], rel=1e-6)
+    ids = result.clumpid.reshape(copies, c)
+    assert (ids == ids[0]).all()  # a strand's copies share its clump
+    strands = np.array([np.unique(np.flatnonzero(ids[0] == k)).size for k in range(result.clump_count)])
+    assert strands.mean() > 2.5
+    assert sum("have their root where another curve's is" in w for w in result.stats["warnings"]) == 1
+    assert not any("root where another" in w for w in once.stats["warnings"])
+
+
 def test_single_curve_and_min_size_larger_than_groom():
     one = extract_clumps(Groom(np.array([[0, 0, 0], [0, 0, 1]], np.float32), [2]))
     assert one.clump_count == 1 and one.guideid.tolist() == [0]

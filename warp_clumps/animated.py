@@ -178,9 +178,9 @@ def frame_number(path: str) -> float | None:
     return float(numbers[-1]) if numbers else None
 
 
-def frame_file_times(paths: Sequence[str | os.PathLike]) -> dict[float, str]:
+def frame_file_times(paths: Sequence[str | os.PathLike], warn: bool = True) -> dict[float, str]:
     """Time codes of a sequence of per-frame files (see :func:`frame_number`), in order. Warns
-    where whole frames skip one (1001, 1003): a missing file.
+    (``warn``) where whole frames skip one (1001, 1003): a missing file.
 
     Raises:
         GroomError: A name holds no number, two files name the same frame, or a file is missing.
@@ -200,7 +200,7 @@ def frame_file_times(paths: Sequence[str | os.PathLike]) -> dict[float, str]:
         steps = np.diff(times)
         step = steps.min()
         gaps = [(a, b) for a, b, d in zip(times, times[1:], steps) if d > step]
-        if gaps:
+        if gaps and warn:
             shown = ", ".join(f"{a:g} to {b:g}" for a, b in gaps[:5])
             _log.warning("the frame files skip frames (%s%s; the others are %g apart): are files missing?", shown,
                          ", ..." if len(gaps) > 5 else "", step)

@@ -236,7 +236,8 @@ def _frame_files(value: Any, folder: str, where: str) -> list[str]:
     from .animated import frame_file_times
 
     try:
-        ordered = list(frame_file_times(paths).values())
+        # (the item's own reading warns of skipped frames, into its manifest entry: not twice)
+        ordered = list(frame_file_times(paths, warn=False).values())
     except GroomError as exc:
         raise GroomFileError(f"{where}: {exc}") from None
     return [os.path.abspath(p) for p in ordered]

@@ -33,8 +33,7 @@ _HELP = {
     "length_bias": "selection: weight preferring longer guides",
     "min_length_ratio": "selection: members shorter than this fraction of the clump's longest are not eligible",
     "guide_points": "generation: points per generated guide",
-    "generate_binning": "generation: arc (bins by arc length along the clump), planes (across its direction) or "
-                        "curls (arc, then centred on the members' crossings of planes along it: curls and coils)",
+    "generate_binning": "generation: arc (bins by arc length along the clump) or planes (across its direction)",
     "smoothing_iterations": "generation: Laplacian smoothing passes",
     "smoothing_strength": "generation: step of each smoothing pass, in [0, 1]",
     "slab_fraction": "clump width: slab thickness as a fraction of the guide's arc length",

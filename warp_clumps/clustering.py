@@ -66,6 +66,8 @@ class Clustering:
     rounds: dict | None = None
     # the 95th-percentile curve length
     long_length: float = 0.0
+    # distinct places the roots are at
+    root_places: int = 0
 
 
 @dataclass
@@ -82,6 +84,7 @@ class GroomTrajectories:
         sliced: The curves sliced at one arc step, ``samples - 1`` steps spanning the
             95th-percentile curve length, so slice j lies at the same arc length on every curve.
         long_length: That 95th-percentile curve length.
+        root_places: How many distinct places the roots are at.
         clump_graphs: The last call's first two clump graphs over these trajectories
             (:meth:`~warp_clumps.agglomerate.ClumpGraph.pooled`): a later call whose graphs have the
             same sizes reuses their buffers and replays their recorded loops. A call takes them
@@ -94,6 +97,7 @@ class GroomTrajectories:
     spacing: float
     sliced: Resampled
     long_length: float = 0.0
+    root_places: int = 0
     clump_graphs: dict = field(default_factory=dict, repr=False, compare=False)
 
     def take_graphs(self) -> dict:
@@ -134,7 +138,7 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     step = long_length / (samples - 1) if dg.curve_count else 1.0
     local_spacing = wp.full(dg.curve_count, max(step, 1.0e-30), dtype=wp.float32, device=device)
     sliced = resample(dg, samples, local_spacing, known_length=resampled.length)
-    kept = GroomTrajectories(resampled, found.index, spacing, sliced, long_length)
+    kept = GroomTrajectories(resampled, found.index, spacing, sliced, long_length, found.places)
     for other in [k for k in dg.derived if k[0] == "trajectories"]:
         del dg.derived[other]
     # recorded calls ran on the trajectories dropped: they go too (so only the last pair is kept)
@@ -201,4 +205,4 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
               "level": merged.level}
     return Clustering(merged.label, merged.clump_count, resampled, neighbour_index, pair_distance,
                       threshold=threshold, spacing=spacing, budget_met=merged.budget_met, rounds=rounds,
-                      long_length=trajectories.long_length)
+                      long_length=trajectories.long_length, root_places=trajectories.root_places)

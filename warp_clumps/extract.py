@@ -164,10 +164,27 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
     return label.astype(np.int32)
 
 
+# a threshold call's clumps whose members lie on average further than this from their centroid
+# (relative to the clump's longest curve) were made by minimum-size joins, not by likeness: the
+# real grooms' clumps lie under 0.17 (ct2hair's Curly_100 of 100 strands: 0.33)
+LOOSE_CLUMPS = 0.25
+# a member further than this from its clump's centroid (relative, as above) is a stray joined to
+# reach the minimum size: real grooms' farthest lie under 0.85, even on a budget of 50 curves a guide
+FAR_MEMBER = 1.5
+
+
+# roots at fewer distinct places than this share of the curves: copies or shared follicles
+SHARED_ROOTS = 0.9
+
+
 def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: ClumpParams,
-                      budget_met: bool) -> list[str]:
-    """Say when clumping did little or a budget could not be met, with the parameter to change."""
+                      budget_met: bool, external: bool = False, root_places: int = 0) -> list[str]:
+    """Say when clumping did little, made clumps of curves that are not alike, joined a stray
+    curve, or could not meet a budget, with the parameter to change. Clumps given by the caller
+    (``external``) are theirs: nothing is said of them."""
     warnings = []
+    if external:
+        return warnings
     target = params.target_clump_count(curve_count)
     if target is not None and not budget_met:
         if params.clump_count:
@@ -186,6 +203,20 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
                      "--curves-per-guide)")
         warnings.append(f"clumping did little: mean clump size {stats['mean_clump_size']:.1f} curves is under "
                         f"2 x min_clump_size ({2 * params.min_clump_size}); {hint}")
+    if target is None and params.min_clump_size > 1 and stats["mean_member_distance"] > LOOSE_CLUMPS:
+        warnings.append(f"clumps are loose: members lie on average {stats['mean_member_distance']:.2f} of their "
+                        f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the curves have few alike "
+                        f"neighbours (a sparse groom), so joins to reach min_clump_size={params.min_clump_size} made "
+                        f"most clumps; lower min_clump_size to leave unlike curves apart")
+    if 0 < root_places < SHARED_ROOTS * curve_count:
+        warnings.append(f"{curve_count - root_places} of {curve_count} curves have their root where another "
+                        f"curve's is (duplicated curves, or hairs sharing follicles): min_clump_size counts every "
+                        f"copy, and curves from one root that go different ways are told apart by their "
+                        f"trajectories alone (many curves from a few roots do not clump well)")
+    if stats["max_member_distance"] > FAR_MEMBER:
+        warnings.append(f"a curve lies {stats['max_member_distance']:.3g} times its clump's longest curve from the "
+                        f"clump's centroid (see member_distance): a stray curve joined to reach "
+                        f"min_clump_size={params.min_clump_size}; remove strays, or lower min_clump_size")
     return warnings
 
 
@@ -485,7 +516,9 @@ class _QueuedResults:
             stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing,
                          rounds=dict(clustering.rounds))
         stats["warnings"] = _quality_warnings(dg.curve_count, clump_count, stats, params,
-                                              clustering.budget_met if clustering is not None else True)
+                                              clustering.budget_met if clustering is not None else True,
+                                              external=clustering is None,
+                                              root_places=clustering.root_places if clustering is not None else 0)
         if clustering is not None:
             stats["warnings"] += _precision_warnings(dg, clustering.long_length)
         for message in stats["warnings"]:

@@ -25,19 +25,6 @@ __all__ = ["generate_guides", "GeneratedGuides"]
 _CENTROID_PULL = 0.5
 
 
-# curls binning: a pass that moves each arc guide point towards the mean of its members'
-# crossings of a plane through it (_centre_on_planes). Members of a coil differ in length by their
-# distance from its axis, so at one arc length they lie at different places around the turn and
-# their mean falls inside the coil: a 6-turn coil's arc guide lies 0.69 from the axis of a tube
-# 0.1 wide, its curls guide 0.02. A second pass, on planes of the first pass's guide, cut members
-# near spread roots and where the guide closes in on longer members at places far apart on them.
-# Not the default: on clumps whose members wander apart (ct2hair's Curly_100) the crossings
-# are scattered and the guides come out less smooth than arc's.
-_PLANE_PASSES = 1
-# a crossing counts within this many RMS spreads of the members' slice samples (plus a step)
-_PLANE_REACH = 3.0
-
-
 @dataclass
 class GeneratedGuides:
     """Generated guides: points ``[K, B]`` (local coordinates), point attributes ``[K, B, ...]``,
@@ -54,39 +41,6 @@ def _device_columns(columns: np.ndarray, device) -> wp.array:
     return wp.array(columns, dtype=wp.float32, device=device)
 
 
-def _centre_on_planes(dg: DeviceGroom, label: wp.array, guide: wp.array, bound: wp.array, centroid: wp.array,
-                      slice_step_sum: wp.array, slice_step_hits: wp.array, spread_sum: wp.array,
-                      slice_hits: wp.array, inv_q_sq: float) -> None:
-    """Move every guide point between root and tip towards the mean of its members' crossings of a
-    plane through it normal to the way they go there, in place (``_PLANE_PASSES`` passes), where
-    the slice's spread exceeds the crossings'; ``bound`` goes as far towards the crossings'
-    standard error. Each member is matched to the planes in order along it
-    (:func:`kernels.generate.accumulate_plane_crossings`)."""
-    device = dg.device
-    shape = guide.shape
-    normal = wp.empty(shape, dtype=wp.vec3, device=device)
-    reach = wp.empty(shape, dtype=wp.float32, device=device)
-    spread = wp.empty(shape, dtype=wp.float32, device=device)
-    offset_sum = wp.empty((shape[0], shape[1], 3), dtype=wp.int64, device=device)
-    offset_sq_sum = wp.empty(shape, dtype=wp.int64, device=device)
-    hits = wp.empty(shape, dtype=wp.int32, device=device)
-    for _ in range(_PLANE_PASSES):
-        wp.launch(generate_kernels.guide_plane_frames, dim=shape,
-                  inputs=[guide, centroid, slice_step_sum, slice_step_hits, spread_sum, slice_hits, dg.inv_quantum,
-                          inv_q_sq, _PLANE_REACH],
-                  outputs=[normal, reach, spread], device=device)
-        offset_sum.zero_()
-        offset_sq_sum.zero_()
-        hits.zero_()
-        wp.launch(generate_kernels.accumulate_plane_crossings, dim=dg.curve_count,
-                  inputs=[label, dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, guide, normal, reach,
-                          dg.inv_quantum, inv_q_sq],
-                  outputs=[offset_sum, offset_sq_sum, hits], device=device)
-        wp.launch(generate_kernels.finish_plane_centres, dim=shape,
-                  inputs=[spread, offset_sum, offset_sq_sum, hits, dg.inv_quantum, inv_q_sq], outputs=[guide, bound],
-                  device=device)
-
-
 def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom: np.ndarray, clump_count: int,
                     slices: ClumpSlices, point_curve: wp.array, params: ClumpParams) -> GeneratedGuides:
     """A centroid curve through every clump (spec: Guide Generation).
@@ -98,19 +52,13 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     point nearest its arc length. A clump that bends is so averaged section by section.
     ``"planes"`` (the spec's own wording): planes perpendicular to the clump's direction (root
     centroid to tip centroid) cut it into ``guide_points`` bins over its extent; every member
-    point adds its position and float point attributes to its bin's mean. ``"curls"``: arc
-    binning, then every guide point between root and tip moves towards the mean of its members'
-    crossings of a plane through it normal to the way they go there, each member matched to the
-    planes in order along it (the first crossing past the last one found, within reach), by the
-    share the slice's spread exceeds the crossings' (none at the same spread, all of it at
-    twice), at most the slice's RMS spread: a coil's outer members are longer than its inner
-    ones, so one arc length mixes places around the turn and the arc centroid falls inside it.
+    point adds its position and float point attributes to its bin's mean.
 
     Either way, a bin that no member point reaches takes the linear blend of its nearest filled
     neighbours. Float curve attributes are averaged over members; integer and string attributes
     take the most common value (per bin for point attributes, per clump for curve attributes;
     ties to the smallest value). Laplacian smoothing then removes noise, the first and last
-    points held; in arc and curls binning no point moves further from the centroid than its standard error
+    points held; in arc binning no point moves further from the centroid than its standard error
     along one direction (``sqrt(sum d^2 / 3) / n`` over the members reaching that slice), so the
     passes cannot pull a bent or curly clump's guide off its centre line.
 
@@ -129,7 +77,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     bin_attr = wp.zeros((clump_count, bins, max(width, 1)), dtype=wp.int64, device=device)
     bin_count = wp.zeros((clump_count, bins), dtype=wp.int32, device=device)
     point_bin = wp.empty(dg.point_count, dtype=wp.int32, device=device)
-    if params.generate_binning in ("arc", "curls"):
+    if params.generate_binning == "arc":
         trajectory = slices if slices.centroid.shape[1] == bins else clump_slices(
             dg, label, slices.members, clump_count, slices.sliced.length, bins)
         # the guide walks the members' mean step slice by slice, pulled towards the centroid of
@@ -144,6 +92,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
         wp.launch(generate_kernels.integrate_slice_steps, dim=clump_count,
                   inputs=[trajectory.centroid, step_sum, step_hits, dg.inv_quantum, _CENTROID_PULL],
                   outputs=[anchor], device=device)
+        guide_points = wp.clone(anchor)
         # smoothing may move each point by the centroid's standard error there, no further
         inv_q_sq = squared_distance_scale(dg)
         spread_sum = wp.zeros((clump_count, bins), dtype=wp.int64, device=device)
@@ -154,10 +103,6 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
         wp.launch(generate_kernels.centroid_uncertainty, dim=(clump_count, bins),
                   inputs=[spread_sum, trajectory.slice_hits, inv_q_sq],
                   outputs=[bound], device=device)
-        if params.generate_binning == "curls":
-            _centre_on_planes(dg, label, anchor, bound, trajectory.centroid, step_sum, step_hits, spread_sum,
-                              trajectory.slice_hits, inv_q_sq)
-        guide_points = wp.clone(anchor)
         wp.launch(generate_kernels.accumulate_arc_bins, dim=dg.curve_count,
                   inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, trajectory.clump_length,
                           attr, attr_q],

@@ -27,6 +27,8 @@ _DENSITY_SUBSET = 512
 # asked again at half the radius: the work per curve stays O(K) whatever the root distribution
 _BUDGET_PER_NEIGHBOUR = 32
 _BUDGET_FLOOR = 256
+# a curve's neighbour list reaches at least this many places: a place gives k // this of its curves
+_PLACES_PER_LIST = 8
 # levels a dense query falls at once (each level halves the radius)
 _DENSE_JUMP = 5
 # smallest radius as a fraction of the roots' diagonal (a dense query there runs without a
@@ -115,24 +117,32 @@ class RootNeighbours:
     Attributes:
         index: int32 ``[C, k]`` rows of the neighbours, -1 padded.
         dist2: float32 ``[C, k]`` their squared root distances, 3e38 for padding.
+        places: How many distinct places the roots are at (``C`` where no two coincide).
     """
 
     index: wp.array
     dist2: wp.array
+    places: int = 0
 
 
 def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) -> RootNeighbours:
-    """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index).
+    """The ``k`` nearest other roots of every curve, sorted by distance (ties by row index),
+    at most ``k // 8`` (at least one) of any one place.
 
     Coincident roots are grouped first, and a ``wp.HashGrid`` holds one point per group, so
     the work per curve stays O(k) when many curves share a root (curves duplicated on export,
-    all roots at the origin). Among the curves that share its root, a curve takes those that
-    follow it in row order, wrapping around (not the group's first ``k``, which every member
-    would otherwise pick). Each curve starts at the radius that the root density suggests;
+    all roots at the origin). A place gives its first ``k // 8`` curves in row order, so the
+    list reaches 8 places however many copies each root has (with five copies of every curve
+    of a ponytail, the 16 nearest were copies of three or four places, the root spacing 0 and
+    the clumps single strands). Among the curves that share its root, a curve takes the
+    ``k // 8`` that follow it in row order, wrapping around (not the group's first, which every
+    member would otherwise pick), and more of them where even the radius that covers every root
+    leaves room (curves at a few places: a tassel, every root at the origin). Each curve starts
+    at the radius that the root density suggests;
     a curve that found fewer than ``k`` is asked again at twice its radius (up to one that
     covers every root), and one whose query met more than a fixed budget of groups (a dense
     patch) at 1/32 of it; a curve that is dense at one radius and short at half of it is
-    answered at the larger radius without a budget. Every answer is exact. Rows are padded
+    answered at the larger radius without a budget. Every answer is exact under that rule. Rows are padded
     with -1 (and a squared distance of 3e38) when the groom has ``k`` curves or fewer.
 
     Args:
@@ -150,7 +160,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     dist2 = wp.full((count, k), 3.0e38, dtype=wp.float32, device=device)
     wanted = min(k, count - 1)
     if wanted <= 0:
-        return RootNeighbours(index, dist2)
+        return RootNeighbours(index, dist2, count)
     groups = RootGroups(dg)
     # the radius that covers every root: local roots start at the origin of their bounding box
     diagonal = float(np.linalg.norm(dg.roots_extent.astype(np.float64)))
@@ -163,6 +173,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     # levels (halvings) below the estimate a dense query may go before it runs without a budget
     lowest_level = min(0, math.ceil(math.log2(full_radius * _SMALLEST_RADIUS / start)))
     budget = max(_BUDGET_FLOOR, _BUDGET_PER_NEIGHBOUR * k)
+    per_group = max(1, k // _PLACES_PER_LIST)
     found = wp.zeros(count, dtype=wp.int32, device=device)
     short_at = wp.full(count, lowest_level - 2, dtype=wp.int32, device=device)
     dense_at = wp.full(count, top_level + 2, dtype=wp.int32, device=device)
@@ -185,7 +196,8 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
                 built = radius
             wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
-                              groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget],
+                              groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget,
+                              per_group, int(radius >= full_radius)],
                       outputs=[index, dist2, found], device=device)
             next_count.zero_()
             wp.launch(neighbour_kernels.route_queries, dim=query.shape[0],
@@ -204,7 +216,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
         left = sum(part.shape[0] for parts in pending.values() for part in parts)
         if pending:
             report(progress, "neighbours", min(0.99, 1.0 - left / count))
-    return RootNeighbours(index, dist2)
+    return RootNeighbours(index, dist2, groups.group_count)
 
 
 # curves shorter than this share of the long length (the 95th percentile's lower sorted place)

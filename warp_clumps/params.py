@@ -17,7 +17,7 @@ from .errors import GroomError
 __all__ = ["ClumpParams", "MODES", "BINNINGS"]
 
 MODES = ("select", "generate")
-BINNINGS = ("arc", "planes", "curls")
+BINNINGS = ("arc", "planes")
 # largest straightness_bias and length_bias
 MAX_SCORE_WEIGHT = 1e6
 
@@ -57,11 +57,7 @@ class ClumpParams:
         guide_points: Generation: points (bins) per generated guide.
         generate_binning: Generation: ``"arc"`` bins members by arc length along
             the clump (the guide is its centroid trajectory); ``"planes"`` cuts
-            the clump with planes perpendicular to its overall direction;
-            ``"curls"`` is ``"arc"`` with each guide point then moved towards the
-            mean of the members' crossings of a plane through it, for curls and
-            coils (whose outer members are longer, so one arc length mixes places
-            around the turn).
+            the clump with planes perpendicular to its overall direction.
         smoothing_iterations: Generation: Laplacian smoothing passes.
         smoothing_strength: Generation: step of each smoothing pass, in [0, 1] (0: none).
         slab_fraction: Clump width: slab thickness as a fraction of the

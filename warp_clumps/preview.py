@@ -12,9 +12,26 @@ from .groom import Groom
 __all__ = ["write_preview"]
 
 
+def _up_axis(groom: Groom) -> int:
+    """The groom's up axis: its metadata's (USD's ``upAxis``), else whichever of y and z the
+    curves run along more, root to tip (a file format without an up axis: fur on z-up skin was
+    drawn from above, as a sliver)."""
+    given = groom.metadata.get("up_axis")
+    if given in ("Y", "Z"):
+        return 2 if given == "Z" else 1
+    if groom.curve_count == 0:
+        return 1
+    offsets = groom.curve_offsets
+    run = groom.points[offsets[1:] - 1].astype(np.float64) - groom.points[offsets[:-1]].astype(np.float64)
+    length = np.linalg.norm(run, axis=1, keepdims=True)
+    along = np.abs((run / np.where(length > 0, length, 1.0)).sum(axis=0))
+    return 2 if along[2] > along[1] else 1
+
+
 def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -> None:
     """Write a PNG with a front and a side view (orthographic), curves coloured by clump and
-    guides drawn dark over them. Needs matplotlib (``pip install 'warp-clumps[preview]'``).
+    guides drawn dark over them, up the groom's up axis (see :func:`_up_axis`). Needs
+    matplotlib (``pip install 'warp-clumps[preview]'``).
 
     Args:
         path: Output PNG.
@@ -31,7 +48,7 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
         from matplotlib.collections import LineCollection
     except ImportError:
         raise GroomError("the preview needs matplotlib: pip install 'warp-clumps[preview]'") from None
-    up = 2 if groom.metadata.get("up_axis", "Y") == "Z" else 1
+    up = _up_axis(groom)
     side = 0
     depth = ({0, 1, 2} - {up, side}).pop()
     stride = max(1, groom.curve_count // max_curves)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import logging
 import os
 import struct
 import threading
@@ -14,6 +15,8 @@ from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 from . import usd_stage
 from .usd_stage import GUIDES_ROLE_KEY, READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
+
+_log = logging.getLogger("warp_clumps")
 
 __all__ = ["GUIDES_ROLE_KEY", "read_usd", "write_usd"]
 
@@ -442,7 +445,17 @@ def set_stage_units(stage, meta: dict) -> None:
 
 
 def free_guides_path(stage, parent: str) -> str:
-    """``{parent}/guides``, or ``guides1``, ``guides2``, ... where the stage already has it."""
+    """Where a copied stage's new guides go: ``{parent}/guides``, or ``guides1``, ``guides2``, ...
+    where the stage has a prim there of its own. Guides an earlier run wrote (prims tagged
+    ``warp_clumps:role = "guides"``) are removed first: the curves' clump primvars are written
+    anew, so those guides no longer match them (an output clumped again kept its old
+    ``/groom/guides`` beside the new ``guides1``, both tagged)."""
+    stale = [prim.GetPath() for prim in stage.Traverse()
+             if prim.GetCustomDataByKey(GUIDES_ROLE_KEY) == "guides"]
+    for prim_path in stale:
+        stage.RemovePrim(prim_path)
+    if stale:
+        _log.info("replaced the guides an earlier run wrote: %s", ", ".join(str(p) for p in stale))
     guides_path = f"{parent}/guides"
     n = 1
     while stage.GetPrimAtPath(guides_path):
