@@ -16,9 +16,13 @@ Same for coils of 3, 6 and 10 turns (12 members 0.1 around a path of radius 1, t
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 import numpy as np
 from common import commit, device_name, quiet_warp, stamp
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 
 def distance_to_line(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -51,21 +55,15 @@ def guide_ratios(groom, clumpid, guides, lines, truth) -> np.ndarray:
     return np.asarray(ratios)
 
 
-def helix_tube(turns: float, members: int = 12, offset: float = 0.1):
-    from warp_clumps import Groom
+def coil(turns: float):
+    """The tests' coil (``helix_tube``: 12 members 0.1 around a path of radius 1, 0.6 a turn), 34
+    points a turn, and its axis, densely sampled."""
+    from test_guides import helix_tube
 
     points = int(34 * turns)
-    t = np.linspace(0, 2 * np.pi * turns, points)
-    axis = np.stack([np.cos(t), t / (2 * np.pi) * 0.6, np.sin(t)], 1)
-    tangent = np.gradient(axis, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.stack([np.cos(t), np.zeros_like(t), np.sin(t)], 1)
-    binormal = np.cross(tangent, normal)
-    curves = [axis + offset * (np.cos(a) * normal + np.sin(a) * binormal)
-              for a in np.linspace(0, 2 * np.pi, members, endpoint=False)]
     dense = np.linspace(0, 2 * np.pi * turns, 20 * points)
-    line = np.stack([np.cos(dense), dense / (2 * np.pi) * 0.6, np.sin(dense)], 1)
-    return Groom(np.concatenate(curves).astype(np.float32), [points] * members), line
+    axis = np.stack([np.cos(dense), dense / (2 * np.pi) * 0.6, np.sin(dense)], 1)
+    return helix_tube(turns=turns, points=points), axis
 
 
 def main() -> int:
@@ -91,9 +89,9 @@ def main() -> int:
         print(f"  {name:<16} {len(r):>4} pure clumps  median {np.median(r):.3f}  p90 {np.percentile(r, 90):.3f}")
     one = {"min_clump_size": 1, "max_member_distance": 0.0, "threshold": 10.0}
     for turns in (3.0, 6.0, 10.0):
-        coil, line = helix_tube(turns)
+        groom, line = coil(turns)
         for mode, binning in (("select", "arc"), ("generate", "arc"), ("generate", "planes")):
-            result = extract_clumps(coil, device=args.device, mode=mode, generate_binning=binning, guide_points=64,
+            result = extract_clumps(groom, device=args.device, mode=mode, generate_binning=binning, guide_points=64,
                                     **one)
             d = distance_to_line(result.guides.points.astype(np.float64), line)
             name = mode if mode == "select" else f"{mode} {binning}"
