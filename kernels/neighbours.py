@@ -104,6 +104,27 @@ def write_position_groups(
         group_start[g + 1] = t + 1
 
 
+@wp.func
+def follow_own_place(
+    members: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    neighbour_dist2: wp.array2d(dtype=wp.float32),
+    c: int,
+    first: int,
+    size: int,
+    start: int,
+    stop: int,
+    n: int,
+) -> int:
+    """Add to curve ``c``'s list the members of its own place (at distance 0) that follow it in
+    row order, wrapping around, steps ``start`` to ``stop - 1``; returns the list's new length."""
+    for step in range(start, stop):
+        j = members[first + (place_of_row[c] - first + step) % size]
+        n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
+    return n
+
+
 @wp.kernel
 def nearest_grouped_roots(
     grid: wp.uint64,
@@ -132,9 +153,9 @@ def nearest_grouped_roots(
     shared by a million curves costs K, not a million. The curve's own group (distance 0) gives
     the ``per_group`` members that follow it in index order, wrapping around, so curves sharing
     a root link along their group instead of all to its first members; at a radius that covers
-    every root (``covers_all``), it fills what room is left with the members that follow those. A query that
-    meets more than ``budget`` groups stops and reports ``DENSE`` (asked again at a smaller
-    radius)."""
+    every root (``covers_all``), it fills what room is left with the members that follow those.
+    A query that meets more than ``budget`` groups stops and reports ``DENSE`` (asked again at a
+    smaller radius)."""
     t = wp.tid()
     c = query_curves[t]
     k = neighbour_index.shape[1]
@@ -142,10 +163,8 @@ def nearest_grouped_roots(
     own = group_of_row[c]
     first = group_start[own]
     size = group_start[own + 1] - first
-    n = int(0)
-    for step in range(1, wp.min(size, per_group + 1)):
-        j = members[first + (place_of_row[c] - first + step) % size]
-        n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
+    n = follow_own_place(members, place_of_row, neighbour_index, neighbour_dist2, c, first, size, 1,
+                         wp.min(size, per_group + 1), 0)
     r2 = radius * radius
     met = int(0)
     query = wp.hash_grid_query(grid, p, radius)
@@ -169,11 +188,8 @@ def nearest_grouped_roots(
     if covers_all != 0:
         # the radius covers every root and the list is not full: the curve's own place gives more,
         # as they follow in row order (a million curves at one root each take the 16 that follow)
-        step = per_group + 1
-        while n < k and step < size:
-            j = members[first + (place_of_row[c] - first + step) % size]
-            n = insert_nearest(neighbour_index, neighbour_dist2, c, n, 0.0, j)
-            step += 1
+        n = follow_own_place(members, place_of_row, neighbour_index, neighbour_dist2, c, first, size, per_group + 1,
+                             wp.min(size, per_group + 1 + k - n), n)
     for m in range(n, k):
         neighbour_index[c, m] = -1
         neighbour_dist2[c, m] = FAR
@@ -276,8 +292,8 @@ def spacing_sort_keys(
     c = wp.tid()
     # the column-th nearest other place a root is at: coincident roots (duplicated curves, hairs
     # sharing a follicle) are not the gap to the neighbouring roots (with four copies of every
-    # curve the spacing was 0)
-    # (the list is sorted by distance: copies of one root sit together at one distance)
+    # curve the spacing was 0); the list is sorted by distance, so the copies of one root sit
+    # together at one distance
     d2 = wp.float64(3.4e38)
     seen = int(0)
     last = float(0.0)

@@ -169,10 +169,9 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
 # real grooms' clumps lie under 0.17 (ct2hair's Curly_100 of 100 strands: 0.33)
 LOOSE_CLUMPS = 0.25
 # a member further than this from its clump's centroid (relative, as above) is a stray joined to
-# reach the minimum size: real grooms' farthest lie under 0.85, even on a budget of 50 curves a guide
+# reach the minimum size: real grooms' farthest lie under 0.85 with the defaults (1.01 on
+# Curly_100 with a budget of 50 curves a guide)
 FAR_MEMBER = 1.5
-
-
 # roots at fewer distinct places than this share of the curves: copies or shared follicles
 SHARED_ROOTS = 0.9
 
