@@ -44,8 +44,8 @@ def groom():
 
 
 @pytest.fixture(scope="module")
-def host_results(groom):
-    return {mode: wc.extract_clumps(groom, mode=mode) for mode in ("select", "generate")}
+def host_results(groom, oracle_device):
+    return {mode: wc.extract_clumps(groom, mode=mode, device=oracle_device) for mode in ("select", "generate")}
 
 
 def assert_same_result(got, want):
@@ -105,7 +105,7 @@ def test_device_points_are_not_copied(groom):
 @pytest.mark.parametrize("mode", ["select", "generate"])
 @pytest.mark.parametrize("device_arrays", [False, True])
 def test_device_input_gives_the_host_paths_result(groom, host_results, mode, device_arrays, device):
-    # the host path on the CPU is the oracle on every device (decisions are the same on CUDA)
+    # the host path (on the CPU where it compiles) is the oracle on every device
     want = host_results[mode]
     resident = wc.upload_groom(wp.array(groom.points, dtype=wp.vec3, device=device),
                                curve_vertex_counts=wp.array(groom.curve_vertex_counts, dtype=wp.int32, device=device))

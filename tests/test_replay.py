@@ -396,16 +396,16 @@ def test_cuda_recordings_dropped_give_their_streams_to_later_ones(groom):
     resident = wc.upload_groom(groom, device)
     sets = [{"threshold": t} for t in (0.02, 0.03, 0.04, 0.05)]
     wants = [wc.extract_clumps(groom, device=device, **options) for options in sets]
-    streams = replay._FREE_STREAMS.setdefault(device, [])
-    for options, want in zip(sets, wants):
+    waiting = {id(stream): stream for stream in replay._FREE_STREAMS.get(device, [])}
+    used = {}  # the streams this test's recordings were made on (kept here, so no id is reused)
+    for options, want in [*zip(sets, wants), (sets[0], wants[0])]:
         for _ in range(3):
             assert_same(wc.extract_clumps(resident, **options), want)
-    gc.collect()
-    # the first two sets' recordings were pushed out (two are kept): their streams wait for reuse
-    assert len(streams) >= 2
-    known = {id(stream) for stream in streams} | {id(kept.stream) for kept in kept_calls(resident).values()}
-    for _ in range(3):
-        assert_same(wc.extract_clumps(resident, **sets[0]), wants[0])
-    recorded = list(kept_calls(resident).values())[-1]
+            gc.collect()
+            used.update((id(kept.stream), kept.stream) for kept in kept_calls(resident).values()
+                        if kept.stream is not None)
+    recorded = kept_calls(resident)[next(reversed(kept_calls(resident)))]
     assert recorded.graph not in (None, False)
-    assert id(recorded.stream) in known  # no new stream was made
+    # five recordings, at most two kept at once (each pushed out before the next records): the
+    # streams of dropped ones served later ones, so no more were made than are kept
+    assert len(set(used) - set(waiting)) <= replay.KEPT_CALLS
