@@ -154,6 +154,20 @@ def _dtype_name(dtype: Any) -> str:
     return getattr(dtype, "__name__", str(dtype))
 
 
+class _CudaInterface:
+    """``value``'s ``__cuda_array_interface__`` with the ``__len__`` that ``wp.array`` asks of its data
+    (an exporter need not give one); Warp keeps this object, and so ``value``, alive with the array."""
+
+    def __init__(self, value: Any):
+        self.owner = value
+        self.__cuda_array_interface__ = value.__cuda_array_interface__
+        shape = self.__cuda_array_interface__.get("shape") or (0,)
+        self._length = int(shape[0])
+
+    def __len__(self) -> int:
+        return self._length
+
+
 def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
     """A Warp array over ``value``'s memory, with no copy: a Warp array as it is, anything with
     ``__dlpack__`` (PyTorch, CuPy, JAX, numpy) through ``wp.from_dlpack``, anything with only
@@ -171,7 +185,7 @@ def _as_warp_array(value: Any, name: str, device: Any) -> wp.array:
             if not dev.is_cuda:
                 raise GroomError(f"{name} is in CUDA memory (__cuda_array_interface__), "
                                  f"but device {device!r} was asked for")
-            return wp.array(value, device=dev)
+            return wp.array(_CudaInterface(value), device=dev)
     except GroomError:
         raise
     except Exception as exc:  # noqa: BLE001 - the exporter or Warp refused the buffer (dtype, layout, device)
