@@ -41,8 +41,8 @@ def test_bad_attributes_name_the_attribute():
         Groom(pts, [3], point_attributes={"width": np.ones(2)})
     with pytest.raises(GroomError, match="curve attribute 'density' has length 3; expected 1"):
         Groom(pts, [3], curve_attributes={"density": np.ones(3)})
-    with pytest.raises(GroomError, match="point attribute 'Cd' has a non-finite value at point 1"):
-        Groom(pts, [3], point_attributes={"Cd": np.array([[0, 0, 0], [0, np.nan, 0], [0, 0, 0]], np.float32)})
+    with pytest.raises(GroomError, match="point attribute 'width' has a value of magnitude 1e\\+300 at point 2"):
+        Groom(pts, [3], point_attributes={"width": np.array([0.0, np.inf, 1e300])})
     with pytest.raises(GroomError, match="clump_ids has dtype"):
         extract_clumps(Groom(pts, [1, 1, 1]), clump_ids=np.array(["a", "b", "c"]))
     with pytest.raises(GroomError, match="non-integer id"):
@@ -52,6 +52,39 @@ def test_bad_attributes_name_the_attribute():
 
 
 # ---- edge cases real grooms contain -----------------------------------------------------------
+
+def test_a_nan_in_an_attribute_refuses_nothing_but_its_average(caplog):
+    """A primvar with a NaN (a sim's velocities, say) must not refuse the groom: selected guides
+    copy their own curve's values; generated ones leave that attribute out and say so, and keep
+    the others as if it were not there."""
+    sg = synthetic.head_hair(300, seed=2)
+    points, counts = sg.groom.points, sg.groom.curve_vertex_counts
+    curve_of_point = np.repeat(np.arange(len(counts)), counts)
+    good = {"Cd": np.tile(curve_of_point[:, None] % 7, (1, 3)).astype(np.float32)}
+    velocity = np.zeros((len(points), 3), np.float32)
+    velocity[5, 1] = np.nan
+    density = np.ones(len(counts), np.float32)
+    density[3] = np.inf
+    plain = Groom(points, counts, point_attributes=good)
+    with_nan = Groom(points, counts, point_attributes={**good, "v": velocity}, curve_attributes={"density": density})
+    for mode in ("select", "generate"):
+        want = extract_clumps(plain, mode=mode)
+        with caplog.at_level("WARNING", logger="warp_clumps"):
+            got = extract_clumps(with_nan, mode=mode)
+        np.testing.assert_array_equal(got.clumpid, want.clumpid)
+        np.testing.assert_array_equal(got.guides.point_attributes["Cd"], want.guides.point_attributes["Cd"])
+        left_out = [w for w in got.stats["warnings"] if "NaN or infinite" in w]
+        if mode == "select":
+            assert not left_out
+            rows = got.guides.point_attributes["v"]
+            assert rows.shape == (got.guides.point_count, 3)
+            assert np.isnan(rows).sum() == (1 if got.is_guide[curve_of_point[5]] else 0)
+        else:
+            assert "v" not in got.guides.point_attributes and "density" not in got.guides.curve_attributes
+            assert left_out == ["point attribute 'v' has a NaN or infinite value: the generated guides have no 'v'",
+                                "curve attribute 'density' has a NaN or infinite value: the generated guides "
+                                "have no 'density'"]
+            assert all(message in caplog.text for message in left_out)
 
 def test_one_point_and_zero_length_curves():
     pts = np.array([[0, 0, 0], [0.01, 0, 0], [0.01, 0, 0], [0.01, 0, 0], [1, 0, 0], [1, 0, 1]], np.float32)

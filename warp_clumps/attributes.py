@@ -7,22 +7,28 @@ import numpy as np
 __all__ = ["float_columns", "split_columns", "mode_per_group", "column_inv_quantum"]
 
 
-def float_columns(attributes: dict[str, np.ndarray], length: int) -> tuple[np.ndarray, list[tuple[str, tuple, int]]]:
-    """Stack every float attribute into one float32 ``[length, D]`` array.
+def float_columns(attributes: dict[str, np.ndarray], length: int
+                  ) -> tuple[np.ndarray, list[tuple[str, tuple, int]], list[str]]:
+    """Stack every float attribute whose values are all finite into one float32 ``[length, D]`` array.
 
     Returns:
-        The columns and, per attribute, ``(name, trailing shape, column count)``.
+        The columns; per attribute stacked, ``(name, trailing shape, column count)``; and the names
+        of the float attributes left out for a NaN or infinite value (a mean of them would be too).
     """
     layout: list[tuple[str, tuple, int]] = []
     blocks = []
+    left_out = []
     for name, values in attributes.items():
         if values.dtype.kind != "f":
             continue
         flat = values.reshape(length, -1).astype(np.float32)
+        if not np.isfinite(flat).all():
+            left_out.append(name)
+            continue
         layout.append((name, values.shape[1:], flat.shape[1]))
         blocks.append(flat)
     columns = np.concatenate(blocks, axis=1) if blocks else np.zeros((length, 0), np.float32)
-    return np.ascontiguousarray(columns), layout
+    return np.ascontiguousarray(columns), layout, left_out
 
 
 def split_columns(columns: np.ndarray, layout: list[tuple[str, tuple, int]]) -> dict[str, np.ndarray]:

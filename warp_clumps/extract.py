@@ -520,6 +520,8 @@ class _QueuedResults:
                                               root_places=clustering.root_places if clustering is not None else 0)
         if clustering is not None:
             stats["warnings"] += _precision_warnings(dg, clustering.long_length)
+        if params.mode != "select":
+            stats["warnings"] += generated.left_out
         for message in stats["warnings"]:
             _log.warning(message)
         colors = clump_colors(clump_count)

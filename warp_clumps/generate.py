@@ -28,11 +28,13 @@ _CENTROID_PULL = 0.5
 @dataclass
 class GeneratedGuides:
     """Generated guides: points ``[K, B]`` (local coordinates), point attributes ``[K, B, ...]``,
-    curve attributes ``[K, ...]``."""
+    curve attributes ``[K, ...]``; ``left_out``: warnings for the float attributes not averaged
+    (a NaN or infinite value in the groom's)."""
 
     points: wp.array
     point_attributes: dict[str, np.ndarray]
     curve_attributes: dict[str, np.ndarray]
+    left_out: list[str]
 
 
 def _device_columns(columns: np.ndarray, device) -> wp.array:
@@ -68,7 +70,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     """
     device = dg.device
     bins = params.guide_points
-    point_columns, point_layout = float_columns(groom.point_attributes, groom.point_count)
+    point_columns, point_layout, point_left_out = float_columns(groom.point_attributes, groom.point_count)
     # (a groom with no point attribute copies nothing from the host: a call can then be recorded)
     attr = _device_columns(point_columns, device)
     attr_q = (_device_columns(column_inv_quantum(point_columns), device) if point_columns.shape[1]
@@ -145,7 +147,7 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
         for name, values in other_point.items():
             point_attributes[name] = mode_per_group(group, values, clump_count * bins)
 
-    curve_columns, curve_layout = float_columns(groom.curve_attributes, groom.curve_count)
+    curve_columns, curve_layout, curve_left_out = float_columns(groom.curve_attributes, groom.curve_count)
     curve_attributes: dict[str, np.ndarray] = {}
     if curve_columns.shape[1]:
         cq = wp.array(column_inv_quantum(curve_columns), dtype=wp.float32, device=device)
@@ -162,4 +164,6 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     for name, values in groom.curve_attributes.items():
         if values.dtype.kind != "f":
             curve_attributes[name] = mode_per_group(label_host, values, clump_count)
-    return GeneratedGuides(guide_points, point_attributes, curve_attributes)
+    left_out = [f"{kind} attribute '{name}' has a NaN or infinite value: the generated guides have no '{name}'"
+                for kind, names in (("point", point_left_out), ("curve", curve_left_out)) for name in names]
+    return GeneratedGuides(guide_points, point_attributes, curve_attributes, left_out)

@@ -49,13 +49,12 @@ def _as_attribute(name: str, value: Any, expected_len: int, kind: str) -> np.nda
             f"(one value per {'point' if kind == 'point' else 'curve'})"
         )
     if array.dtype.kind == "f" and expected_len:
+        # NaN and infinite values are kept (a primvar the job does not use must not refuse the groom;
+        # generated guides leave such an attribute out), finite ones must fit float32
         rows = array.reshape(expected_len, -1)
-        bad_rows = np.flatnonzero(~np.isfinite(rows).all(axis=1))
-        if bad_rows.size:
-            raise GroomError(f"{kind} attribute '{name}' has a non-finite value at {kind} {int(bad_rows[0])}")
         if array.dtype.itemsize > 4:
             # attributes are computed on and written as float32
-            big = np.flatnonzero((np.abs(rows) > _FLOAT32_MAX).any(axis=1))
+            big = np.flatnonzero((np.isfinite(rows) & (np.abs(rows) > _FLOAT32_MAX)).any(axis=1))
             if big.size:
                 value = float(np.abs(rows[big[0]]).max())
                 raise GroomError(f"{kind} attribute '{name}' has a value of magnitude {value:.6g} at {kind} "
@@ -77,7 +76,8 @@ class Groom:
         curve_vertex_counts: Vertices per curve, shape ``[C]``, integers >= 1
             that add up to ``P``.
         point_attributes: Optional per-point arrays ``{name: [P, ...]}``
-            (for instance ``width``, ``Cd``).
+            (for instance ``width``, ``Cd``). Float values may be NaN or infinite:
+            generated guides then leave that attribute out, with a warning.
         curve_attributes: Optional per-curve arrays ``{name: [C, ...]}``
             (for instance ``clumpid``).
         metadata: Optional free-form information carried from a reader to a
