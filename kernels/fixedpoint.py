@@ -18,6 +18,31 @@ def from_fixed(total: wp.int64, count: int, inv_quantum: float) -> float:
     return float(wp.float64(total) / (wp.float64(count) * wp.float64(inv_quantum)))
 
 
+# Squares are scaled before they are squared: the scale of a square is the square of a distance's,
+# which overflows float32 on a groom under about 1e-12 units wide (every radius was then 0).
+
+
+@wp.func
+def squared_length_to_fixed(v: wp.vec3, root_inv_quantum: float) -> wp.int64:
+    """``|v|^2`` in fixed point whose quantum is ``1 / root_inv_quantum^2``."""
+    scaled = v * root_inv_quantum
+    return wp.int64(wp.round(wp.dot(scaled, scaled)))
+
+
+@wp.func
+def square_to_fixed(value: float, root_inv_quantum: float) -> wp.int64:
+    """``value^2`` in fixed point whose quantum is ``1 / root_inv_quantum^2``."""
+    scaled = value * root_inv_quantum
+    return wp.int64(wp.round(scaled * scaled))
+
+
+@wp.func
+def square_from_fixed(total: wp.int64, count: int, root_inv_quantum: float) -> float:
+    """The mean of ``count`` squares summed by :func:`square_to_fixed`."""
+    root = wp.float64(root_inv_quantum)
+    return float(wp.float64(total) / wp.float64(count) / root / root)
+
+
 @wp.func
 def add_slice_position(slice_sum: wp.array3d(dtype=wp.int64), slice_hits: wp.array2d(dtype=wp.int32), row: int,
                        j: int, p: wp.vec3, inv_quantum: float):

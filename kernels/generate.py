@@ -3,7 +3,7 @@ direction), average positions and attributes per bin, smooth."""
 
 import warp as wp
 
-from .fixedpoint import add_slice_position, from_fixed, to_fixed
+from .fixedpoint import add_slice_position, from_fixed, square_from_fixed, squared_length_to_fixed, to_fixed
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -280,7 +280,7 @@ def accumulate_slice_spread(
     slice_samples: wp.array2d(dtype=wp.vec3),
     valid_samples: wp.array(dtype=wp.int32),
     centroid: wp.array2d(dtype=wp.vec3),
-    inv_quantum_sq: float,
+    root_inv_quantum_sq: float,
     # outputs
     spread_sum: wp.array2d(dtype=wp.int64),
 ):
@@ -291,14 +291,14 @@ def accumulate_slice_spread(
         return
     k = label[c]
     d = slice_samples[c, j] - centroid[k, j]
-    wp.atomic_add(spread_sum, k, j, to_fixed(wp.dot(d, d), inv_quantum_sq))
+    wp.atomic_add(spread_sum, k, j, squared_length_to_fixed(d, root_inv_quantum_sq))
 
 
 @wp.kernel
 def centroid_uncertainty(
     spread_sum: wp.array2d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),
-    inv_quantum_sq: float,
+    root_inv_quantum_sq: float,
     # outputs
     bound: wp.array2d(dtype=wp.float32),
 ):
@@ -309,7 +309,7 @@ def centroid_uncertainty(
     n = slice_count[k, j]
     value = float(0.0)
     if n > 0:
-        value = wp.sqrt(wp.max(from_fixed(spread_sum[k, j], 3, inv_quantum_sq), 0.0)) / float(n)
+        value = wp.sqrt(wp.max(square_from_fixed(spread_sum[k, j], 3, root_inv_quantum_sq), 0.0)) / float(n)
     bound[k, j] = value
 
 

@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from .fixedpoint import from_fixed, to_fixed
+from .fixedpoint import from_fixed, square_from_fixed, square_to_fixed, to_fixed
 from .labels import chunk_stop
 from .resample import local_point
 
@@ -74,7 +74,7 @@ def slab_sums(
     tangent: wp.array(dtype=wp.vec3),
     half_thickness: wp.array(dtype=wp.float32),
     inv_quantum: float,
-    inv_quantum_sq: float,
+    root_inv_quantum_sq: float,
     # outputs
     distance_sum: wp.array(dtype=wp.int64),
     distance_sq_sum: wp.array(dtype=wp.int64),
@@ -128,7 +128,7 @@ def slab_sums(
                 before_along = along
             if nearest >= 0.0:
                 total += to_fixed(nearest, inv_quantum)
-                total_sq += to_fixed(nearest * nearest, inv_quantum_sq)
+                total_sq += square_to_fixed(nearest, root_inv_quantum_sq)
                 hits += 1
         if hits > 0:
             wp.atomic_add(distance_sum, g, total)
@@ -143,7 +143,7 @@ def finish_widths(
     distance_sq_sum: wp.array(dtype=wp.int64),
     hit_count: wp.array(dtype=wp.int32),
     inv_quantum: float,
-    inv_quantum_sq: float,
+    root_inv_quantum_sq: float,
     # outputs
     width: wp.array(dtype=wp.float32),
     radius: wp.array(dtype=wp.float32),
@@ -159,7 +159,7 @@ def finish_widths(
         n = hit_count[g]
         if n > 0:
             width[g] = from_fixed(distance_sum[g], n, inv_quantum)
-            rms = wp.sqrt(wp.max(from_fixed(distance_sq_sum[g], n, inv_quantum_sq), 0.0))
+            rms = wp.sqrt(wp.max(square_from_fixed(distance_sq_sum[g], n, root_inv_quantum_sq), 0.0))
             total += 1.4142135 * rms
             filled += 1
         else:

@@ -38,14 +38,20 @@ def test_coordinates_out_of_float32_range_are_refused_by_name(scale):
         Groom(pts.astype(np.float32), [2, 2])
 
 
-@pytest.mark.parametrize("scale", [1e-14, 1e14])
+@pytest.mark.parametrize("scale", [2e-15, 1e-14, 1e-12, 1e14])
 def test_coordinates_at_the_range_ends_give_the_rescaled_partition(scale):
     groom = synthetic.head_hair(600, seed=2).groom
     extent = float((groom.points.max(0) - groom.points.min(0)).max())
-    scaled = Groom((groom.points.astype(np.float64) * (scale / extent)).astype(np.float32), groom.curve_vertex_counts)
+    factor = scale / extent
+    scaled = Groom((groom.points.astype(np.float64) * factor).astype(np.float32), groom.curve_vertex_counts)
     for mode in ("select", "generate"):
         base, got = extract_clumps(groom, mode=mode), extract_clumps(scaled, mode=mode)
         np.testing.assert_array_equal(got.clumpid, base.clumpid)
+        # widths and radii scale with the groom (below 1e-12 units the squares' fixed-point scale
+        # overflowed float32 and every radius was 0)
+        np.testing.assert_allclose(got.clump_radius / factor, base.clump_radius, rtol=1e-4)
+        np.testing.assert_allclose(got.clump_width / factor, base.clump_width, rtol=1e-4,
+                                   atol=1e-4 * float(base.clump_width.max()))
         if mode == "select":
             np.testing.assert_array_equal(got.guideid, base.guideid)
             guides_in_range(scaled, got)
@@ -389,6 +395,60 @@ def test_cli_failure_after_the_job_leaves_no_output(tmp_path, hair_file, capsys,
     assert main(["extract", str(hair_file), "-o", str(out), "-q", "--preview", str(tmp_path / "p.png"),
                  "--report", str(tmp_path / "r.json")]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.hair"]
+
+
+@pytest.mark.parametrize("name", ["a b", "1x", "curve-width"])
+def test_attribute_names_usd_cannot_take_are_refused_before_the_job(tmp_path, name, capsys, monkeypatch):
+    """USD refused such a primvar name only when the file was written, after the whole job, in two
+    lines naming the writer's partial file; .npz takes any name."""
+    groom = synthetic.head_hair(60, seed=1).groom
+    source = tmp_path / "in.npz"
+    np.savez(source, points=groom.points, curve_vertex_counts=groom.curve_vertex_counts,
+             **{f"curve:{name}": np.ones(groom.curve_count)})
+    ran = []
+    monkeypatch.setattr("warp_clumps.extract.extract_clumps", lambda *a, **k: ran.append(1))
+    out = tmp_path / "out.usda"
+    assert main(["extract", str(source), "-o", str(out), "-q"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"warp-clumps: error: {out}: curve attribute {name!r} cannot be written to USD: a primvar name is "
+        f"letters, digits and _ (not first a digit), in parts joined by ':'; rename it, or write .npz"]
+    assert not ran and sorted(p.name for p in tmp_path.iterdir()) == ["in.npz"]
+    monkeypatch.undo()
+    read = read_groom(str(source))
+    with pytest.raises(GroomFileError, match=f"curve attribute {name!r} cannot be written to USD"):
+        write_usd(str(out), read, extract_clumps(read))
+    assert main(["extract", str(source), "-o", str(tmp_path / "out.npz"), "-q"]) == 0
+    with pytest.raises(GroomError, match="a curve attribute has an empty name"):
+        Groom(groom.points, groom.curve_vertex_counts, curve_attributes={"": np.ones(groom.curve_count)})
+
+
+def test_a_writers_error_names_the_users_path_not_the_partial_file(tmp_path, hair_file, capsys, monkeypatch):
+    from warp_clumps import io
+
+    def refuse(path, groom, result):
+        raise GroomFileError(f"{path}: could not write USD: no room")
+
+    monkeypatch.setattr(io, "write_usd", refuse)
+    out = tmp_path / "out.usda"
+    assert main(["extract", str(hair_file), "-o", str(out), "-q"]) == 2
+    assert capsys.readouterr().err.strip() == f"warp-clumps: error: {out}: could not write USD: no room"
+
+
+def test_results_kept_on_the_device_are_written_as_host_ones(tmp_path):
+    from warp_clumps.preview import write_preview
+
+    groom = synthetic.head_hair(200, seed=3).groom
+    on_device = extract_clumps(wc.upload_groom(groom, "cpu"), device_arrays=True)
+    assert on_device.on_device
+    write_usd(str(tmp_path / "d.usda"), groom, on_device)
+    wc.write_npz(str(tmp_path / "d.npz"), groom, on_device)
+    write_usd(str(tmp_path / "h.usda"), groom, on_device.to_host())
+    assert (tmp_path / "d.usda").read_bytes() == (tmp_path / "h.usda").read_bytes()
+    np.testing.assert_array_equal(read_groom(str(tmp_path / "d.npz")).curve_attributes["clumpid"],
+                                  on_device.to_host().clumpid)
+    pytest.importorskip("matplotlib")
+    write_preview(str(tmp_path / "d.png"), groom, on_device)
+    assert (tmp_path / "d.png").stat().st_size > 0
 
 
 def test_cli_writes_all_outputs_and_removes_stale_partials(tmp_path, hair_file):

@@ -258,6 +258,11 @@ def test_bad_inputs_are_refused_before_anything_runs(grooms, tmp_path):
     from warp_clumps.cli import main
 
     assert main(["batch", str(manifest), "-o", str(tmp_path / "out"), "-q"]) == 2  # before any cluster starts
+    # an output folder that is a file, or under one, is refused as the batch's start (it was an
+    # "internal error", exit 1)
+    (tmp_path / "a_file").write_text("")
+    for folder in (tmp_path / "a_file", tmp_path / "a_file" / "sub"):
+        assert main(["batch", str(grooms / "groom_00.npz"), "-o", str(folder), "-q"]) == 2
     assert not (tmp_path / "out").exists()
     manifest.write_text(json.dumps({"input": "groom_03.npz", "output": "sub/three.usda",
                                     "parameters": {"mode": "generate"}, "rest_frame": 4}) + "\n")

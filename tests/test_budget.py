@@ -124,6 +124,13 @@ def test_warnings_name_the_request_and_the_parameter_to_change():
     g = synthetic.head_hair(200, seed=1).groom
     capped = extract_clumps(g, clump_count=100000).stats["warnings"]
     assert any("asked for clump_count=100000 (capped at the groom's 200 curves), got 40 clumps" in w for w in capped)
+    # a budget over the curve count is said to be unmet even where every curve is its own clump
+    three = Groom(g.points[:g.curve_offsets[3]], g.curve_vertex_counts[:3])
+    assert "guide budget not met: asked for clump_count=5 (capped at the groom's 3 curves), got 3 clumps: a clump " \
+           "holds at least one curve" in extract_clumps(three, clump_count=5, min_clump_size=1).stats["warnings"]
+    one = Groom(g.points[:g.curve_offsets[1]], g.curve_vertex_counts[:1])
+    assert any("capped at the groom's 1 curve), got 1 clump:" in w
+               for w in extract_clumps(one, clump_count=5).stats["warnings"])
     small = extract_clumps(g, curves_per_guide=6).stats["warnings"]
     assert any("did little" in w and "raise curves_per_guide or lower clump_count" in w for w in small)
     tight = extract_clumps(g, threshold=1e-4, max_member_distance=1e-4, min_clump_size=6)

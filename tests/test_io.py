@@ -751,6 +751,33 @@ def test_crate_reads_keep_their_server_when_the_caller_ignores_sigchld(tmp_path)
     assert "same server True" in done.stdout
 
 
+@pytest.mark.parametrize("indices, want", [("[1, 0]", {"w": [9, 7], "tag": ["b", "a"]}),
+                                            ("[0, -3]", "primvar 'w' has index -3 at position 1 of its indices; "
+                                                        "it has 2 values"),
+                                            ("[0, 2]", "primvar 'w' has index 2 at position 1")])
+def test_usd_indexed_primvars_are_flattened_or_their_bad_index_named(tmp_path, indices, want):
+    """Indexed primvars read as their values at the indices; an index out of range is refused by
+    position (usd-core's flattening left the primvar out with a warning, and the job went on)."""
+    path = tmp_path / "indexed.usda"
+    path.write_text(f"""#usda 1.0
+def BasisCurves "c" {{
+    uniform token type = "linear"
+    int[] curveVertexCounts = [2, 2]
+    point3f[] points = [(0, 0, 0), (0, 0, 1), (1, 0, 0), (1, 0, 1)]
+    int[] primvars:w = [7, 9] (interpolation = "uniform")
+    int[] primvars:w:indices = {indices}
+    string[] primvars:tag = ["a", "b"] (interpolation = "uniform")
+    int[] primvars:tag:indices = [1, 0]
+}}
+""")
+    if isinstance(want, str):
+        with pytest.raises(GroomError, match=f"prim /c: {want}"):
+            read_groom(str(path))
+    else:
+        groom = read_groom(str(path))
+        assert {name: groom.curve_attributes[name].tolist() for name in want} == want
+
+
 @pytest.mark.parametrize("interpolation,values,per", [("vertex", "[1, 2, 3]", "point, 4"),
                                                        ("uniform", "[1, 2, 3]", "curve, 2")])
 def test_usd_primvar_of_the_wrong_length_names_it(tmp_path, interpolation, values, per):

@@ -748,9 +748,15 @@ def run_batch(inputs: Iterable[str | os.PathLike] | Sequence[BatchItem], output_
     else:
         items = collect_items(inputs, output_dir, params=params, output_format=output_format,
                               rest_frame=rest_frame, prim=prim, clump_attribute=clump_attribute)
-    os.makedirs(output_dir, exist_ok=True)
-    for item in items:
-        os.makedirs(os.path.dirname(item.output), exist_ok=True)
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+        for item in items:
+            os.makedirs(os.path.dirname(item.output), exist_ok=True)
+    except OSError as exc:
+        # an output folder that is a file, or one that cannot be made: the batch cannot start
+        where = exc.filename or output_dir
+        reason = "is a file, not a folder" if isinstance(exc, FileExistsError) else exc.strerror or str(exc)
+        raise GroomFileError(f"{where}: cannot be the output folder: {reason}") from None
     manifest_path = os.path.abspath(os.fspath(manifest)) if manifest else os.path.join(output_dir, MANIFEST_NAME)
     previous = read_manifest(manifest_path) if resume else {}
     entries: list[dict[str, Any] | None] = [None] * len(items)

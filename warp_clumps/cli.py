@@ -254,6 +254,7 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         return _run_batch(args, bar)
     from .extract import external_clump_labels, extract_clumps
     from .io import read_groom, write_npz, write_usd
+    from .io.usd import check_usd_names
     from .preview import write_preview
     from .synthetic import make_groom
 
@@ -298,6 +299,8 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         groom = read_groom(args.input, prim=args.prim, time=args.time)
         _say_if_animated(args, bar)
     bar("read", 1.0)
+    if not output.lower().endswith(".npz"):
+        check_usd_names(groom, output)  # before the job, not once it has run
     if clump_attribute:
         # a missing or malformed id attribute is the one line this run prints
         external_clump_labels(groom, True, params.clump_attribute)
@@ -331,6 +334,12 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
         for label, path in outputs.items():
             os.replace(partial[label], path)
         bar("write", 1.0)
+    except GroomError as exc:
+        # a writer names the file it wrote, which is the partial one beside the user's
+        message = str(exc)
+        for label, path in outputs.items():
+            message = message.replace(partial[label], path)
+        raise type(exc)(message) from None
     except OSError as exc:
         raise GroomError(f"could not write the outputs: {exc}") from None
     finally:

@@ -185,16 +185,18 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     if external:
         return warnings
     target = params.target_clump_count(curve_count)
-    if target is not None and not budget_met:
+    over_cap = bool(params.clump_count) and params.clump_count > curve_count
+    if target is not None and (over_cap or not budget_met):
         if params.clump_count:
             asked = f"clump_count={params.clump_count}"
-            if params.clump_count > curve_count:
-                asked += f" (capped at the groom's {curve_count} curves)"
+            if over_cap:
+                asked += f" (capped at the groom's {curve_count} curve{'' if curve_count == 1 else 's'})"
         else:
             asked = f"curves_per_guide={params.curves_per_guide} ({target} clumps of {curve_count} curves)"
-        warnings.append(f"guide budget not met: asked for {asked}, got {clump_count} clumps: clumps of "
-                        f"min_clump_size={params.min_clump_size} curves leave no finer partition; lower "
-                        f"min_clump_size for more")
+        why = (f"clumps of min_clump_size={params.min_clump_size} curves leave no finer partition; lower "
+               f"min_clump_size for more" if not budget_met else "a clump holds at least one curve")
+        warnings.append(f"guide budget not met: asked for {asked}, got {clump_count} "
+                        f"clump{'' if clump_count == 1 else 's'}: {why}")
     if curve_count >= 2 * params.min_clump_size and stats["mean_clump_size"] < 2 * params.min_clump_size:
         hint = ("for larger clumps, ask for fewer (raise curves_per_guide or lower clump_count)" if target is not None
                 else "raise threshold (--threshold) and max_member_distance (--max-member-distance, which bounds "

@@ -96,14 +96,14 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
                   outputs=[anchor], device=device)
         guide_points = wp.clone(anchor)
         # smoothing may move each point by the centroid's standard error there, no further
-        inv_q_sq = squared_distance_scale(dg)
+        root_inv_q_sq = squared_distance_scale(dg)
         spread_sum = wp.zeros((clump_count, bins), dtype=wp.int64, device=device)
         wp.launch(generate_kernels.accumulate_slice_spread, dim=(dg.curve_count, bins),
-                  inputs=[label, trajectory.slice_samples, trajectory.sliced.valid, trajectory.centroid, inv_q_sq],
+                  inputs=[label, trajectory.slice_samples, trajectory.sliced.valid, trajectory.centroid, root_inv_q_sq],
                   outputs=[spread_sum], device=device)
         bound = wp.empty((clump_count, bins), dtype=wp.float32, device=device)
         wp.launch(generate_kernels.centroid_uncertainty, dim=(clump_count, bins),
-                  inputs=[spread_sum, trajectory.slice_hits, inv_q_sq],
+                  inputs=[spread_sum, trajectory.slice_hits, root_inv_q_sq],
                   outputs=[bound], device=device)
         wp.launch(generate_kernels.accumulate_arc_bins, dim=dg.curve_count,
                   inputs=[dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, label, trajectory.clump_length,

@@ -40,6 +40,8 @@ def _as_mapping(value: Any, what: str) -> Mapping[str, Any]:
 
 
 def _as_attribute(name: str, value: Any, expected_len: int, kind: str) -> np.ndarray:
+    if not name:
+        raise GroomError(f"a {kind} attribute has an empty name")
     array = _as_array(value, f"{kind} attribute '{name}'")
     if array.ndim == 0:
         raise GroomError(f"{kind} attribute '{name}' is a scalar; expected an array of length {expected_len}")

@@ -40,6 +40,8 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
         max_curves: At most this many curves are drawn (an even stride), so
             million-curve grooms still render quickly.
     """
+    if getattr(result, "on_device", False):
+        result = result.to_host()
     try:
         import matplotlib
 

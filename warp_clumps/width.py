@@ -43,12 +43,13 @@ def distance_scale(dg: DeviceGroom) -> float:
 
 
 def squared_distance_scale(dg: DeviceGroom) -> float:
-    """Fixed-point scale for sums over members of squared distances between points of the groom:
-    the largest square maps to :func:`_term_room`. (Mapping it to 2**31 rounded the squares of
-    distances under 1/13,000 of the groom's extent to 0: a clump's radius was 0 where the groom
-    was 10,000 times as wide as its clumps.)"""
-    largest = _largest_distance(dg)
-    return float(_term_room(dg) / (largest * largest))
+    """Fixed-point scale for sums over members of squared distances between points of the groom,
+    as its square root (a distance times it, squared, is the term: the scale itself overflows
+    float32 on grooms under about 1e-12 units wide): the largest square maps to
+    :func:`_term_room`. (Mapping it to 2**31 rounded the squares of distances under 1/13,000 of
+    the groom's extent to 0: a clump's radius was 0 where the groom was 10,000 times as wide as its
+    clumps.)"""
+    return float(_term_room(dg) ** 0.5 / _largest_distance(dg))
 
 
 def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
@@ -89,17 +90,17 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     wp.launch(width_kernels.guide_tangents, dim=clump_count,
               inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[tangent, half], device=device)
     inv_q = distance_scale(dg)
-    inv_q_sq = squared_distance_scale(dg)
+    root_inv_q_sq = squared_distance_scale(dg)
     dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, int(width_kernels.GUIDE_LANES)),
               inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
-                      guide_points, guide_offsets, tangent, half, inv_q, inv_q_sq],
+                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
     wp.launch(width_kernels.finish_widths, dim=clump_count,
-              inputs=[guide_offsets, dist_sum, dist_sq_sum, hits, inv_q, inv_q_sq],
+              inputs=[guide_offsets, dist_sum, dist_sq_sum, hits, inv_q, root_inv_q_sq],
               outputs=[width, radius], device=device)
     return ClumpWidths(width, radius)

@@ -143,7 +143,7 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
     """
     path = os.fspath(path)
     if result is not None:
-        check_result(groom, result)
+        result = check_result(groom, result)
     elif not isinstance(groom, Groom):
         raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
     refuse_source(path, groom)

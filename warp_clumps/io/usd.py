@@ -363,17 +363,33 @@ def _result_primvars(curves, result, start: int, stop: int) -> None:
     _set_primvar(curves, "displayColor", result.clump_color[clump], UsdGeom.Tokens.uniform)
 
 
-def check_result(groom: Groom, result) -> None:
-    """Raise GroomError unless ``groom`` is a Groom and ``result`` a ClumpResult of as many curves."""
+def check_result(groom: Groom, result):
+    """``result`` with its arrays on the host (a result of ``device_arrays=True`` is copied there);
+    GroomError unless ``groom`` is a Groom and ``result`` a ClumpResult of as many curves."""
     if not isinstance(groom, Groom):
         raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
     missing = [name for name in ("clumpid", "guideid", "is_guide", "guides", "clump_color", "params")
                if not hasattr(result, name)]
     if result is None or missing:
         raise GroomError(f"expected a warp_clumps.ClumpResult to write, got {type(result).__name__}")
+    if getattr(result, "on_device", False):
+        result = result.to_host()
     if np.shape(result.clumpid) != (groom.curve_count,):
         raise GroomError(f"the result has {np.shape(result.clumpid)} clump ids but the groom has "
                          f"{groom.curve_count} curves: it belongs to another groom")
+    return result
+
+
+def check_usd_names(groom: Groom, path: str) -> None:
+    """Raise GroomFileError, naming it, for an attribute of ``groom`` whose name cannot be a USD
+    primvar's (USD would refuse it only once the whole job had run, in a message about a temporary file)."""
+    _, Sdf, _, _, _ = _pxr()
+    for kind, attributes in (("point", groom.point_attributes), ("curve", groom.curve_attributes)):
+        for name in attributes:
+            if not Sdf.Path.IsValidNamespacedIdentifier(name):
+                raise GroomFileError(f"{path}: {kind} attribute {name!r} cannot be written to USD: a primvar name "
+                                     f"is letters, digits and _ (not first a digit), in parts joined by ':'; "
+                                     f"rename it, or write .npz")
 
 
 def refuse_source(path: str, groom: Groom) -> None:
@@ -496,8 +512,9 @@ def write_usd(path: str, groom: Groom, result) -> None:
             groom was read from.
     """
     path = os.fspath(path)
-    check_result(groom, result)
+    result = check_result(groom, result)
     refuse_source(path, groom)
+    check_usd_names(groom, path)
     Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
     if result.clumpid.shape[0] != groom.curve_count:
         raise GroomError(f"the result has {result.clumpid.shape[0]} clump ids but the groom has "

@@ -121,12 +121,22 @@ def _read_prim(UsdGeom, cache, code, p):
         pa["width"] = np.asarray(widths, dtype=np.float32)
     for pv in UsdGeom.PrimvarsAPI(p).GetPrimvars():
         name = pv.GetPrimvarName()
-        value = pv.ComputeFlattened(code)
+        value = pv.Get(code)
         if value is None:
             continue
         array = np.asarray(value)
         if array.dtype == object:
             array = np.asarray([str(v) for v in value])
+        if pv.IsIndexed():
+            # flattened here, not by ComputeFlattened: that leaves out a primvar whose index is out
+            # of range, with a warning on stderr, and the job would go on without it
+            indices = np.asarray(pv.GetIndices(code), dtype=np.int64)
+            outside = np.flatnonzero((indices < 0) | (indices >= len(array)))
+            if outside.size:
+                at = int(outside[0])
+                raise StageError(f"prim {p.GetPath()}: primvar '{name}' has index {int(indices[at])} at position "
+                                 f"{at} of its indices; it has {len(array)} values")
+            array = array[indices]
         interp = pv.GetInterpolation()
         element = max(int(pv.GetElementSize()), 1)
         if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying, UsdGeom.Tokens.uniform) and element > 1:
