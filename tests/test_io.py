@@ -89,6 +89,28 @@ def test_usd_input_keeps_prim_paths_and_passes_validators(tmp_path):
     assert not errors, [e.GetMessage() for e in errors]
 
 
+def test_npz_with_an_oversized_npy_header_is_refused_in_one_line(tmp_path):
+    """numpy refuses .npy headers over 10,000 bytes in three lines that advise allow_pickle=True."""
+    import io
+    import zipfile
+
+    points = np.zeros((16, 3), np.float32)
+    header = "{'descr': '<f4', 'fortran_order': False, 'shape': (16, 3), }" + " " * 20000
+    header += " " * ((64 - (12 + len(header) + 1) % 64) % 64) + "\n"
+    counts = io.BytesIO()
+    np.save(counts, np.full(2, 8))
+    path = tmp_path / "big_header.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("points.npy", b"\x93NUMPY\x02\x00" + len(header).to_bytes(4, "little") + header.encode()
+                         + points.tobytes())
+        archive.writestr("curve_vertex_counts.npy", counts.getvalue())
+    with pytest.raises(GroomFileError) as raised:
+        read_groom(str(path))
+    message = str(raised.value)
+    assert "\n" not in message and "allow_pickle" not in message
+    assert message.startswith(f"{path}: array 'points.npy' has a bad .npy header: Header info length")
+
+
 def test_npz_round_trip(tmp_path):
     groom, result = small_result(tmp_path)
     out = tmp_path / "g.npz"

@@ -49,10 +49,14 @@ def _check_npz_directory(path: str) -> None:
                 if not entry.filename.endswith(".npy"):
                     continue
                 with archive.open(entry) as member:
-                    version = np.lib.format.read_magic(member)
-                    header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                              else np.lib.format.read_array_header_2_0)
-                    shape, _, dtype = header(member)
+                    try:
+                        version = np.lib.format.read_magic(member)
+                        header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                  else np.lib.format.read_array_header_2_0)
+                        shape, _, dtype = header(member)
+                    except Exception as exc:  # noqa: BLE001 - numpy's header parser raises several types
+                        raise GroomFileError(f"{path}: array {entry.filename!r} has a bad .npy header: "
+                                             f"{_first_line(exc)}") from None
                 need = int(np.prod(shape, dtype=object)) * dtype.itemsize
                 if need > entry.file_size:
                     raise GroomFileError(f"{path}: array {entry.filename!r} claims shape {shape} of {dtype} "
@@ -60,7 +64,13 @@ def _check_npz_directory(path: str) -> None:
     except GroomFileError:
         raise
     except Exception as exc:  # noqa: BLE001 - zipfile and numpy raise many types for a bad archive
-        raise GroomFileError(f"{path}: not a readable .npz groom: {exc}") from None
+        raise GroomFileError(f"{path}: not a readable .npz groom: {_first_line(exc)}") from None
+
+
+def _first_line(exc: Exception) -> str:
+    """An exception's message as one line (numpy's run to several, with advice that is not ours)."""
+    lines = str(exc).strip().splitlines()
+    return lines[0].strip() if lines else type(exc).__name__
 
 
 def _read_npz(path: str) -> Groom:
@@ -79,7 +89,7 @@ def _read_npz(path: str) -> Groom:
     except GroomError as exc:  # the file parsed but holds impossible curves
         raise GroomFileError(f"{path}: {exc}") from None
     except Exception as exc:
-        raise GroomFileError(f"{path}: not a readable .npz groom: {exc}") from None
+        raise GroomFileError(f"{path}: not a readable .npz groom: {_first_line(exc)}") from None
 
 
 def read_groom(path: str | os.PathLike, *, prim: str | None = None, time: float | None = None) -> Groom:
