@@ -113,6 +113,11 @@ def test_npz_with_an_oversized_npy_header_is_refused_in_one_line(tmp_path):
 
 def test_npz_round_trip(tmp_path):
     groom, result = small_result(tmp_path)
+    with pytest.raises(GroomFileError, match="g.txt: an .npz output must end in .npz"):
+        write_npz(tmp_path / "g.txt", groom, result)
+    with pytest.raises(GroomFileError, match=r"missing[/\\]g.npz: the folder .*missing does not exist"):
+        write_npz(tmp_path / "missing" / "g.npz", groom, result)
+    assert not any(tmp_path.glob("g.*"))
     out = tmp_path / "g.npz"
     write_npz(out, groom, result)
     back = read_groom(out)

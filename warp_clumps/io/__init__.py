@@ -157,6 +157,11 @@ def write_npz(path: str | os.PathLike, groom: Groom, result=None) -> None:
     elif not isinstance(groom, Groom):
         raise GroomError(f"expected a warp_clumps.Groom to write, got {type(groom).__name__}")
     refuse_source(path, groom)
+    if not path.lower().endswith(".npz"):
+        raise GroomFileError(f"{path}: an .npz output must end in .npz")
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise GroomFileError(f"{path}: the folder {directory} does not exist")
     arrays = {"points": groom.points, "curve_vertex_counts": groom.curve_vertex_counts}
     arrays.update({f"point:{k}": v for k, v in groom.point_attributes.items()})
     arrays.update({f"curve:{k}": v for k, v in groom.curve_attributes.items()})
