@@ -778,6 +778,18 @@ def test_crate_reads_keep_their_server_when_the_caller_ignores_sigchld(tmp_path)
     assert "same server True" in done.stdout
 
 
+def test_usd_curves_with_counts_but_no_points_are_named(tmp_path):
+    path = tmp_path / "no_points.usda"
+    path.write_text("""#usda 1.0
+def BasisCurves "c" {
+    uniform token type = "linear"
+    int[] curveVertexCounts = [2, 2]
+}
+""")
+    with pytest.raises(GroomError, match="prim /c: it has 2 curveVertexCounts but no points"):
+        read_groom(str(path))
+
+
 @pytest.mark.parametrize("indices, want", [("[1, 0]", {"w": [9, 7], "tag": ["b", "a"]}),
                                             ("[0, -3]", "primvar 'w' has index -3 at position 1 of its indices; "
                                                         "it has 2 values"),

@@ -83,6 +83,8 @@ def _read_prim(UsdGeom, cache, code, p):
     curves = UsdGeom.BasisCurves(p)
     pts = curves.GetPointsAttr().Get(code)
     counts = curves.GetCurveVertexCountsAttr().Get(code)
+    if counts is not None and len(counts) > 0 and (pts is None or len(pts) == 0):
+        raise StageError(f"prim {p.GetPath()}: it has {len(counts)} curveVertexCounts but no points")
     if pts is None or counts is None or len(counts) == 0:
         return None
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
