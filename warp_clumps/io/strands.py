@@ -328,7 +328,9 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
     if strands is None:
         raise GroomFileError(f"{name}: no 'numStrands N' line in its {len(lines)} lines")
     # every strand needs at least its 'strand' line: a larger claimed count cannot fit
-    if strands == 0 or strands > len(lines) - i:
+    if strands == 0:
+        raise GroomFileError(f"{name}: line {i}: numStrands is 0; the file holds no strands")
+    if strands > len(lines) - i:
         raise GroomFileError(f"{name}: line {i}: numStrands {strands} cannot fit in the {len(lines) - i} "
                              f"lines that follow")
     if i < len(lines) and lines[i].split()[:1] == ["is"]:
@@ -371,7 +373,15 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
     rotation = _roll_pitch_yaw(*values["rotation"])
     with np.errstate(over="ignore", invalid="ignore"):
         world = (points[keep] * scale) @ rotation.T + np.asarray(values["translation"])
-    if not np.isfinite(world).all() or np.abs(world).max() > np.finfo(np.float32).max:
+    limit = np.finfo(np.float32).max
+    if not np.isfinite(world).all() or np.abs(world).max() > limit:
+        raw = np.abs(points[keep]).max(axis=1) > limit
+        if raw.any():  # the vertex itself, not the header's transform
+            k = int(np.flatnonzero(keep)[np.flatnonzero(raw)[0]])
+            strand = int(strand_of[k])
+            line = int(starts[strand] + k - int(counts[:strand].sum())) + 1
+            raise GroomFileError(f"{name}: line {line}: vertex {k - int(counts[:strand].sum())} of strand {strand} "
+                                 f"lies beyond float32's range ({lines[line - 1].strip()[:40]!r})")
         raise GroomFileError(f"{name}: the header's scale, rotation and translation take points past float32")
     present = kept_counts > 0
     metadata = {"tfx_header": header, "dropped_vertices": dropped}
