@@ -442,7 +442,7 @@ def test_tressfx_ascii_drops_non_finite_vertex_lines_as_the_sdk_does(tmp_path, c
     (b"version two\nnumStrands 1\n", "line 1: 'version' needs 1 finite number"),
     (b"version 2.0\nscale 1e39\nnumStrands 1\nstrand 0 numVerts 1\n1e38 0 0\n", "past float32"),
     (b"version 2.0\nscale 1\nnumStrands 1\nstrand 0 numVerts 2\n0 0 0\n1e39 0 0\n",
-     r"line 5: vertex 1 of strand 0 lies beyond float32's range \('1e39 0 0'\)"),
+     r"line 6: vertex 1 of strand 0 lies beyond float32's range \('1e39 0 0'\)"),
     (b"version 2.0\nnumStrands 0\n", "line 2: numStrands is 0; the file holds no strands"),
     (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1\n\xff\n", "only ASCII text"),
 ])
