@@ -177,3 +177,30 @@ def test_loose_clumps_strays_and_given_clumps_are_each_said_once():
     assert sum("stray curve joined" in w for w in joined.stats["warnings"]) == 1
     tiny = extract_clumps(ponytail, clump_ids=np.arange(ponytail.curve_count) // 2)
     assert tiny.clump_count == ponytail.curve_count // 2 and tiny.stats["warnings"] == []
+
+
+def _fur_of_random_directions(curves: int, seed: int = 0) -> Groom:
+    """Fur on a sphere of radius 10, each strand 1 unit long in a random direction off its normal:
+    no two neighbours alike."""
+    rng = np.random.default_rng(seed)
+    normal = rng.normal(size=(curves, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    way = rng.normal(size=(curves, 3))
+    way = way / np.linalg.norm(way, axis=1, keepdims=True) + normal
+    way /= np.linalg.norm(way, axis=1, keepdims=True)
+    s = np.linspace(0.0, 1.0, 8)
+    points = 10.0 * normal[:, None] + way[:, None] * s[None, :, None]
+    return Groom(points.reshape(-1, 3).astype(np.float32), np.full(curves, 8, np.int32))
+
+
+def test_a_budget_of_unlike_curves_is_said_to_be_loose():
+    """An outside trial: a budget of 20 curves a guide on fur whose strands go every way made clumps
+    whose members lie half a strand from their centroid, and nothing was said; a budget on hair whose
+    clumps are real says nothing of the kind."""
+    fur = extract_clumps(_fur_of_random_directions(3000), curves_per_guide=20)
+    assert fur.stats["mean_member_distance"] > 0.25
+    assert sum("clumps are loose" in w and "raise clump_count or lower curves_per_guide" in w
+               for w in fur.stats["warnings"]) == 1
+    hair = extract_clumps(synthetic.head_hair(3000, seed=0).groom, curves_per_guide=20)
+    assert hair.stats["mean_member_distance"] < 0.1
+    assert not any("loose" in w for w in hair.stats["warnings"])

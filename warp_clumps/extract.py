@@ -166,7 +166,8 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
 
 # a threshold call's clumps whose members lie on average further than this from their centroid
 # (relative to the clump's longest curve) were made by minimum-size joins, not by likeness: the
-# real grooms' clumps lie under 0.17 (ct2hair's Curly_100 of 100 strands: 0.33)
+# real grooms' clumps lie under 0.17 (ct2hair's Curly_100 of 100 strands: 0.33); a budget's, at
+# 20 curves a guide, under 0.18 (Curly_100 0.41, fur of random directions 0.42)
 LOOSE_CLUMPS = 0.25
 # a member further than this from its clump's centroid (relative, as above) is a stray joined to
 # reach the minimum size: real grooms' farthest lie under 0.85 with the defaults (1.01 on
@@ -209,6 +210,11 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
                         f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the curves have few alike "
                         f"neighbours (a sparse groom), so joins to reach min_clump_size={params.min_clump_size} made "
                         f"most clumps; lower min_clump_size to leave unlike curves apart")
+    if target is not None and stats["mean_member_distance"] > LOOSE_CLUMPS:
+        warnings.append(f"clumps are loose: members lie on average {stats['mean_member_distance']:.2f} of their "
+                        f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the budget's clumps hold "
+                        f"curves that go different ways, which one guide does not follow; ask for more clumps "
+                        f"(raise clump_count or lower curves_per_guide)")
     if 0 < root_places < SHARED_ROOTS * curve_count:
         warnings.append(f"{curve_count - root_places} of {curve_count} curves have their root where another "
                         f"curve's is (duplicated curves, or hairs sharing follicles): min_clump_size counts every "
