@@ -179,15 +179,13 @@ def centroid_distance(
     b: int,
     sample_start: float,
     window: int,
-    full_extent: int,
 ) -> float:
     """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
-    nearest distance, relative to the longer clump's longest member. Over the slices both reach
-    (so a clump of members cut short is compared along the part it shares with a long one), or
-    with ``full_extent`` over each clump's own slices (so clumps of different lengths differ)."""
-    common = wp.min(reach[a], reach[b])
+    nearest distance, relative to the longer clump's longest member, over the slices both reach
+    (so a clump of members cut short is compared along the part it shares with a long one)."""
+    n = wp.min(reach[a], reach[b])
     scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
-    count = float(0.0)
+    first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
         p_clump = a
@@ -195,14 +193,9 @@ def centroid_distance(
         if direction == 1:
             p_clump = b
             q_clump = a
-        n = common
-        if full_extent != 0:
-            n = reach[p_clump]
-        first = first_compared_slice(n, sample_start)
-        count += float(n - first)
         for j in range(first, n):
             total += distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
-    return total / (count * scale)
+    return total / (2.0 * float(n - first) * scale)
 
 
 @wp.func
@@ -428,10 +421,9 @@ def clump_pair_cost(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
 ) -> float:
     """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
-    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, full_extent),
+    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window),
                          a, b, size, ward)
 
 
@@ -469,7 +461,6 @@ def edge_costs_at(
     all_changed: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -481,7 +472,7 @@ def edge_costs_at(
     if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
         return
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward, full_extent)
+        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward)
     # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
     # contend for this one atomic in each of them
     if small_below == 0:
@@ -504,7 +495,6 @@ def edge_costs(
     all_changed: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
@@ -523,11 +513,11 @@ def edge_costs(
         # the CPU: a thread per edge (its threads run one after another; a loop costs more)
         if t < edge_total[0]:
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed,
-                          size, ward, full_extent, small_below, cost, lowest)
+                          size, ward, small_below, cost, lowest)
         return
     for e in range(t, edge_total[0], threads):
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed, size,
-                      ward, full_extent, small_below, cost, lowest)
+                      ward, small_below, cost, lowest)
 
 
 @wp.func
@@ -1002,7 +992,6 @@ def member_distance_to_clump(
     k: int,
     sample_start: float,
     window: int,
-    full_extent: int,
 ) -> float:
     """Mean distance of curve ``c``'s slices (from ``sample_start`` of its extent on) to clump
     ``k``'s centroid path (nearest segment within ``window`` slices), over the clump's longest."""
@@ -1012,16 +1001,7 @@ def member_distance_to_clump(
     total = float(0.0)
     for j in range(first, n):
         total += distance_to_path(slice_samples[c, j], centroid, k, nq, j, window)
-    forward = total / float(n - first)
-    if full_extent == 0:
-        return forward / wp.max(longest[k], 1.0e-30)
-    # and back: the clump's path to the curve, so a curve much shorter or longer than its clump
-    # is not near it
-    first_k = first_compared_slice(nq, sample_start)
-    back = float(0.0)
-    for j in range(first_k, nq):
-        back += distance_to_path(centroid[k, j], slice_samples, c, n, j, window)
-    return 0.5 * (forward + back / float(nq - first_k)) / wp.max(longest[k], 1.0e-30)
+    return total / float(n - first) / wp.max(longest[k], 1.0e-30)
 
 
 @wp.kernel
@@ -1036,7 +1016,6 @@ def propose_reassignment(
     longest: wp.array(dtype=wp.float32),
     sample_start: float,
     window: int,
-    full_extent: int,
     # outputs
     proposal: wp.array(dtype=wp.int32),
     leaving: wp.array(dtype=wp.int32),
@@ -1050,7 +1029,7 @@ def propose_reassignment(
         return
     best_k = own
     best = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, own, sample_start,
-                                    window, full_extent)
+                                    window)
     for n in range(neighbour_index.shape[1]):
         o = neighbour_index[c, n]
         if o < 0:
@@ -1059,7 +1038,7 @@ def propose_reassignment(
         if k == own or k == best_k:
             continue
         d = member_distance_to_clump(slice_samples, valid_samples, c, centroid, reach, longest, k, sample_start,
-                                     window, full_extent)
+                                     window)
         if d < best or (d == best and k < best_k and best_k != own):
             best = d
             best_k = k
@@ -1450,7 +1429,6 @@ def drop_duplicates_and_cost(
     changed: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     mode: int,
     min_size: int,
@@ -1469,14 +1447,14 @@ def drop_duplicates_and_cost(
         if t < edge_total[0]:
             drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                          full_extent, small_below, cost, lowest)
+                          small_below, cost, lowest)
             if mode >= 0 and edge_u[t] >= 0:
                 propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best)
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                      full_extent, small_below, cost, lowest)
+                      small_below, cost, lowest)
         if mode >= 0 and edge_u[e] >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
 
@@ -1584,13 +1562,11 @@ def cost_listed_edge(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
-    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward,
-                        full_extent)
+    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward)
     cost[e] = d
     if small_below == 0:
         keep_lowest_key(d, e, lowest)
@@ -1611,7 +1587,6 @@ def cost_listed_edges(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
@@ -1624,11 +1599,11 @@ def cost_listed_edges(
     if contiguous != 0:
         if t < listed:
             cost_listed_edge(recost_list[t], edge_u, edge_v, centroid, reach, longest, sample_start, window, size,
-                             ward, full_extent, small_below, cost, lowest)
+                             ward, small_below, cost, lowest)
         return
     for i in range(t, listed, threads):
         cost_listed_edge(recost_list[i], edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
-                         full_extent, small_below, cost, lowest)
+                         small_below, cost, lowest)
 
 
 @wp.kernel
@@ -1641,7 +1616,6 @@ def listed_slice_distances(
     reach: wp.array(dtype=wp.int32),
     sample_start: float,
     window: int,
-    full_extent: int,
     # outputs
     slice_dist: wp.array3d(dtype=wp.float32),
 ):
@@ -1661,8 +1635,6 @@ def listed_slice_distances(
         p_clump = b
         q_clump = a
     n = wp.min(reach[a], reach[b])
-    if full_extent != 0:
-        n = reach[p_clump]
     first = first_compared_slice(n, sample_start)
     if j >= first and j < n:
         slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
@@ -1679,28 +1651,19 @@ def sum_listed_slice_cost(
     sample_start: float,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     slice_dist: wp.array3d(dtype=wp.float32),
 ) -> float:
     """:func:`clump_pair_cost` of edge ``e`` from its terms in ``slice_dist[i]``."""
     a = edge_u[e]
     b = edge_v[e]
-    common = wp.min(reach[a], reach[b])
+    n = wp.min(reach[a], reach[b])
     scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
-    count = float(0.0)
+    first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
-        p_clump = a
-        if direction == 1:
-            p_clump = b
-        n = common
-        if full_extent != 0:
-            n = reach[p_clump]
-        first = first_compared_slice(n, sample_start)
-        count += float(n - first)
         for j in range(first, n):
             total += slice_dist[i, direction, j]
-    return ward_weighted(total / (count * scale), a, b, size, ward)
+    return ward_weighted(total / (2.0 * float(n - first) * scale), a, b, size, ward)
 
 
 @wp.kernel
@@ -1718,7 +1681,6 @@ def sum_listed_slice_costs(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
-    full_extent: int,
     small_below: int,
     slice_dist: wp.array3d(dtype=wp.float32),
     mode: int,
@@ -1742,14 +1704,14 @@ def sum_listed_slice_costs(
     for i in range(start, listed, stride):
         e = recost_list[i]
         if i < rows:
-            d = sum_listed_slice_cost(i, e, edge_u, edge_v, reach, longest, sample_start, size, ward, full_extent,
+            d = sum_listed_slice_cost(i, e, edge_u, edge_v, reach, longest, sample_start, size, ward,
                                       slice_dist)
             cost[e] = d
             if small_below == 0:
                 keep_lowest_key(d, e, lowest)
         else:
             cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
-                             full_extent, small_below, cost, lowest)
+                             small_below, cost, lowest)
         if mode >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
 

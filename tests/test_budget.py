@@ -204,3 +204,15 @@ def test_a_budget_of_unlike_curves_is_said_to_be_loose():
     hair = extract_clumps(synthetic.head_hair(3000, seed=0).groom, curves_per_guide=20)
     assert hair.stats["mean_member_distance"] < 0.1
     assert not any("loose" in w for w in hair.stats["warnings"])
+
+
+def test_a_layered_cut_is_not_split_by_length():
+    """An outside trial: head hair whose members are cut to 35-100 % of their clump's path (a
+    layered haircut) lost a tenth of its ARI to a budget at the true count against the defaults
+    (0.93 against 0.99 here), the short members made clumps of their own; the budget's costs now
+    compare clumps over the slices both reach, as the threshold's do."""
+    sg = synthetic.head_hair(3000, clumps=60, seed=0, length_spread=0.65)
+    truth = sg.truth_labels()
+    budget = extract_clumps(sg.groom, clump_count=60)
+    assert budget.clump_count == 60
+    assert adjusted_rand_index(truth, budget.clumpid) > 0.97

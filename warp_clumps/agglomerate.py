@@ -14,8 +14,9 @@ clump pairs that the K nearest roots connect:
    to its threshold's rung and the threshold only says where to stop; a larger threshold gave
    fewer or as many clumps in every sweep tried (that rung's last rounds depend on the threshold,
    so it is not guaranteed by construction).
-3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs over each
-   clump's whole path, until the count is reached; the last round merges only the cheapest pairs
+3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs (over
+   the slices both clumps reach, as the threshold's: a layered cut's short members stay with the
+   long ones they follow), until the count is reached; the last round merges only the cheapest pairs
    needed to land on it exactly. Where the minimum-size rounds already left fewer clumps than the
    budget, clumps are cut in two along their trajectories instead (:func:`split_clumps`), so the
    count is exact whenever the groom has ``target x min_clump_size`` curves or more (and a clump
@@ -777,7 +778,7 @@ class ClumpGraph:
         wp.launch(ak.edge_costs, dim=self.edge_threads,
                   inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
                           self.sample_start, self.window, self.changed, int(self.all_changed), self.size,
-                          int(self.ward), int(self.ward), self.small_below],
+                          int(self.ward), self.small_below],
                   outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
@@ -895,7 +896,7 @@ class ClumpGraph:
     def _fold_and_recost(self, mode: int, folded: bool = False, propose: tuple | None = None) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
         edges in place (:meth:`_relabel_in_place`, its duplicate edges dropped in the same launch
-        that recosts the edges whose ends changed: Ward-weighted over each whole path in a budget;
+        that recosts the edges whose ends changed: Ward-weighted in a budget;
         in minimum-size rounds only edges with an end under the minimum), and clear the changed
         flags (not at the next round's start: the first round must recost every edge its inexact
         first costing flagged). The round's end launch empties the claimed pair slots and clears the
@@ -968,25 +969,25 @@ class ClumpGraph:
             # one thread per term of an edge's cost, then the terms added in order per edge
             wp.launch(ak.listed_slice_distances, dim=self.slice_dist.shape,
                       inputs=[self.counts, self.recost_list, self.edge_u, self.edge_v, self.centroid, self.reach,
-                              self.sample_start, self.window, int(self.ward)],
+                              self.sample_start, self.window],
                       outputs=[self.slice_dist], max_blocks=self.max_blocks, device=device)
             wp.launch(ak.sum_listed_slice_costs, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
-                              int(self.ward), int(self.ward), self.small_below, self.slice_dist, mode, int(min_size),
+                              int(self.ward), self.small_below, self.slice_dist, mode, int(min_size),
                               self.spread, float(spread_bound)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         elif listed:
             wp.launch(ak.cost_listed_edges, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
-                              int(self.ward), int(self.ward), self.small_below],
+                              int(self.ward), self.small_below],
                       outputs=[self.cost, self.lowest], max_blocks=self.max_blocks, device=device)
         elif recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
-                              self.size, int(self.ward), int(self.ward), self.small_below, mode, int(min_size),
+                              self.size, int(self.ward), self.small_below, mode, int(min_size),
                               self.spread, float(spread_bound)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         else:
@@ -1353,8 +1354,7 @@ class ClumpGraph:
             leaving.zero_()
             wp.launch(ak.propose_reassignment, dim=assigned.shape[0],
                       inputs=[assigned, self.core, neighbour_index, self.sliced.samples, self.sliced.valid,
-                              self.centroid, self.reach, self.longest, self.sample_start, self.window,
-                              int(self.ward)],
+                              self.centroid, self.reach, self.longest, self.sample_start, self.window],
                       outputs=[proposal, leaving], device=device)
             moved.zero_()
             wp.launch(ak.apply_reassignment, dim=assigned.shape[0],
