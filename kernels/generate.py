@@ -295,6 +295,27 @@ def accumulate_slice_spread(
 
 
 @wp.kernel
+def accumulate_bin_spread(
+    points: wp.array(dtype=wp.vec3),
+    origin: wp.vec3,
+    point_curve: wp.array(dtype=wp.int32),
+    label: wp.array(dtype=wp.int32),
+    point_bin: wp.array(dtype=wp.int32),
+    guide_points: wp.array2d(dtype=wp.vec3),
+    root_inv_quantum_sq: float,
+    # outputs
+    spread_sum: wp.array2d(dtype=wp.int64),
+):
+    """Planes binning: sum over each (clump, bin)'s member points of their squared distance to the
+    bin's mean, in order-independent fixed point."""
+    i = wp.tid()
+    k = label[point_curve[i]]
+    b = point_bin[i]
+    d = local_point(points, i, origin) - guide_points[k, b]
+    wp.atomic_add(spread_sum, k, b, squared_length_to_fixed(d, root_inv_quantum_sq))
+
+
+@wp.kernel
 def centroid_uncertainty(
     spread_sum: wp.array2d(dtype=wp.int64),
     slice_count: wp.array2d(dtype=wp.int32),

@@ -303,6 +303,25 @@ def test_arc_smoothing_moves_points_no_further_than_the_centroids_standard_error
     assert moved[0] == 0 and moved[-1] == 0
 
 
+def test_planes_smoothing_keeps_a_wave():
+    """An outside trial: planes binning's smoothing, unbounded, flattened a wave of amplitude 0.12
+    to 0.02 (50 passes at full strength); each point now moves no further than its bin mean's
+    standard error, as in arc binning."""
+    z = np.linspace(0.0, 1.0, 201)
+    curves = [np.stack([0.12 * np.sin(4 * np.pi * z), np.full_like(z, y), z], 1) for y in (-0.04, -0.02, 0, 0.02, 0.04)]
+    groom = Groom(np.concatenate(curves).astype(np.float32), [201] * 5)
+    runs = [extract_clumps(groom, mode="generate", generate_binning="planes", guide_points=32, smoothing_iterations=it,
+                           smoothing_strength=1.0, **ONE_CLUMP).guides.points for it in (0, 50)]
+    unsmoothed, smoothed = (np.abs(p[:, 0]).max() for p in runs)
+    assert unsmoothed > 0.11
+    assert smoothed > 0.95 * unsmoothed
+    # a bin holds about 31 points (5 curves x 201 / 32), each within 0.06 of the bin's mean (0.04
+    # across, the wave's slope over a bin), so the bound sqrt(sum d^2 / 3) / n is under
+    # 0.06 / sqrt(3 x 25)
+    moved = np.linalg.norm(runs[1] - runs[0], axis=1)
+    assert 0.0 < moved.max() < 0.06 / np.sqrt(75)
+
+
 def test_arc_guide_runs_to_the_longest_members_tip_not_past_it(device):
     lengths = [1.0, 0.9, 0.7, 0.5, 0.45]
     offsets = [[0.004, 0.0], [0.03, 0.0], [-0.03, 0.0], [0.0, 0.03], [0.0, -0.03]]

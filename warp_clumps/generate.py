@@ -60,9 +60,10 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
     neighbours. Float curve attributes are averaged over members; integer and string attributes
     take the most common value (per bin for point attributes, per clump for curve attributes;
     ties to the smallest value). Laplacian smoothing then removes noise, the first and last
-    points held; in arc binning no point moves further from the centroid than its standard error
-    along one direction (``sqrt(sum d^2 / 3) / n`` over the members reaching that slice), so the
-    passes cannot pull a bent or curly clump's guide off its centre line.
+    points held; no point moves further from the centroid than its standard error along one
+    direction (``sqrt(sum d^2 / 3) / n`` over the members reaching that slice in arc binning, over
+    the bin's member points in planes binning; a bin no point reaches is held), so the passes
+    cannot pull a bent, curly or wavy clump's guide off its centre line.
 
     ``label`` holds the clump of each device row, ``label_groom`` (host) of each curve in the
     groom's order; ``slices`` are the clumps' centroid trajectories (the guide itself in arc
@@ -127,8 +128,17 @@ def generate_guides(dg: DeviceGroom, groom: Groom, label: wp.array, label_groom:
         guide_points = wp.empty((clump_count, bins), dtype=wp.vec3, device=device)
         wp.launch(generate_kernels.finish_position_bins, dim=clump_count, inputs=[bin_sum, bin_count, dg.inv_quantum],
                   outputs=[guide_points], device=device)
-        anchor = guide_points
-        bound = wp.empty((0, bins), dtype=wp.float32, device=device)
+        anchor = wp.clone(guide_points)
+        # smoothing may move each point by its bin mean's standard error, no further (unbounded,
+        # the passes flattened a wave's amplitude to a fifth)
+        root_inv_q_sq = squared_distance_scale(dg, terms=dg.point_count)
+        spread_sum = wp.zeros((clump_count, bins), dtype=wp.int64, device=device)
+        wp.launch(generate_kernels.accumulate_bin_spread, dim=dg.point_count,
+                  inputs=[dg.points, dg.origin_vec, point_curve, label, point_bin, anchor, root_inv_q_sq],
+                  outputs=[spread_sum], device=device)
+        bound = wp.empty((clump_count, bins), dtype=wp.float32, device=device)
+        wp.launch(generate_kernels.centroid_uncertainty, dim=(clump_count, bins),
+                  inputs=[spread_sum, bin_count, root_inv_q_sq], outputs=[bound], device=device)
     guide_attr = wp.empty((clump_count, bins, width), dtype=wp.float32, device=device)
     wp.launch(generate_kernels.finish_attribute_bins, dim=clump_count, inputs=[bin_attr, bin_count, attr_q],
               outputs=[guide_attr], device=device)

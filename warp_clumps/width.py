@@ -30,10 +30,10 @@ def _largest_distance(dg: DeviceGroom) -> float:
     return 2.0**31 / dg.inv_quantum * 3.5
 
 
-def _term_room(dg: DeviceGroom) -> float:
+def _term_room(dg: DeviceGroom, terms: int | None = None) -> float:
     """What one term of a fixed-point sum over members may reach: a sum adds at most one term
-    per curve, so ``curve_count`` terms of it fit an int64."""
-    return 2.0**62 / max(dg.curve_count, 1)
+    per curve (or ``terms`` terms), so that many of them fit an int64."""
+    return 2.0**62 / max(dg.curve_count if terms is None else terms, 1)
 
 
 def distance_scale(dg: DeviceGroom) -> float:
@@ -42,14 +42,14 @@ def distance_scale(dg: DeviceGroom) -> float:
     return float(_term_room(dg) / _largest_distance(dg))
 
 
-def squared_distance_scale(dg: DeviceGroom) -> float:
+def squared_distance_scale(dg: DeviceGroom, terms: int | None = None) -> float:
     """Fixed-point scale for sums over members of squared distances between points of the groom,
     as its square root (a distance times it, squared, is the term: the scale itself overflows
     float32 on grooms under about 1e-12 units wide): the largest square maps to
     :func:`_term_room`. (Mapping it to 2**31 rounded the squares of distances under 1/13,000 of
     the groom's extent to 0: a clump's radius was 0 where the groom was 10,000 times as wide as its
-    clumps.)"""
-    return float(_term_room(dg) ** 0.5 / _largest_distance(dg))
+    clumps.) ``terms``: the most terms one sum adds, if not one per curve."""
+    return float(_term_room(dg, terms) ** 0.5 / _largest_distance(dg))
 
 
 def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
