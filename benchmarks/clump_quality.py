@@ -25,8 +25,18 @@ import time
 import numpy as np
 from common import commit, device_name, quiet_warp, real_grooms, stamp
 
-FAMILIES = [("head_hair", 20000), ("head_hair", 100000), ("flat_fur", 20000), ("curly_hair", 20000),
-            ("partial_fur", 20000), ("sparse_guides", 300)]
+FAMILIES = [("head_hair", 20000), ("head_hair", 100000), ("layered_hair", 20000), ("flat_fur", 20000),
+            ("curly_hair", 20000), ("partial_fur", 20000), ("sparse_guides", 300)]
+
+
+def family_groom(kind: str, curves: int):
+    """A synthetic family's groom; ``layered_hair`` is head hair of 286 clumps whose members are cut
+    to 35-100 % of their clump's path (a layered haircut)."""
+    from warp_clumps import synthetic
+
+    if kind == "layered_hair":
+        return synthetic.head_hair(curves, clumps=286, seed=0, length_spread=0.65)
+    return synthetic.make_groom(kind, curves, seed=0)
 
 
 def resampled(groom, points: int = 16) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +110,7 @@ def main() -> int:
     parser.add_argument("--skip-large", action="store_true", help="leave out the 100k groom")
     args = parser.parse_args()
     quiet_warp()
-    from warp_clumps import extract_clumps, synthetic
+    from warp_clumps import extract_clumps
     from warp_clumps.metrics import adjusted_rand_index
 
     print(f"# clumps on any groom, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
@@ -111,7 +121,7 @@ def main() -> int:
     for kind, curves in FAMILIES:
         if args.skip_large and curves > 50000:
             continue
-        sg = synthetic.make_groom(kind, curves, seed=0)
+        sg = family_groom(kind, curves)
         truth = sg.truth_labels()
         true_k = int(np.unique(truth).size)
         start = time.perf_counter()
