@@ -1,7 +1,7 @@
 """Where the quality warnings' levels come from: mean member distance (relative to the clump's
 longest curve) with the defaults and with budgets of 5, 20 and 100 curves a guide, on the real
 grooms of shared/data, the synthetic families and fur whose strands go random ways ("D": the
-"did little" warning fired).
+"clumps are small" warning fired).
 
 Usage: python warning_levels.py
 """
@@ -42,6 +42,6 @@ for name, g in grooms:
     row.append(f"def {r.stats['mean_member_distance']:.3f}/{r.clump_count}")
     for cpg in (5, 20, 100):
         r = extract_clumps(g, device="cpu", curves_per_guide=cpg)
-        w = "D" if any("did little" in x for x in r.stats["warnings"]) else "-"
+        w = "D" if any("clumps are small" in x for x in r.stats["warnings"]) else "-"
         row.append(f"cpg{cpg} {r.stats['mean_member_distance']:.3f}{w}")
     print(" ".join(row), flush=True)

@@ -554,9 +554,9 @@ def test_item_warnings_go_into_the_manifest_named_by_input(client, grooms, tmp_p
         summary = run_batch([str(grooms / "groom_00.npz")], out, client=client, params=params)
     assert summary.exit_code == 0
     (entry,) = manifest_lines(out)
-    assert any("did little" in w for w in entry["warnings"])
-    assert any(record.getMessage().startswith(str(grooms / "groom_00.npz")) and "did little" in record.getMessage()
-               for record in caplog.records)
+    assert any("clumps are small" in w for w in entry["warnings"])
+    assert any(record.getMessage().startswith(str(grooms / "groom_00.npz"))
+               and "clumps are small" in record.getMessage() for record in caplog.records)
 
 
 def test_a_batch_never_writes_over_a_layer_of_its_input(tmp_path):

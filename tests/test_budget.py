@@ -119,8 +119,9 @@ def test_budget_exact_near_the_minimum_size(kind, curves, seed, min_size, share)
 
 def test_warnings_name_the_request_and_the_parameter_to_change():
     """Issue 11 item 6: a budget that cannot be met names what was asked (and the cap at the curve
-    count), and the "did little" advice points the right way: fewer clumps for a budget, the
-    threshold and the spread guard without one."""
+    count), and the small-clumps advice points the right way: fewer clumps for a budget (whose
+    clumps are as asked, so clumping is not said to have done little), the threshold and the
+    spread guard without one."""
     g = synthetic.head_hair(200, seed=1).groom
     capped = extract_clumps(g, clump_count=100000).stats["warnings"]
     assert any("asked for clump_count=100000 (capped at the groom's 200 curves), got 40 clumps" in w for w in capped)
@@ -132,7 +133,9 @@ def test_warnings_name_the_request_and_the_parameter_to_change():
     assert any("capped at the groom's 1 curve), got 1 clump:" in w
                for w in extract_clumps(one, clump_count=5).stats["warnings"])
     small = extract_clumps(g, curves_per_guide=6).stats["warnings"]
-    assert any("did little" in w and "raise curves_per_guide or lower clump_count" in w for w in small)
+    assert any("clumps are small" in w and "as the budget asks" in w and "raise curves_per_guide or lower clump_count"
+               in w for w in small)
+    assert not any("did little" in w for w in small)
     tight = extract_clumps(g, threshold=1e-4, max_member_distance=1e-4, min_clump_size=6)
     assert tight.stats["mean_clump_size"] < 12
     assert any("did little" in w and "--max-member-distance" in w and "--threshold" in w

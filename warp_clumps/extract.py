@@ -179,8 +179,9 @@ SHARED_ROOTS = 0.9
 
 def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: ClumpParams,
                       budget_met: bool, external: bool = False, root_places: int = 0) -> list[str]:
-    """Say when clumping did little, made clumps of curves that are not alike, joined a stray
-    curve, or could not meet a budget, with the parameter to change. Clumps given by the caller
+    """Say when clumping did little (or a budget asked for small clumps), made clumps of curves
+    that are not alike, joined a stray curve, or could not meet a budget, with the parameter to
+    change. Clumps given by the caller
     (``external``) are theirs: nothing is said of them."""
     warnings = []
     if external:
@@ -199,12 +200,16 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
         warnings.append(f"guide budget not met: asked for {asked}, got {clump_count} "
                         f"clump{'' if clump_count == 1 else 's'}: {why}")
     if curve_count >= 2 * params.min_clump_size and stats["mean_clump_size"] < 2 * params.min_clump_size:
-        hint = ("for larger clumps, ask for fewer (raise curves_per_guide or lower clump_count)" if target is not None
-                else "raise threshold (--threshold) and max_member_distance (--max-member-distance, which bounds "
-                     "each clump's spread and often stops merges first), or set a guide budget (--clump-count / "
-                     "--curves-per-guide)")
-        warnings.append(f"clumping did little: mean clump size {stats['mean_clump_size']:.1f} curves is under "
-                        f"2 x min_clump_size ({2 * params.min_clump_size}); {hint}")
+        size = f"mean clump size {stats['mean_clump_size']:.1f} curves is under 2 x min_clump_size " \
+               f"({2 * params.min_clump_size})"
+        if target is not None:
+            # the budget asked for these clumps: say they are small, not that clumping failed
+            warnings.append(f"clumps are small: {size}, as the budget asks; for larger clumps, ask for fewer "
+                            f"(raise curves_per_guide or lower clump_count)")
+        else:
+            warnings.append(f"clumping did little: {size}; raise threshold (--threshold) and max_member_distance "
+                            f"(--max-member-distance, which bounds each clump's spread and often stops merges "
+                            f"first), or set a guide budget (--clump-count / --curves-per-guide)")
     if target is None and params.min_clump_size > 1 and stats["mean_member_distance"] > LOOSE_CLUMPS:
         warnings.append(f"clumps are loose: members lie on average {stats['mean_member_distance']:.2f} of their "
                         f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the curves have few alike "
