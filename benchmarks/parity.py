@@ -7,7 +7,8 @@ The GPU machine's Warp has no CPU compiler, so the two halves run on two machine
     python benchmarks/parity.py --device cpu --compare OUT      # here
 
 The same pair of commands, run at two commits on one machine, checks that a change left every
-decision as it was; ``--random N`` adds N seeded random small grooms with random parameters.
+decision as it was; ``--random N`` adds N seeded random small grooms with random parameters
+(and N / 5 with random guide budgets).
 
 Exit status 0 only when every clump id and every guide choice is identical.
 """
@@ -44,6 +45,16 @@ def grooms(large: bool = False, random_cases: int = 0):
                   "max_member_distance": float(rng.choice([0.0, 0.02, 0.05, 0.1])),
                   "neighbours": int(rng.choice([4, 8, 16, 24]))}
         out.append((f"random_{case}_{kind}_{count}", groom, params))
+    # a fifth as many budgets (their own stream, so the cases above stay as they were), with
+    # planes binning on every other one
+    rng = np.random.default_rng(11)
+    for case in range(random_cases // 5):
+        kind, count = kinds[case % len(kinds)], int(rng.integers(60, 1500))
+        groom = synthetic.make_groom(kind, count, seed=int(rng.integers(1 << 30))).groom
+        params = {"clump_count": max(1, count // int(rng.choice([5, 12, 20, 50]))),
+                  "min_clump_size": int(rng.choice([1, 2, 5])),
+                  "generate_binning": "planes" if case % 2 else "arc"}
+        out.append((f"budget_{case}_{kind}_{count}", groom, params))
     return out
 
 
