@@ -171,6 +171,17 @@ def first_compared_slice(n: int, sample_start: float) -> int:
 
 
 @wp.func
+def pair_scale(longest: wp.array(dtype=wp.float32), a: int, b: int, ward: int) -> float:
+    """The length two clumps' centroid distance is relative to: the longer clump's longest member,
+    or in a budget (``ward``) the shorter's, the length the two are compared over (relative to the
+    longer, a short clump that goes another way, bangs beside the long hair behind them, looked
+    near it)."""
+    if ward != 0:
+        return wp.max(wp.min(longest[a], longest[b]), 1.0e-30)
+    return wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+
+
+@wp.func
 def centroid_distance(
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
@@ -179,12 +190,13 @@ def centroid_distance(
     b: int,
     sample_start: float,
     window: int,
+    ward: int,
 ) -> float:
     """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
-    nearest distance, relative to the longer clump's longest member, over the slices both reach
-    (so a clump of members cut short is compared along the part it shares with a long one)."""
+    nearest distance, relative to :func:`pair_scale`, over the slices both reach (so a clump of
+    members cut short is compared along the part it shares with a long one)."""
     n = wp.min(reach[a], reach[b])
-    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    scale = pair_scale(longest, a, b, ward)
     first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
@@ -423,7 +435,7 @@ def clump_pair_cost(
     ward: int,
 ) -> float:
     """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
-    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window),
+    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, ward),
                          a, b, size, ward)
 
 
@@ -1657,7 +1669,7 @@ def sum_listed_slice_cost(
     a = edge_u[e]
     b = edge_v[e]
     n = wp.min(reach[a], reach[b])
-    scale = wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
+    scale = pair_scale(longest, a, b, ward)
     first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):

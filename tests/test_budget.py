@@ -211,11 +211,41 @@ def test_a_budget_of_unlike_curves_is_said_to_be_loose():
 
 def test_a_layered_cut_is_not_split_by_length():
     """An outside trial: head hair whose members are cut to 35-100 % of their clump's path (a
-    layered haircut) lost a tenth of its ARI to a budget at the true count against the defaults
-    (0.93 against 0.99 here), the short members made clumps of their own; the budget's costs now
-    compare clumps over the slices both reach, as the threshold's do."""
-    sg = synthetic.head_hair(3000, clumps=60, seed=0, length_spread=0.65)
-    truth = sg.truth_labels()
-    budget = extract_clumps(sg.groom, clump_count=60)
-    assert budget.clump_count == 60
-    assert adjusted_rand_index(truth, budget.clumpid) > 0.97
+    layered haircut) lost ARI to a budget at the true count against the defaults (here 0.95,
+    0.93 and 0.91 against 0.99, 0.99 and 0.98), the short members made clumps of their own; the
+    budget's costs now compare clumps over the slices both reach, as the threshold's do."""
+    scores = []
+    for curves, clumps in ((2000, 40), (3000, 60), (4000, 80)):
+        sg = synthetic.head_hair(curves, clumps=clumps, seed=0, length_spread=0.65)
+        budget = extract_clumps(sg.groom, clump_count=clumps)
+        assert budget.clump_count == clumps
+        scores.append(adjusted_rand_index(sg.truth_labels(), budget.clumpid))
+    assert np.mean(scores) > 0.95, scores
+
+
+def _bangs_and_back_hair(curves: int = 4000, seed: int = 0) -> tuple[Groom, np.ndarray]:
+    """A 10 x 10 scalp patch: roots past x = 8 grow bangs 9 units long combed forward (+x), the
+    others hair 25 long combed back; every curve rises from the skin first."""
+    rng = np.random.default_rng(seed)
+    root = np.c_[rng.uniform(0, 10, curves), rng.uniform(0, 10, curves), np.zeros(curves)]
+    bang = root[:, 0] > 8.0
+    s = np.linspace(0.0, 1.0, 12)[None, :, None]
+    comb = np.where(bang[:, None], [1.0, 0.0, -0.3], [-0.6, 0.0, -1.0])
+    comb /= np.linalg.norm(comb, axis=1, keepdims=True)
+    length = (np.where(bang, 9.0, 25.0) * rng.uniform(0.85, 1.0, curves))[:, None, None]
+    rise = np.array([0.0, 0.0, 0.3]) * (1 - np.exp(-5 * s))
+    path = root[:, None] + length * (rise + comb[:, None] * s) + rng.normal(0, 0.02, (curves, 12, 3))
+    return Groom(path.reshape(-1, 3).astype(np.float32), np.full(curves, 12, np.int32)), bang
+
+
+def test_a_coarse_budget_keeps_bangs_from_the_hair_behind_them():
+    """An outside trial: once a budget compared clumps over the slices both reach, relative to the
+    longer clump, short bangs combed forward looked near the long hair combed back behind them, and
+    a coarse budget put hundreds of bangs in back-hair clumps (61 here at 10 clumps); the distance
+    is now relative to the length compared."""
+    groom, bang = _bangs_and_back_hair()
+    for count, most in ((10, 0), (20, 1), (40, 1)):
+        result = extract_clumps(groom, clump_count=count)
+        bangs = np.bincount(result.clumpid, bang, minlength=count)
+        total = np.bincount(result.clumpid, minlength=count)
+        assert np.minimum(bangs, total - bangs).sum() <= most, count

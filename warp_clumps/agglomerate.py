@@ -15,8 +15,10 @@ clump pairs that the K nearest roots connect:
    fewer or as many clumps in every sweep tried (that rung's last rounds depend on the threshold,
    so it is not guaranteed by construction).
 3. **Budget** (``clump_count``): the same rounds with no threshold, on Ward-weighted costs (over
-   the slices both clumps reach, as the threshold's: a layered cut's short members stay with the
-   long ones they follow), until the count is reached; the last round merges only the cheapest pairs
+   the slices both clumps reach, as the threshold's, so a layered cut's short members stay with
+   the long ones they follow; relative to the shorter clump's longest member, the length they are
+   compared over, so short bangs that go another way are not near the long hair behind them),
+   until the count is reached; the last round merges only the cheapest pairs
    needed to land on it exactly. Where the minimum-size rounds already left fewer clumps than the
    budget, clumps are cut in two along their trajectories instead (:func:`split_clumps`), so the
    count is exact whenever the groom has ``target x min_clump_size`` curves or more (and a clump
