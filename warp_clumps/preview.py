@@ -1,4 +1,4 @@
-"""Preview image: the groom coloured by clump, guides drawn over it, from two views."""
+"""Preview image: the groom coloured by clump, guides drawn over it, from three views."""
 
 from __future__ import annotations
 
@@ -29,8 +29,9 @@ def _up_axis(groom: Groom) -> int:
 
 
 def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -> None:
-    """Write a PNG with a front and a side view (orthographic), curves coloured by clump and
-    guides drawn dark over them, up the groom's up axis (see :func:`_up_axis`). Needs
+    """Write a PNG with a front, a side and a top view (orthographic), curves coloured by clump
+    and guides drawn dark over them, up the groom's up axis (see :func:`_up_axis`); the top view
+    shows what the other two hide behind the hair (a part, bangs over the face). Needs
     matplotlib (``pip install 'warp-clumps[preview]'``).
 
     Args:
@@ -60,11 +61,11 @@ def write_preview(path: str, groom: Groom, result, *, max_curves: int = 20000) -
     colours = result.clump_color[result.clumpid[point_curve[seg_from]]]
     g_pc = result.guides.curve_index_per_point
     g_seg = np.flatnonzero(g_pc[:-1] == g_pc[1:])
-    fig, axes = plt.subplots(1, 2, figsize=(12, 6.5), dpi=110)
-    for ax, (h, title) in zip(axes, [(side, "front"), (depth, "side")]):
-        segs = np.stack([groom.points[seg_from][:, [h, up]], groom.points[seg_from + 1][:, [h, up]]], axis=1)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 6.5), dpi=110)
+    for ax, (h, v, title) in zip(axes, [(side, up, "front"), (depth, up, "side"), (side, depth, "top")]):
+        segs = np.stack([groom.points[seg_from][:, [h, v]], groom.points[seg_from + 1][:, [h, v]]], axis=1)
         ax.add_collection(LineCollection(segs, colors=colours, linewidths=0.35, alpha=0.8))
-        gsegs = np.stack([result.guides.points[g_seg][:, [h, up]], result.guides.points[g_seg + 1][:, [h, up]]], axis=1)
+        gsegs = np.stack([result.guides.points[g_seg][:, [h, v]], result.guides.points[g_seg + 1][:, [h, v]]], axis=1)
         ax.add_collection(LineCollection(gsegs, colors="black", linewidths=0.5, alpha=0.75))
         ax.autoscale()
         ax.set_aspect("equal")
