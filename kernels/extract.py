@@ -85,3 +85,45 @@ def regular_offsets(
     """``offsets[k] = k * step``: the curve offsets of curves of ``step`` points each."""
     k = wp.tid()
     offsets[k] = k * step
+
+
+# a member distance counts in its clump's sum up to this: a stray thousands of strands away still
+# makes its clump loose, and the sums of every curve stay in range
+LOOSE_SUM_CAP = wp.constant(1000.0)
+
+
+@wp.kernel
+def clump_distance_sums(
+    label: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float32),
+    scale: wp.float64,
+    # outputs
+    sums: wp.array(dtype=wp.int64),
+):
+    """Each clump's sum of its members' ``values`` (capped at ``LOOSE_SUM_CAP``) in 64-bit fixed
+    point (zeroed before; the same total in any order)."""
+    c = wp.tid()
+    value = wp.min(values[c], LOOSE_SUM_CAP)
+    wp.atomic_add(sums, label[c], wp.int64(wp.float64(value) * scale))
+
+
+@wp.kernel
+def count_loose_clumps(
+    sums: wp.array(dtype=wp.int64),
+    sizes: wp.array(dtype=wp.int32),
+    scale: wp.float64,
+    level: wp.float64,
+    # outputs
+    loose: wp.array(dtype=wp.int64),
+):
+    """``loose`` = (clumps whose mean member value is over ``level``, their curves, the largest
+    such mean in millionths), zeroed before; integer atomics, so the same on every run."""
+    k = wp.tid()
+    n = sizes[k]
+    if n == 0:
+        return
+    mean = wp.float64(sums[k]) / scale / wp.float64(n)
+    if mean > level:
+        wp.atomic_add(loose, 0, wp.int64(1))
+        wp.atomic_add(loose, 1, wp.int64(n))
+        wp.atomic_max(loose, 2, wp.int64(mean * wp.float64(1.0e6)))

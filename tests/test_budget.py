@@ -249,3 +249,28 @@ def test_a_coarse_budget_keeps_bangs_from_the_hair_behind_them():
         bangs = np.bincount(result.clumpid, bang, minlength=count)
         total = np.bincount(result.clumpid, minlength=count)
         assert np.minimum(bangs, total - bangs).sum() <= most, count
+
+
+def test_a_few_loose_clumps_are_counted_where_the_groom_mean_hides_them():
+    """An outside trial: Sintel's hair at 50 curves a guide has a clump of 58 strands whose members
+    lie over a quarter of a strand from their centroid, while the groom's mean (0.22) stays under
+    the level, and nothing was said. The loose clumps are counted on the device (integer sums, the
+    same on every run) and named; a budget on clumps that hold stays silent."""
+    from pathlib import Path
+
+    from warp_clumps import read_groom
+
+    sintel = read_groom(Path(__file__).parent / "data" / "tressfx" / "sintel_hair.tfx")
+    result = extract_clumps(sintel, curves_per_guide=50)
+    sizes = np.bincount(result.clumpid)
+    clump_mean = np.bincount(result.clumpid, result.member_distance) / sizes
+    loose = clump_mean > 0.25
+    assert result.stats["mean_member_distance"] < 0.25 and loose.sum() >= 1
+    assert (result.stats["loose_clumps"], result.stats["loose_clump_curves"]) == (loose.sum(), sizes[loose].sum())
+    assert result.stats["loosest_clump"] == pytest.approx(clump_mean.max(), abs=1e-4)
+    said = [w for w in result.stats["warnings"] if "loose" in w]
+    assert len(said) == 1 and said[0].startswith(f"{loose.sum()} of {result.clump_count} clumps ({sizes[loose].sum()} "
+                                                 f"curves)")
+    ponytail = read_groom(Path(__file__).parent / "data" / "tressfx" / "ponytail_side.tfx")
+    held = extract_clumps(ponytail, curves_per_guide=20)
+    assert held.stats["loose_clumps"] == 0 and not any("loose" in w for w in held.stats["warnings"])

@@ -220,6 +220,18 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
                         f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the budget's clumps hold "
                         f"curves that go different ways, which one guide does not follow; ask for more clumps "
                         f"(raise clump_count or lower curves_per_guide)")
+    elif (target is not None or params.min_clump_size > 1) and stats["mean_member_distance"] <= LOOSE_CLUMPS \
+            and stats.get("loose_clumps", 0) > 0:
+        # the groom's mean hides a few clumps of unlike curves (the two sides of a part, a stray pair)
+        count, curves = stats["loose_clumps"], stats["loose_clump_curves"]
+        hint = ("ask for more clumps, or lower min_clump_size" if target is not None
+                else "lower min_clump_size to leave unlike curves apart")
+        are, their = ("is", "its") if count == 1 else ("are", "their")
+        warnings.append(f"{count} of {clump_count} clump{'' if clump_count == 1 else 's'} ({curves} curve"
+                        f"{'' if curves == 1 else 's'}) {are} loose: {their} members lie on average over "
+                        f"{LOOSE_CLUMPS} of the clump's longest curve from its centroid (the loosest "
+                        f"{stats['loosest_clump']:.2f}; see member_distance): curves that go different ways, "
+                        f"joined to reach min_clump_size or the budget; {hint}")
     if 0 < root_places < SHARED_ROOTS * curve_count:
         warnings.append(f"{curve_count - root_places} of {curve_count} curves have their root where another "
                         f"curve's is (duplicated curves, or hairs sharing follicles): min_clump_size counts every "
@@ -244,6 +256,21 @@ def _precision_warnings(dg: DeviceGroom, long_length: float) -> list[str]:
             f"curves' length ({long_length:.3g}, 95th percentile): the groom reaches {extent:.3g} units from its "
             f"bounding box's corner, far more than its curves, so clumps, widths and radii are coarse; curves far "
             f"from the rest (stray or misplaced) do this: remove them, or clump the groom in parts"]
+
+
+def _loose_clumps(label: wp.array, spread: wp.array, sizes: wp.array, clump_count: int) -> wp.array:
+    """int64 ``[3]`` on the device: the clumps whose members lie on average over ``LOOSE_CLUMPS``
+    of their longest curve from their centroid (``spread`` per device row, ``label`` its clump),
+    their curves, and the loosest such clump's mean in millionths; fixed-point sums, two launches."""
+    dev = spread.device
+    scale = 2.0**62 / (max(spread.shape[0], 1) * float(extract_kernels.LOOSE_SUM_CAP))
+    sums = wp.zeros(max(clump_count, 1), dtype=wp.int64, device=dev)
+    loose = wp.zeros(3, dtype=wp.int64, device=dev)
+    wp.launch(extract_kernels.clump_distance_sums, dim=spread.shape[0], inputs=[label, spread, scale],
+              outputs=[sums], device=dev)
+    wp.launch(extract_kernels.count_loose_clumps, dim=clump_count, inputs=[sums, sizes, scale, LOOSE_CLUMPS],
+              outputs=[loose], device=dev)
+    return loose
 
 
 def _mean_and_max(values: wp.array) -> wp.array:
@@ -426,9 +453,10 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
     spread = member_spread(dg, label, clump_count, slices, resampled, params.first_compared_sample).curve
     spread_groom = gather(spread, dg.curve_rank)
     sizes_device = clump_sizes(label_groom, clump_count)
+    loose = _loose_clumps(label, spread, sizes_device, clump_count)
     # every result the host needs comes back in one read
     guide_reads = selected.host_reads() if params.mode == "select" else [guide_local]
-    wanted = [width, radius, sizes_device, *guide_reads]
+    wanted = [width, radius, sizes_device, loose, *guide_reads]
     if device_arrays:
         wanted.append(_mean_and_max(spread_groom))
     else:
@@ -482,9 +510,9 @@ class _QueuedResults:
         is_guide = self.is_guide.copy() if isinstance(self.is_guide, np.ndarray) else self.is_guide
         selected, generated, clustering = self.selected, self.generated, self.clustering
         sizes_device = self.sizes_device
-        width_host, radius_host, sizes = host[:3]
-        guide_host = host[3 : 3 + self.guide_read_count]
-        rest = host[3 + self.guide_read_count:]
+        width_host, radius_host, sizes, loose = host[:4]
+        guide_host = host[4 : 4 + self.guide_read_count]
+        rest = host[4 + self.guide_read_count:]
         if device_arrays:
             spread_mean, spread_max = rest[0].tolist()
         else:
@@ -523,6 +551,9 @@ class _QueuedResults:
             "clumps_under_min_size": int(np.count_nonzero(sizes < params.min_clump_size)),
             "mean_member_distance": spread_mean,
             "max_member_distance": spread_max,
+            "loose_clumps": int(loose[0]),
+            "loose_clump_curves": int(loose[1]),
+            "loosest_clump": float(loose[2]) / 1.0e6,
         }
         if clustering is not None:
             stats.update(threshold_used=clustering.threshold, root_spacing=clustering.spacing,
