@@ -171,13 +171,14 @@ def first_compared_slice(n: int, sample_start: float) -> int:
 
 
 @wp.func
-def pair_scale(longest: wp.array(dtype=wp.float32), a: int, b: int, ward: int) -> float:
+def pair_scale(longest: wp.array(dtype=wp.float32), a: int, b: int, ward: int, scale_floor: float) -> float:
     """The length two clumps' centroid distance is relative to: the longer clump's longest member,
     or in a budget (``ward``) the shorter's, the length the two are compared over (relative to the
     longer, a short clump that goes another way, bangs beside the long hair behind them, looked
-    near it)."""
+    near it), but no less than ``scale_floor`` (a share of the groom's long length: relative to
+    their own length, patches of stubble were all far from each other and took the budget)."""
     if ward != 0:
-        return wp.max(wp.min(longest[a], longest[b]), 1.0e-30)
+        return wp.max(wp.max(wp.min(longest[a], longest[b]), scale_floor), 1.0e-30)
     return wp.max(wp.max(longest[a], longest[b]), 1.0e-30)
 
 
@@ -191,12 +192,13 @@ def centroid_distance(
     sample_start: float,
     window: int,
     ward: int,
+    scale_floor: float,
 ) -> float:
     """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
     nearest distance, relative to :func:`pair_scale`, over the slices both reach (so a clump of
     members cut short is compared along the part it shares with a long one)."""
     n = wp.min(reach[a], reach[b])
-    scale = pair_scale(longest, a, b, ward)
+    scale = pair_scale(longest, a, b, ward, scale_floor)
     first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
@@ -433,9 +435,10 @@ def clump_pair_cost(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
 ) -> float:
     """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
-    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, ward),
+    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, ward, scale_floor),
                          a, b, size, ward)
 
 
@@ -473,6 +476,7 @@ def edge_costs_at(
     all_changed: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -484,7 +488,7 @@ def edge_costs_at(
     if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
         return
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward)
+        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward, scale_floor)
     # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
     # contend for this one atomic in each of them
     if small_below == 0:
@@ -507,6 +511,7 @@ def edge_costs(
     all_changed: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
@@ -525,11 +530,11 @@ def edge_costs(
         # the CPU: a thread per edge (its threads run one after another; a loop costs more)
         if t < edge_total[0]:
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed,
-                          size, ward, small_below, cost, lowest)
+                          size, ward, scale_floor, small_below, cost, lowest)
         return
     for e in range(t, edge_total[0], threads):
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed, size,
-                      ward, small_below, cost, lowest)
+                      ward, scale_floor, small_below, cost, lowest)
 
 
 @wp.func
@@ -1441,6 +1446,7 @@ def drop_duplicates_and_cost(
     changed: wp.array(dtype=wp.int32),
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     mode: int,
     min_size: int,
@@ -1459,14 +1465,14 @@ def drop_duplicates_and_cost(
         if t < edge_total[0]:
             drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                          small_below, cost, lowest)
+                          scale_floor, small_below, cost, lowest)
             if mode >= 0 and edge_u[t] >= 0:
                 propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best)
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                      small_below, cost, lowest)
+                      scale_floor, small_below, cost, lowest)
         if mode >= 0 and edge_u[e] >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
 
@@ -1574,11 +1580,12 @@ def cost_listed_edge(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
-    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward)
+    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward, scale_floor)
     cost[e] = d
     if small_below == 0:
         keep_lowest_key(d, e, lowest)
@@ -1599,6 +1606,7 @@ def cost_listed_edges(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
@@ -1611,11 +1619,11 @@ def cost_listed_edges(
     if contiguous != 0:
         if t < listed:
             cost_listed_edge(recost_list[t], edge_u, edge_v, centroid, reach, longest, sample_start, window, size,
-                             ward, small_below, cost, lowest)
+                             ward, scale_floor, small_below, cost, lowest)
         return
     for i in range(t, listed, threads):
         cost_listed_edge(recost_list[i], edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
-                         small_below, cost, lowest)
+                         scale_floor, small_below, cost, lowest)
 
 
 @wp.kernel
@@ -1663,13 +1671,14 @@ def sum_listed_slice_cost(
     sample_start: float,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     slice_dist: wp.array3d(dtype=wp.float32),
 ) -> float:
     """:func:`clump_pair_cost` of edge ``e`` from its terms in ``slice_dist[i]``."""
     a = edge_u[e]
     b = edge_v[e]
     n = wp.min(reach[a], reach[b])
-    scale = pair_scale(longest, a, b, ward)
+    scale = pair_scale(longest, a, b, ward, scale_floor)
     first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
@@ -1693,6 +1702,7 @@ def sum_listed_slice_costs(
     window: int,
     size: wp.array(dtype=wp.int32),
     ward: int,
+    scale_floor: float,
     small_below: int,
     slice_dist: wp.array3d(dtype=wp.float32),
     mode: int,
@@ -1717,12 +1727,12 @@ def sum_listed_slice_costs(
         e = recost_list[i]
         if i < rows:
             d = sum_listed_slice_cost(i, e, edge_u, edge_v, reach, longest, sample_start, size, ward,
-                                      slice_dist)
+                                      scale_floor, slice_dist)
             cost[e] = d
             if small_below == 0:
                 keep_lowest_key(d, e, lowest)
         else:
-            cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
+            cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward, scale_floor,
                              small_below, cost, lowest)
         if mode >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)

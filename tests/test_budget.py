@@ -274,3 +274,31 @@ def test_a_few_loose_clumps_are_counted_where_the_groom_mean_hides_them():
     ponytail = read_groom(Path(__file__).parent / "data" / "tressfx" / "ponytail_side.tfx")
     held = extract_clumps(ponytail, curves_per_guide=20)
     assert held.stats["loose_clumps"] == 0 and not any("loose" in w for w in held.stats["warnings"])
+
+
+def _hair_with_stubble(long_curves: int = 3000, stubble: int = 1500, seed: int = 0) -> tuple[Groom, np.ndarray]:
+    """Head hair (25 units long) with 3-point stubble 0.4 long rooted among it; the hair's clumps."""
+    sg = synthetic.head_hair(long_curves, seed=seed)
+    rng = np.random.default_rng(seed)
+    roots = sg.groom.points[sg.groom.curve_offsets[:-1]][rng.integers(0, long_curves, stubble)]
+    normal = roots / np.linalg.norm(roots, axis=1, keepdims=True)
+    roots = roots + rng.normal(0, 0.3, roots.shape)
+    s = np.array([0.0, 0.5, 1.0])[None, :, None]
+    points = roots[:, None] + normal[:, None] * 0.4 * s + rng.normal(0, 0.01, (stubble, 3, 3))
+    groom = Groom(np.concatenate([sg.groom.points, points.reshape(-1, 3).astype(np.float32)]),
+                  np.r_[sg.groom.curve_vertex_counts, np.full(stubble, 3)])
+    return groom, sg.truth_labels()
+
+
+def test_stubble_does_not_take_the_budget():
+    """An outside trial: with a budget's distances relative to the shorter clump alone, patches of
+    stubble 0.4 long were each far from the next and took 42 of 43 clumps, leaving the hair in one
+    (its ARI 0.0); relative to no less than a quarter of the groom's long length, no clump is
+    stubble alone and the hair keeps its clumps."""
+    groom, hair_truth = _hair_with_stubble()
+    result = extract_clumps(groom, clump_count=43)
+    hair = hair_truth.size
+    stubble = np.arange(groom.curve_count) >= hair
+    only_stubble = np.bincount(result.clumpid, stubble, minlength=43) == np.bincount(result.clumpid, minlength=43)
+    assert only_stubble.sum() <= 2
+    assert adjusted_rand_index(hair_truth, result.clumpid[:hair]) > 0.7

@@ -224,7 +224,8 @@ class Agglomeration:
 
 def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_index: wp.array, sliced,
                 curve_length: wp.array, *, sample_start: float, window: int, min_size: int, threshold: float,
-                spread_bound: float, target: int | None, attach_cost: float = 3.4e38, refine_passes: int = 0,
+                spread_bound: float, target: int | None, attach_cost: float = 3.4e38, length_floor: float = 0.0,
+                refine_passes: int = 0,
                 swap_share: float = 0.0, singletons: bool = False,
                 capture: bool = False, progress: ProgressCallback = None, pool: dict | None = None) -> Agglomeration:
     """Merge a partition's clumps: minimum size first, then the threshold cut or the budget.
@@ -244,6 +245,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         target: Clump count to reach instead of the threshold cut (None for threshold mode).
         attach_cost: A small clump joining a large one from further than this (relative) is attached
             to it (a member, not counted in its centroid). Must not depend on the threshold.
+        length_floor: Budget only: the least length a pair's centroid distance is relative to.
         refine_passes: Passes of member reassignment after the merges (see :meth:`ClumpGraph.refine`).
         singletons: ``label`` puts every curve alone (``0..C-1``): the pooled first graph keeps its
             edges for later calls (:class:`FirstEdges`).
@@ -284,6 +286,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
     else:
         graph.ward = True
+        graph.scale_floor = length_floor
         graph.all_changed = True
         graph._cost_edges()
         rounds, level = graph.merge_to(target, progress, capture=capture)
@@ -297,6 +300,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                                core=graph.core)
             graph.ward = True
+            graph.scale_floor = length_floor
     if target is not None and swap_share > 0.0 and graph.live == target:
         # one exchange: cut the clumps whose cut brings their members nearest their centres (a
         # share of the count), then merge back down to the target by the same Ward rounds, so
@@ -310,6 +314,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             cut = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                              core=graph.core)
             cut.ward = True
+            cut.scale_floor = length_floor
             cut.all_changed = True
             cut._cost_edges()
             swap_rounds, _ = cut.merge_to(target, capture=capture)
@@ -321,6 +326,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                 graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start,
                                    window, core=graph.core)
                 graph.ward = True
+                graph.scale_floor = length_floor
     if refine_passes:
         # every member takes part in the reassignment, those attached to reach the minimum size too:
         # they count in their clump's centroid and move to a nearer clump like any other
@@ -684,6 +690,8 @@ class ClumpGraph:
         self.nearest_only = nearest_only
         # Ward-weighted costs (a budget's merges): set before the merge rounds
         self.ward = False
+        # (budget) the least length a pair's distance is relative to (see the kernels' pair_scale)
+        self.scale_floor = 0.0
         # the host's copy of the edge count once read (None: not read), the upper bound the last
         # rebuild knew, and the threads of a launch over edges
         self._edge_count: int | None = 0
@@ -780,7 +788,7 @@ class ClumpGraph:
         wp.launch(ak.edge_costs, dim=self.edge_threads,
                   inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
                           self.sample_start, self.window, self.changed, int(self.all_changed), self.size,
-                          int(self.ward), self.small_below],
+                          int(self.ward), self.scale_floor, self.small_below],
                   outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
@@ -976,20 +984,20 @@ class ClumpGraph:
             wp.launch(ak.sum_listed_slice_costs, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
-                              int(self.ward), self.small_below, self.slice_dist, mode, int(min_size),
+                              int(self.ward), self.scale_floor, self.small_below, self.slice_dist, mode, int(min_size),
                               self.spread, float(spread_bound)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         elif listed:
             wp.launch(ak.cost_listed_edges, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
-                              int(self.ward), self.small_below],
+                              int(self.ward), self.scale_floor, self.small_below],
                       outputs=[self.cost, self.lowest], max_blocks=self.max_blocks, device=device)
         elif recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
-                              self.size, int(self.ward), self.small_below, mode, int(min_size),
+                              self.size, int(self.ward), self.scale_floor, self.small_below, mode, int(min_size),
                               self.spread, float(spread_bound)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         else:
@@ -1326,8 +1334,8 @@ class ClumpGraph:
                               3.4e38, float(spread_bound)], outputs=[self.best], max_blocks=self.max_blocks,
                       device=device)
         settings = ("merge rounds", *_round_settings(), k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound),
-                    self.edge_threads, self.sample_start, self.window, int(self.ward), self.small_below,
-                    id(self.pair_table))
+                    self.edge_threads, self.sample_start, self.window, int(self.ward), self.scale_floor,
+                    self.small_below, id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds", None if progress is None else (status, show),
                   gather_status, recorded=(self.recorded, settings, (self.core, self.pair_table)))
         wp.launch(ak.gather_loop_status, dim=1, inputs=[live, rounds, level, status], device=device)

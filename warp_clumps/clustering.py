@@ -40,6 +40,12 @@ BUDGET_REFINE_PASSES = 3
 # a budget's exchange: this share of its clumps is cut in two and merged back once (ARI at the true
 # count up on every synthetic family; sparse_guides 0.750 -> 0.778 at commit ffeeee4's settings)
 BUDGET_SWAP_SHARE = 0.1
+# a budget's pair distances are relative to the shorter clump's longest member, but to no less
+# than this share of the groom's long length (its 95th percentile): stubble 0.4 long among hair 25
+# long, each patch far from the next relative to its own length, took 36 of 40 clumps (ARI at the
+# true count 0.08; 0.36 with this floor, 0.52 at a floor of 0.5, which let bangs mix with the long
+# hair behind them again)
+BUDGET_LENGTH_FLOOR = 0.25
 
 
 @dataclass
@@ -194,6 +200,7 @@ def cluster(dg: DeviceGroom, params: ClumpParams, progress: ProgressCallback = N
                          threshold=threshold if params.max_member_distance > 0.0 else 0.0,
                          spread_bound=guard, target=target,
                          attach_cost=max(ClumpParams.threshold, SPACING_FLOOR * spacing),
+                         length_floor=BUDGET_LENGTH_FLOOR * trajectories.long_length,
                          refine_passes=0 if target is None else BUDGET_REFINE_PASSES,
                          swap_share=0.0 if target is None else BUDGET_SWAP_SHARE,
                          singletons=params.max_member_distance != 0.0, capture=capture,
