@@ -224,23 +224,26 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
             and stats.get("loose_clumps", 0) > 0:
         # the groom's mean hides a few clumps of unlike curves (the two sides of a part, a stray pair)
         count, curves = stats["loose_clumps"], stats["loose_clump_curves"]
-        hint = ("ask for more clumps, or lower min_clump_size" if target is not None
+        hint = ("ask for more clumps (raise clump_count or lower curves_per_guide)" if target is not None
                 else "lower min_clump_size to leave unlike curves apart")
         are, their = ("is", "its") if count == 1 else ("are", "their")
         warnings.append(f"{count} of {clump_count} clump{'' if clump_count == 1 else 's'} ({curves} curve"
                         f"{'' if curves == 1 else 's'}) {are} loose: {their} members lie on average over "
-                        f"{LOOSE_CLUMPS} of the clump's longest curve from its centroid (the loosest "
-                        f"{stats['loosest_clump']:.2f}; see member_distance): curves that go different ways, "
-                        f"joined to reach min_clump_size or the budget; {hint}")
+                        f"{LOOSE_CLUMPS} of the clump's longest curve from its centroid (the loosest clump's "
+                        f"mean {stats['loosest_clump']:.2f}; each curve's is in member_distance): curves that go "
+                        f"different ways, joined {'by the budget' if target is not None else 'to reach min_clump_size'}"
+                        f"; {hint}")
     if 0 < root_places < SHARED_ROOTS * curve_count:
         warnings.append(f"{curve_count - root_places} of {curve_count} curves have their root where another "
                         f"curve's is (duplicated curves, or hairs sharing follicles): min_clump_size counts every "
                         f"copy, and curves from one root that go different ways are told apart by their "
                         f"trajectories alone (many curves from a few roots do not clump well)")
     if stats["max_member_distance"] > FAR_MEMBER:
+        why = ("a stray curve, or curves unlike the rest, joined by the budget; remove strays, or ask for more "
+               "clumps" if target is not None else f"a stray curve joined to reach "
+               f"min_clump_size={params.min_clump_size}; remove strays, or lower min_clump_size")
         warnings.append(f"a curve lies {stats['max_member_distance']:.3g} times its clump's longest curve from the "
-                        f"clump's centroid (see member_distance): a stray curve joined to reach "
-                        f"min_clump_size={params.min_clump_size}; remove strays, or lower min_clump_size")
+                        f"clump's centroid (see member_distance): {why}")
     return warnings
 
 
