@@ -167,7 +167,7 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
 # a threshold call's clumps whose members lie on average further than this from their centroid
 # (relative to the clump's longest curve) were made by minimum-size joins, not by likeness: the
 # real grooms' clumps lie under 0.17 (ct2hair's Curly_100 of 100 strands: 0.33); a budget's, at
-# 20 curves a guide, under 0.18 (Curly_100 0.40, fur of random directions 0.42)
+# 20 curves a guide, under 0.18 (Curly_100 0.415, fur of random directions 0.42)
 LOOSE_CLUMPS = 0.25
 # a member further than this from its clump's centroid (relative, as above) is a stray joined to
 # reach the minimum size: real grooms' farthest lie under 0.85 with the defaults (1.01 on
