@@ -42,9 +42,9 @@ BUDGET_REFINE_PASSES = 3
 BUDGET_SWAP_SHARE = 0.1
 # a budget's pair distances are relative to the shorter clump's longest member, but to no less
 # than this share of the groom's long length (its 95th percentile): stubble 0.4 long among hair 25
-# long, each patch far from the next relative to its own length, took 36 of 40 clumps (ARI at the
-# true count 0.08; 0.36 with this floor, 0.52 at a floor of 0.5, which let bangs mix with the long
-# hair behind them again)
+# long, each patch far from the next relative to its own length, took 42 of 43 clumps (the hair's
+# ARI 0.0; 0.75 with this floor); a floor of 0.5 let bangs mix with the long hair behind them
+# again (benchmarks/RESULTS.md, twelfth session)
 BUDGET_LENGTH_FLOOR = 0.25
 
 

@@ -181,8 +181,7 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
                       budget_met: bool, external: bool = False, root_places: int = 0) -> list[str]:
     """Say when clumping did little (or a budget asked for small clumps), made clumps of curves
     that are not alike, joined a stray curve, or could not meet a budget, with the parameter to
-    change. Clumps given by the caller
-    (``external``) are theirs: nothing is said of them."""
+    change. Clumps given by the caller (``external``) are theirs: nothing is said of them."""
     warnings = []
     if external:
         return warnings
