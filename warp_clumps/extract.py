@@ -209,18 +209,17 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
             warnings.append(f"clumping did little: {size}; raise threshold (--threshold) and max_member_distance "
                             f"(--max-member-distance, which bounds each clump's spread and often stops merges "
                             f"first), or set a guide budget (--clump-count / --curves-per-guide)")
-    if target is None and params.min_clump_size > 1 and stats["mean_member_distance"] > LOOSE_CLUMPS:
+    # (with neither a budget nor a minimum size, every clump came from likeness: none is loose)
+    joined = target is not None or params.min_clump_size > 1
+    if joined and stats["mean_member_distance"] > LOOSE_CLUMPS:
+        why = ("the budget's clumps hold curves that go different ways, which one guide does not follow; ask for "
+               "more clumps (raise clump_count or lower curves_per_guide)" if target is not None else
+               f"the curves have few alike neighbours (a sparse groom), so joins to reach "
+               f"min_clump_size={params.min_clump_size} made most clumps; lower min_clump_size to leave unlike "
+               f"curves apart")
         warnings.append(f"clumps are loose: members lie on average {stats['mean_member_distance']:.2f} of their "
-                        f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the curves have few alike "
-                        f"neighbours (a sparse groom), so joins to reach min_clump_size={params.min_clump_size} made "
-                        f"most clumps; lower min_clump_size to leave unlike curves apart")
-    if target is not None and stats["mean_member_distance"] > LOOSE_CLUMPS:
-        warnings.append(f"clumps are loose: members lie on average {stats['mean_member_distance']:.2f} of their "
-                        f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): the budget's clumps hold "
-                        f"curves that go different ways, which one guide does not follow; ask for more clumps "
-                        f"(raise clump_count or lower curves_per_guide)")
-    elif (target is not None or params.min_clump_size > 1) and stats["mean_member_distance"] <= LOOSE_CLUMPS \
-            and stats.get("loose_clumps", 0) > 0:
+                        f"clump's longest curve from its centroid (over {LOOSE_CLUMPS}): {why}")
+    elif joined and stats.get("loose_clumps", 0) > 0:
         # the groom's mean hides a few clumps of unlike curves (the two sides of a part, a stray pair)
         count, curves = stats["loose_clumps"], stats["loose_clump_curves"]
         hint = ("ask for more clumps (raise clump_count or lower curves_per_guide)" if target is not None
