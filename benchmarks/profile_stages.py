@@ -44,6 +44,23 @@ def print_phases(results, top: int = 12) -> None:
                         ("second graph and merge rounds", results[merge_at:after_at]),
                         ("after the merges", results[after_at:])):
         print_activity(part, f"### {title}", top)
+    print_rounds(results[:merge_at], "finish_min_size_round", "minimum-size round")
+    print_rounds(results[merge_at:after_at], "end_merge_round", "merge round")
+
+
+def print_rounds(results, last_kernel: str, what: str, top: int = 4) -> None:
+    """Each round's device time (a round ends with its ``last_kernel`` launch) and its ``top``
+    kernels: where the rounds' time goes as they run, the first rounds' every edge or the tail's."""
+    ends = [i for i, r in enumerate(results) if last_kernel in r.name]
+    start = 0
+    for n, end in enumerate(ends):
+        part = results[start:end + 1]
+        start = end + 1
+        totals: dict[str, float] = defaultdict(float)
+        for r in part:
+            totals[r.name.replace("forward kernel ", "").rsplit("_", 1)[0]] += r.elapsed
+        heaviest = ", ".join(f"{name} {ms:.3f}" for name, ms in sorted(totals.items(), key=lambda kv: -kv[1])[:top])
+        print(f"{what} {n + 1:3d}: {sum(totals.values()):7.3f} ms in {len(part):3d} activities ({heaviest})")
 
 
 # the round settings of warp_clumps.agglomerate compared by --compare-rounds: the defaults, then
