@@ -1626,9 +1626,11 @@ def cost_listed_edges(
                          scale_floor, small_below, cost, lowest)
 
 
-@wp.kernel
-def listed_slice_distances(
-    counts: wp.array(dtype=wp.int32),
+@wp.func
+def listed_slice_distance(
+    i: int,
+    d: int,
+    j: int,
     recost_list: wp.array(dtype=wp.int32),
     edge_u: wp.array(dtype=wp.int32),
     edge_v: wp.array(dtype=wp.int32),
@@ -1636,16 +1638,9 @@ def listed_slice_distances(
     reach: wp.array(dtype=wp.int32),
     sample_start: float,
     window: int,
-    # outputs
     slice_dist: wp.array3d(dtype=wp.float32),
 ):
-    """For the first ``slice_dist.shape[0]`` listed edges, each term of :func:`centroid_distance`
-    (direction ``d``, slice ``j``) in its own thread, so that one edge's cost is not one thread's
-    ``2 x slices x (2 window + 1)`` segment tests in a row; :func:`sum_listed_slice_costs` adds them
-    in the order :func:`centroid_distance` does (the same float32 sum)."""
-    i, d, j = wp.tid()
-    if i >= counts[3]:
-        return
+    """Term (direction ``d``, slice ``j``) of listed edge ``i``'s :func:`centroid_distance`."""
     e = recost_list[i]
     a = edge_u[e]
     b = edge_v[e]
@@ -1658,6 +1653,32 @@ def listed_slice_distances(
     first = first_compared_slice(n, sample_start)
     if j >= first and j < n:
         slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+
+
+@wp.kernel
+def listed_slice_distances(
+    counts: wp.array(dtype=wp.int32),
+    recost_list: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    sample_start: float,
+    window: int,
+    thread_rows: int,
+    # outputs
+    slice_dist: wp.array3d(dtype=wp.float32),
+):
+    """For the first ``slice_dist.shape[0]`` listed edges, each term of :func:`centroid_distance`
+    (direction ``d``, slice ``j``) in its own thread, so that one edge's cost is not one thread's
+    ``2 x slices x (2 window + 1)`` segment tests in a row; :func:`sum_listed_slice_costs` adds them
+    in the order :func:`centroid_distance` does (the same float32 sum). Thread row ``r`` of
+    ``thread_rows`` takes the listed edges ``r``, ``r + thread_rows``, ..."""
+    r, d, j = wp.tid()
+    listed = wp.min(counts[3], slice_dist.shape[0])
+    for i in range(r, listed, thread_rows):
+        listed_slice_distance(i, d, j, recost_list, edge_u, edge_v, centroid, reach, sample_start, window,
+                              slice_dist)
 
 
 @wp.func

@@ -77,12 +77,21 @@ LIST_RECOSTS = True
 # a warp waits for its slowest edge either way, and the list costs a launch a round
 LIST_RECOSTS_MIN_THREADS = 1 << 17
 # below that, the listed edges' costs are made a term (direction, slice) a thread and added in order
-# per edge (the same float32 sums), for the first SLICE_RECOST_ROWS listed edges of a round
+# per edge (the same float32 sums), for the first listed edges of a round that the terms' rows hold
 SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
 # the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
 PROPOSE_IN_RECOST = True
+# the terms' rows: SLICE_RECOST_ROWS_PER_CLUMP a clump of the graph, at least SLICE_RECOST_ROWS
+# (and no more than its key slots). The first minimum-size round lists most edges (100k head hair:
+# 637k of 922k, 6.4 a curve, then 2.2, 1.4, 0.9, 0.3): with 65,536 rows at 1M curves, 97 % of a
+# round's recosts fell back to a thread an edge, 8.9 of the rounds' 28.9 ms on an H100
 SLICE_RECOST_ROWS = 1 << 16
+SLICE_RECOST_ROWS_PER_CLUMP = 8
+# the term launch's rows of threads, each walking the listed edges SLICE_THREAD_ROWS apart: about
+# one wave of an H100 at 16 slices (2 x 16 x 8192 threads), where a thread a row made a round that
+# lists few edges (most rounds) launch millions of threads that had nothing to do
+SLICE_THREAD_ROWS = 1 << 13
 # a threshold's merge rounds at one rung of the ladder below the threshold's, at most (0: no
 # cap). A rung's rounds merge fewer pairs each (at 100k curves about 250, 70, 17, 4, 2, 1, 1, 1);
 # past the cap, what is left merges in the next rung's first round, and the threshold's rung runs
@@ -638,7 +647,8 @@ class ClumpGraph:
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
-        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS else 0
+        rows = (min(self.capacity, max(SLICE_RECOST_ROWS, SLICE_RECOST_ROWS_PER_CLUMP * k0))
+                if self.cuda_rounds and SLICED_RECOSTS else 0)
         self.slice_dist = wp.zeros((max(rows, 1), 2, s), dtype=wp.float32, device=device)
         self.fresh = True
         # a round's launches cover capacities (every key slot, clump and slice of the graph), most
@@ -977,9 +987,10 @@ class ClumpGraph:
                       device=device)
         if recost and sliced:
             # one thread per term of an edge's cost, then the terms added in order per edge
-            wp.launch(ak.listed_slice_distances, dim=self.slice_dist.shape,
+            rows, directions, slices = self.slice_dist.shape
+            wp.launch(ak.listed_slice_distances, dim=(min(rows, SLICE_THREAD_ROWS), directions, slices),
                       inputs=[self.counts, self.recost_list, self.edge_u, self.edge_v, self.centroid, self.reach,
-                              self.sample_start, self.window],
+                              self.sample_start, self.window, min(rows, SLICE_THREAD_ROWS)],
                       outputs=[self.slice_dist], max_blocks=self.max_blocks, device=device)
             wp.launch(ak.sum_listed_slice_costs, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
