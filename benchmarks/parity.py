@@ -16,11 +16,15 @@ Exit status 0 only when every clump id and every guide choice is identical.
 from __future__ import annotations
 
 import argparse
+import glob
 import os
 import sys
 
 import numpy as np
 from common import DATA, device_name, quiet_warp
+
+# grooms of more curves than this are saved in files of their own (see save_decisions)
+LARGE_CURVES = 200_000
 
 
 def grooms(large: bool = False, random_cases: int = 0):
@@ -89,6 +93,31 @@ def decisions(groom, device, params, replay: bool = False):
             "clump_width": selected.clump_width, "member_distance": selected.member_distance}
 
 
+def save_decisions(folder: str, saved: dict) -> None:
+    """``saved`` compressed into ``folder``: the grooms of at most ``LARGE_CURVES`` curves in
+    ``decisions.npz``, each larger one in its own ``decisions_<name>.npz`` (a GPU machine sends
+    back files of at most 16 MiB: the 1M groom's arrays alone are over 20 MB uncompressed)."""
+    os.makedirs(folder, exist_ok=True)
+    large = {key.split("/")[0] for key, value in saved.items()
+             if key.endswith("/clumpid") and value.shape[0] > LARGE_CURVES}
+    np.savez_compressed(os.path.join(folder, "decisions.npz"),
+                        **{key: value for key, value in saved.items() if key.split("/")[0] not in large})
+    for name in sorted(large):
+        np.savez_compressed(os.path.join(folder, f"decisions_{name}.npz"),
+                            **{key: value for key, value in saved.items() if key.split("/")[0] == name})
+
+
+def load_decisions(folder: str) -> dict:
+    """The arrays :func:`save_decisions` wrote into ``folder``, in one mapping."""
+    reference = {}
+    for path in sorted(glob.glob(os.path.join(folder, "decisions*.npz"))):
+        with np.load(path) as data:
+            reference.update({key: data[key] for key in data.files})
+    if not reference:
+        raise SystemExit(f"no decisions*.npz in {folder}")
+    return reference
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -105,7 +134,7 @@ def main() -> int:
     print(f"device: {device_name(args.device)}")
     failures = 0
     saved = {}
-    reference = np.load(os.path.join(args.compare, "decisions.npz")) if args.compare else None
+    reference = load_decisions(args.compare) if args.compare else None
     for name, groom, params in grooms(args.large, args.random):
         got = decisions(groom, args.device, params, args.replay)
         if args.save:
@@ -134,8 +163,7 @@ def main() -> int:
               f"generated points max gap {point_gap:.2e}, width max gap {width_gap:.2e}, radius max gap "
               f"{radius_gap:.2e}, member distance max gap {spread_gap:.2e}")
     if args.save:
-        os.makedirs(args.save, exist_ok=True)
-        np.savez(os.path.join(args.save, "decisions.npz"), **saved)
+        save_decisions(args.save, saved)
     if args.replay:
         print(f"replayed calls differing from the host groom's: {len(REPLAY_FAILURES)}")
     return 1 if failures or REPLAY_FAILURES else 0

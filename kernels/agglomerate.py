@@ -159,8 +159,12 @@ def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, coun
             centre = wp.min(j, count - 2)
             lo = wp.max(0, centre - window)
             hi = wp.min(count - 2, centre + window)
+        # each segment's far end is the next one's near end: one load a segment
+        start = path[row, lo]
         for s in range(lo, hi + 1):
-            best = wp.min(best, point_segment_dist2(p, path[row, s], path[row, s + 1]))
+            end = path[row, s + 1]
+            best = wp.min(best, point_segment_dist2(p, start, end))
+            start = end
     return wp.sqrt(best)
 
 
@@ -833,11 +837,13 @@ def hook_and_merge(
     spread: wp.array(dtype=wp.float32),
 ):
     """:func:`hook_clumps` (``key_cutoff`` NO_KEY) and :func:`merge_into_parents` in one launch of a
-    device loop's round: every (clump, slice) thread decides its clump's hook from the proposals and
-    the sizes and spread bounds the round started with (``size_before``, ``spread_before``, kept by
-    the last round's end), which no thread of this launch writes; a clump that hooks is never hooked
-    onto, so its own sums are not being added to while they are read."""
-    k, j = wp.tid()
+    device loop's round: a thread a clump decides its hook from the proposals and the sizes and
+    spread bounds the round started with (``size_before``, ``spread_before``, kept by the last
+    round's end), which no thread of this launch writes, and folds its slices in turn; a clump that
+    hooks is never hooked onto, so its own sums are not being added to while they are read. (A
+    thread a (clump, slice) made every round launch 16 threads a clump of the graph, most of them
+    deciding again what a clump that does not hook had decided.)"""
+    k = wp.tid()
     key = best[k]
     cut = NO_KEY
     if use_level != 0:
@@ -858,23 +864,24 @@ def hook_and_merge(
                 hooks = 1
         elif mutual and k > partner:
             hooks = 1
-    if j == 0:
-        mutual_key[k] = NO_KEY
-        merged_now[k] = hooks
-        if key == NO_KEY:
-            if parent[k] == k and size_before[k] < min_size:
-                wp.atomic_add(counts, 2, 1)
-        else:
-            if mutual and k < partner:
-                mutual_key[k] = key
-                wp.atomic_add(counts, 1, 1)
-            if hooks != 0:
-                parent[k] = partner
-                wp.atomic_add(counts, 0, 1)
+    mutual_key[k] = NO_KEY
+    merged_now[k] = hooks
+    if key == NO_KEY:
+        if parent[k] == k and size_before[k] < min_size:
+            wp.atomic_add(counts, 2, 1)
+    else:
+        if mutual and k < partner:
+            mutual_key[k] = key
+            wp.atomic_add(counts, 1, 1)
+        if hooks != 0:
+            parent[k] = partner
+            wp.atomic_add(counts, 0, 1)
     if hooks == 0:
         return
-    fold_into(k, partner, j, size_before[k], size_before, key_cost(key), attach_min_size, attach_cost, update_spread,
-              spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
+    cost = key_cost(key)
+    for j in range(slice_hits.shape[1]):
+        fold_into(k, partner, j, size_before[k], size_before, cost, attach_min_size, attach_cost, update_spread,
+                  spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
 
 
 @wp.func

@@ -542,7 +542,7 @@ ROUND_VARIANTS = (
     # the term launch's threads walking the listed edges a few rows apart; and rows too few for a
     # round's list, the rest costed a thread an edge
     {"SLICE_THREAD_ROWS": 5},
-    {"SLICE_RECOST_ROWS": 300, "SLICE_RECOST_ROWS_PER_CLUMP": 0, "SLICE_THREAD_ROWS": 7},
+    {"SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
     {"PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},

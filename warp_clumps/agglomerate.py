@@ -82,12 +82,11 @@ SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
 # the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
 PROPOSE_IN_RECOST = True
-# the terms' rows: SLICE_RECOST_ROWS_PER_CLUMP a clump of the graph, at least SLICE_RECOST_ROWS
-# (and no more than its key slots). The first minimum-size round lists most edges (100k head hair:
-# 637k of 922k, 6.4 a curve, then 2.2, 1.4, 0.9, 0.3): with 65,536 rows at 1M curves, 97 % of a
-# round's recosts fell back to a thread an edge, 8.9 of the rounds' 28.9 ms on an H100
+# the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
+# rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
+# minimum-size round at 1M curves, which lists 6.4 a curve) the rounds' recosts took 13.2 ms on an
+# H100, 9.3 ms with these (a thread an edge does the same segment tests with fewer loads)
 SLICE_RECOST_ROWS = 1 << 16
-SLICE_RECOST_ROWS_PER_CLUMP = 8
 # the term launch's rows of threads, each walking the listed edges SLICE_THREAD_ROWS apart: about
 # one wave of an H100 at 16 slices (2 x 16 x 8192 threads), where a thread a row made a round that
 # lists few edges (most rounds) launch millions of threads that had nothing to do
@@ -647,8 +646,7 @@ class ClumpGraph:
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
-        rows = (min(self.capacity, max(SLICE_RECOST_ROWS, SLICE_RECOST_ROWS_PER_CLUMP * k0))
-                if self.cuda_rounds and SLICED_RECOSTS else 0)
+        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS else 0
         self.slice_dist = wp.zeros((max(rows, 1), 2, s), dtype=wp.float32, device=device)
         self.fresh = True
         # a round's launches cover capacities (every key slot, clump and slice of the graph), most
@@ -904,7 +902,7 @@ class ClumpGraph:
         ``hook_clumps`` (no key cutoff) then :meth:`_fold_hooked` without ``finish`` do. With
         ``rung_q`` and ``level``, the proposals were made at no level and the rung is applied here."""
         use_level = rung_q is not None
-        wp.launch(ak.hook_and_merge, dim=(self.count, self.slice_hits.shape[1]),
+        wp.launch(ak.hook_and_merge, dim=self.count,
                   inputs=[self.best, self.size_before, self.spread_before, mode,
                           self.min_size if mode == 0 else 0, self.min_size if mode == 0 else 0, self.attach_cost,
                           int(mode == 1), rung_q if use_level else self.lowest,
