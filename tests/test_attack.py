@@ -1,6 +1,7 @@
 """Attacks from issue 12 and more: out-of-range indices, inputs overwritten, memory bombs, bad text,
 coincident roots. Each case raises a GroomError naming the culprit or gives a correct result."""
 
+import json
 import os
 import random
 import subprocess
@@ -540,6 +541,26 @@ def test_cli_usage_and_path_errors_are_one_line(tmp_path, hair_file, argv, says)
     done = subprocess.run([sys.executable, "-m", "warp_clumps", *argv], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert says in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_cli_warnings_name_the_flags(tmp_path):
+    """The command line's warnings name its flags (``--min-clump-size``), not the Python
+    parameters the library's messages name (``min_clump_size``); the report keeps the library's."""
+    from warp_clumps.cli import flag_names
+
+    assert flag_names("lower min_clump_size to leave them apart; min_clump_size=5, threshold 0.1") == (
+        "lower --min-clump-size to leave them apart; --min-clump-size=5, threshold 0.1")
+    assert flag_names("raise max_member_distance (--max-member-distance, which") == (
+        "raise max_member_distance (--max-member-distance, which")
+    report = tmp_path / "r.json"
+    done = subprocess.run([sys.executable, "-m", "warp_clumps", "demo", "-o", str(tmp_path / "out"), "--kind",
+                           "sparse_guides", "--curves", "400", "--min-clump-size", "40", "--report", str(report)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    warned = [line for line in done.stderr.splitlines() if line.startswith("WARNING:")]
+    assert warned and all("min_clump_size" not in line for line in warned), done.stderr
+    assert "--min-clump-size" in warned[0]
+    assert any("min_clump_size" in message for message in json.loads(report.read_text())["warnings"])
 
 
 def test_no_writer_replaces_a_layer_the_input_is_composed_from(tmp_path):

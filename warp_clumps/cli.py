@@ -434,11 +434,36 @@ def _run_batch(args: argparse.Namespace, bar: _Bar) -> int:
     return summary.exit_code
 
 
+# the parameters whose names the library's warnings give as Python names (min_clump_size=5), which
+# the command line's warnings give as its flags (--min-clump-size=5); one-word names (threshold) are
+# also plain words in those messages and stay as they are (their warnings name the flag beside them)
+_FLAG_NAMES = re.compile(r"\b(" + "|".join(sorted((f.name for f in dataclasses.fields(ClumpParams) if "_" in f.name),
+                                                  key=len, reverse=True)) + r")\b(?! \(--)")
+
+
+def flag_names(message: str) -> str:
+    """``message`` with the parameters it names written as this command's flags."""
+    return _FLAG_NAMES.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
+
+
+class _FlagNames(logging.Filter):
+    """Log records of the library (its warnings) with the parameters named as flags."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name.startswith("warp_clumps"):
+            record.msg = flag_names(record.getMessage())
+            record.args = None
+        return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``warp-clumps`` command; returns the exit code."""
     args = _parser().parse_args(argv)
     debug = getattr(args, "debug", False)
     logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, format="%(levelname)s: %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, _FlagNames) for f in handler.filters):
+            handler.addFilter(_FlagNames())
     bar = _Bar(args.quiet)
     try:
         return _run(args, bar)
