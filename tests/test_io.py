@@ -431,8 +431,25 @@ def test_tressfx_ascii_drops_non_finite_vertex_lines_as_the_sdk_does(tmp_path, c
     assert groom.metadata["dropped_vertices"] == 2 and "2 vertex lines" in caplog.text
 
 
+def test_tressfx_ascii_strands_numbered_out_of_sequence_are_read_in_file_order_and_named(tmp_path, caplog):
+    path = tmp_path / "numbered.tfx"
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 1", "0 0 0", "strand 7 numVerts 2", "1 0 0", "1 0 1",
+                                "strand 2 numVerts 1", "2 0 0"]))
+    with caplog.at_level("WARNING"):
+        groom = read_groom(path)
+    np.testing.assert_array_equal(groom.curve_vertex_counts, [1, 2, 1])
+    np.testing.assert_allclose(groom.points[:, 0], [0, 1, 1, 2])
+    assert "line 9: strand 1 is numbered 7" in caplog.text
+    caplog.clear()
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 1", "0 0 0", "strand 1 numVerts 1", "1 0 0"]))
+    with caplog.at_level("WARNING"):
+        read_groom(path)
+    assert "numbered" not in caplog.text
+
+
 @pytest.mark.parametrize("text, match", [
     (b"version 2.0\nscale 1\n", "no 'numStrands N' line in its 2 lines"),
+    (b"version 2.0\nnumStrands 1\nstrand a numVerts 1\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
     (b"version 2.0\nnumStrands 5\nstrand 0 numVerts 1\n0 0 0\n", "numStrands 5 cannot fit in the 2 lines"),
     (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 9\n0 0 0\n", "line 3: strand 0 has 9 vertices but only 1"),
     (b"version 2.0\nnumStrands 1\nstrand zero\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
@@ -901,6 +918,41 @@ def test_usd_keeps_wide_attributes_and_refuses_a_name_on_points_and_curves(tmp_p
     with pytest.raises(GroomError, match="attribute 'foo' is both a point and a curve attribute"):
         write_usd(str(tmp_path / "clash.usda"), clash, extract_clumps(clash, min_clump_size=1))
     assert sorted(os.listdir(tmp_path)) == ["step1.npz", "step2.usda", "wide.usda"]
+
+
+@pytest.mark.parametrize("suffix", ["usda", "usdc"])
+def test_usd_keeps_attributes_of_more_than_one_axis(tmp_path, suffix):
+    """A ``(P, 3, 3)`` frame a point and a ``(C, 2, 4)`` value a curve read back in their shapes
+    (USD holds them flat; the primvar's customData keeps the shape); a stage of another tool whose
+    shape does not fit its values keeps them flat, and one without the shape reads as before."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    rng = np.random.default_rng(1)
+    points = rng.random((40, 3)).astype(np.float32)
+    frames = rng.random((40, 3, 3)).astype(np.float32)
+    blocks = rng.random((10, 2, 4)).astype(np.float32)
+    groom = Groom(points, np.full(10, 4, np.int32), point_attributes={"frame": frames},
+                  curve_attributes={"block": blocks})
+    path = str(tmp_path / f"frames.{suffix}")
+    write_usd(path, groom, extract_clumps(groom, min_clump_size=1))
+    back = read_groom(path)
+    np.testing.assert_array_equal(back.point_attributes["frame"], frames)
+    np.testing.assert_array_equal(back.curve_attributes["block"], blocks)
+
+    other = str(tmp_path / f"other.{suffix}")
+    stage = Usd.Stage.CreateNew(other)
+    curves = UsdGeom.BasisCurves.Define(stage, "/hair")
+    curves.CreateCurveVertexCountsAttr(Vt.IntArray([4] * 10))
+    curves.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+    api = UsdGeom.PrimvarsAPI(curves.GetPrim())
+    bad = api.CreatePrimvar("bad", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform, 6)
+    bad.Set(Vt.FloatArray.FromNumpy(np.arange(60, dtype=np.float32)))
+    bad.GetAttr().SetCustomDataByKey("warp_clumps:elementShape", Vt.IntArray([4, 4]))
+    flat = api.CreatePrimvar("flat", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform, 9)
+    flat.Set(Vt.FloatArray.FromNumpy(np.arange(90, dtype=np.float32)))
+    stage.Save()
+    back = read_groom(other)
+    assert back.curve_attributes["bad"].shape == (10, 6) and back.curve_attributes["flat"].shape == (10, 9)
 
 
 def test_usdz_packages_read_and_time_codes_must_be_finite(tmp_path):

@@ -287,7 +287,9 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
     the header's values; the strand texcoord becomes the curve attribute ``root_uv``. A
     vertex line that is blank or holds a non-finite value (the SDK's exporter wrote
     ``-1.#INF``) is dropped, as the SDK's loader drops it, with a logged warning; a strand
-    left with no vertex is dropped. Strands may have different vertex counts.
+    left with no vertex is dropped. Strands may have different vertex counts. Strands are read
+    in the order of the file; a strand line numbered out of sequence is named in a logged
+    warning (the SDK's loader does not read the numbers).
 
     Raises:
         GroomFileError: Naming the line at fault: a missing or impossible ``numStrands``, a
@@ -338,11 +340,13 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
     starts = np.empty(strands, dtype=np.int64)
     counts = np.empty(strands, dtype=np.int64)
     root_uv = np.zeros((strands, 2), dtype=np.float32)
+    out_of_sequence = None  # (line, strand, its number) of the first strand line numbered out of order
     for s in range(strands):  # strand header lines only; the vertex lines are parsed in one pass below
         while i < len(lines) and not lines[i].strip():
             i += 1
         words = lines[i].split() if i < len(lines) else []
-        if len(words) < 4 or words[0] != "strand" or words[2] != "numVerts" or not words[3].isdigit():
+        if (len(words) < 4 or words[0] != "strand" or not words[1].isdigit() or words[2] != "numVerts"
+                or not words[3].isdigit()):
             found = repr(lines[i].strip()) if i < len(lines) else "the end of the file"
             raise GroomFileError(f"{name}: line {i + 1}: expected strand {s} as 'strand {s} numVerts M', found {found}")
         n = int(words[3])
@@ -351,8 +355,14 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
                                  f"lines follow")
         if len(words) >= 7 and words[4] == "texcoord":
             root_uv[s] = _ascii_numbers(words[5:7], 2, i + 1, name, f"strand {s} texcoord")
+        if out_of_sequence is None and int(words[1]) != s:
+            out_of_sequence = (i + 1, s, int(words[1]))
         starts[s], counts[s] = i + 1, n
         i += 1 + n
+    if out_of_sequence is not None:
+        _log.warning("%s: line %d: strand %d is numbered %d (the strand lines are out of sequence from there); "
+                     "strands are read in the order of the file, as TressFX's own loader reads them", name,
+                     *out_of_sequence)
     extra = next((j for j in range(i, len(lines)) if lines[j].strip()), None)
     if extra is not None:
         raise GroomFileError(f"{name}: line {extra + 1}: unexpected text after the last of {strands} strands: "

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import GroomError, GroomFileError
 from ..groom import Groom
 from . import usd_stage
-from .usd_stage import GUIDES_ROLE_KEY, READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
+from .usd_stage import ELEMENT_SHAPE_KEY, GUIDES_ROLE_KEY, READ_MEMORY_PER_FILE_BYTE, StageError, read_stage
 
 _log = logging.getLogger("warp_clumps")
 
@@ -296,6 +296,10 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
         api.RemovePrimvar(name)
     pv = api.CreatePrimvar(name, type_name, interpolation, element if element > 1 else -1)
     pv.Set(value)
+    if values.ndim > 2 and values.dtype.kind in "fiu":
+        # an element of more than one axis ((P, 3, 3) frames): USD holds it flat, the shape says how
+        # to fold it back (read_groom does)
+        pv.GetAttr().SetCustomDataByKey(ELEMENT_SHAPE_KEY, _pxr()[4].IntArray([int(n) for n in values.shape[1:]]))
 
 
 def _define_curves(stage, path: str, groom: Groom, world_to_local: np.ndarray | None = None,

@@ -23,6 +23,9 @@ __all__ = ["GUIDES_ROLE_KEY", "READ_MEMORY_PER_FILE_BYTE", "StageError", "bounde
 # customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
 # such prims unless one is named with prim=, so reading an output gives back the groom alone
 GUIDES_ROLE_KEY = "warp_clumps:role"
+# the customData key of a primvar whose elements have more than one axis ((P, 3, 3) frames, which
+# USD holds flat, elementSize 9): their shape, to fold them back
+ELEMENT_SHAPE_KEY = "warp_clumps:elementShape"
 
 
 class StageError(Exception):
@@ -145,6 +148,15 @@ def _read_prim(UsdGeom, cache, code, p):
             # elementSize values per point or curve, flattened
             if array.ndim == 1 and array.size % element == 0:
                 array = array.reshape(-1, element)
+        shape = pv.GetAttr().GetCustomDataByKey(ELEMENT_SHAPE_KEY)
+        if shape is not None and array.ndim >= 1:
+            # elements of more than one axis as write_usd wrote them ((P, 3, 3) frames, flat in USD)
+            try:
+                shape = tuple(int(n) for n in shape)
+            except (TypeError, ValueError):
+                shape = ()
+            if shape and all(n > 0 for n in shape) and array.size == len(array) * int(np.prod(shape)):
+                array = array.reshape(len(array), *shape)
         if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
             pa[name] = array
         elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
