@@ -550,8 +550,11 @@ def test_cli_warnings_name_the_flags(tmp_path):
 
     assert flag_names("lower min_clump_size to leave them apart; min_clump_size=5, threshold 0.1") == (
         "lower --min-clump-size to leave them apart; --min-clump-size=5, threshold 0.1")
-    assert flag_names("raise max_member_distance (--max-member-distance, which") == (
-        "raise max_member_distance (--max-member-distance, which")
+    assert flag_names("raise threshold (--threshold) and max_member_distance (--max-member-distance, which") == (
+        "raise --threshold and --max-member-distance (which")
+    # a parameter's name inside a path or file name stays as it is
+    assert flag_names("/runs/min_clump_size/clump_count.tfx: line 3: lower min_clump_size") == (
+        "/runs/min_clump_size/clump_count.tfx: line 3: lower --min-clump-size")
     report = tmp_path / "r.json"
     done = subprocess.run([sys.executable, "-m", "warp_clumps", "demo", "-o", str(tmp_path / "out"), "--kind",
                            "sparse_guides", "--curves", "400", "--min-clump-size", "40", "--report", str(report)],
@@ -561,6 +564,23 @@ def test_cli_warnings_name_the_flags(tmp_path):
     assert warned and all("min_clump_size" not in line for line in warned), done.stderr
     assert "--min-clump-size" in warned[0]
     assert any("min_clump_size" in message for message in json.loads(report.read_text())["warnings"])
+
+
+def test_cli_in_process_leaves_the_callers_logging_as_it_was(tmp_path, capsys):
+    """``main()`` called from a script names flags in its own warnings only: the caller's handler
+    keeps no filter, and the library's later warnings name its parameters again; errors name flags."""
+    import logging
+
+    handler = logging.StreamHandler()
+    logging.getLogger().addHandler(handler)
+    try:
+        assert main(["demo", "-o", str(tmp_path / "out"), "--kind", "sparse_guides", "--curves", "400",
+                     "--min-clump-size", "40", "-q"]) == 0
+        assert handler.filters == []
+        assert main(["demo", "-o", str(tmp_path / "out2"), "--curves", "50", "--min-clump-size", "0", "-q"]) == 2
+        assert "--min-clump-size=0" in capsys.readouterr().err
+    finally:
+        logging.getLogger().removeHandler(handler)
 
 
 def test_no_writer_replaces_a_layer_the_input_is_composed_from(tmp_path):

@@ -445,11 +445,21 @@ def test_tressfx_ascii_strands_numbered_out_of_sequence_are_read_in_file_order_a
     with caplog.at_level("WARNING"):
         read_groom(path)
     assert "numbered" not in caplog.text
+    path.write_bytes(ascii_tfx(["strand 0 numVerts 0", "strand 1 numVerts 1", "1 0 0"]))
+    with caplog.at_level("WARNING"):
+        assert read_groom(path).curve_count == 1
+    assert "line 7: strand 0 has numVerts 0; 1 strands with no vertex were dropped" in caplog.text
 
 
 @pytest.mark.parametrize("text, match", [
     (b"version 2.0\nscale 1\n", "no 'numStrands N' line in its 2 lines"),
     (b"version 2.0\nnumStrands 1\nstrand a numVerts 1\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1 texcoord 1e39 0\n0 0 0\n",
+     "line 3: strand 0 texcoord 1e39 0 lies beyond float32's range"),
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 1 texcoord 0.5\n0 0 0\n",
+     "line 3: strand 0 texcoord needs 2 finite number"),
+    # (a vertical tab inside a line is whitespace, not a line break: the fault is still named at line 5)
+    (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 2\n0 0\x0b 0\n0 x 0\n", "line 5: expected three numbers"),
     (b"version 2.0\nnumStrands 5\nstrand 0 numVerts 1\n0 0 0\n", "numStrands 5 cannot fit in the 2 lines"),
     (b"version 2.0\nnumStrands 1\nstrand 0 numVerts 9\n0 0 0\n", "line 3: strand 0 has 9 vertices but only 1"),
     (b"version 2.0\nnumStrands 1\nstrand zero\n0 0 0\n", "line 3: expected strand 0 as 'strand 0 numVerts M'"),
@@ -950,9 +960,38 @@ def test_usd_keeps_attributes_of_more_than_one_axis(tmp_path, suffix):
     bad.GetAttr().SetCustomDataByKey("warp_clumps:elementShape", Vt.IntArray([4, 4]))
     flat = api.CreatePrimvar("flat", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform, 9)
     flat.Set(Vt.FloatArray.FromNumpy(np.arange(90, dtype=np.float32)))
+    huge = api.CreatePrimvar("huge", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform, 9)
+    huge.Set(Vt.FloatArray.FromNumpy(np.arange(90, dtype=np.float32)))
+    # (a product that wraps round to 9 in 64-bit integers)
+    huge.GetAttr().SetCustomDataByKey("warp_clumps:elementShape", Vt.Int64Array([3, 5, 7378697629483820647]))
     stage.Save()
     back = read_groom(other)
     assert back.curve_attributes["bad"].shape == (10, 6) and back.curve_attributes["flat"].shape == (10, 9)
+    assert back.curve_attributes["huge"].shape == (10, 9)
+
+
+@pytest.mark.parametrize("suffix", ["usda", "usdc"])
+def test_usd_keeps_the_kind_of_integer_bool_and_string_attributes_of_any_width(tmp_path, suffix):
+    """Integers of more than one value an element stay integers (2**30 + 1 kept exactly: as
+    float32 it was not), bools and strings of more than one stay whole (a bool (C, 2) was written
+    flat without its element size and refused on reading; strings were written as their repr), and
+    an attribute with no value an element is refused before anything is written."""
+    rng = np.random.default_rng(2)
+    points = rng.random((40, 3)).astype(np.float32)
+    attributes = {"big": np.full((10, 3, 3), 2**30 + 1, np.int32), "pair": np.arange(20).reshape(10, 2),
+                  "mask": rng.random((10, 2)) > 0.5, "names": np.array([["a", "bc"]] * 10),
+                  "wide64": np.full((10, 2), 2**40, np.int64)}
+    groom = Groom(points, np.full(10, 4, np.int32), curve_attributes=attributes)
+    path = str(tmp_path / f"kinds.{suffix}")
+    write_usd(path, groom, extract_clumps(groom, min_clump_size=1))
+    back = read_groom(path).curve_attributes
+    for name, values in attributes.items():
+        np.testing.assert_array_equal(back[name], values)
+        assert back[name].dtype.kind == values.dtype.kind, name
+    empty = Groom(points, np.full(10, 4, np.int32), curve_attributes={"none": np.zeros((10, 0, 3), np.float32)})
+    with pytest.raises(GroomFileError, match=r"curve attribute 'none' has no value a curve \(shape \(10, 0, 3\)\)"):
+        write_usd(str(tmp_path / f"empty.{suffix}"), empty, extract_clumps(empty, min_clump_size=1))
+    assert not (tmp_path / f"empty.{suffix}").exists()
 
 
 def test_usdz_packages_read_and_time_codes_must_be_finite(tmp_path):

@@ -434,16 +434,24 @@ def _run_batch(args: argparse.Namespace, bar: _Bar) -> int:
     return summary.exit_code
 
 
-# the parameters whose names the library's warnings give as Python names (min_clump_size=5), which
-# the command line's warnings give as its flags (--min-clump-size=5); one-word names (threshold) are
-# also plain words in those messages and stay as they are (their warnings name the flag beside them)
-_FLAG_NAMES = re.compile(r"\b(" + "|".join(sorted((f.name for f in dataclasses.fields(ClumpParams) if "_" in f.name),
-                                                  key=len, reverse=True)) + r")\b(?! \(--)")
+# the parameters whose names the library's messages give as Python names (min_clump_size=5), which
+# the command line's messages give as its flags (--min-clump-size=5); one-word names (threshold)
+# are also plain words in those messages and stay as they are, and a name inside a path or file
+# name (min_clump_size.tfx, /runs/clump_count/) is left alone
+_PARAMETERS = sorted((f.name for f in dataclasses.fields(ClumpParams)), key=len, reverse=True)
+_FLAG_NAMES = re.compile(r"(?<![\w/\\.-])(" + "|".join(n for n in _PARAMETERS if "_" in n) + r")(?![\w/\\.-])")
+# "name (--flag)" and "name (--flag, more)", where a message names both
+_NAME_AND_FLAG = re.compile(r"(?<![\w/\\.-])(" + "|".join(_PARAMETERS) + r") \((--[a-z-]+)(\)|, )")
 
 
 def flag_names(message: str) -> str:
     """``message`` with the parameters it names written as this command's flags."""
-    return _FLAG_NAMES.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
+    def both(m: re.Match) -> str:
+        if m.group(2) != "--" + m.group(1).replace("_", "-"):
+            return m.group(0)
+        return m.group(2) if m.group(3) == ")" else m.group(2) + " ("
+
+    return _FLAG_NAMES.sub(lambda m: "--" + m.group(1).replace("_", "-"), _NAME_AND_FLAG.sub(both, message))
 
 
 class _FlagNames(logging.Filter):
@@ -451,9 +459,29 @@ class _FlagNames(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         if record.name.startswith("warp_clumps"):
-            record.msg = flag_names(record.getMessage())
-            record.args = None
+            if isinstance(record.msg, str):
+                record.msg = flag_names(record.msg)
+            if isinstance(record.args, tuple):
+                # (a batch item's warning is its path, then the library's message)
+                record.args = tuple(flag_names(a) if isinstance(a, str) else a for a in record.args)
         return True
+
+
+@contextlib.contextmanager
+def _flag_names_in_warnings():
+    """Within the block, the root logger's handlers print the library's warnings with flags; the
+    filters are taken off again (a caller's own handlers keep no trace of the command)."""
+    added = []
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, _FlagNames) for f in handler.filters):
+            flag_filter = _FlagNames()
+            handler.addFilter(flag_filter)
+            added.append((handler, flag_filter))
+    try:
+        yield
+    finally:
+        for handler, flag_filter in added:
+            handler.removeFilter(flag_filter)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -461,16 +489,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     debug = getattr(args, "debug", False)
     logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, format="%(levelname)s: %(message)s")
-    for handler in logging.getLogger().handlers:
-        if not any(isinstance(f, _FlagNames) for f in handler.filters):
-            handler.addFilter(_FlagNames())
     bar = _Bar(args.quiet)
     try:
-        return _run(args, bar)
+        with _flag_names_in_warnings():
+            return _run(args, bar)
     except GroomError as exc:
         if debug:
             raise
-        print(f"warp-clumps: error: {exc}", file=sys.stderr)
+        print(f"warp-clumps: error: {flag_names(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("warp-clumps: interrupted", file=sys.stderr)

@@ -300,7 +300,11 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
         text = data.decode("ascii")
     except UnicodeDecodeError as exc:
         raise GroomFileError(f"{name}: byte {exc.start}: an ASCII TressFX file holds only ASCII text") from None
-    lines = text.splitlines()
+    # lines end at \n, \r\n or \r only (str.splitlines also splits at \x0b, \x0c and \x1c-\x1e,
+    # which would put the lines after one such byte out of step with the file's)
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if lines and not lines[-1]:
+        lines.pop()  # the final line break ends the last line (as str.splitlines counts them)
     header: dict[str, Any] = {}
     values = {"scale": [1.0], "rotation": [0.0, 0.0, 0.0], "translation": [0.0, 0.0, 0.0]}
     strands = None
@@ -353,8 +357,12 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
         if n > len(lines) - i - 1:
             raise GroomFileError(f"{name}: line {i + 1}: strand {s} has {n} vertices but only {len(lines) - i - 1} "
                                  f"lines follow")
-        if len(words) >= 7 and words[4] == "texcoord":
-            root_uv[s] = _ascii_numbers(words[5:7], 2, i + 1, name, f"strand {s} texcoord")
+        if len(words) > 4 and words[4] == "texcoord":
+            uv = _ascii_numbers(words[5:7], 2, i + 1, name, f"strand {s} texcoord")
+            if max(abs(v) for v in uv) > float(np.finfo(np.float32).max):
+                raise GroomFileError(f"{name}: line {i + 1}: strand {s} texcoord {' '.join(words[5:7])} lies beyond "
+                                     f"float32's range")
+            root_uv[s] = uv
         if out_of_sequence is None and int(words[1]) != s:
             out_of_sequence = (i + 1, s, int(words[1]))
         starts[s], counts[s] = i + 1, n
@@ -373,6 +381,11 @@ def read_tfx_ascii(data: bytes, name: str) -> Groom:
     strand_of = np.repeat(np.arange(strands), counts)
     kept_counts = np.bincount(strand_of[keep], minlength=strands)
     dropped = total - int(keep.sum())
+    empty = int((counts == 0).sum())
+    if empty:
+        first = int(np.flatnonzero(counts == 0)[0])
+        _log.warning("%s: line %d: strand %d has numVerts 0; %d strands with no vertex were dropped", name,
+                     int(starts[first]), first, empty)
     if dropped:
         _log.warning("%s: %d vertex lines blank or not finite (e.g. '-1.#INF') were dropped, as TressFX's own "
                      "loader drops them; %d strands were left with no vertex", name, dropped,

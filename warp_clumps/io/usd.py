@@ -249,43 +249,43 @@ def _run_reader(path: str, prim: str | None, time: float | None, out: str) -> in
 
 
 def _vt_array(values: np.ndarray):
+    """USD's type and value for an attribute, and its element size: ``values`` ``[N, ...]`` is
+    one element a point or curve. Floats of 2 to 4 values an element are a vector type (size 1);
+    any other element of more than one value (ints, bools and strings of any width too, so they
+    keep their kind) is a flat array with ``elementSize``."""
     _, Sdf, _, _, Vt = _pxr()
     values = np.asarray(values)
-    if values.dtype.kind in "U":
-        return Sdf.ValueTypeNames.StringArray, Vt.StringArray([str(v) for v in values])
+    width = int(np.prod(values.shape[1:])) if values.ndim > 1 else 1
+    flat = values.reshape(-1) if values.ndim > 1 else values
+    if values.dtype.kind == "U":
+        return Sdf.ValueTypeNames.StringArray, Vt.StringArray([str(v) for v in flat]), width
     if values.dtype.kind == "b":
-        return Sdf.ValueTypeNames.BoolArray, Vt.BoolArray.FromNumpy(values)
+        return Sdf.ValueTypeNames.BoolArray, Vt.BoolArray.FromNumpy(np.ascontiguousarray(flat)), width
     if values.dtype.kind in "iu":
-        if values.ndim == 1:
-            info = np.iinfo(np.int32)
-            if values.size and (values.min() < info.min or values.max() > info.max):
-                if values.dtype.kind == "u" and values.max() > np.iinfo(np.int64).max:
-                    raise GroomFileError(f"an integer attribute holds {values.max()}, past the int64 range of USD")
-                return Sdf.ValueTypeNames.Int64Array, Vt.Int64Array.FromNumpy(values.astype(np.int64))
-            return Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(values.astype(np.int32))
-        values = values.astype(np.float32)
+        info = np.iinfo(np.int32)
+        if flat.size and (flat.min() < info.min or flat.max() > info.max):
+            if values.dtype.kind == "u" and flat.max() > np.iinfo(np.int64).max:
+                raise GroomFileError(f"an integer attribute holds {flat.max()}, past the int64 range of USD")
+            return Sdf.ValueTypeNames.Int64Array, Vt.Int64Array.FromNumpy(flat.astype(np.int64)), width
+        return Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(flat.astype(np.int32)), width
     values = values.astype(np.float32)
     if values.ndim == 1:
-        return Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(values)
-    width = int(np.prod(values.shape[1:]))
-    flat = values.reshape(values.shape[0], width)
+        return Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(values), 1
+    rows = values.reshape(values.shape[0], width)
     if width == 2:
-        return Sdf.ValueTypeNames.Float2Array, Vt.Vec2fArray.FromNumpy(flat)
+        return Sdf.ValueTypeNames.Float2Array, Vt.Vec2fArray.FromNumpy(rows), 1
     if width == 3:
-        return Sdf.ValueTypeNames.Float3Array, Vt.Vec3fArray.FromNumpy(flat)
+        return Sdf.ValueTypeNames.Float3Array, Vt.Vec3fArray.FromNumpy(rows), 1
     if width == 4:
-        return Sdf.ValueTypeNames.Float4Array, Vt.Vec4fArray.FromNumpy(flat)
+        return Sdf.ValueTypeNames.Float4Array, Vt.Vec4fArray.FromNumpy(rows), 1
     # no USD vector type this wide: a float primvar of ``width`` values an element (elementSize)
-    return Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(flat).reshape(-1))
+    return Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(rows).reshape(-1)), width
 
 
 def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> None:
     _, _, _, UsdGeom, _ = _pxr()
-    type_name, value = _vt_array(values)
+    type_name, value, element = _vt_array(values)
     values = np.asarray(values)
-    element = int(np.prod(values.shape[1:])) if values.ndim > 1 and values.dtype.kind in "fiu" else 1
-    if element in (2, 3, 4):
-        element = 1  # a vector type holds them
     if name == "displayColor" and type_name == _pxr()[1].ValueTypeNames.Float3Array:
         type_name = _pxr()[1].ValueTypeNames.Color3fArray
     api = UsdGeom.PrimvarsAPI(curves.GetPrim())
@@ -296,7 +296,7 @@ def _set_primvar(curves, name: str, values: np.ndarray, interpolation: str) -> N
         api.RemovePrimvar(name)
     pv = api.CreatePrimvar(name, type_name, interpolation, element if element > 1 else -1)
     pv.Set(value)
-    if values.ndim > 2 and values.dtype.kind in "fiu":
+    if values.ndim > 2:
         # an element of more than one axis ((P, 3, 3) frames): USD holds it flat, the shape says how
         # to fold it back (read_groom does)
         pv.GetAttr().SetCustomDataByKey(ELEMENT_SHAPE_KEY, _pxr()[4].IntArray([int(n) for n in values.shape[1:]]))
@@ -389,11 +389,15 @@ def check_usd_names(groom: Groom, path: str) -> None:
     primvar's (USD would refuse it only once the whole job had run, in a message about a temporary file)."""
     _, Sdf, _, _, _ = _pxr()
     for kind, attributes in (("point", groom.point_attributes), ("curve", groom.curve_attributes)):
-        for name in attributes:
+        for name, values in attributes.items():
             if not Sdf.Path.IsValidNamespacedIdentifier(name):
                 raise GroomFileError(f"{path}: {kind} attribute {name!r} cannot be written to USD: a primvar name "
                                      f"is letters, digits and _ (not first a digit), in parts joined by ':'; "
                                      f"rename it, or write .npz")
+            shape = np.shape(values)
+            if len(shape) > 1 and int(np.prod(shape[1:])) == 0:
+                raise GroomFileError(f"{path}: {kind} attribute {name!r} has no value a {kind} (shape {shape}); "
+                                     f"USD cannot hold it: leave it out, or write .npz")
 
 
 def refuse_source(path: str, groom: Groom) -> None:

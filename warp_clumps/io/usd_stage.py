@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import sys
@@ -148,15 +149,7 @@ def _read_prim(UsdGeom, cache, code, p):
             # elementSize values per point or curve, flattened
             if array.ndim == 1 and array.size % element == 0:
                 array = array.reshape(-1, element)
-        shape = pv.GetAttr().GetCustomDataByKey(ELEMENT_SHAPE_KEY)
-        if shape is not None and array.ndim >= 1:
-            # elements of more than one axis as write_usd wrote them ((P, 3, 3) frames, flat in USD)
-            try:
-                shape = tuple(int(n) for n in shape)
-            except (TypeError, ValueError):
-                shape = ()
-            if shape and all(n > 0 for n in shape) and array.size == len(array) * int(np.prod(shape)):
-                array = array.reshape(len(array), *shape)
+        array = _element_shaped(array, pv.GetAttr().GetCustomDataByKey(ELEMENT_SHAPE_KEY))
         if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(array) == pts.shape[0]:
             pa[name] = array
         elif interp == UsdGeom.Tokens.uniform and len(array) == counts.size:
@@ -170,6 +163,22 @@ def _read_prim(UsdGeom, cache, code, p):
                              f"per {per}, {want}")
         # (varying values of cubic curves, one per segment end, do not map to points: left out)
     return world, counts, pa, ca, constants
+
+
+def _element_shaped(array: np.ndarray, shape: Any) -> np.ndarray:
+    """``array`` ``[N, W]`` with each element folded into ``shape`` (a primvar's
+    ``warp_clumps:elementShape``, as write_usd writes it for a ``(P, 3, 3)`` frame), or as it is
+    where the shape is missing or does not fit its W values (another tool's customData)."""
+    if shape is None or array.ndim != 2:
+        return array
+    try:
+        dims = [int(n) for n in shape]
+    except (TypeError, ValueError, OverflowError):
+        return array
+    # Python integers: a product of huge dimensions must not wrap round to W
+    if not 1 < len(dims) <= 32 or min(dims) < 1 or math.prod(dims) != array.shape[1]:
+        return array
+    return array.reshape(array.shape[0], *dims)
 
 
 def read_stage(path: str, prim: str | None, time: float | None, cap_open: bool = False):
