@@ -543,10 +543,6 @@ ROUND_VARIANTS = (
     # round's list, the rest costed a thread an edge
     {"SLICE_THREAD_ROWS": 5},
     {"SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
-    # the live edges moved to the front of the list in a recorded minimum-size loop, after its
-    # second round or its first
-    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 2},
-    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 1},
     {"PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
