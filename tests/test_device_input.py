@@ -575,6 +575,64 @@ def test_round_kernel_settings_give_the_same_results(monkeypatch, read_edge_coun
         assert_same_result(got, expected)
 
 
+def test_loop_bodies_allocate_nothing_as_cuda_records_them(monkeypatch):
+    """CUDA refuses a memory allocation inside a conditional node's body graph (a
+    ``wp.capture_while`` or ``wp.capture_if`` body: "Conditional body graph contains an
+    unsupported operation"), which the CPU's capture allows: a sort or scan (Warp's allocate their
+    scratch on CUDA) or a new array in a loop's body made CUDA's recording fail and the call run
+    from the host. The loops' bodies, shaped as on CUDA, are run here with every array made and
+    every sort and scan inside a body counted: none, for a threshold, a budget and generate mode,
+    recorded and replayed."""
+    from warp._src.types import array as warp_array
+
+    from warp_clumps import agglomerate, replay
+
+    monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+    depth, inside, bodies = [0], [], [0]
+
+    def counted(function):
+        if function is None:
+            return None
+
+        def body(*args, **kwargs):
+            bodies[0] += 1
+            depth[0] += 1
+            try:
+                return function(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+        return body
+
+    real_while, real_if, real_new = wp.capture_while, wp.capture_if, warp_array._init_new
+    monkeypatch.setattr(wp, "capture_while", lambda condition, body, **kw: real_while(condition, counted(body), **kw))
+    monkeypatch.setattr(wp, "capture_if", lambda condition, on_true=None, on_false=None, **kw: real_if(
+        condition, on_true=counted(on_true), on_false=counted(on_false), **kw))
+
+    def new_array(self, *args, **kwargs):
+        if depth[0]:
+            inside.append("a new array")
+        return real_new(self, *args, **kwargs)
+
+    monkeypatch.setattr(warp_array, "_init_new", new_array)
+    for name in ("sort_pairs", "inclusive_scan"):
+        real = getattr(replay, name)
+
+        def library_call(*args, _real=real, _name=name, **kwargs):
+            if depth[0]:
+                inside.append(_name)
+            return _real(*args, **kwargs)
+        monkeypatch.setattr(replay, name, library_call)
+    g = synthetic.head_hair(2500, seed=3).groom
+    resident = wc.upload_groom(g)
+    for options in ({}, {"clump_count": 40}, {"mode": "generate"}, {"min_clump_size": 8}):
+        for _ in range(3):  # run from the host, recorded, replayed
+            wc.extract_clumps(resident, **options)
+        wc.extract_clumps(g, **options)
+    assert bodies[0] > 20 and depth[0] == 0
+    assert not inside, sorted(set(inside))
+
+
 def test_parameter_sets_of_two_sample_starts_used_in_turn_both_replay(cuda_read_path):
     """Two parameter sets that differ in ``sample_start``, used in turn on one resident groom, each
     keep the first clump graph's edges for their own ``sample_start`` (``FIRST_EDGES_KEPT``), so
