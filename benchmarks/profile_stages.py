@@ -71,6 +71,7 @@ ROUND_VARIANTS = (
     ("proposals in their own launch", {"PROPOSE_IN_RECOST": False}),
     ("hook and fold in two launches", {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False}),
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
+    ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": 0}),
     ("recosts inline", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False}),
     ("rounds as at e9f7dae", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False,
                               "CAP_LAUNCH_BLOCKS": False, "LIST_RECOSTS_MIN_THREADS": 0}),

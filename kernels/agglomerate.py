@@ -1212,9 +1212,13 @@ def finish_min_size_round_at(
     max_rounds: int,
     go: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
+    compact_round: int,
+    compact: wp.array(dtype=wp.int32),
 ):
     """Count a minimum-size round's hooks; go on while it hooked any and more than one clump is
-    left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end."""
+    left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end.
+    After round ``compact_round`` (0: never) the loop pauses, with ``compact`` 1 if it would have
+    gone on (the caller compacts the edges and resumes)."""
     hooks = counts[0]
     live[0] = live[0] - hooks
     if hooks > 0:
@@ -1222,6 +1226,9 @@ def finish_min_size_round_at(
     go[0] = 0
     if hooks > 0 and live[0] > 1 and rounds[0] < max_rounds:
         go[0] = 1
+    if go[0] == 1 and hooks > 0 and rounds[0] == compact_round:
+        go[0] = 0
+        compact[0] = 1
     status[0] = live[0]
     status[1] = rounds[0]
     status[2] = counts[2]
@@ -1249,14 +1256,72 @@ def finish_min_size_round(
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
     keep_best: int,
+    compact_round: int,
+    compact: wp.array(dtype=wp.int32),
 ):
     """:func:`finish_min_size_round_at` in thread 0; every thread also ends the round's relabelling
     (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
     t = wp.tid()
     if t == 0:
-        finish_min_size_round_at(counts, live, rounds, max_rounds, go, status)
+        finish_min_size_round_at(counts, live, rounds, max_rounds, go, status, compact_round, compact)
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
+
+
+@wp.kernel
+def flag_live_edges(edge_total: wp.array(dtype=wp.int32), edge_u: wp.array(dtype=wp.int32),
+                    flags: wp.array(dtype=wp.int32)):
+    """1 for a live edge of the list (an edge under the count whose ends did not merge), else 0,
+    over every key slot."""
+    e = wp.tid()
+    flags[e] = 0
+    if e < edge_total[0]:
+        if edge_u[e] >= 0:
+            flags[e] = 1
+
+
+@wp.kernel
+def gather_live_edges(
+    flags: wp.array(dtype=wp.int32),
+    scan: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    # outputs
+    moved_u: wp.array(dtype=wp.int32),
+    moved_v: wp.array(dtype=wp.int32),
+    moved_cost: wp.array(dtype=wp.float32),
+):
+    """Each live edge copied to its place among the live ones (its inclusive scan, less one)."""
+    e = wp.tid()
+    if flags[e] != 0:
+        i = scan[e] - 1
+        moved_u[i] = edge_u[e]
+        moved_v[i] = edge_v[e]
+        moved_cost[i] = cost[e]
+
+
+@wp.kernel
+def take_live_edges(
+    scan: wp.array(dtype=wp.int32),
+    moved_u: wp.array(dtype=wp.int32),
+    moved_v: wp.array(dtype=wp.int32),
+    moved_cost: wp.array(dtype=wp.float32),
+    # outputs
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    cost: wp.array(dtype=wp.float32),
+    edge_total: wp.array(dtype=wp.int32),
+):
+    """The gathered live edges back into the list, and its count theirs."""
+    i = wp.tid()
+    live = scan[scan.shape[0] - 1]
+    if i < live:
+        edge_u[i] = moved_u[i]
+        edge_v[i] = moved_v[i]
+        cost[i] = moved_cost[i]
+    if i == 0:
+        edge_total[0] = live
 
 
 @wp.func

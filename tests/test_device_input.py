@@ -543,6 +543,10 @@ ROUND_VARIANTS = (
     # round's list, the rest costed a thread an edge
     {"SLICE_THREAD_ROWS": 5},
     {"SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
+    # the live edges moved to the front of the list in a recorded minimum-size loop, after its
+    # second round or its first
+    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 2},
+    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 1},
     {"PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
@@ -589,6 +593,7 @@ def test_loop_bodies_allocate_nothing_as_cuda_records_them(monkeypatch):
 
     monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
     monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+    monkeypatch.setattr(agglomerate, "COMPACT_MIN_EDGES", 0)  # the live-edge compaction, between the loops
     depth, inside, bodies = [0], [], [0]
 
     def counted(function):

@@ -110,12 +110,20 @@ CUDA_ROUNDS_ON_CPU = False
 # threads with nothing to do) take at most 16 blocks a multiprocessor, which walk the threads in
 # Warp's grid stride; the thread ids, so the results, are the same
 CAP_LAUNCH_BLOCKS = True
+# a recorded minimum-size loop whose edge count stays on the device (CUDA) pauses after this many
+# rounds (0: never), moves its live edges to the front of the list, in their order, and goes on in
+# a second loop: the later rounds' launches then walk the live edges, not every slot (100k head
+# hair: 195k of 922k edges live after round 4, 20k after round 13), for graphs of at least
+# COMPACT_MIN_EDGES key slots. Between the loops, not inside one: the scan allocates its scratch
+# on CUDA, which a conditional node's body graph may not hold (the CUDA capture failed)
+COMPACT_AFTER_ROUNDS = 4
+COMPACT_MIN_EDGES = 1 << 20
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
-            CUDA_ROUNDS_ON_CPU)
+            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -643,6 +651,7 @@ class ClumpGraph:
         self.loop_go = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
+        self.loop_compact = wp.zeros(1, dtype=wp.int32, device=device)
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
@@ -935,6 +944,25 @@ class ClumpGraph:
                   device=device)
         self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose)
 
+    def _compact_edges(self) -> None:
+        """Move the live edges to the front of the list, in their order, with their costs, and
+        set the device edge count to theirs (a stable compaction: every decision that an edge's
+        index breaks a tie of, the lowest edge of a pair kept, sees the same order). The rebuilds'
+        scratch buffers hold the flags, their scan and the moved edges (no rebuild runs inside a
+        loop). Recorded between two loops, not inside one: the scan allocates its scratch on CUDA,
+        which a conditional node's body may not hold."""
+        device = self.device
+        bound = self.edge_bound
+        flags, scan = self.head[:bound], self.head_scan[:bound]
+        moved_u, moved_v, moved_cost = self.key_values[:bound], self.edge_source[:bound], self.previous_cost[:bound]
+        wp.launch(ak.flag_live_edges, dim=bound, inputs=[self.edge_total, self.edge_u], outputs=[flags],
+                  device=device)
+        replay.inclusive_scan(flags, scan)
+        wp.launch(ak.gather_live_edges, dim=bound, inputs=[flags, scan, self.edge_u, self.edge_v, self.cost],
+                  outputs=[moved_u, moved_v, moved_cost], device=device)
+        wp.launch(ak.take_live_edges, dim=bound, inputs=[scan, moved_u, moved_v, moved_cost],
+                  outputs=[self.edge_u, self.edge_v, self.cost, self.edge_total], device=device)
+
     def _round_tail_inputs(self) -> list:
         """The leading inputs of a device loop's end-of-round launch, which also ends the round's
         relabelling (``round_tail``: pair slots emptied, changed flags cleared)."""
@@ -1117,6 +1145,11 @@ class ClumpGraph:
             propose_and_hook(0)
             self._fold_and_recost(0)
 
+        # (only where the host does not hold the edge count, which the compaction changes, and in a
+        # recorded loop: from the host the pause would cost a loop and a launch for nothing)
+        compact_round = (COMPACT_AFTER_ROUNDS if self.cuda_rounds and self._edge_count is None
+                         and (capture or replay.recording()) and self.edge_bound >= COMPACT_MIN_EDGES else 0)
+
         def round_body():
             # each round starts where the last one's end launch left it (or the start before the loop)
             if pair_first:
@@ -1131,7 +1164,7 @@ class ClumpGraph:
             wp.launch(ak.finish_min_size_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status,
                               self.best, self.size, self.spread, self.size_before, self.spread_before,
-                              int(propose_early)],
+                              int(propose_early), compact_round, self.loop_compact],
                       max_blocks=self.max_blocks, device=device)
 
         self._allocate_pair_table()
@@ -1151,8 +1184,18 @@ class ClumpGraph:
         settings = ("minimum-size rounds", *_round_settings(), k0, self.min_size, self.attach_cost, bool(pair_first),
                     self.edge_threads, self.sample_start, self.window, self.small_below, id(self.core),
                     id(self.pair_table))
-        _run_loop(device, go, round_body, capture, "minimum-size rounds", None if progress is None else (status, show),
-                  recorded=(self.recorded, settings, (self.core, self.pair_table)))
+        watch = None if progress is None else (status, show)
+        alive = (self.core, self.pair_table)
+        self.loop_compact.zero_()
+        _run_loop(device, go, round_body, capture, "minimum-size rounds", watch,
+                  recorded=(self.recorded, (*settings, compact_round, "first loop"), alive))
+        if compact_round:
+            # the loop paused after round compact_round (loop_compact 1) or ended before it (0,
+            # and the second loop does not start); the round's end launch has readied the next
+            self._compact_edges()
+            wp.copy(go, self.loop_compact)
+            _run_loop(device, go, round_body, capture, "minimum-size rounds", watch,
+                      recorded=(self.recorded, (*settings, compact_round, "second loop"), alive))
         self.live, done, stranded = (int(v) for v in replay.read(status))
         self.small_below = 0
         if stranded and self.live > 1:
