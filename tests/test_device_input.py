@@ -579,7 +579,7 @@ def test_round_kernel_settings_give_the_same_results(monkeypatch, read_edge_coun
         assert_same_result(got, expected)
 
 
-def test_loop_bodies_allocate_nothing_as_cuda_records_them(monkeypatch):
+def test_loop_bodies_allocate_nothing_as_the_gpu_records_them(monkeypatch):
     """CUDA refuses a memory allocation inside a conditional node's body graph (a
     ``wp.capture_while`` or ``wp.capture_if`` body: "Conditional body graph contains an
     unsupported operation"), which the CPU's capture allows: a sort or scan (Warp's allocate their
