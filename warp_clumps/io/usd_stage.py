@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GUIDES_ROLE_KEY", "READ_MEMORY_PER_FILE_BYTE", "StageError", "bounded_memory", "read_stage"]
+__all__ = ["ELEMENT_SHAPE_KEY", "GUIDES_ROLE_KEY", "READ_MEMORY_PER_FILE_BYTE", "StageError", "bounded_memory",
+           "read_stage"]
 
 
 # customData key (a nested dictionary path) marking the guides prim write_usd makes: read_usd skips
