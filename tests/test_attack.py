@@ -566,6 +566,27 @@ def test_cli_warnings_name_the_flags(tmp_path):
     assert any("min_clump_size" in message for message in json.loads(report.read_text())["warnings"])
 
 
+def test_a_search_far_costlier_than_the_defaults_is_said_before_the_job(caplog):
+    """Every sample searched against every segment of many samples (search_window=0 grows as the
+    square of samples) is warned of before the job starts and kept once in the result's warnings;
+    the defaults and a window over many samples are not."""
+    from warp_clumps.extract import search_cost_warning
+
+    assert search_cost_warning(ClumpParams()) is None
+    assert search_cost_warning(ClumpParams(samples=64, search_window=0)) is None  # 36x
+    assert "a window bounds it (search_window=3 searches 7 segments)" in search_cost_warning(
+        ClumpParams(samples=128, search_window=0))
+    assert "fewer samples cut it" in search_cost_warning(ClumpParams(samples=1024))
+    groom = synthetic.head_hair(300, seed=1).groom
+    started = []
+    with caplog.at_level("WARNING"):
+        result = extract_clumps(groom, samples=128, search_window=0,
+                                progress=lambda stage, fraction: started.append(("search_window=0" in caplog.text)))
+    assert started and started[0], "warned before the job's first progress report"
+    assert sum("search_window=0 with samples=128" in m for m in result.stats["warnings"]) == 1
+    assert caplog.text.count("search_window=0 with samples=128") == 1
+
+
 def test_cli_in_process_leaves_the_callers_logging_as_it_was(tmp_path, capsys):
     """``main()`` called from a script names flags in its own warnings only: the caller's handler
     keeps no filter, and the library's later warnings name its parameters again; errors name flags."""

@@ -245,6 +245,32 @@ def _quality_warnings(curve_count: int, clump_count: int, stats: dict, params: C
     return warnings
 
 
+# a pair's search work (samples x segments searched) past this many times the defaults' is said
+# before the job: with search_window=0 it grows as the square of samples (256: 585x)
+SLOW_SEARCH_FACTOR = 50
+
+
+def search_cost_warning(params: ClumpParams) -> str | None:
+    """The warning, said before the job, when ``params`` make each curve pair's distance far more
+    work than the defaults (every sample searched against every segment of many samples), or None."""
+    def work(p: ClumpParams) -> tuple[int, int]:
+        segments = p.samples - 1 if p.search_window == 0 else min(p.samples - 1, 2 * p.search_window + 1)
+        return p.samples * segments, segments
+
+    (ours, segments), (base, _) = work(params), work(ClumpParams())
+    if ours <= SLOW_SEARCH_FACTOR * base:
+        return None
+    defaults = ClumpParams()
+    wider = segments > min(params.samples - 1, 2 * defaults.search_window + 1)
+    window = defaults.search_window
+    cut = (f"a window bounds it (search_window={window} searches {2 * window + 1} segments)" if wider
+           else f"fewer samples cut it (samples={defaults.samples} at the defaults)")
+    return (f"search_window={params.search_window} with samples={params.samples} compares each sample with "
+            f"{segments} segments of the other curve: about {ours / base:.0f}x a curve pair's work at the defaults "
+            f"(samples={defaults.samples}, search_window={defaults.search_window}), so a large groom takes far "
+            f"longer; {cut}")
+
+
 def _precision_warnings(dg: DeviceGroom, long_length: float) -> list[str]:
     """Say when the fixed-point step of the position sums is coarse against the curves: a groom
     whose extent is many times its curves' length (curves stray far from the rest) gets centroids,
@@ -365,6 +391,9 @@ def extract_clumps(
     if resident is not None and resident.device != dev:
         raise GroomError(f"the DeviceGroom lives on {resident.device}, but device {device!r} was asked for; "
                          f"upload the groom to that device with upload_groom")
+    slow = search_cost_warning(params)
+    if slow is not None:
+        _log.warning(slow)  # before the job, which it says will be long (the result's warnings hold it too)
     with wp.ScopedDevice(dev):
         dg = resident if resident is not None else upload_groom(groom, dev)
         # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
@@ -569,6 +598,9 @@ class _QueuedResults:
             stats["warnings"] += generated.left_out
         for message in stats["warnings"]:
             _log.warning(message)
+        slow = search_cost_warning(params)
+        if slow is not None:
+            stats["warnings"].append(slow)  # (logged before the job)
         colors = clump_colors(clump_count)
         if device_arrays:
             colors = wp.array(colors, dtype=wp.float32, device=dev)
