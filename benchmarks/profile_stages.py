@@ -78,12 +78,29 @@ ROUND_VARIANTS = (
 )
 
 
+def warm_calls(wc, wp, groom, device, repeats: int):
+    """A groom uploaded afresh under the current round settings, called three times (from the
+    host, recorded, replayed), then the best of ``repeats`` warm calls: (seconds, its clump ids)."""
+    from warp_clumps.device_groom import upload_groom
+
+    resident = upload_groom(groom, device)
+    for _ in range(3):
+        result = wc.extract_clumps(resident)
+    best = float("inf")
+    for _ in range(repeats):
+        wp.synchronize_device(device)
+        start = time.perf_counter()
+        wc.extract_clumps(resident)
+        wp.synchronize_device(device)
+        best = min(best, time.perf_counter() - start)
+    return best, result.clumpid, resident
+
+
 def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
     """Warm resident calls (best of ``repeats``) and the loops' kernels run from the host, for each
     of ``ROUND_VARIANTS`` (``warp_clumps.agglomerate`` settings), each on a groom uploaded afresh;
     every variant's clump ids must be the defaults'."""
     from warp_clumps import agglomerate
-    from warp_clumps.device_groom import upload_groom
 
     names = [name for _, changes in ROUND_VARIANTS for name in changes]
     kept = {name: getattr(agglomerate, name) for name in names}
@@ -94,17 +111,7 @@ def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
         for title, changes in ROUND_VARIANTS:
             for name, value in kept.items():
                 setattr(agglomerate, name, changes.get(name, value))
-            resident = upload_groom(groom, device)
-            for _ in range(3):
-                result = wc.extract_clumps(resident)
-            best = float("inf")
-            for _ in range(repeats):
-                wp.synchronize_device(device)
-                start = time.perf_counter()
-                wc.extract_clumps(resident)
-                wp.synchronize_device(device)
-                best = min(best, time.perf_counter() - start)
-            labels[title] = result.clumpid
+            best, labels[title], resident = warm_calls(wc, wp, groom, device, repeats)
             wc.extract_clumps(resident, capture=False)
             wp.synchronize_device(device)
             wp.timing_begin(cuda_filter=wp.TIMING_ALL)
@@ -112,7 +119,7 @@ def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
             results = wp.timing_end()
             kernels = sum(r.elapsed for r in results if r.name.startswith("forward kernel"))
             launches = sum(1 for r in results if r.name.startswith("forward kernel"))
-            same = bool((result.clumpid == labels["defaults"]).all())
+            same = bool((labels[title] == labels["defaults"]).all())
             print(f"{title}: warm call {best * 1000:.2f} ms; host-run call's kernels {kernels:.2f} ms in "
                   f"{launches} launches; clump ids as the defaults': {same}")
     finally:

@@ -1,6 +1,6 @@
-"""A/B of two round settings of ``warp_clumps.agglomerate`` on resident head-hair grooms: warm
-calls (best of ``--repeats``), the two settings taken in turn several times so that drift on the
-machine falls on both, and their clump ids compared.
+"""A/B of two of ``profile_stages.ROUND_VARIANTS`` (``warp_clumps.agglomerate`` round settings) on
+resident head-hair grooms: warm calls (best of ``--repeats``), the two taken in turn several times
+so that drift on the machine falls on both, and their clump ids compared.
 
 Usage: python benchmarks/round_ab.py --device cuda:0 --sizes 100000,1000000 [--turns 3]
 """
@@ -8,13 +8,10 @@ Usage: python benchmarks/round_ab.py --device cuda:0 --sizes 100000,1000000 [--t
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 from common import commit, device_name, quiet_warp, stamp
-
-# (name, settings) of the two arms: the defaults, and the hooks and folds in two launches
-ARMS = (("defaults", {}), ("hooks and folds in two launches", {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False}))
+from profile_stages import ROUND_VARIANTS, warm_calls
 
 
 def main() -> int:
@@ -23,36 +20,34 @@ def main() -> int:
     parser.add_argument("--sizes", default="100000,1000000")
     parser.add_argument("--turns", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--arms", default="defaults,hook and fold in two launches",
+                        help="two ROUND_VARIANTS names, comma-separated")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
     from warp_clumps import agglomerate
 
-    kept = {name: getattr(agglomerate, name) for _, arm in ARMS for name in arm}
+    variants = dict(ROUND_VARIANTS)
+    arms = [(name, variants[name]) for name in args.arms.split(",")]
+    kept = {name: getattr(agglomerate, name) for _, arm in arms for name in arm}
     print(f"# round A/B, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
-    for curves in (int(s) for s in args.sizes.split(",")):
-        groom = wc.synthetic.head_hair(curves, seed=0, points_per_curve=(32, 32)).groom
-        best = {name: float("inf") for name, _ in ARMS}
-        ids = {}
-        for _ in range(args.turns):
-            for name, arm in ARMS:
-                for setting, value in kept.items():
-                    setattr(agglomerate, setting, arm.get(setting, value))
-                resident = wc.upload_groom(groom, args.device)
-                for _ in range(3):  # from the host, recorded, replayed
-                    result = wc.extract_clumps(resident)
-                for _ in range(args.repeats):
-                    wp.synchronize_device(args.device)
-                    start = time.perf_counter()
-                    wc.extract_clumps(resident)
-                    wp.synchronize_device(args.device)
-                    best[name] = min(best[name], time.perf_counter() - start)
-                ids[name] = result.clumpid
+    try:
+        for curves in (int(s) for s in args.sizes.split(",")):
+            groom = wc.synthetic.head_hair(curves, seed=0, points_per_curve=(32, 32)).groom
+            best = {name: float("inf") for name, _ in arms}
+            ids = {}
+            for _ in range(args.turns):
+                for name, arm in arms:
+                    for setting, value in kept.items():
+                        setattr(agglomerate, setting, arm.get(setting, value))
+                    seconds, ids[name], _ = warm_calls(wc, wp, groom, args.device, args.repeats)
+                    best[name] = min(best[name], seconds)
+            same = all(np.array_equal(ids[name], ids[arms[0][0]]) for name, _ in arms)
+            print(f"{curves} curves: " + ", ".join(f"{name} {best[name] * 1000:.2f} ms" for name, _ in arms)
+                  + f" (best of {args.turns} x {args.repeats}); clump ids equal: {same}")
+    finally:
         for setting, value in kept.items():
             setattr(agglomerate, setting, value)
-        same = all(np.array_equal(ids[name], ids[ARMS[0][0]]) for name, _ in ARMS)
-        print(f"{curves} curves: " + ", ".join(f"{name} {best[name] * 1000:.2f} ms" for name, _ in ARMS)
-              + f" (best of {args.turns} x {args.repeats}); clump ids equal: {same}")
     return 0
 
 

@@ -257,10 +257,10 @@ def search_cost_warning(params: ClumpParams) -> str | None:
         segments = p.samples - 1 if p.search_window == 0 else min(p.samples - 1, 2 * p.search_window + 1)
         return p.samples * segments, segments
 
-    (ours, segments), (base, _) = work(params), work(ClumpParams())
+    defaults = ClumpParams()
+    (ours, segments), (base, _) = work(params), work(defaults)
     if ours <= SLOW_SEARCH_FACTOR * base:
         return None
-    defaults = ClumpParams()
     wider = segments > min(params.samples - 1, 2 * defaults.search_window + 1)
     window = defaults.search_window
     cut = (f"a window bounds it (search_window={window} searches {2 * window + 1} segments)" if wider
