@@ -301,8 +301,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         graph.exact_spreads()
         rounds, level = graph.merge_rounds(threshold, spread_bound, capture=capture, progress=progress)
     else:
-        graph.ward = True
-        graph.scale_floor = length_floor
+        graph.use_budget_costs(length_floor)
         graph.all_changed = True
         graph._cost_edges()
         rounds, level = graph.merge_to(target, progress, capture=capture)
@@ -315,8 +314,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
             _log.debug("splits: %d clumps after %d rounds", clump_count, split_rounds)
             graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                                core=graph.core)
-            graph.ward = True
-            graph.scale_floor = length_floor
+            graph.use_budget_costs(length_floor)
     if target is not None and swap_share > 0.0 and graph.live == target:
         # one exchange: cut the clumps whose cut brings their members nearest their centres (a
         # share of the count), then merge back down to the target by the same Ward rounds, so
@@ -329,8 +327,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
         if clump_count > target:
             cut = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start, window,
                              core=graph.core)
-            cut.ward = True
-            cut.scale_floor = length_floor
+            cut.use_budget_costs(length_floor)
             cut.all_changed = True
             cut._cost_edges()
             swap_rounds, _ = cut.merge_to(target, capture=capture)
@@ -341,8 +338,7 @@ def agglomerate(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_in
                 label, clump_count = dense_labels(cut.final_label(), cut.live)
                 graph = ClumpGraph(dg, label, clump_count, neighbour_index, sliced, curve_length, sample_start,
                                    window, core=graph.core)
-                graph.ward = True
-                graph.scale_floor = length_floor
+                graph.use_budget_costs(length_floor)
     if refine_passes:
         # every member takes part in the reassignment, those attached to reach the minimum size too:
         # they count in their clump's centroid and move to a nearer clump like any other
@@ -740,6 +736,12 @@ class ClumpGraph:
         self.changed.fill_(1)
 
     # -- graph upkeep ---------------------------------------------------------------------------
+
+    def use_budget_costs(self, length_floor: float) -> None:
+        """A budget's costs from here on: Ward-weighted, relative to the shorter clump's longest
+        member but to no less than ``length_floor`` (see the kernels' ``pair_scale``)."""
+        self.ward = True
+        self.scale_floor = float(length_floor)
 
     def _finish_centroids(self) -> None:
         wp.launch(ak.finish_clump_centroids, dim=self.count,
