@@ -1831,6 +1831,106 @@ def sum_listed_slice_costs(
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
 
 
+# lanes of a block of :func:`cost_listed_edges_by_warp` (one warp on CUDA; the CPU's blocks are
+# one thread)
+EDGE_LANES = wp.constant(32)
+
+
+@wp.func
+def listed_term(
+    k: int,
+    span: int,
+    first: int,
+    a: int,
+    b: int,
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    window: int,
+) -> float:
+    """Term ``k`` of :func:`centroid_distance` between clumps ``a`` and ``b`` in its order: slice
+    ``first + k % span`` of direction ``k / span`` (``a`` to ``b`` first)."""
+    p_clump = a
+    q_clump = b
+    if k >= span:
+        p_clump = b
+        q_clump = a
+    j = first + k % span
+    return distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+
+
+@wp.kernel
+def cost_listed_edges_by_warp(
+    counts: wp.array(dtype=wp.int32),
+    blocks: int,
+    recost_list: wp.array(dtype=wp.int32),
+    edge_u: wp.array(dtype=wp.int32),
+    edge_v: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    sample_start: float,
+    window: int,
+    size: wp.array(dtype=wp.int32),
+    ward: int,
+    scale_floor: float,
+    small_below: int,
+    mode: int,
+    min_size: int,
+    spread: wp.array(dtype=wp.float32),
+    spread_bound: float,
+    # outputs
+    cost: wp.array(dtype=wp.float32),
+    lowest: wp.array(dtype=wp.int64),
+    best: wp.array(dtype=wp.int64),
+):
+    """The costs of the edges :func:`drop_duplicates_and_list` listed (``counts[3]``), a block an
+    edge (``blocks`` blocks walk the list): each lane makes a term of :func:`centroid_distance`
+    (direction, slice), so the lanes read neighbouring slices of two centroid rows together, and
+    the terms are added in :func:`centroid_distance`'s order (the same float32 sum, the same cost
+    to the bit; a tree sum would differ from the CPU's one-lane blocks). Then, as
+    :func:`sum_listed_slice_costs`, the cheapest key and the next round's proposals."""
+    block, lane = wp.tid()
+    width = wp.block_dim()
+    listed = counts[3]
+    # two buffers taken in turn: a lane may write the next terms while another still reads these
+    # (the assignment's barrier comes after its writes), never the ones before
+    terms_even = wp.tile_zeros(shape=EDGE_LANES, dtype=float, storage="shared")
+    terms_odd = wp.tile_zeros(shape=EDGE_LANES, dtype=float, storage="shared")
+    chunk = int(0)
+    for i in range(block, listed, blocks):
+        e = recost_list[i]
+        a = edge_u[e]
+        b = edge_v[e]
+        n = wp.min(reach[a], reach[b])
+        first = first_compared_slice(n, sample_start)
+        span = n - first
+        terms = 2 * span
+        total = float(0.0)
+        for start in range(0, terms, width):
+            k = start + lane
+            term = float(0.0)
+            if k < terms:
+                term = listed_term(k, span, first, a, b, centroid, reach, window)
+            added = wp.min(width, terms - start)
+            if chunk % 2 == 0:
+                wp.tile_assign(terms_even, wp.tile(term), offset=(0,))
+                for m in range(added):
+                    total += wp.tile_extract(terms_even, m)
+            else:
+                wp.tile_assign(terms_odd, wp.tile(term), offset=(0,))
+                for m in range(added):
+                    total += wp.tile_extract(terms_odd, m)
+            chunk += 1
+        if lane == 0:
+            scale = pair_scale(longest, a, b, ward, scale_floor)
+            d = ward_weighted(total / (2.0 * float(span) * scale), a, b, size, ward)
+            cost[e] = d
+            if small_below == 0:
+                keep_lowest_key(d, e, lowest)
+            if mode >= 0:
+                propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best)
+
+
 @wp.func
 def release_pair_slots_at(
     e: int,

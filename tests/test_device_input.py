@@ -539,14 +539,17 @@ def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
 ROUND_VARIANTS = (
     {},
     {"SLICED_RECOSTS": False},
-    # the term launch's threads walking the listed edges a few rows apart; and rows too few for a
-    # round's list, the rest costed a thread an edge
-    {"SLICE_THREAD_ROWS": 5},
-    {"SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
+    # the listed edges' terms a thread each in rows, added in a second launch (not a block an edge);
+    # its threads walking the listed edges a few rows apart; and rows too few for a round's list,
+    # the rest costed a thread an edge
+    {"WARP_RECOSTS": False},
+    {"WARP_RECOSTS": False, "SLICE_THREAD_ROWS": 5},
+    {"WARP_RECOSTS": False, "SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
     # the live edges moved to the front of the list in a recorded minimum-size loop, after its
-    # second round or its first
-    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 2},
-    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": 1},
+    # second round, its first, or its first and third
+    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (2,)},
+    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1,)},
+    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1, 3)},
     {"PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},

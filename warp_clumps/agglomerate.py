@@ -82,6 +82,13 @@ SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
 # the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
 PROPOSE_IN_RECOST = True
+# ... and all of a round's listed edges costed a block an edge (a warp on CUDA), a term (direction,
+# slice) a lane, the terms added in order (cost_listed_edges_by_warp: one launch, every listed edge,
+# no rows of terms in memory); False: a term a thread in rows of SLICE_RECOST_ROWS edges, added in a
+# second launch, the rest a thread an edge
+WARP_RECOSTS = True
+# blocks of the warp-an-edge recosts a multiprocessor (at 32 threads a block, an H100 holds 32)
+WARP_RECOST_BLOCKS_PER_SM = 32
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
 # rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
 # minimum-size round at 1M curves, which lists 6.4 a curve) the rounds' recosts took 13.2 ms on an
@@ -110,20 +117,22 @@ CUDA_ROUNDS_ON_CPU = False
 # threads with nothing to do) take at most 16 blocks a multiprocessor, which walk the threads in
 # Warp's grid stride; the thread ids, so the results, are the same
 CAP_LAUNCH_BLOCKS = True
-# a recorded minimum-size loop whose edge count stays on the device (CUDA) pauses after this many
-# rounds (0: never), moves its live edges to the front of the list, in their order, and goes on in
-# a second loop: the later rounds' launches then walk the live edges, not every slot (100k head
-# hair: 195k of 922k edges live after round 4, 20k after round 13), for graphs of at least
-# COMPACT_MIN_EDGES key slots. Between the loops, not inside one: the scan allocates its scratch
-# on CUDA, which a conditional node's body graph may not hold (the CUDA capture failed)
-COMPACT_AFTER_ROUNDS = 4
+# a recorded minimum-size loop whose edge count stays on the device (CUDA) pauses after each of
+# these rounds (in rising order; empty: never), moves its live edges to the front of the list, in
+# their order, and goes on in the next loop: the later rounds' launches then walk the live edges,
+# not every slot (100k head hair: 195k of 922k edges live after round 4, 20k after round 13), for
+# graphs of at least COMPACT_MIN_EDGES key slots. Between the loops, not inside one: the scan
+# allocates its scratch on CUDA, which a conditional node's body graph may not hold (the CUDA
+# capture failed)
+COMPACT_AFTER_ROUNDS = (4,)
 COMPACT_MIN_EDGES = 1 << 20
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
-            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES)
+            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, WARP_RECOSTS,
+            WARP_RECOST_BLOCKS_PER_SM)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -651,12 +660,13 @@ class ClumpGraph:
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
-        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS else 0
+        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS and not WARP_RECOSTS else 0
         self.slice_dist = wp.zeros((max(rows, 1), 2, s), dtype=wp.float32, device=device)
         self.fresh = True
         # a round's launches cover capacities (every key slot, clump and slice of the graph), most
         # threads with nothing to do: on CUDA about two waves of blocks walk them (Warp's grid stride)
         self.max_blocks = wp.get_device(device).sm_count * 16 if cuda and CAP_LAUNCH_BLOCKS else 0
+        self.warp_recost_blocks = wp.get_device(device).sm_count * WARP_RECOST_BLOCKS_PER_SM if cuda else 0
 
     @property
     def dg(self) -> DeviceGroom:
@@ -999,7 +1009,8 @@ class ClumpGraph:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                               table.owner, table.edge_slot], max_blocks=self.max_blocks, device=device)
-        sliced = recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1
+        by_warp = recost and SLICED_RECOSTS and self.cuda_rounds and WARP_RECOSTS
+        sliced = by_warp or (recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1)
         # (cost_listed_edges makes no proposals: with them the inline launch serves)
         least = LIST_RECOSTS_MIN_THREADS if self.cuda_rounds else 0
         listed = recost and not sliced and LIST_RECOSTS and dim >= least and propose is None
@@ -1013,7 +1024,17 @@ class ClumpGraph:
                               self.spread, float(spread_bound)],
                       outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
                       device=device)
-        if recost and sliced:
+        if by_warp:
+            # a block an edge, a lane a term of its cost (the CPU's blocks are one thread: a block
+            # each of the graph's edge threads)
+            blocks = self.warp_recost_blocks or max(self.edge_threads, 1)
+            wp.launch_tiled(ak.cost_listed_edges_by_warp, dim=[blocks],
+                            inputs=[self.counts, blocks, self.recost_list, self.edge_u, self.edge_v, self.centroid,
+                                    self.reach, self.longest, self.sample_start, self.window, self.size,
+                                    int(self.ward), self.scale_floor, self.small_below, mode, int(min_size),
+                                    self.spread, float(spread_bound)],
+                            outputs=[self.cost, self.lowest, self.best], block_dim=int(ak.EDGE_LANES), device=device)
+        elif recost and sliced:
             # one thread per term of an edge's cost, then the terms added in order per edge
             rows, directions, slices = self.slice_dist.shape
             wp.launch(ak.listed_slice_distances, dim=(min(rows, SLICE_THREAD_ROWS), directions, slices),
@@ -1149,8 +1170,9 @@ class ClumpGraph:
 
         # (only where the host does not hold the edge count, which the compaction changes, and in a
         # recorded loop: from the host the pause would cost a loop and a launch for nothing)
-        compact_round = (COMPACT_AFTER_ROUNDS if self.cuda_rounds and self._edge_count is None
-                         and (capture or replay.recording()) and self.edge_bound >= COMPACT_MIN_EDGES else 0)
+        pauses = (tuple(COMPACT_AFTER_ROUNDS) if self.cuda_rounds and self._edge_count is None
+                  and (capture or replay.recording()) and self.edge_bound >= COMPACT_MIN_EDGES else ())
+        compact_round = 0  # the round the loop being recorded pauses after (0: none)
 
         def round_body():
             # each round starts where the last one's end launch left it (or the start before the loop)
@@ -1189,15 +1211,15 @@ class ClumpGraph:
         watch = None if progress is None else (status, show)
         alive = (self.core, self.pair_table)
         self.loop_compact.zero_()
-        _run_loop(device, go, round_body, capture, "minimum-size rounds", watch,
-                  recorded=(self.recorded, (*settings, compact_round, "first loop"), alive))
-        if compact_round:
-            # the loop paused after round compact_round (loop_compact 1) or ended before it (0,
-            # and the second loop does not start); the round's end launch has readied the next
-            self._compact_edges()
-            wp.copy(go, self.loop_compact)
+        for loop, compact_round in enumerate((*pauses, 0)):
+            if loop:
+                # the last loop paused after its round (loop_compact 1) or ended before it (0, and
+                # this loop does not start); the round's end launch has readied the next
+                self._compact_edges()
+                wp.copy(go, self.loop_compact)
+                self.loop_compact.zero_()
             _run_loop(device, go, round_body, capture, "minimum-size rounds", watch,
-                      recorded=(self.recorded, (*settings, compact_round, "second loop"), alive))
+                      recorded=(self.recorded, (*settings, pauses, loop), alive))
         self.live, done, stranded = (int(v) for v in replay.read(status))
         self.small_below = 0
         if stranded and self.live > 1:
