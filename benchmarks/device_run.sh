@@ -3,7 +3,7 @@
 # resident calls, the speed benchmark on cuda:0, parity decisions, a profile of one warm call and
 # the quality figures, most important first. Results go under $OUT. WARP_CLUMPS_DATA points at a
 # copy of shared/data carried along; WARP_CLUMPS_COMMIT names the commit. STEPS picks the steps
-# (default all: "capture input tests speed parity profile"; one call may run at most 10 minutes);
+# (default: "capture input tests speed parity profile"; also "rounds" and "upload"; one call may run at most 10 minutes);
 # INPUT_TIMEOUT, TESTS_TIMEOUT, PARITY_TIMEOUT and PROFILE_TIMEOUT bound those steps (seconds).
 set -uo pipefail
 STEPS=" ${STEPS:-capture input tests speed parity profile} "
@@ -14,6 +14,10 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu
 # the captured minimum-size and merge rounds against the same rounds run from the host (not yet
 # run on CUDA at cc1ea2c): warm-call time, launches and counted reads at three sizes
 step capture && timeout 150 python3 capture_reads.py --device cuda:0 --sizes "${CAPTURE_SIZES:-10000,100000,1000000}" --repeats 3 > "$OUT/capture_cuda.txt" 2>&1
+# A/B of round settings (profile_stages.ROUND_VARIANTS named in ROUND_ARMS, comma-separated) on
+# resident grooms, and of the host upload's staging settings
+step rounds && timeout "${ROUNDS_TIMEOUT:-240}" python3 round_ab.py --device cuda:0 --sizes "${ROUND_SIZES:-10000,100000,1000000}" --turns 2 --arms "${ROUND_ARMS:-defaults,hook and fold in two launches}" > "$OUT/round_ab.txt" 2>&1
+step upload && timeout 120 python3 upload_ab.py --device cuda:0 > "$OUT/upload_ab.txt" 2>&1
 # issue 15 first: warm calls on a resident groom, calls from host memory (pinned staging against
 # pageable), a groom as PyTorch tensors through DLPack, host reads and launches of a warm call; then
 # the device-input tests on CUDA (staged copies, DLPack, __cuda_array_interface__), in the same file
@@ -29,6 +33,6 @@ step profile && for curves in ${PROFILE_SIZES:-1000000 100000}; do
   timeout "${PROFILE_TIMEOUT:-90}" python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 ${PROFILE_ARGS:-} > "$OUT/profile_$curves.txt" 2>&1
 done
 [ -n "${QUALITY:-}" ] && timeout 120 python3 quality.py --device cuda:0 --json "$OUT/quality_cuda.json" > "$OUT/quality_cuda.txt" 2>&1
-cd "$OUT" && cat gpu.txt && tail -n 30 capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
+cd "$OUT" && cat gpu.txt && tail -n 30 round_ab.txt upload_ab.txt capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
 grep -h -A22 "device activity\|^## upload\|warm call\|^graphs in" profile_*.txt 2>/dev/null | cut -c1-150
 true
