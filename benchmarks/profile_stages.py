@@ -75,7 +75,6 @@ ROUND_VARIANTS = (
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),
     ("live edges to the front after rounds 2 and 4", {"COMPACT_AFTER_ROUNDS": (2, 4)}),
     ("live edges to the front after rounds 1 and 2 and 4", {"COMPACT_AFTER_ROUNDS": (1, 2, 4)}),
-    ("terms a thread in rows and added in a second launch", {"WARP_RECOSTS": False}),
     ("recosts inline", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False}),
     ("rounds as at e9f7dae", {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False,
                               "CAP_LAUNCH_BLOCKS": False, "LIST_RECOSTS_MIN_THREADS": 0}),

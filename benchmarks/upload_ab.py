@@ -16,10 +16,10 @@ from common import commit, device_name, quiet_warp, stamp
 # (name, fill threads, chunk bytes)
 SETTINGS = (
     ("defaults", None, None),
+    ("16 MiB chunks", None, 16 << 20),
+    ("32 MiB chunks", None, 32 << 20),
+    ("128 MiB chunks", None, 128 << 20),
     ("16 fill threads", 16, None),
-    ("16 fill threads, 32 MiB chunks", 16, 32 << 20),
-    ("8 fill threads, 64 MiB chunks", 8, 64 << 20),
-    ("16 fill threads, 64 MiB chunks", 16, 64 << 20),
     ("4 fill threads", 4, None),
 )
 

@@ -41,6 +41,42 @@ def insert_nearest(
     return count
 
 
+# a thread's own list of nearest roots, for K up to NEAR_SLOTS: held in thread-local memory (cached
+# where the thread keeps it), not in its row of the output, where every comparison and shift of an
+# insertion was a round trip to the device's L2 (the output is written once, at the end)
+NEAR_SLOTS = 32
+near_dist2_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.float32)
+near_index_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.int32)
+
+
+@wp.func
+def insert_nearest_held(
+    dist2: near_dist2_list,
+    index: near_index_list,
+    k: int,
+    held: int,
+    d2: float,
+    j: int,
+):
+    """:func:`insert_nearest` on a thread's own list of width ``k`` (at most ``NEAR_SLOTS``):
+    returns the list and how many it holds now."""
+    pos = held
+    count = held
+    if held < k:
+        count = held + 1
+    else:
+        if not precedes(d2, j, dist2[k - 1], index[k - 1]):
+            return dist2, index, count
+        pos = k - 1
+    while pos > 0 and precedes(d2, j, dist2[pos - 1], index[pos - 1]):
+        dist2[pos] = dist2[pos - 1]
+        index[pos] = index[pos - 1]
+        pos -= 1
+    dist2[pos] = d2
+    index[pos] = j
+    return dist2, index, count
+
+
 # ``found`` of a curve whose query met more candidates than its budget: it is asked again smaller
 DENSE = wp.constant(-1)
 # squared distance of an empty neighbour slot
@@ -196,6 +232,93 @@ def nearest_grouped_roots(
     found[c] = n
 
 
+@wp.func
+def follow_own_place_held(
+    members: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
+    dist2: near_dist2_list,
+    index: near_index_list,
+    k: int,
+    c: int,
+    first: int,
+    size: int,
+    start: int,
+    stop: int,
+    n: int,
+):
+    """:func:`follow_own_place` on a thread's own list."""
+    for step in range(start, stop):
+        j = members[first + (place_of_row[c] - first + step) % size]
+        dist2, index, n = insert_nearest_held(dist2, index, k, n, 0.0, j)
+    return dist2, index, n
+
+
+@wp.kernel
+def nearest_grouped_roots_held(
+    grid: wp.uint64,
+    group_position: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=wp.int32),
+    members: wp.array(dtype=wp.int32),
+    group_of_row: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
+    roots: wp.array(dtype=wp.vec3),
+    query_curves: wp.array(dtype=wp.int32),
+    radius: float,
+    budget: int,
+    per_group: int,
+    covers_all: int,
+    # outputs
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    neighbour_dist2: wp.array2d(dtype=wp.float32),
+    found: wp.array(dtype=wp.int32),
+):
+    """:func:`nearest_grouped_roots` for K up to ``NEAR_SLOTS``, the list held by the thread and
+    written to the curve's row at the end (the same rows; a ``DENSE`` curve's row is left as it
+    was, to be answered again)."""
+    t = wp.tid()
+    c = query_curves[t]
+    k = neighbour_index.shape[1]
+    dist2 = near_dist2_list()
+    index = near_index_list()
+    p = roots[c]
+    own = group_of_row[c]
+    first = group_start[own]
+    size = group_start[own + 1] - first
+    dist2, index, n = follow_own_place_held(members, place_of_row, dist2, index, k, c, first, size, 1,
+                                            wp.min(size, per_group + 1), 0)
+    r2 = radius * radius
+    met = int(0)
+    query = wp.hash_grid_query(grid, p, radius)
+    g = int(0)
+    while wp.hash_grid_query_next(query, g):
+        if g == own:
+            continue
+        met += 1
+        if met > budget:
+            found[c] = DENSE
+            return
+        d2 = wp.length_sq(group_position[g] - p)
+        if d2 > r2:
+            continue
+        for m in range(group_start[g], wp.min(group_start[g + 1], group_start[g] + per_group)):
+            j = members[m]
+            if n == k:
+                if not precedes(d2, j, dist2[k - 1], index[k - 1]):
+                    break  # the group's later members have larger indices: none enters
+            dist2, index, n = insert_nearest_held(dist2, index, k, n, d2, j)
+    if covers_all != 0:
+        dist2, index, n = follow_own_place_held(members, place_of_row, dist2, index, k, c, first, size,
+                                                per_group + 1, wp.min(size, per_group + 1 + k - n), n)
+    for m in range(k):
+        if m < n:
+            neighbour_index[c, m] = index[m]
+            neighbour_dist2[c, m] = dist2[m]
+        else:
+            neighbour_index[c, m] = -1
+            neighbour_dist2[c, m] = FAR
+    found[c] = n
+
+
 @wp.kernel
 def route_queries(
     query_curves: wp.array(dtype=wp.int32),
@@ -246,14 +369,27 @@ def subset_kth_distance(
     kth_dist2: wp.array(dtype=wp.float32),
 ):
     """Squared distance from each root of a subset to its k-th nearest other subset root, k
-    being the width of the ``[subset, k]`` scratch arrays (brute force)."""
+    being the width of the ``[subset, k]`` scratch arrays (brute force; for k up to ``NEAR_SLOTS``
+    the list is the thread's own and the scratch arrays are not used)."""
     t = wp.tid()
     p = roots[rows[t]]
+    k = nearest_dist2.shape[1]
     n = int(0)
+    if k <= NEAR_SLOTS:
+        # the list held by the thread (see insert_nearest_held), its k-th entry read at the end
+        dist2 = near_dist2_list()
+        index = near_index_list()
+        for other in range(rows.shape[0]):
+            if other != t:
+                dist2, index, n = insert_nearest_held(dist2, index, k, n, wp.length_sq(roots[rows[other]] - p), other)
+        kth_dist2[t] = FAR
+        if n == k:
+            kth_dist2[t] = dist2[k - 1]
+        return
     for other in range(rows.shape[0]):
         if other != t:
             n = insert_nearest(nearest_index, nearest_dist2, t, n, wp.length_sq(roots[rows[other]] - p), other)
-    kth_dist2[t] = nearest_dist2[t, nearest_dist2.shape[1] - 1]
+    kth_dist2[t] = nearest_dist2[t, k - 1]
 
 
 @wp.kernel

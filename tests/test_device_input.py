@@ -418,7 +418,7 @@ def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, 
         again = wc.extract_clumps(resident)
     assert_same_result(again, host_results["select"])
     assert not any(site.startswith("neighbours.py") for site in work.read_sites)
-    assert "nearest_grouped_roots" not in work.kernels and first.kernels["nearest_grouped_roots"] > 0
+    assert "nearest_grouped_roots_held" not in work.kernels and first.kernels["nearest_grouped_roots_held"] > 0
     # the clump slices still resample once; the two resamplings of the trajectories are kept
     assert work.kernels["resample_curves"] == first.kernels["resample_curves"] - 2
     assert work.reads < first.reads
@@ -539,12 +539,10 @@ def test_a_resident_groom_keeps_its_first_edges(monkeypatch, read_edge_counts):
 ROUND_VARIANTS = (
     {},
     {"SLICED_RECOSTS": False},
-    # the listed edges' terms a thread each in rows, added in a second launch (not a block an edge);
-    # its threads walking the listed edges a few rows apart; and rows too few for a round's list,
-    # the rest costed a thread an edge
-    {"WARP_RECOSTS": False},
-    {"WARP_RECOSTS": False, "SLICE_THREAD_ROWS": 5},
-    {"WARP_RECOSTS": False, "SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
+    # the term launch's threads walking the listed edges a few rows apart; and rows too few for a
+    # round's list, the rest costed a thread an edge
+    {"SLICE_THREAD_ROWS": 5},
+    {"SLICE_RECOST_ROWS": 300, "SLICE_THREAD_ROWS": 7},
     # the live edges moved to the front of the list in a recorded minimum-size loop, after its
     # second round, its first, or its first and third
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (2,)},

@@ -82,13 +82,6 @@ SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
 # the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
 PROPOSE_IN_RECOST = True
-# ... and all of a round's listed edges costed a block an edge (a warp on CUDA), a term (direction,
-# slice) a lane, the terms added in order (cost_listed_edges_by_warp: one launch, every listed edge,
-# no rows of terms in memory); False: a term a thread in rows of SLICE_RECOST_ROWS edges, added in a
-# second launch, the rest a thread an edge
-WARP_RECOSTS = True
-# blocks of the warp-an-edge recosts a multiprocessor (at 32 threads a block, an H100 holds 32)
-WARP_RECOST_BLOCKS_PER_SM = 32
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
 # rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
 # minimum-size round at 1M curves, which lists 6.4 a curve) the rounds' recosts took 13.2 ms on an
@@ -131,8 +124,7 @@ COMPACT_MIN_EDGES = 1 << 20
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
-            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, WARP_RECOSTS,
-            WARP_RECOST_BLOCKS_PER_SM)
+            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -660,13 +652,12 @@ class ClumpGraph:
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
-        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS and not WARP_RECOSTS else 0
+        rows = min(self.capacity, SLICE_RECOST_ROWS) if self.cuda_rounds and SLICED_RECOSTS else 0
         self.slice_dist = wp.zeros((max(rows, 1), 2, s), dtype=wp.float32, device=device)
         self.fresh = True
         # a round's launches cover capacities (every key slot, clump and slice of the graph), most
         # threads with nothing to do: on CUDA about two waves of blocks walk them (Warp's grid stride)
         self.max_blocks = wp.get_device(device).sm_count * 16 if cuda and CAP_LAUNCH_BLOCKS else 0
-        self.warp_recost_blocks = wp.get_device(device).sm_count * WARP_RECOST_BLOCKS_PER_SM if cuda else 0
 
     @property
     def dg(self) -> DeviceGroom:
@@ -1009,8 +1000,7 @@ class ClumpGraph:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                               table.owner, table.edge_slot], max_blocks=self.max_blocks, device=device)
-        by_warp = recost and SLICED_RECOSTS and self.cuda_rounds and WARP_RECOSTS
-        sliced = by_warp or (recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1)
+        sliced = recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1
         # (cost_listed_edges makes no proposals: with them the inline launch serves)
         least = LIST_RECOSTS_MIN_THREADS if self.cuda_rounds else 0
         listed = recost and not sliced and LIST_RECOSTS and dim >= least and propose is None
@@ -1024,17 +1014,7 @@ class ClumpGraph:
                               self.spread, float(spread_bound)],
                       outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
                       device=device)
-        if by_warp:
-            # a block an edge, a lane a term of its cost (the CPU's blocks are one thread: a block
-            # each of the graph's edge threads)
-            blocks = self.warp_recost_blocks or max(self.edge_threads, 1)
-            wp.launch_tiled(ak.cost_listed_edges_by_warp, dim=[blocks],
-                            inputs=[self.counts, blocks, self.recost_list, self.edge_u, self.edge_v, self.centroid,
-                                    self.reach, self.longest, self.sample_start, self.window, self.size,
-                                    int(self.ward), self.scale_floor, self.small_below, mode, int(min_size),
-                                    self.spread, float(spread_bound)],
-                            outputs=[self.cost, self.lowest, self.best], block_dim=int(ak.EDGE_LANES), device=device)
-        elif recost and sliced:
+        if recost and sliced:
             # one thread per term of an edge's cost, then the terms added in order per edge
             rows, directions, slices = self.slice_dist.shape
             wp.launch(ak.listed_slice_distances, dim=(min(rows, SLICE_THREAD_ROWS), directions, slices),

@@ -26,9 +26,11 @@ __all__ = ["DeviceGroom", "upload_groom"]
 _PARTIAL_BOXES = 32768
 # threads of the checks of a groom handed over in device memory (each walks a grid stride)
 _CHECK_THREADS = 16384
-# staging of a host upload: two buffers of this size, filled in turn while the other one's copy
-# to the device runs; host threads that fill one (numpy's copy releases the GIL)
-_STAGING_BYTES = 16 << 20
+# staging of a host upload: two buffers of this size (or of the groom's points, if fewer), filled
+# in turn while the other one's copy to the device runs; host threads that fill one (numpy's copy
+# releases the GIL). On an H100 host, 1M curves x 32 points: 31.8 ms with 16 MiB buffers, 26.3
+# with 32 MiB (16 threads), 22.0 with 64 MiB (8 threads; 21.9 with 16), benchmarks/upload_ab.py
+_STAGING_BYTES = 64 << 20
 _STAGING_THREADS = max(1, min(8, os.cpu_count() or 1))
 
 

@@ -36,6 +36,9 @@ _DENSE_JUMP = 5
 _SMALLEST_RADIUS = 2.0**-60
 # no budget at all
 _UNBOUNDED = 2**31 - 1
+# a query keeps its list of nearest roots as its own (thread-local) for K up to NEAR_SLOTS, and
+# writes its row once (False: the list is kept in the row; the same answers)
+HELD_LISTS = True
 
 
 class RootGroups:
@@ -186,6 +189,9 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     # Each round asks every pending list once, the lists of one level in one launch.
     pending: dict[tuple[int, bool], list[wp.array]] = {(0, False): [iota(count, device)]}
     built = None
+    # (the lists held by the threads where they fit; every answer is the same either way)
+    search_kernel = (neighbour_kernels.nearest_grouped_roots_held if k <= neighbour_kernels.NEAR_SLOTS
+                     and HELD_LISTS else neighbour_kernels.nearest_grouped_roots)
     while pending:
         arriving: dict[tuple[int, bool], list[wp.array]] = {}
         for (level, unbounded), parts in sorted(pending.items()):
@@ -194,7 +200,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             if built != radius:
                 grid.build(groups.position, radius)
                 built = radius
-            wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
+            wp.launch(search_kernel, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
                               groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget,
                               per_group, int(radius >= full_radius)],
