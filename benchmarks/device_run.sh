@@ -16,11 +16,12 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/gpu
 step capture && timeout 150 python3 capture_reads.py --device cuda:0 --sizes "${CAPTURE_SIZES:-10000,100000,1000000}" --repeats 3 > "$OUT/capture_cuda.txt" 2>&1
 # A/B of round settings (profile_stages.ROUND_VARIANTS named in ROUND_ARMS, comma-separated) on
 # resident grooms, and of the host upload's staging settings
-step rounds && timeout "${ROUNDS_TIMEOUT:-240}" python3 round_ab.py --device cuda:0 --sizes "${ROUND_SIZES:-10000,100000,1000000}" --turns 2 --arms "${ROUND_ARMS:-defaults,hook and fold in two launches}" > "$OUT/round_ab.txt" 2>&1
+step rounds && timeout "${ROUNDS_TIMEOUT:-240}" python3 round_ab.py --device cuda:0 --sizes "${ROUND_SIZES:-10000,100000,1000000}" --turns 2 --arms "${ROUND_ARMS:-defaults,hooks and folds and proposals in the recosts}" > "$OUT/round_ab.txt" 2>&1
 step upload && timeout 120 python3 upload_ab.py --device cuda:0 > "$OUT/upload_ab.txt" 2>&1
-# the root-neighbour search launch by launch, the lists held by the threads and kept in the rows
-step neighbours && for lists in "" --rows; do
-  timeout 90 python3 neighbours_profile.py --device cuda:0 --curves "${NEIGHBOUR_CURVES:-1000000}" $lists >> "$OUT/neighbours.txt" 2>&1
+# the root-neighbour search launch by launch: the defaults, dense queries falling 5 levels, a grid
+# of up to 256 cells an axis
+step neighbours && for setting in "" "--dense-jump 5" "--grid-dim 256"; do
+  timeout 90 python3 neighbours_profile.py --device cuda:0 --curves "${NEIGHBOUR_CURVES:-1000000}" $setting >> "$OUT/neighbours.txt" 2>&1
 done
 # issue 15 first: warm calls on a resident groom, calls from host memory (pinned staging against
 # pageable), a groom as PyTorch tensors through DLPack, host reads and launches of a warm call; then

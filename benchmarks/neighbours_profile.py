@@ -20,19 +20,24 @@ def main() -> int:
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--curves", type=int, default=1000000)
     parser.add_argument("--k", type=int, default=16)
-    parser.add_argument("--rows", action="store_true", help="lists kept in the output rows (HELD_LISTS off)")
+    parser.add_argument("--dense-jump", type=int, default=None, help="levels a dense query falls (module default)")
+    parser.add_argument("--grid-dim", type=int, default=None, help="largest hash grid cells an axis (module default)")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
     from warp_clumps import neighbours
     from warp_clumps.neighbours import nearest_roots
 
-    neighbours.HELD_LISTS = not args.rows
+    if args.dense_jump is not None:
+        neighbours._DENSE_JUMP = args.dense_jump
+    if args.grid_dim is not None:
+        neighbours._GRID_DIM = args.grid_dim
 
     groom = wc.synthetic.head_hair(args.curves, seed=0, points_per_curve=(32, 32)).groom
     dg = wc.upload_groom(groom, args.device)
     print(f"# neighbours, {stamp()}, commit {commit()}, device: {device_name(args.device)}, {args.curves} curves, "
-          f"k {args.k}, lists {'in the output rows' if args.rows else 'held by the threads'}")
+          f"k {args.k}, dense queries fall {neighbours._DENSE_JUMP} levels, grid of at most "
+          f"{neighbours._GRID_DIM} cells an axis")
     nearest_roots(dg, args.k)
     wp.synchronize_device(args.device)
     best = float("inf")

@@ -68,8 +68,8 @@ def print_rounds(results, last_kernel: str, what: str, top: int = 4) -> None:
 ROUND_VARIANTS = (
     ("defaults", {}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
-    ("proposals in their own launch", {"PROPOSE_IN_RECOST": False}),
-    ("hook and fold in two launches", {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False}),
+    ("hooks and folds in one launch", {"FUSED_HOOKS": True}),
+    ("hooks and folds and proposals in the recosts", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True}),
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
     ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": ()}),
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),

@@ -20,7 +20,7 @@ def main() -> int:
     parser.add_argument("--sizes", default="100000,1000000")
     parser.add_argument("--turns", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--arms", default="defaults,hook and fold in two launches",
+    parser.add_argument("--arms", default="defaults,hooks and folds and proposals in the recosts",
                         help="two ROUND_VARIANTS names, comma-separated")
     args = parser.parse_args()
     wp = quiet_warp()

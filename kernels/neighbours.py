@@ -41,9 +41,11 @@ def insert_nearest(
     return count
 
 
-# a thread's own list of nearest roots, for K up to NEAR_SLOTS: held in thread-local memory (cached
-# where the thread keeps it), not in its row of the output, where every comparison and shift of an
-# insertion was a round trip to the device's L2 (the output is written once, at the end)
+# the density subset's threads keep their list of nearest roots as their own, for K up to
+# NEAR_SLOTS (thread-local memory), not in their row of the scratch arrays, where every comparison
+# and shift of an insertion was a round trip to the device's L2: 1.21 ms against 1.70 on an H100
+# (512 threads). The queries keep theirs in the output rows: held by the threads (the lists passed
+# by value through a function) their first launch took 22.9 ms at 1M curves against 8.1
 NEAR_SLOTS = 32
 near_dist2_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.float32)
 near_index_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.int32)
@@ -229,93 +231,6 @@ def nearest_grouped_roots(
     for m in range(n, k):
         neighbour_index[c, m] = -1
         neighbour_dist2[c, m] = FAR
-    found[c] = n
-
-
-@wp.func
-def follow_own_place_held(
-    members: wp.array(dtype=wp.int32),
-    place_of_row: wp.array(dtype=wp.int32),
-    dist2: near_dist2_list,
-    index: near_index_list,
-    k: int,
-    c: int,
-    first: int,
-    size: int,
-    start: int,
-    stop: int,
-    n: int,
-):
-    """:func:`follow_own_place` on a thread's own list."""
-    for step in range(start, stop):
-        j = members[first + (place_of_row[c] - first + step) % size]
-        dist2, index, n = insert_nearest_held(dist2, index, k, n, 0.0, j)
-    return dist2, index, n
-
-
-@wp.kernel
-def nearest_grouped_roots_held(
-    grid: wp.uint64,
-    group_position: wp.array(dtype=wp.vec3),
-    group_start: wp.array(dtype=wp.int32),
-    members: wp.array(dtype=wp.int32),
-    group_of_row: wp.array(dtype=wp.int32),
-    place_of_row: wp.array(dtype=wp.int32),
-    roots: wp.array(dtype=wp.vec3),
-    query_curves: wp.array(dtype=wp.int32),
-    radius: float,
-    budget: int,
-    per_group: int,
-    covers_all: int,
-    # outputs
-    neighbour_index: wp.array2d(dtype=wp.int32),
-    neighbour_dist2: wp.array2d(dtype=wp.float32),
-    found: wp.array(dtype=wp.int32),
-):
-    """:func:`nearest_grouped_roots` for K up to ``NEAR_SLOTS``, the list held by the thread and
-    written to the curve's row at the end (the same rows; a ``DENSE`` curve's row is left as it
-    was, to be answered again)."""
-    t = wp.tid()
-    c = query_curves[t]
-    k = neighbour_index.shape[1]
-    dist2 = near_dist2_list()
-    index = near_index_list()
-    p = roots[c]
-    own = group_of_row[c]
-    first = group_start[own]
-    size = group_start[own + 1] - first
-    dist2, index, n = follow_own_place_held(members, place_of_row, dist2, index, k, c, first, size, 1,
-                                            wp.min(size, per_group + 1), 0)
-    r2 = radius * radius
-    met = int(0)
-    query = wp.hash_grid_query(grid, p, radius)
-    g = int(0)
-    while wp.hash_grid_query_next(query, g):
-        if g == own:
-            continue
-        met += 1
-        if met > budget:
-            found[c] = DENSE
-            return
-        d2 = wp.length_sq(group_position[g] - p)
-        if d2 > r2:
-            continue
-        for m in range(group_start[g], wp.min(group_start[g + 1], group_start[g] + per_group)):
-            j = members[m]
-            if n == k:
-                if not precedes(d2, j, dist2[k - 1], index[k - 1]):
-                    break  # the group's later members have larger indices: none enters
-            dist2, index, n = insert_nearest_held(dist2, index, k, n, d2, j)
-    if covers_all != 0:
-        dist2, index, n = follow_own_place_held(members, place_of_row, dist2, index, k, c, first, size,
-                                                per_group + 1, wp.min(size, per_group + 1 + k - n), n)
-    for m in range(k):
-        if m < n:
-            neighbour_index[c, m] = index[m]
-            neighbour_dist2[c, m] = dist2[m]
-        else:
-            neighbour_index[c, m] = -1
-            neighbour_dist2[c, m] = FAR
     found[c] = n
 
 

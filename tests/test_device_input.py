@@ -418,7 +418,7 @@ def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, 
         again = wc.extract_clumps(resident)
     assert_same_result(again, host_results["select"])
     assert not any(site.startswith("neighbours.py") for site in work.read_sites)
-    assert "nearest_grouped_roots_held" not in work.kernels and first.kernels["nearest_grouped_roots_held"] > 0
+    assert "nearest_grouped_roots" not in work.kernels and first.kernels["nearest_grouped_roots"] > 0
     # the clump slices still resample once; the two resamplings of the trajectories are kept
     assert work.kernels["resample_curves"] == first.kernels["resample_curves"] - 2
     assert work.reads < first.reads
@@ -548,8 +548,9 @@ ROUND_VARIANTS = (
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (2,)},
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1,)},
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1, 3)},
-    {"PROPOSE_IN_RECOST": False},
-    {"FUSED_HOOKS": False, "PROPOSE_IN_RECOST": False},
+    # hooks and folds in one launch, proposals in their own or made by the recost launches
+    {"FUSED_HOOKS": True},
+    {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
 )

@@ -6,7 +6,7 @@ import warp as wp
 from oracles import relative_distance, resample_exact
 from warp_clumps.kernels import neighbours as nk
 
-from warp_clumps import Groom, synthetic
+from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
 from warp_clumps.device_groom import upload_groom
 from warp_clumps.labels import MEMBER_CHUNK, clump_members, dense_labels
@@ -87,12 +87,12 @@ def test_subset_kth_distance_matches_brute_force(device, k):
     np.testing.assert_allclose(kth.numpy(), np.sort(d2, axis=1)[:, k - 1], rtol=1e-5)
 
 
-@pytest.mark.parametrize("k", [16, 32])
-def test_nearest_roots_held_lists_answer_as_the_rows_do(device, monkeypatch, k):
-    """The search with each query's list held by its thread (K up to NEAR_SLOTS) gives the rows
-    the list kept in the output row gives, to the bit, on head hair with a third of its roots
-    twice (ties, places) and a dense patch (queries asked again narrower)."""
+def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall(device, monkeypatch):
+    """A query that meets more groups than its budget is asked again some levels narrower
+    (``_DENSE_JUMP``): that changes the launches, never the answers, on head hair with a third of
+    its roots twice and a patch of 1,500 roots far denser than the rest."""
     from warp_clumps import neighbours as neighbour_stage
+    from warp_clumps import synthetic
 
     groom = synthetic.head_hair(3000, seed=4).groom
     counts = groom.curve_vertex_counts
@@ -100,11 +100,14 @@ def test_nearest_roots_held_lists_answer_as_the_rows_do(device, monkeypatch, k):
     patch = [p * np.float32(1e-4) + np.float32(0.5) for p in points[:1500]]
     dg = upload_groom(Groom(np.concatenate(points + points[:1000] + patch),
                             np.concatenate([counts, counts[:1000], counts[:1500]])), device)
-    held = nearest_roots(dg, k)
-    monkeypatch.setattr(neighbour_stage, "HELD_LISTS", False)
-    rows = nearest_roots(dg, k)
-    np.testing.assert_array_equal(held.index.numpy(), rows.index.numpy())
-    np.testing.assert_array_equal(held.dist2.numpy(), rows.dist2.numpy())
+    answers = []
+    for jump in (1, 2, 5):
+        monkeypatch.setattr(neighbour_stage, "_DENSE_JUMP", jump)
+        found = nearest_roots(dg, 16)
+        answers.append((found.index.numpy(), found.dist2.numpy()))
+    for index, dist2 in answers[1:]:
+        np.testing.assert_array_equal(index, answers[0][0])
+        np.testing.assert_array_equal(dist2, answers[0][1])
 
 
 def test_nearest_roots_with_fewer_curves_than_k(device):
@@ -283,7 +286,7 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
         np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
 
 
-@pytest.mark.parametrize("k", [9, 16, 40])  # 40: past NEAR_SLOTS, the list in the output row
+@pytest.mark.parametrize("k", [9, 16])
 @pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
 def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout, k):
     """Roots on an integer lattice (exact squared distances, many ties), all at one point, every

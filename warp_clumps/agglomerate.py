@@ -80,8 +80,8 @@ LIST_RECOSTS_MIN_THREADS = 1 << 17
 # per edge (the same float32 sums), for the first listed edges of a round that the terms' rows hold
 SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
-# the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS)
-PROPOSE_IN_RECOST = True
+# the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS; off with them)
+PROPOSE_IN_RECOST = False
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
 # rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
 # minimum-size round at 1M curves, which lists 6.4 a curve) the rounds' recosts took 13.2 ms on an
@@ -99,8 +99,11 @@ SLICE_THREAD_ROWS = 1 << 13
 # hair, with the same clumps on 13 of 14 grooms at the defaults (ARI 0.976 on the 4-part
 # ponytail, the same count)
 ROUNDS_PER_RUNG = 1
-# a device loop's round hooks and folds in one launch (hook_and_merge), not two
-FUSED_HOOKS = True
+# a device loop's round hooks and folds in one launch (hook_and_merge), not two. Off: on an H100
+# (warm resident head hair, round_ab.py) the rounds with hooks, folds and proposals in launches of
+# their own were as fast at 10k and 100k and 0.9-1.0 ms faster at 1M in three runs (40.80 against
+# 41.81 ms at 45c1404, 39.21 against 40.08 at 6cca8d6), with more launches (737 against 569)
+FUSED_HOOKS = False
 # SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS and LIST_RECOSTS_MIN_THREADS shape the rounds for
 # CUDA's threads; Warp's CPU runs a launch's threads one after another, where they cost more (a
 # warm 100k head-hair call: 3.13 s with them, 2.40 s without), so the CPU keeps the rounds without

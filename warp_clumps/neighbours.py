@@ -29,16 +29,16 @@ _BUDGET_PER_NEIGHBOUR = 32
 _BUDGET_FLOOR = 256
 # a curve's neighbour list reaches at least this many places: a place gives k // this of its curves
 _PLACES_PER_LIST = 8
-# levels a dense query falls at once (each level halves the radius)
-_DENSE_JUMP = 5
+# levels a dense query falls at once (each level halves the radius). Every answer is the same
+# whatever it is; only the launches differ: on 1M head hair 427 curves were dense at the first
+# radius and short at 1/4 of it, and with a fall of 5 took six more launches of a few curves each
+# (about 2 ms apiece: each thread walks its budget of groups alone) to climb back up
+_DENSE_JUMP = 2
 # smallest radius as a fraction of the roots' diagonal (a dense query there runs without a
 # budget); finer cells than the coordinates' float32 resolution only merge, which is still exact
 _SMALLEST_RADIUS = 2.0**-60
 # no budget at all
 _UNBOUNDED = 2**31 - 1
-# a query keeps its list of nearest roots as its own (thread-local) for K up to NEAR_SLOTS, and
-# writes its row once (False: the list is kept in the row; the same answers)
-HELD_LISTS = True
 
 
 class RootGroups:
@@ -189,9 +189,6 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     # Each round asks every pending list once, the lists of one level in one launch.
     pending: dict[tuple[int, bool], list[wp.array]] = {(0, False): [iota(count, device)]}
     built = None
-    # (the lists held by the threads where they fit; every answer is the same either way)
-    search_kernel = (neighbour_kernels.nearest_grouped_roots_held if k <= neighbour_kernels.NEAR_SLOTS
-                     and HELD_LISTS else neighbour_kernels.nearest_grouped_roots)
     while pending:
         arriving: dict[tuple[int, bool], list[wp.array]] = {}
         for (level, unbounded), parts in sorted(pending.items()):
@@ -200,7 +197,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             if built != radius:
                 grid.build(groups.position, radius)
                 built = radius
-            wp.launch(search_kernel, dim=query.shape[0],
+            wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
                               groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget,
                               per_group, int(radius >= full_radius)],
