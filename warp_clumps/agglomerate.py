@@ -101,8 +101,9 @@ SLICE_THREAD_ROWS = 1 << 13
 ROUNDS_PER_RUNG = 1
 # a device loop's round hooks and folds in one launch (hook_and_merge), not two. Off: on an H100
 # (warm resident head hair, round_ab.py) the rounds with hooks, folds and proposals in launches of
-# their own were as fast at 10k and 100k and 0.9-1.0 ms faster at 1M in three runs (40.80 against
-# 41.81 ms at 45c1404, 39.21 against 40.08 at 6cca8d6), with more launches (737 against 569)
+# their own were as fast at 10k and 100k and about 1 ms faster at 1M in four runs (39.45 against
+# 40.37 ms at 6d24f1a, 40.80 against 41.81 at 45c1404, 39.21 against 40.08 at 6cca8d6), with more
+# launches (737 against 569)
 FUSED_HOOKS = False
 # SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS and LIST_RECOSTS_MIN_THREADS shape the rounds for
 # CUDA's threads; Warp's CPU runs a launch's threads one after another, where they cost more (a

@@ -31,8 +31,8 @@ _BUDGET_FLOOR = 256
 _PLACES_PER_LIST = 8
 # levels a dense query falls at once (each level halves the radius). Every answer is the same
 # whatever it is; only the launches differ: on 1M head hair 427 curves were dense at the first
-# radius and short at 1/4 of it, and with a fall of 5 took six more launches of a few curves each
-# (about 2 ms apiece: each thread walks its budget of groups alone) to climb back up
+# radius and short at 1/4 of it, and a fall of 5 took three more launches (of about 0.1 ms each on
+# an H100) to climb back up: 11 launches and 17.8 ms for the search, 8 and 17.6 with a fall of 2
 _DENSE_JUMP = 2
 # smallest radius as a fraction of the roots' diagonal (a dense query there runs without a
 # budget); finer cells than the coordinates' float32 resolution only merge, which is still exact
