@@ -89,9 +89,7 @@ def measure_resident(wc, wp, groom, device, repeats, row):
 
 
 def measure_from_host(wc, wp, groom, device, repeats, row, want):
-    """The whole call from host memory (``extract_clumps(groom, device=...)``, whose upload stages
-    its copy; and through ``upload_groom(staged=False)``, from pageable memory), and the upload
-    alone (``upload_groom``, which finishes its copy), staged and from pageable memory."""
+    """The whole call from host memory, and the upload alone, staged and from pageable memory."""
     for staged in (True, False):
         key = "staged" if staged else "pageable"
 
@@ -99,28 +97,14 @@ def measure_from_host(wc, wp, groom, device, repeats, row, want):
             return wc.upload_groom(groom, device, staged=staged)
 
         def from_host(staged=staged):
-            if staged:
-                # the call's own upload: its staged copy runs while the roots' work does
-                return wc.extract_clumps(groom, device=device)
-            return wc.extract_clumps(wc.upload_groom(groom, device, staged=False))
+            return wc.extract_clumps(wc.upload_groom(groom, device, staged=staged))
 
         row[f"upload_{key}_s"], uploaded = best_of(repeats, upload, wp, device)
         np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
         del uploaded
         row[f"from_host_{key}_s"], result = best_of(repeats, from_host, wp, device)
         assert np.array_equal(result.clumpid, want.clumpid)
-    from warp_clumps import device_groom
-
-    # the call's upload finishing its copy before the roots' work (as at 6d24f1a), for comparison
-    device_groom.OVERLAP_CALL_UPLOAD = False
-    try:
-        row["from_host_staged_not_overlapped_s"], result = best_of(
-            repeats, lambda: wc.extract_clumps(groom, device=device), wp, device)
-    finally:
-        device_groom.OVERLAP_CALL_UPLOAD = True
-    assert np.array_equal(result.clumpid, want.clumpid)
-    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged "
-          f"({row['from_host_staged_not_overlapped_s'] * 1e3:.2f} with the copy finished first), "
+    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged, "
           f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable; upload alone "
           f"{row['upload_staged_s'] * 1e3:8.2f} / {row['upload_pageable_s'] * 1e3:8.2f} ms", flush=True)
 

@@ -251,34 +251,6 @@ def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch, d
         assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
 
 
-def test_an_upload_for_one_call_copies_its_points_while_the_roots_are_worked(groom, host_results, monkeypatch,
-                                                                            device):
-    """The upload ``extract_clumps`` makes for its own call (on CUDA) returns while the staged copy
-    of the points runs on the upload thread, its frame and root order made from the roots alone
-    (sent first): the root-neighbour search runs without waiting for the points, their first use
-    waits, and the device groom and the results are the ones a finished upload gives."""
-    from warp_clumps.clustering import nearest_roots
-
-    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)  # many chunks and a short last one
-    dev = wp.get_device(device)
-    overlapped = device_groom._upload_overlapped(groom, dev)
-    nearest_roots(overlapped, 16)
-    assert overlapped._pending is not None  # the neighbours did not wait for the points
-    assert_same_device_groom(overlapped, wc.upload_groom(groom, device))
-    assert overlapped._pending is None
-    assert overlapped.finish_upload() is overlapped
-    assert_same_result(wc.extract_clumps(device_groom._upload_overlapped(groom, dev)), host_results["select"])
-
-
-def test_the_local_origin_has_no_negative_zero(device):
-    """Roots whose smallest coordinate is -0.0: the device's and the host's minimum may keep either
-    zero; the origin is +0.0 on both upload paths."""
-    pts = np.array([[-0.0, 1, 2], [0.0, 3, 4], [1, -0.0, 5], [2, 0.0, 6]], np.float32)
-    groom = wc.Groom(pts, [2, 2])
-    for dg in (wc.upload_groom(groom, device), device_groom._upload_overlapped(groom, wp.get_device(device))):
-        assert not np.signbit(dg.origin).any()
-
-
 def test_counter_counts_launches_and_reads():
     values = wp.array(np.array([2, 0, 1], np.int32))
     rank = wp.empty(3, dtype=wp.int32)

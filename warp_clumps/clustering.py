@@ -134,12 +134,10 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
         return kept
     replay.refuse_while_recording("the groom's trajectories")
     device = dg.device
-    # the neighbours first: they read the roots alone, so for a groom whose points are still being
-    # copied in (an upload for one call) they run meanwhile
-    found = nearest_roots(dg, neighbours, progress=progress)
-    report(progress, "neighbours", 1.0)
     resampled = resample(dg, samples)
     report(progress, "resample", 1.0)
+    found = nearest_roots(dg, neighbours, progress=progress)
+    report(progress, "neighbours", 1.0)
     spacing, long_length = groom_scales(found.dist2, resampled.length, 0.95)
     # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
     # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import functools
 import os
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,7 +82,7 @@ class DeviceGroom:
 
     groom: Groom | None
     device: wp.context.Device
-    _points: wp.array = field(repr=False)
+    points: wp.array
     curve_offsets: wp.array
     curve_order: wp.array
     curve_rank: wp.array
@@ -90,44 +90,12 @@ class DeviceGroom:
     origin_vec: wp.vec3
     roots_extent: np.ndarray
     origin: np.ndarray
-    _inv_quantum: float | None
+    inv_quantum: float
     curve_count: int
     point_count: int
     curve_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
-    # the points' copy still under way (an upload for one call, see _upload_for_call): a future
-    # of the copy stream's last event, waited for on the first use of the points
-    _pending: Any = field(default=None, repr=False, compare=False)
-
-    @property
-    def points(self) -> wp.array:
-        if self._pending is not None:
-            self.finish_upload()
-        return self._points
-
-    @property
-    def inv_quantum(self) -> float:
-        if self._inv_quantum is None:
-            # (an upload that overlapped its copy: the points' bounds once they are there)
-            self._inv_quantum = _point_scale(_partial_boxes(self.points, self.curve_offsets, self.device),
-                                             self.origin_vec)
-        return self._inv_quantum
-
-    def finish_upload(self) -> DeviceGroom:
-        """Wait until the points are on the device: work queued afterwards reads them (an event on
-        the device's stream, not a host wait). Only an upload made by ``extract_clumps`` for its
-        own call returns while its points are still being copied in; ``upload_groom`` has waited.
-        Returns the device groom."""
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            event = pending.result()  # (a copy that failed raises here)
-            if event is not None:
-                if self.device.is_capturing:
-                    wp.synchronize_event(event)  # a recording may not wait on an event from outside it
-                else:
-                    self.device.stream.wait_event(event)
-        return self
 
     def forget_derived(self) -> None:
         """Free what earlier calls kept in :attr:`derived` (the next call computes it again)."""
@@ -311,23 +279,12 @@ class _Staging:
         self.rows = rows
         self.buffers = [wp.empty(rows, dtype=wp.vec3, device="cpu", pinned=dev.is_cuda) for _ in range(2)]
         self.views = [buffer.numpy() for buffer in self.buffers]
-        self.stream = _staging_stream(dev) if dev.is_cuda else None
+        self.stream = wp.Stream(dev) if dev.is_cuda else None
         self.pending: list[Any] = [None, None]
 
 
 _staging: dict[str, _Staging] = {}
 _fill_pool: ThreadPoolExecutor | None = None
-_upload_thread: ThreadPoolExecutor | None = None
-# copy streams of the devices' staging, kept apart from the buffers (which a larger upload makes
-# anew) so that a background copy's stream is known before it starts
-_copy_streams: dict[str, Any] = {}
-
-
-def _staging_stream(dev: wp.context.Device):
-    stream = _copy_streams.get(str(dev))
-    if stream is None:
-        stream = _copy_streams[str(dev)] = wp.Stream(dev)
-    return stream
 
 
 def _fill(dest: np.ndarray, source: np.ndarray) -> None:
@@ -344,14 +301,12 @@ def _fill(dest: np.ndarray, source: np.ndarray) -> None:
                         range(pieces)))
 
 
-def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None, join: bool = True) -> Any:
+def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None) -> None:
     """Copy host points ``source`` ``[P, 3]`` float32 into ``dest`` ``[P]`` vec3 in chunks,
     through two staging buffers taken in turn: while one chunk's copy to the device runs on a
-    second stream, the host fills the other buffer. With ``join``, work queued afterwards on the
-    device's stream waits for the last chunk (an event, not a host sync); without, the copy
-    stream's last event is returned for the caller to wait on (None on the CPU). On the CPU the
-    buffers are plain memory and each copy finishes before the next fill, the same bytes as a
-    plain copy."""
+    second stream, the host fills the other buffer. Work queued afterwards on the device's
+    stream waits for the last chunk (an event, not a host sync). On the CPU the buffers are plain
+    memory and each copy finishes before the next fill, the same bytes as a plain copy."""
     dev = dest.device
     rows = source.shape[0]
     chunk = max(1, min(rows, chunk_rows or _STAGING_BYTES // 12))
@@ -364,7 +319,7 @@ def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = No
                     wp.synchronize_event(event)
         staging = _staging[key] = _Staging(dev, chunk)
     stream = staging.stream
-    if stream is not None and join:
+    if stream is not None:
         stream.wait_stream(dev.stream)  # dest was allocated in the device's stream order
     for k, start in enumerate(range(0, rows, chunk)):
         slot = k % 2
@@ -376,26 +331,8 @@ def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = No
         wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
         if stream is not None:
             staging.pending[slot] = stream.record_event()
-    if stream is None:
-        return None
-    if join:
+    if stream is not None:
         dev.stream.wait_stream(stream)
-        return None
-    return stream.record_event()
-
-
-def _copy_in_background(source: np.ndarray, dest: wp.array) -> Future:
-    """:func:`_staged_copy` on the upload thread (one: copies share the staging buffers and run in
-    turn), returning a future of the copy stream's last event. The copy stream waits for the
-    device's stream here, on the caller's thread (``dest`` was allocated in its order)."""
-    global _upload_thread
-    dev = dest.device
-    if dev.is_cuda:
-        stream = _staging_stream(dev)
-        stream.wait_stream(dev.stream)
-    if _upload_thread is None:
-        _upload_thread = ThreadPoolExecutor(1, thread_name_prefix="warp-clumps-upload")
-    return _upload_thread.submit(_staged_copy, source, dest, None, False)
 
 
 def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | None) -> wp.array:
@@ -482,119 +419,54 @@ def upload_groom(
     return _place(None, points.device, points, offsets, attributes, {})
 
 
-def _partial_boxes(points: wp.array, curve_offsets: wp.array, dev: wp.context.Device) -> np.ndarray:
-    """Partial bounding boxes of the roots and of every point (``groom_bounds``), read back:
-    ``[threads, 4]`` rows of (roots' min, roots' max, points' min, points' max)."""
-    count = curve_offsets.shape[0] - 1
-    partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
-    wp.launch(upload_kernels.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
-              outputs=[partial], device=dev)
-    return partial.numpy()
-
-
-def _local_origin(roots_min: np.ndarray) -> np.ndarray:
-    """The translation: the roots' smallest coordinates (``+ 0`` folds -0 into +0, so the host's
-    and the device's minimum, which may keep either zero, agree)."""
-    return (roots_min.astype(np.float32) + np.float32(0.0)).astype(np.float32)
-
-
-def _point_scale(boxes: np.ndarray, origin_vec: wp.vec3) -> float:
-    """The fixed-point scale of sums of local positions, from the points' partial boxes."""
-    origin32 = np.array(origin_vec, dtype=np.float32)
-    # kernels subtract the origin as they read a point: it is itself a float32 value, so the
-    # float32 difference is the correctly rounded exact difference, as it would be in float64;
-    # rounding is monotonic, so the extremes of the differences are the differences of the extremes
-    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(),
-                        np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
-    # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
-    return float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
-
-
 def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_offsets: wp.array,
            curve_attributes: dict, point_attributes: dict) -> DeviceGroom:
     """The device groom over ``points`` and ``curve_offsets``: local frame, scales, root order."""
-    # one read back for the origin, the roots' extent and the fixed-point scale
-    boxes = _partial_boxes(points, curve_offsets, dev)
-    origin32 = _local_origin(boxes[:, 0].min(axis=0))
-    roots_extent = boxes[:, 1].max(axis=0) - origin32
-    origin_vec = wp.vec3(*origin32.tolist())
-    return _in_root_order(groom, dev, points, curve_offsets, points, curve_offsets, origin32, roots_extent,
-                          _point_scale(boxes, origin_vec), curve_attributes, point_attributes)
-
-
-def _in_root_order(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_offsets: wp.array,
-                   root_points: wp.array, root_offsets: wp.array, origin32: np.ndarray, roots_extent: np.ndarray,
-                   inv_quantum: float | None, curve_attributes: dict, point_attributes: dict,
-                   pending: Future | None = None) -> DeviceGroom:
-    """The device groom with its curves in the roots' Morton order, the roots read as
-    ``root_points[root_offsets[c]]`` (the points themselves, or the roots alone while the points
-    are still being copied in)."""
     count = curve_offsets.shape[0] - 1
+    # one read back for the origin, the roots' extent and the fixed-point scale
+    partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
+    wp.launch(upload_kernels.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
+              outputs=[partial], device=dev)
+    boxes = partial.numpy()
+    origin32 = boxes[:, 0].min(axis=0)
+    # kernels subtract the origin as they read a point: it is itself a float32 value, so the
+    # float32 difference is the correctly rounded exact difference, as it would be in float64;
+    # rounding is monotonic, so the extremes of the differences are the differences of the extremes
+    roots_extent = boxes[:, 1].max(axis=0) - origin32
+    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(),
+                        np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
     origin = origin32.astype(np.float64)
     origin_vec = wp.vec3(*origin32.tolist())
+    # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
+    inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
     # Morton order of the roots, ties by curve index (the radix sort is stable)
     extent = float(roots_extent.max())
     codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
     order = wp.empty(2 * count, dtype=wp.int32, device=dev)
     wp.launch(upload_kernels.morton_codes, dim=count,
-              inputs=[root_points, origin_vec, root_offsets, 1023.0 / extent if extent > 0.0 else 0.0],
+              inputs=[points, origin_vec, curve_offsets, 1023.0 / extent if extent > 0.0 else 0.0],
               outputs=[codes, order], device=dev)
     wp.utils.radix_sort_pairs(codes, order, count)
     curve_order = wp.clone(order[:count])
     curve_rank = wp.empty(count, dtype=wp.int32, device=dev)
     wp.launch(upload_kernels.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
     roots = wp.empty(count, dtype=wp.vec3, device=dev)
-    wp.launch(upload_kernels.gather_roots, dim=count, inputs=[root_points, origin_vec, root_offsets, curve_order],
+    wp.launch(upload_kernels.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order],
               outputs=[roots], device=dev)
     return DeviceGroom(
         groom=groom,
         device=dev,
         curve_order=curve_order,
         curve_rank=curve_rank,
-        _points=points,
+        points=points,
         origin_vec=origin_vec,
         curve_offsets=curve_offsets,
         roots=roots,
         roots_extent=roots_extent,
         origin=origin,
-        _inv_quantum=inv_quantum,
+        inv_quantum=inv_quantum,
         curve_count=count,
         point_count=points.shape[0],
         curve_attributes=curve_attributes,
         point_attributes=point_attributes,
-        _pending=pending,
     )
-
-
-# an upload made by extract_clumps for its own call returns while the staged copy of its points
-# runs on the upload thread: the roots' order and the root-neighbour search, which read the roots
-# alone (sent first, 12 bytes a curve), run on the device meanwhile, and the first use of the
-# points waits for them. Off: the copy finishes first, as upload_groom's does
-OVERLAP_CALL_UPLOAD = True
-
-
-@with_quiet_warp
-@one_at_a_time
-def _upload_for_call(groom: Groom, dev: wp.context.Device) -> DeviceGroom:
-    """``upload_groom(groom, dev)`` for one extraction: on the staged path (CUDA) the points are
-    still being copied in when it returns (:attr:`DeviceGroom.points` waits for them). The caller
-    holds the groom, so its points cannot change meanwhile."""
-    if not (dev.is_cuda and OVERLAP_CALL_UPLOAD):
-        return upload_groom(groom, dev)
-    return _upload_overlapped(groom, dev)
-
-
-def _upload_overlapped(groom: Groom, dev: wp.context.Device) -> DeviceGroom:
-    """A host groom's upload whose points' staged copy runs in the background (also the CPU's, for
-    tests: a chunked copy with plain buffers), its frame and root order made from the roots alone.
-    The same device groom as :func:`_place` makes, once the points are there."""
-    points = wp.empty(groom.points.shape[0], dtype=wp.vec3, device=dev)
-    pending = _copy_in_background(groom.points, points)
-    offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
-    roots_host = groom.roots
-    origin32 = _local_origin(roots_host.min(axis=0))
-    roots_extent = roots_host.max(axis=0) - origin32
-    root_points = wp.array(roots_host, dtype=wp.vec3, device=dev)
-    root_offsets = wp.array(np.arange(groom.curve_count + 1, dtype=np.int32), device=dev)
-    return _in_root_order(groom, dev, points, offsets, root_points, root_offsets, origin32, roots_extent, None,
-                          groom.curve_attributes, groom.point_attributes, pending)

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from . import agglomerate, device_groom, replay
+from . import agglomerate, replay
 from .centroid import clump_slices, member_spread
 from .clustering import cluster
-from .device_groom import DeviceGroom
+from .device_groom import DeviceGroom, upload_groom
 from .errors import GroomError
 from .generate import generate_guides
 from .groom import Groom
@@ -395,8 +395,7 @@ def extract_clumps(
     if slow is not None:
         _log.warning(slow)  # before the job, which it says will be long (the result's warnings hold it too)
     with wp.ScopedDevice(dev):
-        # (an upload for this call alone: the roots' work runs while the points are copied in)
-        dg = resident if resident is not None else device_groom._upload_for_call(groom, dev)
+        dg = resident if resident is not None else upload_groom(groom, dev)
         # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
         key = None
         # (generate mode makes the guides' attributes on the host: not with attributes)
