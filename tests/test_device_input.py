@@ -251,6 +251,18 @@ def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch, d
         assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
 
 
+def test_released_upload_buffers_are_made_again(groom, monkeypatch, device):
+    """The staging buffers kept for later uploads can be freed (their bytes are returned); the
+    next staged upload makes them again and gives the same device groom."""
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)
+    wc.release_upload_buffers()  # (earlier uploads may have left larger ones, which later ones reuse)
+    first = wc.upload_groom(groom, device, staged=True)
+    assert wc.release_upload_buffers() == 2 * 12 * 1000  # two buffers of 1,000 points
+    assert device_groom._staging == {} and wc.release_upload_buffers() == 0
+    assert_same_device_groom(wc.upload_groom(groom, device, staged=True), first)
+    assert wc.release_upload_buffers() > 0
+
+
 def test_counter_counts_launches_and_reads():
     values = wp.array(np.array([2, 0, 1], np.int32))
     rank = wp.empty(3, dtype=wp.int32)

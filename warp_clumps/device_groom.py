@@ -20,7 +20,7 @@ from .kernels import resample as resample_kernels
 from .locking import one_at_a_time
 from .quiet import with_quiet_warp
 
-__all__ = ["DeviceGroom", "upload_groom"]
+__all__ = ["DeviceGroom", "upload_groom", "release_upload_buffers"]
 
 # threads of the bounding reduction over all points; each keeps one partial box
 _PARTIAL_BOXES = 32768
@@ -285,6 +285,25 @@ class _Staging:
 
 _staging: dict[str, _Staging] = {}
 _fill_pool: ThreadPoolExecutor | None = None
+
+
+@one_at_a_time
+def release_upload_buffers() -> int:
+    """Free the staging buffers that uploads from host memory keep for later ones (two pinned
+    buffers of up to 64 MiB per CUDA device), once their last copies are done. The next staged
+    upload makes them again.
+
+    Returns:
+        The bytes freed.
+    """
+    freed = 0
+    for key in list(_staging):
+        staging = _staging.pop(key)
+        for event in staging.pending:
+            if event is not None:
+                wp.synchronize_event(event)
+        freed += sum(buffer.capacity for buffer in staging.buffers)
+    return freed
 
 
 def _fill(dest: np.ndarray, source: np.ndarray) -> None:
