@@ -169,65 +169,6 @@ def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, coun
 
 
 @wp.func
-def segment_in_window(best: float, p: wp.vec3, a: wp.vec3, b: wp.vec3, s: int, hi: int) -> float:
-    """``best`` lowered to segment ``(a, b)``'s squared distance from ``p`` when segment ``s`` is
-    one of the window's (``s <= hi``)."""
-    if s <= hi:
-        return wp.min(best, point_segment_dist2(p, a, b))
-    return best
-
-
-@wp.func
-def window3_distance_sum(total: float, centroid: wp.array2d(dtype=wp.vec3), p_row: int, q_row: int, count: int,
-                         first: int, n: int) -> float:
-    """``total`` plus, slice by slice in order (``j`` from ``first`` to ``n - 1``), the
-    :func:`distance_to_path` from ``centroid[p_row, j]`` to the path ``centroid[q_row, :count]``
-    with a window of 3: the same segments, the same float32 sum. The window's eight segment ends
-    stay in registers and slide one slice at a time (each loaded once, not again for each of the
-    seven slices whose window holds it)."""
-    if count == 1:
-        q0 = centroid[q_row, 0]
-        for j in range(first, n):
-            total += wp.sqrt(wp.length_sq(centroid[p_row, j] - q0))
-        return total
-    last = count - 1
-    base = wp.max(0, wp.min(first, count - 2) - 3)
-    e0 = centroid[q_row, wp.min(base, last)]
-    e1 = centroid[q_row, wp.min(base + 1, last)]
-    e2 = centroid[q_row, wp.min(base + 2, last)]
-    e3 = centroid[q_row, wp.min(base + 3, last)]
-    e4 = centroid[q_row, wp.min(base + 4, last)]
-    e5 = centroid[q_row, wp.min(base + 5, last)]
-    e6 = centroid[q_row, wp.min(base + 6, last)]
-    e7 = centroid[q_row, wp.min(base + 7, last)]
-    for j in range(first, n):
-        centre = wp.min(j, count - 2)
-        lo = wp.max(0, centre - 3)
-        hi = wp.min(count - 2, centre + 3)
-        if lo > base:
-            # (lo rises by at most one a slice)
-            base = lo
-            e0 = e1
-            e1 = e2
-            e2 = e3
-            e3 = e4
-            e4 = e5
-            e5 = e6
-            e6 = e7
-            e7 = centroid[q_row, wp.min(base + 7, last)]
-        p = centroid[p_row, j]
-        best = wp.min(float(3.4e38), point_segment_dist2(p, e0, e1))
-        best = segment_in_window(best, p, e1, e2, lo + 1, hi)
-        best = segment_in_window(best, p, e2, e3, lo + 2, hi)
-        best = segment_in_window(best, p, e3, e4, lo + 3, hi)
-        best = segment_in_window(best, p, e4, e5, lo + 4, hi)
-        best = segment_in_window(best, p, e5, e6, lo + 5, hi)
-        best = segment_in_window(best, p, e6, e7, lo + 6, hi)
-        total += wp.sqrt(best)
-    return total
-
-
-@wp.func
 def first_compared_slice(n: int, sample_start: float) -> int:
     """The first of ``n`` slices at or past ``sample_start`` of their extent."""
     return wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
@@ -270,12 +211,8 @@ def centroid_distance(
         if direction == 1:
             p_clump = b
             q_clump = a
-        if window == 3:
-            # (the default window: its segment ends slide in registers, the same sums)
-            total = window3_distance_sum(total, centroid, p_clump, q_clump, reach[q_clump], first, n)
-        else:
-            for j in range(first, n):
-                total += distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+        for j in range(first, n):
+            total += distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
     return total / (2.0 * float(n - first) * scale)
 
 

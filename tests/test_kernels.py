@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import warp as wp
 from oracles import relative_distance, resample_exact
-from warp_clumps.kernels import agglomerate as ak
 from warp_clumps.kernels import neighbours as nk
 
 from warp_clumps import Groom
@@ -459,39 +458,3 @@ def test_clump_members_are_each_clumps_rows_in_order(device, clumps, curves):
     first, owner = members.chunk_first.numpy()[:total], members.chunk_clump.numpy()[:total]
     want = [(k, m) for k in range(clumps) for m in range(start[k], start[k + 1], MEMBER_CHUNK)]
     assert list(zip(owner.tolist(), first.tolist())) == want
-
-
-@wp.kernel
-def _window3_sums_both_ways(paths: wp.array2d(dtype=wp.vec3), counts: wp.array(dtype=wp.int32),
-                            firsts: wp.array(dtype=wp.int32), starts: wp.array(dtype=wp.float32),
-                            sliding: wp.array(dtype=wp.float32), plain: wp.array(dtype=wp.float32)):
-    t = wp.tid()
-    p_row = 2 * t
-    q_row = 2 * t + 1
-    n = wp.min(counts[p_row], counts[q_row])
-    first = wp.min(firsts[t], n - 1)
-    sliding[t] = ak.window3_distance_sum(starts[t], paths, p_row, q_row, counts[q_row], first, n)
-    total = starts[t]
-    for j in range(first, n):
-        total += ak.distance_to_path(paths[p_row, j], paths, q_row, counts[q_row], j, 3)
-    plain[t] = total
-
-
-def test_sliding_window_sums_equal_the_windowed_search_to_the_bit(device):
-    """The default window's sums with its segment ends sliding in registers add the same float32
-    terms in the same order as a search of each slice's window: paths of 1 to 20 points (windows
-    cut at both ends), from the first slice on or later, onto a running total."""
-    rng = np.random.default_rng(8)
-    pairs, width = 400, 20
-    paths = rng.normal(0, 1, (2 * pairs, width, 3)).astype(np.float32).cumsum(axis=1)
-    counts = rng.integers(1, width + 1, 2 * pairs).astype(np.int32)
-    counts[:40] = np.repeat(np.arange(1, 21), 2)  # every length, both rows alike
-    firsts = rng.integers(0, 6, pairs).astype(np.int32)
-    starts = np.where(rng.random(pairs) < 0.5, 0.0, rng.random(pairs) * 10).astype(np.float32)
-    sliding = wp.zeros(pairs, dtype=wp.float32, device=device)
-    plain = wp.zeros(pairs, dtype=wp.float32, device=device)
-    wp.launch(_window3_sums_both_ways, dim=pairs,
-              inputs=[wp.array(paths, dtype=wp.vec3, device=device), wp.array(counts, device=device),
-                      wp.array(firsts, device=device), wp.array(starts, device=device)],
-              outputs=[sliding, plain], device=device)
-    np.testing.assert_array_equal(sliding.numpy().view(np.uint32), plain.numpy().view(np.uint32))
