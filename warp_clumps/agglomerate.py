@@ -50,8 +50,11 @@ __all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "split_clumps"]
 
 _log = logging.getLogger(__name__)
 
-# rungs of the level ladder per doubling of the distance
-LADDER_STEPS = 8
+# rungs of the level ladder per doubling of the distance. A threshold merges up to the rung at or
+# under it (at most a step, 2 ** (-1 / LADDER_STEPS), below it). 4, not 8: about half the merge
+# rounds (a round a rung; 51 -> 25 at 20k head hair, 41 -> 27 at 100k), the same ARI on the
+# synthetic families within 0.004 (benchmarks/RESULTS.md, fourteenth session)
+LADDER_STEPS = 4
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
@@ -128,7 +131,7 @@ COMPACT_MIN_EDGES = 1 << 20
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
-            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES)
+            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -1465,7 +1468,7 @@ def _budget_rungs(device) -> tuple[list, wp.array, wp.array]:
     """A budget's ladder (:meth:`ClumpGraph.merge_to`): the levels, and on ``device`` their
     quantised keys and float32 values, made once per device (so a recorded call copies nothing
     from the host for them)."""
-    key = (str(device), "budget")
+    key = (str(device), "budget", LADDER_STEPS)
     kept = _RUNG_TABLES.get(key)
     if kept is None:
         replay.refuse_while_recording("the table of budget rungs")
@@ -1482,7 +1485,7 @@ def _quantised_rungs(device, k_low: int) -> wp.array:
     """The quantised costs ``2 ** (k / LADDER_STEPS)`` of the rungs from ``k_low`` to one past the
     largest quantised cost, on ``device``, made once: a threshold's rungs are a prefix of it, so
     a call (a recorded one too) copies nothing from the host for them."""
-    key = (str(device), k_low)
+    key = (str(device), k_low, LADDER_STEPS)
     table = _RUNG_TABLES.get(key)
     if table is None:
         replay.refuse_while_recording("the table of threshold rungs")
