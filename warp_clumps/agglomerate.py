@@ -50,10 +50,10 @@ __all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "split_clumps"]
 
 _log = logging.getLogger(__name__)
 
-# rungs of the level ladder per doubling of the distance. A threshold merges up to the rung at or
-# under it (at most a step, 2 ** (-1 / LADDER_STEPS), below it). 4, not 8: about half the merge
-# rounds (a round a rung; 51 -> 25 at 20k head hair, 41 -> 27 at 100k), the same ARI on the
-# synthetic families within 0.004 (benchmarks/RESULTS.md, fourteenth session)
+# rungs of the level ladder per doubling of the distance; a threshold's top rung is the threshold
+# itself (_threshold_rungs). 4, not 8: about half the merge rounds (a round a rung; 31 -> 19 at 10k
+# head hair, 51 -> 27 at 20k, 41 -> 28 at 100k), the ARI of the synthetic families within 0.005 of
+# the 8-rung ladder's (benchmarks/RESULTS.md, fourteenth session)
 LADDER_STEPS = 4
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
@@ -1338,8 +1338,7 @@ class ClumpGraph:
         k_high = min(k_high, math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1)
         if k_high < k_low or self.live <= 1:
             return 0, 0.0
-        rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
-        rung_q = _quantised_rungs(device, k_low)[: k_high - k_low + 1]
+        rungs, rung_q = _threshold_rungs(device, k_low, k_high, threshold)
         level, rounds, live, go, status = (self.loop_level, self.loop_rounds, self.loop_live, self.loop_go,
                                            self.loop_status)
         level.zero_()
@@ -1396,7 +1395,8 @@ class ClumpGraph:
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread, 1, 0,
                               3.4e38, float(spread_bound)], outputs=[self.best], max_blocks=self.max_blocks,
                       device=device)
-        settings = ("merge rounds", *_round_settings(), k0, ROUNDS_PER_RUNG, k_low, k_high, float(spread_bound),
+        settings = ("merge rounds", *_round_settings(), k0, ROUNDS_PER_RUNG, k_low, k_high, len(rungs),
+                    float(rungs[-1]), float(spread_bound),
                     self.edge_threads, self.sample_start, self.window, int(self.ward), self.scale_floor,
                     self.small_below, id(self.pair_table))
         _run_loop(device, go, round_body, capture, "merge rounds", None if progress is None else (status, show),
@@ -1479,6 +1479,26 @@ def _budget_rungs(device) -> tuple[list, wp.array, wp.array]:
                                    dtype=np.int64), device=device)
         kept = _RUNG_TABLES[key] = (rungs, rung_q, wp.array(np.array(rungs, dtype=np.float32), device=device))
     return kept
+
+
+def _threshold_rungs(device, k_low: int, k_high: int, threshold: float) -> tuple[list, wp.array]:
+    """A threshold's rungs (the levels, and their quantised costs on ``device``): the ladder's from
+    ``k_low`` to ``k_high`` (the last at or under the threshold), then the threshold itself where
+    it lies above that rung, so edges merge up to the threshold asked for, not up to the ladder
+    rung under it (up to a step of the ladder, 2 ** (-1 / LADDER_STEPS), below it). Made once per
+    device and threshold (a recorded call copies nothing from the host for them)."""
+    rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
+    table = _quantised_rungs(device, k_low)[: k_high - k_low + 1]
+    top_q = math.floor(threshold * _COST_SCALE)
+    if top_q > _LARGEST_COST_Q or top_q <= math.floor(rungs[-1] * _COST_SCALE):
+        return rungs, table
+    key = (str(device), k_low, k_high, top_q, LADDER_STEPS)
+    kept = _RUNG_TABLES.get(key)
+    if kept is None:
+        replay.refuse_while_recording("the table of threshold rungs")
+        values = [*table.numpy().tolist(), top_q]
+        kept = _RUNG_TABLES[key] = wp.array(np.array(values, dtype=np.int64), device=device)
+    return [*rungs, float(threshold)], kept
 
 
 def _quantised_rungs(device, k_low: int) -> wp.array:
