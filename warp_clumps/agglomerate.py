@@ -1490,13 +1490,13 @@ def _threshold_rungs(device, k_low: int, k_high: int, threshold: float) -> tuple
     rungs = [2.0 ** (k / LADDER_STEPS) for k in range(k_low, k_high + 1)]
     table = _quantised_rungs(device, k_low)[: k_high - k_low + 1]
     top_q = math.floor(threshold * _COST_SCALE)
-    if top_q > _LARGEST_COST_Q or top_q <= math.floor(rungs[-1] * _COST_SCALE):
+    if top_q > _LARGEST_COST_Q or top_q <= _ladder_values(k_high, k_high)[0]:
         return rungs, table
     key = (str(device), k_low, k_high, top_q, LADDER_STEPS)
     kept = _RUNG_TABLES.get(key)
     if kept is None:
         replay.refuse_while_recording("the table of threshold rungs")
-        values = [*table.numpy().tolist(), top_q]
+        values = [*_ladder_values(k_low, k_high), top_q]
         kept = _RUNG_TABLES[key] = wp.array(np.array(values, dtype=np.int64), device=device)
     return [*rungs, float(threshold)], kept
 
@@ -1510,11 +1510,14 @@ def _quantised_rungs(device, k_low: int) -> wp.array:
     if table is None:
         replay.refuse_while_recording("the table of threshold rungs")
         k_top = math.floor(math.log2(_LARGEST_COST_Q / _COST_SCALE) * LADDER_STEPS) + 1
-        # rungs past the largest quantised cost admit every edge alike; clamped, they fit an int64
-        values = [min(math.floor(2.0 ** (k / LADDER_STEPS) * _COST_SCALE), _NO_KEY - 1)
-                  for k in range(k_low, k_top + 1)]
-        table = _RUNG_TABLES[key] = wp.array(np.array(values, dtype=np.int64), device=device)
+        table = _RUNG_TABLES[key] = wp.array(np.array(_ladder_values(k_low, k_top), dtype=np.int64), device=device)
     return table
+
+
+def _ladder_values(k_low: int, k_top: int) -> list[int]:
+    """The quantised costs of rungs ``k_low`` to ``k_top`` (rungs past the largest quantised cost
+    admit every edge alike; clamped, they fit an int64)."""
+    return [min(math.floor(2.0 ** (k / LADDER_STEPS) * _COST_SCALE), _NO_KEY - 1) for k in range(k_low, k_top + 1)]
 
 
 def _run_loop(device, go: wp.array, body, capture: bool, what: str, watch=None, before_watch=None,
