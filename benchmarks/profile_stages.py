@@ -67,6 +67,10 @@ def print_rounds(results, last_kernel: str, what: str, top: int = 4) -> None:
 # each change of the round kernels undone in turn, then all of them (the rounds as at e9f7dae)
 ROUND_VARIANTS = (
     ("defaults", {}),
+    ("centroids finished a thread a clump", {"FLAT_CENTROID_FINISH": False}),
+    ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
+    ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
+    ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
     ("hooks and folds in one launch", {"FUSED_HOOKS": True}),
     ("hooks and folds and proposals in the recosts", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True}),

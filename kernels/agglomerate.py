@@ -146,6 +146,38 @@ def finish_clump_centroid_at(
 
 
 @wp.func
+def finish_clump_slice_at(
+    k: int,
+    j: int,
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
+    """Slice ``j`` of :func:`finish_clump_centroid_at`, a thread a (clump, slice), so a clump is
+    not one thread's 32 slices in a row. Every member adds a prefix of the slices, so a clump's
+    hits are a prefix too and its reach is set by the one thread at the prefix's end (slice 0 of
+    a clump with none). ``dirty`` is left set: the round's end clears it (:func:`round_tail`)."""
+    if dirty[k] == 0:
+        return
+    h = slice_hits[k, j]
+    if h > 0:
+        centroid[k, j] = wp.vec3(
+            from_fixed(slice_sum[k, j, 0], h, inv_quantum),
+            from_fixed(slice_sum[k, j, 1], h, inv_quantum),
+            from_fixed(slice_sum[k, j, 2], h, inv_quantum),
+        )
+        if j + 1 == slice_hits.shape[1]:
+            reach[k] = j + 1
+        elif slice_hits[k, j + 1] == 0:
+            reach[k] = j + 1
+    elif j == 0:
+        reach[k] = 1
+
+
+@wp.func
 def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, count: int, j: int, window: int) -> float:
     """Distance from ``p`` to the polyline ``path[row, :count]``, searching the segments within
     ``window`` of index ``j`` (0: all), so paths that wind or stretch a little still match."""
@@ -165,6 +197,45 @@ def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, coun
             end = path[row, s + 1]
             best = wp.min(best, point_segment_dist2(p, start, end))
             start = end
+    return wp.sqrt(best)
+
+
+@wp.func
+def masked_segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3, searched: bool) -> float:
+    """:func:`point_segment_dist2` for a segment the window searches, the largest float for one
+    past its end (a minimum over the searched segments, in any order, is theirs)."""
+    d = point_segment_dist2(p, a, b)
+    if not searched:
+        d = 3.4e38
+    return d
+
+
+@wp.func
+def distance_to_window(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, count: int, j: int,
+                       window: int) -> float:
+    """:func:`distance_to_path` for a ``window`` of 1 to 3 on a path of two points or more, the
+    window's up to eight points loaded at once (the loop loads one a segment, one after another:
+    the latency of 8 loads in a row bounds a launch of few threads). The same minimum, so the
+    same float."""
+    centre = wp.min(j, count - 2)
+    lo = wp.max(0, centre - window)
+    hi = wp.min(count - 2, centre + window)
+    last = hi + 1
+    p0 = path[row, lo]
+    p1 = path[row, wp.min(lo + 1, last)]
+    p2 = path[row, wp.min(lo + 2, last)]
+    p3 = path[row, wp.min(lo + 3, last)]
+    p4 = path[row, wp.min(lo + 4, last)]
+    p5 = path[row, wp.min(lo + 5, last)]
+    p6 = path[row, wp.min(lo + 6, last)]
+    p7 = path[row, wp.min(lo + 7, last)]
+    best = point_segment_dist2(p, p0, p1)
+    best = wp.min(best, masked_segment_dist2(p, p1, p2, lo + 1 <= hi))
+    best = wp.min(best, masked_segment_dist2(p, p2, p3, lo + 2 <= hi))
+    best = wp.min(best, masked_segment_dist2(p, p3, p4, lo + 3 <= hi))
+    best = wp.min(best, masked_segment_dist2(p, p4, p5, lo + 4 <= hi))
+    best = wp.min(best, masked_segment_dist2(p, p5, p6, lo + 5 <= hi))
+    best = wp.min(best, masked_segment_dist2(p, p6, p7, lo + 6 <= hi))
     return wp.sqrt(best)
 
 
@@ -1169,12 +1240,14 @@ def flag_hooks(counts: wp.array(dtype=wp.int32), hooked: wp.array(dtype=wp.int32
 @wp.func
 def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot: wp.array(dtype=wp.int32),
                table_key: wp.array(dtype=wp.int64), table_owner: wp.array(dtype=wp.int32),
-               changed: wp.array(dtype=wp.int32), clumps: int):
+               changed: wp.array(dtype=wp.int32), dirty: wp.array(dtype=wp.int32), clumps: int):
     """A device loop round's last work, thread ``t`` of at least ``max(threads, clumps)``: the pair
     slots its edges claimed emptied (as :func:`release_pair_slots`) and clump ``t``'s changed flag
-    cleared (the round's recosting has read them)."""
+    cleared (the round's recosting has read them), and its dirty flag (the centroids finished a
+    thread a slice leave it)."""
     if t < clumps:
         changed[t] = 0
+        dirty[t] = 0
     if contiguous != 0:
         if t < edge_total:
             release_pair_slots_at(t, edge_slot, table_key, table_owner)
@@ -1243,6 +1316,7 @@ def finish_min_size_round(
     table_key: wp.array(dtype=wp.int64),
     table_owner: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
+    dirty: wp.array(dtype=wp.int32),
     clumps: int,
     counts: wp.array(dtype=wp.int32),
     live: wp.array(dtype=wp.int32),
@@ -1264,7 +1338,7 @@ def finish_min_size_round(
     t = wp.tid()
     if t == 0:
         finish_min_size_round_at(counts, live, rounds, max_rounds, go, status, compact_round, compact)
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 
@@ -1419,6 +1493,7 @@ def relabel_and_finish_clumps(
     merged_now: wp.array(dtype=wp.int32),
     attached: wp.array(dtype=wp.int32),
     reset_best: int,
+    flat_slices: int,
     # outputs
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
@@ -1432,11 +1507,18 @@ def relabel_and_finish_clumps(
     for none), :func:`follow_curves` over the curves; and the clumps merged in earlier rounds
     point at their root again (one step: their old root was live this round and points at its
     root; the others read only the parents of clumps live before the round, which this leaves as
-    they are). None of these reads what another writes."""
+    they are). None of these reads what another writes. With ``flat_slices`` (the slices), the
+    centroids are finished a thread a (clump, slice) (:func:`finish_clump_slice_at`; the launch
+    has at least ``clumps x flat_slices`` threads and the round's end clears ``dirty``)."""
     t = wp.tid()
+    if flat_slices != 0:
+        if t < clumps * flat_slices:
+            finish_clump_slice_at(t / flat_slices, t % flat_slices, slice_sum, slice_hits, inv_quantum, dirty,
+                                  centroid, reach)
     if t < clumps:
         parent[t] = parent[parent[t]]
-        finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
+        if flat_slices == 0:
+            finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
         if reset_best != 0:
             # the hooks have read the proposals: the recost launches make the next round's
             best[t] = NO_KEY
@@ -1710,9 +1792,11 @@ def listed_slice_distance(
     reach: wp.array(dtype=wp.int32),
     sample_start: float,
     window: int,
+    loads_at_once: int,
     slice_dist: wp.array3d(dtype=wp.float32),
 ):
-    """Term (direction ``d``, slice ``j``) of listed edge ``i``'s :func:`centroid_distance`."""
+    """Term (direction ``d``, slice ``j``) of listed edge ``i``'s :func:`centroid_distance`; with
+    ``loads_at_once``, a window of 1 to 3 as :func:`distance_to_window` searches it."""
     e = recost_list[i]
     a = edge_u[e]
     b = edge_v[e]
@@ -1724,7 +1808,11 @@ def listed_slice_distance(
     n = wp.min(reach[a], reach[b])
     first = first_compared_slice(n, sample_start)
     if j >= first and j < n:
-        slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
+        count = reach[q_clump]
+        if loads_at_once != 0 and window > 0 and window <= 3 and count >= 2:
+            slice_dist[i, d, j] = distance_to_window(centroid[p_clump, j], centroid, q_clump, count, j, window)
+        else:
+            slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, count, j, window)
 
 
 @wp.kernel
@@ -1738,6 +1826,7 @@ def listed_slice_distances(
     sample_start: float,
     window: int,
     thread_rows: int,
+    loads_at_once: int,
     # outputs
     slice_dist: wp.array3d(dtype=wp.float32),
 ):
@@ -1750,7 +1839,7 @@ def listed_slice_distances(
     listed = wp.min(counts[3], slice_dist.shape[0])
     for i in range(r, listed, thread_rows):
         listed_slice_distance(i, d, j, recost_list, edge_u, edge_v, centroid, reach, sample_start, window,
-                              slice_dist)
+                              loads_at_once, slice_dist)
 
 
 @wp.func
@@ -1766,8 +1855,10 @@ def sum_listed_slice_cost(
     ward: int,
     scale_floor: float,
     slice_dist: wp.array3d(dtype=wp.float32),
+    loads_at_once: int,
 ) -> float:
-    """:func:`clump_pair_cost` of edge ``e`` from its terms in ``slice_dist[i]``."""
+    """:func:`clump_pair_cost` of edge ``e`` from its terms in ``slice_dist[i]``; with
+    ``loads_at_once``, eight terms loaded at a time (:func:`add_eight_terms`)."""
     a = edge_u[e]
     b = edge_v[e]
     n = wp.min(reach[a], reach[b])
@@ -1775,9 +1866,50 @@ def sum_listed_slice_cost(
     first = first_compared_slice(n, sample_start)
     total = float(0.0)
     for direction in range(2):
-        for j in range(first, n):
-            total += slice_dist[i, direction, j]
+        if loads_at_once != 0:
+            s = first
+            while s < n:
+                total = add_eight_terms(total, slice_dist, i, direction, s, n)
+                s += 8
+        else:
+            for j in range(first, n):
+                total += slice_dist[i, direction, j]
     return ward_weighted(total / (2.0 * float(n - first) * scale), a, b, size, ward)
+
+
+@wp.func
+def term_or_zero(slice_dist: wp.array3d(dtype=wp.float32), i: int, d: int, j: int, n: int) -> float:
+    """Term ``j`` of row ``i``, direction ``d``, or 0 from slice ``n`` on (loaded from within the
+    row either way, so the load need not wait for the test)."""
+    v = slice_dist[i, d, wp.min(j, slice_dist.shape[2] - 1)]
+    if j >= n:
+        v = 0.0
+    return v
+
+
+@wp.func
+def add_eight_terms(total: float, slice_dist: wp.array3d(dtype=wp.float32), i: int, d: int, j: int,
+                    n: int) -> float:
+    """``total`` plus terms ``j..j+7`` (those under ``n``) of row ``i``, direction ``d``, added in
+    order: all eight loaded before the first add, where a loop waits for each load in turn. Adding
+    0.0 to the non-negative total changes no bit, so the sum is the loop's."""
+    t0 = term_or_zero(slice_dist, i, d, j, n)
+    t1 = term_or_zero(slice_dist, i, d, j + 1, n)
+    t2 = term_or_zero(slice_dist, i, d, j + 2, n)
+    t3 = term_or_zero(slice_dist, i, d, j + 3, n)
+    t4 = term_or_zero(slice_dist, i, d, j + 4, n)
+    t5 = term_or_zero(slice_dist, i, d, j + 5, n)
+    t6 = term_or_zero(slice_dist, i, d, j + 6, n)
+    t7 = term_or_zero(slice_dist, i, d, j + 7, n)
+    total += t0
+    total += t1
+    total += t2
+    total += t3
+    total += t4
+    total += t5
+    total += t6
+    total += t7
+    return total
 
 
 @wp.kernel
@@ -1802,6 +1934,7 @@ def sum_listed_slice_costs(
     min_size: int,
     spread: wp.array(dtype=wp.float32),
     spread_bound: float,
+    loads_at_once: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -1820,7 +1953,7 @@ def sum_listed_slice_costs(
         e = recost_list[i]
         if i < rows:
             d = sum_listed_slice_cost(i, e, edge_u, edge_v, reach, longest, sample_start, size, ward,
-                                      scale_floor, slice_dist)
+                                      scale_floor, slice_dist, loads_at_once)
             cost[e] = d
             if small_below == 0:
                 keep_lowest_key(d, e, lowest)
@@ -2009,6 +2142,7 @@ def end_budget_round(
     table_key: wp.array(dtype=wp.int64),
     table_owner: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
+    dirty: wp.array(dtype=wp.int32),
     clumps: int,
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
@@ -2027,7 +2161,7 @@ def end_budget_round(
     t = wp.tid()
     if t == 0:
         end_budget_round_at(counts, lowest, rung_q, target, max_rounds, last, live, rounds, level, go, status)
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
 
 
 @wp.kernel
@@ -2118,6 +2252,7 @@ def end_merge_round(
     table_key: wp.array(dtype=wp.int64),
     table_owner: wp.array(dtype=wp.int32),
     changed: wp.array(dtype=wp.int32),
+    dirty: wp.array(dtype=wp.int32),
     clumps: int,
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
@@ -2141,7 +2276,7 @@ def end_merge_round(
     if t == 0:
         end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
         lowest[0] = NO_KEY
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 

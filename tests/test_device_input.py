@@ -565,6 +565,9 @@ ROUND_VARIANTS = (
     {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
+    # centroids finished a thread a clump; windows and terms loaded one at a time
+    {"FLAT_CENTROID_FINISH": False},
+    {"LOADS_AT_ONCE": False},
 )
 
 

@@ -459,3 +459,116 @@ def test_clump_members_are_each_clumps_rows_in_order(device, clumps, curves):
     first, owner = members.chunk_first.numpy()[:total], members.chunk_clump.numpy()[:total]
     want = [(k, m) for k in range(clumps) for m in range(start[k], start[k + 1], MEMBER_CHUNK)]
     assert list(zip(owner.tolist(), first.tolist())) == want
+
+
+def test_window_loaded_at_once_is_the_loops_distance_to_the_bit(device):
+    # the recosts' window of 1 to 3 segments either side, its points loaded at once: the same
+    # minimum as the loop's segment by segment, so the same float, at every path length from two
+    # points (one segment) and every slice, near the ends where the window is cut short included
+    from warp_clumps.kernels import agglomerate as ak
+
+    @wp.kernel
+    def distances(p: wp.array(dtype=wp.vec3), path: wp.array2d(dtype=wp.vec3), count: wp.array(dtype=wp.int32),
+                  loop: wp.array3d(dtype=wp.float32), at_once: wp.array3d(dtype=wp.float32)):
+        row, j, w = wp.tid()
+        n = count[row]
+        if j < n:
+            loop[row, j, w] = ak.distance_to_path(p[row * 64 + j], path, row, n, j, w + 1)
+            at_once[row, j, w] = ak.distance_to_window(p[row * 64 + j], path, row, n, j, w + 1)
+
+    rng = np.random.default_rng(3)
+    rows, slices = 40, 64
+    counts = np.concatenate([np.arange(2, 22), rng.integers(2, slices + 1, rows - 20)]).astype(np.int32)
+    path = np.cumsum(rng.normal(0, 0.1, (rows, slices, 3)), axis=1).astype(np.float32)
+    p = (path.reshape(-1, 3) + rng.normal(0, 0.05, (rows * slices, 3))).astype(np.float32)
+    loop = wp.zeros((rows, slices, 3), dtype=wp.float32, device=device)
+    at_once = wp.zeros((rows, slices, 3), dtype=wp.float32, device=device)
+    wp.launch(distances, dim=(rows, slices, 3), inputs=[wp.array(p, dtype=wp.vec3, device=device),
+              wp.array(path, dtype=wp.vec3, device=device), wp.array(counts, device=device), loop, at_once],
+              device=device)
+    loop, at_once = loop.numpy(), at_once.numpy()
+    np.testing.assert_array_equal(at_once, loop)
+    # and both are the distance to the nearest point of the window's segments (numpy, dense)
+    for row in range(0, rows, 7):
+        n = counts[row]
+        for j in range(n):
+            centre = min(j, n - 2)
+            lo, hi = max(0, centre - 1), min(n - 2, centre + 1)
+            a, b = path[row, lo:hi + 1].astype(np.float64), path[row, lo + 1:hi + 2].astype(np.float64)
+            t = np.linspace(0, 1, 2001)[:, None, None]
+            pts = a[None] + t * (b - a)[None]
+            want = np.sqrt(((pts - p[row * slices + j]) ** 2).sum(-1)).min()
+            assert abs(loop[row, j, 0] - want) < 1e-4
+
+
+def test_terms_added_eight_at_a_time_are_the_loops_sum_to_the_bit(device):
+    # the listed edges' terms, loaded eight at a time and added in order with 0.0 past the slices
+    # compared: the loop's float32 sum, bit for bit, from every first slice to every end
+    from warp_clumps.kernels import agglomerate as ak
+
+    @wp.kernel
+    def sums(terms: wp.array3d(dtype=wp.float32), loop: wp.array2d(dtype=wp.float32),
+             at_once: wp.array2d(dtype=wp.float32)):
+        first, n = wp.tid()
+        if first >= n:
+            return
+        total = float(0.0)
+        for j in range(first, n):
+            total += terms[0, 0, j]
+        loop[first, n] = total
+        total = float(0.0)
+        s = first
+        while s < n:
+            total = ak.add_eight_terms(total, terms, 0, 0, s, n)
+            s += 8
+        at_once[first, n] = total
+
+    rng = np.random.default_rng(5)
+    slices = 37
+    terms = np.zeros((1, 2, slices), np.float32)
+    terms[0, 0] = rng.exponential(1.0, slices) * 10.0 ** rng.integers(-4, 3, slices)
+    terms[0, 1] = np.nan  # the other direction's row, never added
+    loop = wp.zeros((slices + 1, slices + 1), dtype=wp.float32, device=device)
+    at_once = wp.zeros((slices + 1, slices + 1), dtype=wp.float32, device=device)
+    wp.launch(sums, dim=(slices + 1, slices + 1), inputs=[wp.array(terms, device=device), loop, at_once],
+              device=device)
+    np.testing.assert_array_equal(at_once.numpy(), loop.numpy())
+    assert loop.numpy()[0, slices] == pytest.approx(float(terms[0, 0].astype(np.float64).sum()), rel=1e-5)
+
+
+def test_centroids_finished_a_thread_a_slice_match_a_thread_a_clump(device):
+    # merged clumps' centroids and reach finished a thread a (clump, slice) against a thread a
+    # clump walking its slices: the same floats and reach, for clumps whose members reach every
+    # number of slices (none included), and clean clumps left as they were
+    from warp_clumps.kernels import agglomerate as ak
+
+    @wp.kernel
+    def by_clump(s: wp.array3d(dtype=wp.int64), h: wp.array2d(dtype=wp.int32), q: float,
+                 dirty: wp.array(dtype=wp.int32), centroid: wp.array2d(dtype=wp.vec3), reach: wp.array(dtype=wp.int32)):
+        ak.finish_clump_centroid_at(wp.tid(), s, h, q, dirty, centroid, reach)
+
+    @wp.kernel
+    def by_slice(s: wp.array3d(dtype=wp.int64), h: wp.array2d(dtype=wp.int32), q: float,
+                 dirty: wp.array(dtype=wp.int32), centroid: wp.array2d(dtype=wp.vec3), reach: wp.array(dtype=wp.int32)):
+        k, j = wp.tid()
+        ak.finish_clump_slice_at(k, j, s, h, q, dirty, centroid, reach)
+
+    rng = np.random.default_rng(2)
+    clumps, slices = 200, 24
+    extent = rng.integers(0, slices + 1, clumps)
+    hits = (rng.integers(1, 9, (clumps, slices)) * (np.arange(slices)[None] < extent[:, None])).astype(np.int32)
+    sums = (rng.integers(-2**40, 2**40, (clumps, slices, 3)) * (hits[..., None] > 0)).astype(np.int64)
+    dirty = (rng.random(clumps) < 0.7).astype(np.int32)
+    start = rng.normal(0, 1, (clumps, slices, 3)).astype(np.float32)
+    start_reach = rng.integers(1, slices + 1, clumps).astype(np.int32)
+    out = []
+    for kernel, dim in ((by_clump, clumps), (by_slice, (clumps, slices))):
+        centroid = wp.array(start, dtype=wp.vec3, device=device)
+        reach = wp.array(start_reach, device=device)
+        wp.launch(kernel, dim=dim, inputs=[wp.array(sums, device=device), wp.array(hits, device=device), 1.0e-9,
+                  wp.array(dirty, device=device), centroid, reach], device=device)
+        out.append((centroid.numpy(), reach.numpy()))
+    np.testing.assert_array_equal(out[1][0], out[0][0])
+    np.testing.assert_array_equal(out[1][1], out[0][1])
+    np.testing.assert_array_equal(out[0][1][dirty == 1], np.maximum(extent, 1)[dirty == 1])
+    np.testing.assert_array_equal(out[0][1][dirty == 0], start_reach[dirty == 0])

@@ -125,13 +125,23 @@ CAP_LAUNCH_BLOCKS = True
 # allocates its scratch on CUDA, which a conditional node's body graph may not hold (the CUDA
 # capture failed)
 COMPACT_AFTER_ROUNDS = (4,)
+# a device loop's round finishes its merged clumps' centroids a thread a (clump, slice), not a
+# thread a clump walking its slices: on CUDA a thread's 32 slices in a row (two loads each, one
+# after the other) bound the launch at small grooms, where the GPU has threads to spare
+FLAT_CENTROID_FINISH = True
+# the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
+# loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
+LOADS_AT_ONCE = True
+# a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
+EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
-            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS)
+            CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
+            FLAT_CENTROID_FINISH, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -782,7 +792,7 @@ class ClumpGraph:
         # on CUDA enough threads to keep the GPU busy, few enough that a graph with far fewer edges
         # than key slots (after the minimum-size rounds: ~70x at 20k curves) does not launch a
         # thread per slot
-        self.edge_threads = min(key_count, max(4 * self.count, 256))
+        self.edge_threads = min(key_count, max(4 * self.count, EDGE_THREADS_FLOOR))
         if READ_EDGE_COUNTS_ON_CPU and not self.device.is_cuda:
             self.edge_count  # noqa: B018 - the read sets the threads to the count
 
@@ -945,11 +955,12 @@ class ClumpGraph:
         # the edges' relabelling, the centroids' finish and the curves' follow in one launch
         curves = self.label.shape[0] if mode == 0 else 0
         table = self.pair_table
-        wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, curves, 1),
+        flat_slices = self.slice_hits.shape[1] if FLAT_CENTROID_FINISH and self.cuda_rounds else 0
+        wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count * max(flat_slices, 1), curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
                           self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached,
-                          int(propose is not None)],
+                          int(propose is not None), flat_slices],
                   outputs=[self.centroid, self.reach, self.current, self.core, self.best], max_blocks=self.max_blocks,
                   device=device)
         self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose)
@@ -977,7 +988,7 @@ class ClumpGraph:
         """The leading inputs of a device loop's end-of-round launch, which also ends the round's
         relabelling (``round_tail``: pair slots emptied, changed flags cleared)."""
         table = self.pair_table
-        return [*self._edge_inputs(), table.edge_slot, table.key, table.owner, self.changed, self.count]
+        return [*self._edge_inputs(), table.edge_slot, table.key, table.owner, self.changed, self.dirty, self.count]
 
     def _round_tail_threads(self) -> int:
         return max(self.edge_threads, self.count, 1)
@@ -1026,13 +1037,13 @@ class ClumpGraph:
             rows, directions, slices = self.slice_dist.shape
             wp.launch(ak.listed_slice_distances, dim=(min(rows, SLICE_THREAD_ROWS), directions, slices),
                       inputs=[self.counts, self.recost_list, self.edge_u, self.edge_v, self.centroid, self.reach,
-                              self.sample_start, self.window, min(rows, SLICE_THREAD_ROWS)],
+                              self.sample_start, self.window, min(rows, SLICE_THREAD_ROWS), int(LOADS_AT_ONCE)],
                       outputs=[self.slice_dist], max_blocks=self.max_blocks, device=device)
             wp.launch(ak.sum_listed_slice_costs, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
                               int(self.ward), self.scale_floor, self.small_below, self.slice_dist, mode, int(min_size),
-                              self.spread, float(spread_bound)],
+                              self.spread, float(spread_bound), int(LOADS_AT_ONCE)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         elif listed:
             wp.launch(ak.cost_listed_edges, dim=dim,
