@@ -65,12 +65,23 @@ def print_rounds(results, last_kernel: str, what: str, top: int = 4) -> None:
 
 # the round settings of warp_clumps.agglomerate compared by --compare-rounds: the defaults, then
 # each change of the round kernels undone in turn, then all of them (the rounds as at e9f7dae)
+def setting_owner(name: str):
+    """The module and attribute a ROUND_VARIANTS setting names: ``module.NAME`` a module of
+    warp_clumps (``width.SLAB_PARTS``), a bare name one of ``warp_clumps.agglomerate``."""
+    import importlib
+
+    module, _, attribute = name.rpartition(".")
+    return importlib.import_module(f"warp_clumps.{module or 'agglomerate'}"), attribute
+
+
 ROUND_VARIANTS = (
     ("defaults", {}),
     ("centroids finished a thread a clump", {"FLAT_CENTROID_FINISH": False}),
     ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
     ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),
+    ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
+    ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
     ("hooks and folds in one launch", {"FUSED_HOOKS": True}),
     ("hooks and folds and proposals in the recosts", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True}),
@@ -108,17 +119,15 @@ def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
     """Warm resident calls (best of ``repeats``) and the loops' kernels run from the host, for each
     of ``ROUND_VARIANTS`` (``warp_clumps.agglomerate`` settings), each on a groom uploaded afresh;
     every variant's clump ids must be the defaults'."""
-    from warp_clumps import agglomerate
-
     names = [name for _, changes in ROUND_VARIANTS for name in changes]
-    kept = {name: getattr(agglomerate, name) for name in names}
+    kept = {name: getattr(*setting_owner(name)) for name in names}
     labels = {}
     print(f"## round kernels: warm calls on a groom uploaded afresh (best of {repeats}), and the device time "
           "of the loops' kernels with the loops run from the host")
     try:
         for title, changes in ROUND_VARIANTS:
             for name, value in kept.items():
-                setattr(agglomerate, name, changes.get(name, value))
+                setattr(*setting_owner(name), changes.get(name, value))
             best, labels[title], resident = warm_calls(wc, wp, groom, device, repeats)
             wc.extract_clumps(resident, capture=False)
             wp.synchronize_device(device)
@@ -132,7 +141,7 @@ def compare_rounds(wc, wp, groom, device, repeats: int = 5) -> None:
                   f"{launches} launches; clump ids as the defaults': {same}")
     finally:
         for name, value in kept.items():
-            setattr(agglomerate, name, value)
+            setattr(*setting_owner(name), value)
 
 
 def main() -> int:

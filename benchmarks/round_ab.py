@@ -11,7 +11,7 @@ import argparse
 
 import numpy as np
 from common import commit, device_name, quiet_warp, stamp
-from profile_stages import ROUND_VARIANTS, warm_calls
+from profile_stages import ROUND_VARIANTS, setting_owner, warm_calls
 
 
 def main() -> int:
@@ -25,11 +25,10 @@ def main() -> int:
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
-    from warp_clumps import agglomerate
 
     variants = dict(ROUND_VARIANTS)
     arms = [(name, variants[name]) for name in args.arms.split(",")]
-    kept = {name: getattr(agglomerate, name) for _, arm in arms for name in arm}
+    kept = {name: getattr(*setting_owner(name)) for _, arm in arms for name in arm}
     print(f"# round A/B, {stamp()}, commit {commit()}, device: {device_name(args.device)}")
     try:
         for curves in (int(s) for s in args.sizes.split(",")):
@@ -39,7 +38,7 @@ def main() -> int:
             for _ in range(args.turns):
                 for name, arm in arms:
                     for setting, value in kept.items():
-                        setattr(agglomerate, setting, arm.get(setting, value))
+                        setattr(*setting_owner(setting), arm.get(setting, value))
                     seconds, ids[name], _ = warm_calls(wc, wp, groom, args.device, args.repeats)
                     best[name] = min(best[name], seconds)
             same = all(np.array_equal(ids[name], ids[arms[0][0]]) for name, _ in arms)
@@ -47,7 +46,7 @@ def main() -> int:
                   + f" (best of {args.turns} x {args.repeats}); clump ids equal: {same}")
     finally:
         for setting, value in kept.items():
-            setattr(agglomerate, setting, value)
+            setattr(*setting_owner(setting), value)
     return 0
 
 

@@ -75,6 +75,7 @@ def slab_sums(
     half_thickness: wp.array(dtype=wp.float32),
     inv_quantum: float,
     root_inv_quantum_sq: float,
+    parts: int,
     # outputs
     distance_sum: wp.array(dtype=wp.int64),
     distance_sq_sum: wp.array(dtype=wp.int64),
@@ -90,9 +91,11 @@ def slab_sums(
     thread per (chunk, lane) takes the guide points ``lane``, ``lane + GUIDE_LANES``, ... (see
     ``warp_clumps.labels.ClumpMembers``): the threads of a warp read the same member point at
     once, and a few threads add to each sum, where a thread per point had all of a clump's
-    members adding to the same guide point's sums. The sums are fixed point, so their order
-    does not matter."""
-    q, lane = wp.tid()
+    members adding to the same guide point's sums. With ``parts`` > 1 a chunk's members are shared
+    among that many threads a lane (thread ``part`` takes members ``part``, ``part + parts``, ...):
+    a small groom's chunks are too few to fill the GPU, and one thread's 32 members of 32 points
+    in a row bound the launch. The sums are fixed point, so their order does not matter."""
+    q, part, lane = wp.tid()
     if q >= chunk_total[0]:
         return
     k = chunk_clump[q]
@@ -106,7 +109,7 @@ def slab_sums(
         total = wp.int64(0)
         total_sq = wp.int64(0)
         hits = int(0)
-        for m in range(first, last):
+        for m in range(first + part, last, parts):
             row = member_rows[m]
             if row == skip:
                 continue

@@ -482,15 +482,25 @@ def test_width_and_radius_match_the_oracle_around_each_kind_of_guide(mode, binni
     np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
 
 
+@pytest.mark.parametrize("parts", [None, 3, 32])
 @pytest.mark.parametrize("clumps", [1, 3, 90])
 @pytest.mark.parametrize("mode", ["select", "generate"])
-def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps):
+def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps, parts, monkeypatch):
     """Given clumps (one of all 700 curves, a few of hundreds, many small ones): each clump's sums
-    are added by many threads, a chunk of its members each, so a clump of any size is summed
-    whole, once."""
+    are added by many threads, a chunk of its members each (shared among ``parts`` threads, as
+    CUDA does for a small groom), so a clump of any size is summed whole, once; the fixed-point
+    sums give the same widths to the bit however the members are shared."""
+    from warp_clumps import width
+
     groom = synthetic.make_groom("curly_hair", 700, seed=2).groom
     ids = np.random.default_rng(clumps).permutation(np.arange(700) % clumps)
+    monkeypatch.setattr(width, "SLAB_PARTS", parts)
     result = extract_clumps(groom, mode=mode, clump_ids=ids, slab_fraction=0.08)
+    if parts is not None:
+        monkeypatch.setattr(width, "SLAB_PARTS", None)
+        whole = extract_clumps(groom, mode=mode, clump_ids=ids, slab_fraction=0.08)
+        np.testing.assert_array_equal(result.clump_width, whole.clump_width)
+        np.testing.assert_array_equal(result.clump_radius, whole.clump_radius)
     assert result.clump_count == clumps
     skip = np.flatnonzero(result.is_guide) if mode == "select" else None
     width, radius = width_oracle(groom, result.clumpid, result.guides, 0.08, skip)

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import weakref
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import warp as wp
 
 from . import agglomerate, replay
+from . import width as width_stage
 from .centroid import clump_slices, member_spread
 from .clustering import cluster
 from .device_groom import DeviceGroom, upload_groom
@@ -253,12 +256,19 @@ SLOW_SEARCH_FACTOR = 50
 def search_cost_warning(params: ClumpParams) -> str | None:
     """The warning, said before the job, when ``params`` make each curve pair's distance far more
     work than the defaults (every sample searched against every segment of many samples), or None."""
-    def work(p: ClumpParams) -> tuple[int, int]:
-        segments = p.samples - 1 if p.search_window == 0 else min(p.samples - 1, 2 * p.search_window + 1)
-        return p.samples * segments, segments
+    return _search_cost_warning(params.samples, params.search_window)
+
+
+@functools.lru_cache(maxsize=64)
+def _search_cost_warning(samples: int, search_window: int) -> str | None:
+    """:func:`search_cost_warning` by the two parameters it reads (kept: every call asks)."""
+    def work(samples: int, search_window: int) -> tuple[int, int]:
+        segments = samples - 1 if search_window == 0 else min(samples - 1, 2 * search_window + 1)
+        return samples * segments, segments
 
     defaults = ClumpParams()
-    (ours, segments), (base, _) = work(params), work(defaults)
+    params = SimpleNamespace(samples=samples, search_window=search_window)
+    (ours, segments), (base, _) = work(samples, search_window), work(defaults.samples, defaults.search_window)
     if ours <= SLOW_SEARCH_FACTOR * base:
         return None
     wider = segments > min(params.samples - 1, 2 * defaults.search_window + 1)
@@ -401,7 +411,9 @@ def extract_clumps(
         # (generate mode makes the guides' attributes on the host: not with attributes)
         if (resident is not None and capture and clump_ids is None and progress is None
                 and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
-            key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU)
+            # (and the module settings the recorded launches were shaped by)
+            key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU, agglomerate._round_settings(),
+                   width_stage.SLAB_THREADS, width_stage.SLAB_PARTS)
         result, replayed = replay.run_call(
             dg.derived, key, dev,
             lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),

@@ -4,6 +4,8 @@ and the clump colours."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .generate import GeneratedGuides, generate_guides
@@ -17,6 +19,13 @@ __all__ = ["select_guides", "selected_guides", "SelectedGuides", "generate_guide
 def clump_colors(clump_count: int) -> np.ndarray:
     """float32 ``[K, 3]`` RGB in [0, 1]: hues spread by the golden ratio over a hashed clump order,
     so neighbouring ids (which are usually neighbouring clumps) get unlike colours."""
+    return _clump_colors(int(clump_count)).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _clump_colors(clump_count: int) -> np.ndarray:
+    """:func:`clump_colors`, kept by count (a warm call of a small groom spent a tenth of its host
+    time making them)."""
     k = np.arange(clump_count, dtype=np.uint64)
     mixed = (k * np.uint64(0x9E3779B1)) % np.uint64(2**32)
     hue = (k.astype(np.float64) * 0.6180339887498949) % 1.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +50,13 @@ class StagedRead:
             if self.buffer.device.is_cuda:
                 wp.synchronize_stream(wp.get_stream(self.buffer.device))
             host = pinned[1]
+        if pinned is not None:
+            # one copy out of the pinned buffer, which the next read overwrites; the arrays are views of it
+            host = host.copy()
         out = []
         for (dtype, shape), offset in zip(self.layouts, self.offsets):
-            count = int(np.prod(shape, dtype=np.int64))
-            out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape).copy())
+            count = math.prod(shape)
+            out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape))
         return out
 
     def pinned_host_buffer(self) -> tuple[wp.array, np.ndarray]:

@@ -9,10 +9,28 @@ import warp as wp
 
 from .device_groom import DeviceGroom
 from .kernels import width as width_kernels
-from .labels import ClumpMembers
+from .labels import MEMBER_CHUNK, ClumpMembers
 from .params import ClumpParams
 
 __all__ = ["ClumpWidths", "measure_widths", "distance_scale", "squared_distance_scale"]
+
+# on CUDA the slab sums take about this many threads: a chunk's members are shared among up to
+# MEMBER_CHUNK threads a guide lane when the chunks are too few (a 10k-curve groom's ~600 chunks
+# make 19k threads, each walking 32 members' points in a row: 0.35 ms of a 2.4 ms call on an
+# H100); Warp's CPU runs threads one after another, where a thread a (chunk, lane) serves. None:
+# the rule; a number: that many parts on every device (tests)
+SLAB_THREADS = 1 << 20
+SLAB_PARTS = None
+
+
+def slab_parts(chunk_bound: int, device) -> int:
+    """How many threads share a chunk's members in a guide lane (see ``SLAB_THREADS``)."""
+    if SLAB_PARTS is not None:
+        return int(SLAB_PARTS)
+    if not wp.get_device(device).is_cuda:
+        return 1
+    lanes = max(chunk_bound, 1) * int(width_kernels.GUIDE_LANES)
+    return max(1, min(MEMBER_CHUNK, SLAB_THREADS // lanes))
 
 
 @dataclass
@@ -94,9 +112,10 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
-    wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, int(width_kernels.GUIDE_LANES)),
+    parts = slab_parts(members.chunk_bound, device)
+    wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, parts, int(width_kernels.GUIDE_LANES)),
               inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
-                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq],
+                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq, parts],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
