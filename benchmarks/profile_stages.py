@@ -77,9 +77,12 @@ def setting_owner(name: str):
 ROUND_VARIANTS = (
     ("defaults", {}),
     ("centroids finished a thread a clump", {"FLAT_CENTROID_FINISH": False}),
+    ("centroids finished a thread a slice at any size", {"FLAT_FINISH_MAX_THREADS": 1 << 40}),
     ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
     ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),
+    ("term rows 2^18", {"SLICE_RECOST_ROWS": 1 << 18}),
+    ("term rows 2^20", {"SLICE_RECOST_ROWS": 1 << 20}),
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
     ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),

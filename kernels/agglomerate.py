@@ -119,6 +119,22 @@ def finish_clump_centroids(
     finish_clump_centroid_at(wp.tid(), slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
 
 
+@wp.kernel
+def finish_clump_slices(
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    # outputs
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
+    """:func:`finish_clump_centroids` a thread a (clump, slice) (:func:`finish_clump_slice_at`); the
+    caller clears ``dirty`` after it."""
+    k, j = wp.tid()
+    finish_clump_slice_at(k, j, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
+
+
 @wp.func
 def finish_clump_centroid_at(
     k: int,

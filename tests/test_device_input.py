@@ -567,6 +567,7 @@ ROUND_VARIANTS = (
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
     # centroids finished a thread a clump; windows and terms loaded one at a time
     {"FLAT_CENTROID_FINISH": False},
+    {"FLAT_FINISH_MAX_THREADS": 0},
     {"LOADS_AT_ONCE": False},
 )
 

@@ -129,6 +129,11 @@ COMPACT_AFTER_ROUNDS = (4,)
 # thread a clump walking its slices: on CUDA a thread's 32 slices in a row (two loads each, one
 # after the other) bound the launch at small grooms, where the GPU has threads to spare
 FLAT_CENTROID_FINISH = True
+# ... in a round, for graphs of at most this many (clump, slice) threads: a round finishes few
+# clumps, and at 1M curves (32M threads, most finding their clump clean) the minimum-size rounds'
+# launch took 0.157 ms a round against 0.104 a thread a clump on an H100; the first finish, where
+# every clump is dirty, takes a thread a (clump, slice) at any size
+FLAT_FINISH_MAX_THREADS = 1 << 22
 # the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
@@ -141,7 +146,7 @@ def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
+            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -762,6 +767,12 @@ class ClumpGraph:
         self.scale_floor = float(length_floor)
 
     def _finish_centroids(self) -> None:
+        if FLAT_CENTROID_FINISH and self.cuda_rounds:
+            wp.launch(ak.finish_clump_slices, dim=(self.count, self.slice_hits.shape[1]),
+                      inputs=[self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty],
+                      outputs=[self.centroid, self.reach], device=self.device)
+            self.dirty.zero_()
+            return
         wp.launch(ak.finish_clump_centroids, dim=self.count,
                   inputs=[self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty],
                   outputs=[self.centroid, self.reach], device=self.device)
@@ -955,7 +966,9 @@ class ClumpGraph:
         # the edges' relabelling, the centroids' finish and the curves' follow in one launch
         curves = self.label.shape[0] if mode == 0 else 0
         table = self.pair_table
-        flat_slices = self.slice_hits.shape[1] if FLAT_CENTROID_FINISH and self.cuda_rounds else 0
+        slices = self.slice_hits.shape[1]
+        flat = FLAT_CENTROID_FINISH and self.cuda_rounds and self.count * slices <= FLAT_FINISH_MAX_THREADS
+        flat_slices = slices if flat else 0
         wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count * max(flat_slices, 1), curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,

@@ -238,7 +238,7 @@ class Groom:
         counts = self._counts[idx]
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         point_idx = self._subset_point_index(idx, offsets)
-        return self._subset(idx, offsets, self._points[point_idx], point_idx)
+        return self._subset(idx, offsets, np.take(self._points, point_idx, axis=0), point_idx)
 
     def _subset_point_index(self, idx: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Point indices of curves ``idx`` laid end to end (``offsets`` being their prefix sum)."""

@@ -115,7 +115,7 @@ class SelectedGuides:
             counts = dg.groom.curve_vertex_counts[curve].astype(np.int32)
             offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int32)
             point_index = dg.groom._subset_point_index(curve, offsets)
-            guides = dg.groom._subset(curve, offsets, dg.groom.points[point_index], point_index)
+            guides = dg.groom._subset(curve, offsets, np.take(dg.groom.points, point_index, axis=0), point_index)
         else:
             counts = np.asarray(host[1], dtype=np.int32)
             total = int(counts.sum(dtype=np.int64))
