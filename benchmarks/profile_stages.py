@@ -90,6 +90,7 @@ ROUND_VARIANTS = (
     ("hooks and folds and proposals in the recosts", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True}),
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
     ("a ladder of 8 rungs an octave", {"LADDER_STEPS": 8}),
+    ("a ladder of 2 rungs an octave", {"LADDER_STEPS": 2}),
     ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": ()}),
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),
     ("live edges to the front after rounds 2 and 4", {"COMPACT_AFTER_ROUNDS": (2, 4)}),

@@ -80,6 +80,38 @@ def test_replayed_device_results_are_copies(groom):
     np.testing.assert_array_equal(results[2].clumpid.numpy(), first)
 
 
+def test_replayed_host_results_stay_the_callers(groom, device):
+    """A replay's host arrays are views of a read buffer that no later read writes while any of
+    them lives (no copy out of it): results kept from many calls, two changed in place, stay as
+    they were through more replays, past the buffers a recording hands out (then reads copy);
+    and a buffer no result holds any more is read into again."""
+    from warp_clumps.readback import PinnedReads
+
+    resident = wc.upload_groom(groom, device)
+    want = wc.extract_clumps(resident).to_host()
+    results = [wc.extract_clumps(resident) for _ in range(PinnedReads.SHARED + 3)]
+    results[2].clumpid[:] = -1
+    results[-1].member_distance[:] = 7.0
+    results += [wc.extract_clumps(resident) for _ in range(3)]
+    for i, result in enumerate(results):
+        for name in FIELDS:
+            got = getattr(result, name)
+            if (i, name) == (2, "clumpid"):
+                assert (got == -1).all()
+            elif (i, name) == (PinnedReads.SHARED + 2, "member_distance"):
+                assert (got == 7.0).all()
+            else:
+                np.testing.assert_array_equal(got, getattr(want, name), err_msg=f"call {i}, {name}")
+    reads = next(iter(kept_calls(resident).values())).pinned
+    assert len(reads.shared) == PinnedReads.SHARED and reads.private is not None
+    del results, result, got
+    buffers = {array.ptr for array, _ in reads.shared}
+    again = wc.extract_clumps(resident)
+    assert again.clumpid.base is not None
+    np.testing.assert_array_equal(again.clumpid, want.clumpid)
+    assert {array.ptr for array, _ in reads.shared} == buffers
+
+
 def test_parameter_sets_keep_their_own_recordings(groom):
     """Each of the last few parameter sets keeps its recording; alternating between them replays
     both, and the oldest is dropped past the limit."""

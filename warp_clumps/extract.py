@@ -498,10 +498,10 @@ def _queue_device_work(dg: DeviceGroom, groom: Groom | None, params: ClumpParams
     loose = _loose_clumps(label, spread, sizes_device, clump_count)
     # every result the host needs comes back in one read
     guide_reads = selected.host_reads() if params.mode == "select" else [guide_local]
-    wanted = [width, radius, sizes_device, loose, *guide_reads]
-    if device_arrays:
-        wanted.append(_mean_and_max(spread_groom))
-    else:
+    # (the member distances' mean and largest made on the device for a host result too: on the
+    # host numpy's mean of 1M floats took longer than the device's three launches)
+    wanted = [width, radius, sizes_device, loose, *guide_reads, _mean_and_max(spread_groom)]
+    if not device_arrays:
         wanted.append(spread_groom)
         if label_host is None:
             wanted.append(label_groom)
@@ -555,13 +555,11 @@ class _QueuedResults:
         width_host, radius_host, sizes, loose = host[:4]
         guide_host = host[4 : 4 + self.guide_read_count]
         rest = host[4 + self.guide_read_count:]
-        if device_arrays:
-            spread_mean, spread_max = rest[0].tolist()
-        else:
-            spread_host = rest[0]
-            spread_mean, spread_max = float(spread_host.mean()), float(spread_host.max())
+        spread_mean, spread_max = rest[0].tolist()
+        if not device_arrays:
+            spread_host = rest[1]
             if label_host is None:
-                label_host = rest[1]
+                label_host = rest[2]
             guideid = rest[-1] if params.mode == "select" else label_host.astype(np.int32)
         if params.mode == "select":
             selected = selected.finish(*guide_host)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import ctypes
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 from warp.types import type_size_in_bytes
 
-__all__ = ["read_together", "stage_together", "StagedRead"]
+__all__ = ["read_together", "stage_together", "StagedRead", "PinnedReads"]
 
 # every array starts at a multiple of this in the shared buffer (the widest scalar, a vec of
 # float64, is 8-aligned; 16 keeps vectors aligned as Warp allocates them)
@@ -34,39 +35,88 @@ class StagedRead:
     layouts: list
     offsets: list
 
-    def fetch(self, pinned: tuple[wp.array, np.ndarray] | None = None) -> list[np.ndarray]:
+    def fetch(self, pinned: PinnedReads | None = None) -> list[np.ndarray]:
         """The host copies of the arrays, from one read of the buffer.
 
         Args:
-            pinned: A pinned host array of the buffer's size and a numpy view of it
-                (:meth:`pinned_host_buffer`) to read through, for a read made again and again (a
-                replayed call's): a copy into pinned memory is faster than one into the fresh
-                pageable array that ``numpy()`` allocates.
+            pinned: Pinned host buffers of the buffer's size (:meth:`pinned_host_buffer`) to read
+                into, for a read made again and again (a replayed call's): a copy into pinned
+                memory is faster than one into the fresh pageable array that ``numpy()``
+                allocates, and the arrays returned are views of a buffer that no later read
+                writes while any of them is alive (:class:`PinnedReads`).
         """
         if pinned is None:
             host = self.buffer.numpy()
         else:
-            wp.copy(pinned[0], self.buffer)
+            target, host, private = pinned.take()
             if self.buffer.device.is_cuda:
+                wp.copy(target, self.buffer)
                 wp.synchronize_stream(wp.get_stream(self.buffer.device))
-            host = pinned[1]
-        if pinned is not None:
-            # one copy out of the pinned buffer, which the next read overwrites; the arrays are views of it
-            host = host.copy()
+            else:
+                # the CPU's buffer, which the next replay writes, copied out (its view counts as the read)
+                np.copyto(host, self.buffer.numpy())
+            if private:
+                # every handed-out buffer is still in use: the arrays are copied out of this one
+                host = host.copy()
         out = []
         for (dtype, shape), offset in zip(self.layouts, self.offsets):
             count = math.prod(shape)
             out.append(host[offset : offset + count * dtype.itemsize].view(dtype).reshape(shape))
         return out
 
-    def pinned_host_buffer(self) -> tuple[wp.array, np.ndarray]:
-        """A host array the size of the buffer (pinned for a CUDA buffer) and a numpy view of it, for
-        :meth:`fetch`."""
-        size = self.buffer.shape[0]
-        pinned = wp.empty(size, dtype=wp.uint8, device="cpu", pinned=self.buffer.device.is_cuda)
-        # a view over its memory, made once (no numpy() call: the device-work counter counts those)
-        view = np.ctypeslib.as_array(ctypes.cast(pinned.ptr, ctypes.POINTER(ctypes.c_uint8)), shape=(size,))
-        return pinned, view
+    def pinned_host_buffer(self) -> PinnedReads:
+        """Host buffers the size of the buffer (pinned for a CUDA buffer) for :meth:`fetch`."""
+        return PinnedReads(self.buffer.shape[0], self.buffer.device.is_cuda)
+
+
+class _HostBuffer:
+    """A host Warp array as numpy sees it: arrays made from it (``np.asarray``) hold it, so the
+    memory lives while any of them does, and a weak reference to it tells whether one does."""
+
+    def __init__(self, array: wp.array):
+        self.array = array
+        self.__array_interface__ = {"shape": (array.shape[0],), "typestr": "|u1", "data": (array.ptr, False),
+                                    "version": 3}
+
+
+class PinnedReads:
+    """Pinned host buffers that a replayed call's read lands in (see :meth:`StagedRead.fetch`).
+
+    A read takes a buffer that no array of an earlier read still uses, and its arrays are views of
+    that buffer: no copy (at 1M curves a warm call's 12 MB copy out of a single reused buffer took
+    about 1 ms). While ``SHARED`` buffers are all in use (the caller keeps the results of that many
+    calls), a read goes through a private buffer and its arrays are copied out of it.
+    """
+
+    SHARED = 3
+
+    def __init__(self, size: int, pinned: bool):
+        self.size, self.pinned = size, pinned
+        self.shared: list[tuple[wp.array, weakref.ref | None]] = []
+        self.private: tuple[wp.array, np.ndarray] | None = None
+
+    def _allocate(self) -> wp.array:
+        return wp.empty(self.size, dtype=wp.uint8, device="cpu", pinned=self.pinned)
+
+    def take(self) -> tuple[wp.array, np.ndarray, bool]:
+        """``(buffer, a numpy view of it, whether its arrays must be copied out)`` for one read."""
+        for i, (array, used) in enumerate(self.shared):
+            if used is None or used() is None:
+                return self._hand_out(i, array)
+        if len(self.shared) < self.SHARED:
+            self.shared.append((self._allocate(), None))
+            return self._hand_out(len(self.shared) - 1, self.shared[-1][0])
+        if self.private is None:
+            array = self._allocate()
+            # a view made once over its memory (no numpy() call: the device-work counter counts those)
+            view = np.ctypeslib.as_array(ctypes.cast(array.ptr, ctypes.POINTER(ctypes.c_uint8)), shape=(self.size,))
+            self.private = (array, view)
+        return self.private[0], self.private[1], True
+
+    def _hand_out(self, i: int, array: wp.array) -> tuple[wp.array, np.ndarray, bool]:
+        owner = _HostBuffer(array)
+        self.shared[i] = (array, weakref.ref(owner))
+        return array, np.asarray(owner), False
 
 
 def stage_together(*arrays: wp.array) -> StagedRead:

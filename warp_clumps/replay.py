@@ -219,7 +219,7 @@ class RecordedCall:
         deferred: Recordings put off so far (:class:`RecordLater`); past :data:`DEFERRALS` the
             call runs from the host for good.
         stream: On CUDA, the stream the call was recorded on (see :func:`_record`).
-        pinned: On CUDA, the pinned host buffer the replays read ``staged`` through.
+        pinned: The host buffers the replays read ``staged`` into (pinned on CUDA).
     """
 
     key: tuple
@@ -276,8 +276,10 @@ def _record(kept: RecordedCall, device, device_part: Callable, keep: list) -> No
             staged = stage_together(*wanted, reads.differing)
     kept.graph, kept.staged, kept.finish = capture.graph, staged, finish
     kept.keep = [reads, *keep]
+    # (on the CPU too: the staged buffer is the device's, which the next replay writes)
+    kept.pinned = staged.pinned_host_buffer()
     if stream is not None:
-        kept.stream, kept.pinned = stream, staged.pinned_host_buffer()
+        kept.stream = stream
         # the stream (and the sort scratch Warp keeps for it) goes to the next recording once this
         # one is dropped: a stream of its own for each would leave each one's scratch behind
         weakref.finalize(kept, _FREE_STREAMS.setdefault(str(device), []).append, stream)
