@@ -92,6 +92,7 @@ ROUND_VARIANTS = (
     ("a ladder of 8 rungs an octave", {"LADDER_STEPS": 8}),
     ("a ladder of 2 rungs an octave", {"LADDER_STEPS": 2}),
     ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": ()}),
+    ("pairs of large clumps kept", {"DROP_LARGE_PAIRS": False}),
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),
     ("live edges to the front after rounds 2 and 4", {"COMPACT_AFTER_ROUNDS": (2, 4)}),
     ("live edges to the front after rounds 1 and 2 and 4", {"COMPACT_AFTER_ROUNDS": (1, 2, 4)}),

@@ -140,13 +140,17 @@ LOADS_AT_ONCE = True
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
+# ... and drops the edges between two clumps of the minimum size or more, of no use to the later
+# minimum-size rounds (only small ends propose; the merge rounds make a graph of their own): at 1M
+# curves the late rounds walked every live edge for a few stragglers
+DROP_LARGE_PAIRS = True
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
+            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, DROP_LARGE_PAIRS)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -989,7 +993,9 @@ class ClumpGraph:
         bound = self.edge_bound
         flags, scan = self.head[:bound], self.head_scan[:bound]
         moved_u, moved_v, moved_cost = self.key_values[:bound], self.edge_source[:bound], self.previous_cost[:bound]
-        wp.launch(ak.flag_live_edges, dim=bound, inputs=[self.edge_total, self.edge_u], outputs=[flags],
+        small_below = self.small_below if DROP_LARGE_PAIRS else 0
+        wp.launch(ak.flag_live_edges, dim=bound,
+                  inputs=[self.edge_total, self.edge_u, self.edge_v, self.size, small_below], outputs=[flags],
                   device=device)
         replay.inclusive_scan(flags, scan)
         wp.launch(ak.gather_live_edges, dim=bound, inputs=[flags, scan, self.edge_u, self.edge_v, self.cost],
