@@ -86,6 +86,7 @@ ROUND_VARIANTS = (
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
     ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
+    ("proposals in the recosts", {"PROPOSE_IN_RECOST": True}),
     ("hooks and folds in one launch", {"FUSED_HOOKS": True}),
     ("hooks and folds and proposals in the recosts", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True}),
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),

@@ -909,6 +909,7 @@ def hook_and_merge(
     rung_q: wp.array(dtype=wp.int64),
     level: wp.array(dtype=wp.int32),
     use_level: int,
+    fold: int,
     # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
@@ -963,7 +964,8 @@ def hook_and_merge(
         if hooks != 0:
             parent[k] = partner
             wp.atomic_add(counts, 0, 1)
-    if hooks == 0:
+    if hooks == 0 or fold == 0:
+        # (with ``fold`` 0 the hooks only: merge_into_parents folds, a thread a (clump, slice))
         return
     cost = key_cost(key)
     for j in range(slice_hits.shape[1]):

@@ -568,6 +568,8 @@ ROUND_VARIANTS = (
     # centroids finished a thread a clump; windows and terms loaded one at a time
     {"FLAT_CENTROID_FINISH": False},
     {"FLAT_FINISH_MAX_THREADS": 0},
+    # proposals made by the recost launches, hooks and folds in launches of their own
+    {"PROPOSE_IN_RECOST": True},
     # the live edges moved to the front with the pairs of two large clumps kept
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (2,), "DROP_LARGE_PAIRS": False},
     {"LOADS_AT_ONCE": False},

@@ -83,7 +83,8 @@ LIST_RECOSTS_MIN_THREADS = 1 << 17
 # per edge (the same float32 sums), for the first listed edges of a round that the terms' rows hold
 SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
-# the rung), so a round has no proposal launch (needs SLICED_RECOSTS and FUSED_HOOKS; off with them)
+# the rung), so a round has no proposal launch (needs SLICED_RECOSTS; with FUSED_HOOKS off, the
+# hooks in a launch of their own, the fold in merge_into_parents)
 PROPOSE_IN_RECOST = False
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
 # rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
@@ -941,16 +942,18 @@ class ClumpGraph:
                   outputs=[self.best, self.size_before, self.spread_before, self.counts, self.lowest],
                   max_blocks=self.max_blocks, device=self.device)
 
-    def _hook_and_merge(self, mode: int, rung_q: wp.array | None = None, level: wp.array | None = None) -> None:
+    def _hook_and_merge(self, mode: int, rung_q: wp.array | None = None, level: wp.array | None = None,
+                        fold: bool = True) -> None:
         """A device loop round's hooks and fold in one launch (``hook_and_merge``): what
         ``hook_clumps`` (no key cutoff) then :meth:`_fold_hooked` without ``finish`` do. With
-        ``rung_q`` and ``level``, the proposals were made at no level and the rung is applied here."""
+        ``rung_q`` and ``level``, the proposals were made at no level and the rung is applied here.
+        With ``fold`` False only the hooks (the caller folds, :meth:`_fold_hooked`)."""
         use_level = rung_q is not None
         wp.launch(ak.hook_and_merge, dim=self.count,
                   inputs=[self.best, self.size_before, self.spread_before, mode,
                           self.min_size if mode == 0 else 0, self.min_size if mode == 0 else 0, self.attach_cost,
                           int(mode == 1), rung_q if use_level else self.lowest,
-                          level if use_level else self.loop_level, int(use_level)],
+                          level if use_level else self.loop_level, int(use_level), int(fold)],
                   outputs=[self.parent, self.mutual_key, self.counts, self.merged_now, self.slice_sum,
                            self.slice_hits, self.size, self.longest, self.dirty, self.changed, self.attached,
                            self.spread], max_blocks=self.max_blocks, device=self.device)
@@ -1164,15 +1167,15 @@ class ClumpGraph:
         def fold_and_recost():
             self._fold_and_recost(0)
 
-        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and self.cuda_rounds and not pair_first
+        propose_early = PROPOSE_IN_RECOST and self.cuda_rounds and not pair_first
 
         def join_round(restart: bool):
             if restart:
                 self._start_round()
             if propose_early and not restart:
                 # the proposals were made by the last round's recost launches (or before the loop)
-                self._hook_and_merge(0)
-                self._fold_and_recost(0, folded=True, propose=(0, self.min_size, 0.0))
+                self._hook_and_merge(0, fold=FUSED_HOOKS)
+                self._fold_and_recost(0, folded=FUSED_HOOKS, propose=(0, self.min_size, 0.0))
                 return
             if FUSED_HOOKS and self.cuda_rounds and not restart:
                 wp.launch(ak.propose_merges, dim=self.edge_threads,
@@ -1382,13 +1385,13 @@ class ClumpGraph:
             wp.launch(ak.choose_rung, dim=1, inputs=[self.lowest, rung_q, live, rounds, _MAX_ROUNDS],
                       outputs=[level, go], device=device)
 
-        propose_early = PROPOSE_IN_RECOST and FUSED_HOOKS and self.cuda_rounds
+        propose_early = PROPOSE_IN_RECOST and self.cuda_rounds
 
         def round_body():
             # each round starts where the last one's end launch left it (or the start before the loop)
             if propose_early:
-                self._hook_and_merge(1, rung_q, level)
-                self._fold_and_recost(1, folded=True, propose=(1, 0, float(spread_bound)))
+                self._hook_and_merge(1, rung_q, level, fold=FUSED_HOOKS)
+                self._fold_and_recost(1, folded=FUSED_HOOKS, propose=(1, 0, float(spread_bound)))
             else:
                 wp.launch(ak.propose_merges_at_rung, dim=self.edge_threads,
                           inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
