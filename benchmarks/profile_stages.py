@@ -92,6 +92,7 @@ ROUND_VARIANTS = (
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
     ("a ladder of 8 rungs an octave", {"LADDER_STEPS": 8}),
     ("a ladder of 2 rungs an octave", {"LADDER_STEPS": 2}),
+    ("2 rungs and proposals in the recosts", {"LADDER_STEPS": 2, "PROPOSE_IN_RECOST": True}),
     ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": ()}),
     ("pairs of large clumps kept", {"DROP_LARGE_PAIRS": False}),
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),
