@@ -1362,21 +1362,14 @@ def finish_min_size_round(
 
 @wp.kernel
 def flag_live_edges(edge_total: wp.array(dtype=wp.int32), edge_u: wp.array(dtype=wp.int32),
-                    edge_v: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32), small_below: int,
                     flags: wp.array(dtype=wp.int32)):
-    """1 for a live edge of the list (an edge under the count whose ends did not merge) that the
-    rounds can still use, else 0, over every key slot. With ``small_below`` (minimum-size rounds)
-    an edge between two clumps of that size or more is of no use: it is never costed or proposed
-    (only small ends propose), and clumps only grow."""
+    """1 for a live edge of the list (an edge under the count whose ends did not merge), else 0,
+    over every key slot."""
     e = wp.tid()
     flags[e] = 0
     if e < edge_total[0]:
-        u = edge_u[e]
-        if u >= 0:
-            if small_below == 0:
-                flags[e] = 1
-            elif size[u] < small_below or size[edge_v[e]] < small_below:
-                flags[e] = 1
+        if edge_u[e] >= 0:
+            flags[e] = 1
 
 
 @wp.kernel

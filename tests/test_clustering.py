@@ -313,17 +313,26 @@ def test_one_merge_round_a_rung_leaves_no_pair_under_the_threshold(monkeypatch, 
     """The threshold's rounds take one round a rung of the level ladder below the threshold's own
     (what a rung's later rounds would merge waits for the next rung), and the threshold's rung
     runs until no pair is left there: far fewer rounds and, on these grooms, the clumps (or at
-    least the count) of rounds run at every rung until no pair is left. Before the threshold's
-    rung ran to the end, the cap left 1891 clumps where the full rounds left 554 (head hair,
-    20k curves, threshold 0.01, minimum size 1) and a chain of strands ten times the clumps."""
+    least the count) of rounds run at every rung until no pair is left, or clumps as near the
+    known ones (with 2 rungs an octave, curly hair's differ a little: ARI 0.9955 between the two,
+    0.9558 and 0.9527 against the known clumps). Before the threshold's rung ran to the end, the
+    cap left 1891 clumps where the full rounds left 554 (head hair, 20k curves, threshold 0.01,
+    minimum size 1) and a chain of strands ten times the clumps."""
     from warp_clumps import agglomerate
 
-    groom = chain_of_strands(600, 0.004, 0.002) if kind == "chain" else synthetic.make_groom(kind, 4000, seed=2).groom
+    made = None if kind == "chain" else synthetic.make_groom(kind, 4000, seed=2)
+    groom = chain_of_strands(600, 0.004, 0.002) if kind == "chain" else made.groom
     capped = extract_clumps(groom, **options)
     monkeypatch.setattr(agglomerate, "ROUNDS_PER_RUNG", 0)
     uncapped = extract_clumps(groom, **options)
     if not options:
-        np.testing.assert_array_equal(capped.clumpid, uncapped.clumpid)
+        if kind == "curly_hair":
+            assert adjusted_rand_index(capped.clumpid, uncapped.clumpid) > 0.99
+            truth = made.truth_labels()
+            assert (adjusted_rand_index(truth, capped.clumpid)
+                    >= adjusted_rand_index(truth, uncapped.clumpid) - 0.002)
+        else:
+            np.testing.assert_array_equal(capped.clumpid, uncapped.clumpid)
     assert abs(capped.clump_count - uncapped.clump_count) <= 0.02 * uncapped.clump_count
     assert capped.clump_count < 0.5 * groom.curve_count
     assert capped.stats["rounds"]["merge"] <= uncapped.stats["rounds"]["merge"]

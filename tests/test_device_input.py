@@ -561,17 +561,15 @@ ROUND_VARIANTS = (
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1,)},
     {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (1, 3)},
     # hooks and folds in one launch, proposals in their own or made by the recost launches
+    {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": False},
     {"FUSED_HOOKS": True},
-    {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": True},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "LIST_RECOSTS": False},
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
     # centroids finished a thread a clump; windows and terms loaded one at a time
     {"FLAT_CENTROID_FINISH": False},
     {"FLAT_FINISH_MAX_THREADS": 0},
-    # proposals made by the recost launches, hooks and folds in launches of their own
-    {"PROPOSE_IN_RECOST": True},
-    # the live edges moved to the front with the pairs of two large clumps kept
-    {"COMPACT_MIN_EDGES": 0, "COMPACT_AFTER_ROUNDS": (2,), "DROP_LARGE_PAIRS": False},
+    # proposals made in launches of their own, not by the recost launches
+    {"PROPOSE_IN_RECOST": False},
     {"LOADS_AT_ONCE": False},
 )
 

@@ -386,8 +386,8 @@ def test_in_place_relabelling_keeps_each_clump_pair_once_with_exact_costs(device
     second = ClumpGraph(dg, label, count, neighbours, sliced, resampled.length, params.sample_start,
                         params.search_window, core=first.core)
     second.exact_spreads()
-    # (0.09: enough rungs of the 4-an-octave ladder for several rounds, 8 on partial fur, 15 on head hair)
-    merged, _ = second.merge_rounds(0.09, 1.0, capture=True)
+    # (0.2: enough rungs of the 2-an-octave ladder for several rounds, 13 on head hair, 7 on partial fur)
+    merged, _ = second.merge_rounds(0.2, 1.0, capture=True)
     assert merged > 5
     u, v, cost = pairs_of(second)
     final = second.final_label().numpy()

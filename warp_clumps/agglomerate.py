@@ -51,10 +51,12 @@ __all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "split_clumps"]
 _log = logging.getLogger(__name__)
 
 # rungs of the level ladder per doubling of the distance; a threshold's top rung is the threshold
-# itself (_threshold_rungs). 4, not 8: about half the merge rounds (a round a rung; 31 -> 19 at 10k
-# head hair, 51 -> 27 at 20k, 41 -> 28 at 100k), the ARI of the synthetic families within 0.005 of
-# the 8-rung ladder's (benchmarks/RESULTS.md, fourteenth session)
-LADDER_STEPS = 4
+# itself (_threshold_rungs). 2: about half the merge rounds of 4 at 20k-100k (a round a rung; 27 ->
+# 14 at 20k head hair, 28 -> 19 at 100k), with the same threshold ARI on every synthetic family and
+# the same clumps on the real grooms, the budget's at the true K within 0.0005 (4, not 8, had
+# halved them before, the ARI within 0.005); at 1M head hair the same ARI (0.9790) in 82 rounds
+# against 67, most at the threshold's own rung (benchmarks/RESULTS.md, fifteenth session)
+LADDER_STEPS = 2
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
@@ -83,9 +85,10 @@ LIST_RECOSTS_MIN_THREADS = 1 << 17
 # per edge (the same float32 sums), for the first listed edges of a round that the terms' rows hold
 SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
-# the rung), so a round has no proposal launch (needs SLICED_RECOSTS; with FUSED_HOOKS off, the
-# hooks in a launch of their own, the fold in merge_into_parents)
-PROPOSE_IN_RECOST = False
+# the rung), so a round has no proposal launch (with FUSED_HOOKS off, the hooks in a launch of
+# their own, the fold in merge_into_parents). On an H100 (round_ab.py, 412247b) 10k 2.05 ms against
+# 2.12 with a launch of their own, 100k 5.19 against 5.25, 1M 35.16 against 35.05
+PROPOSE_IN_RECOST = True
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
 # rest a thread an edge. More rows cost more at scale: with 8 rows a clump (every edge of the first
 # minimum-size round at 1M curves, which lists 6.4 a curve) the rounds' recosts took 13.2 ms on an
@@ -141,17 +144,13 @@ LOADS_AT_ONCE = True
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
-# ... and drops the edges between two clumps of the minimum size or more, of no use to the later
-# minimum-size rounds (only small ends propose; the merge rounds make a graph of their own): at 1M
-# curves the late rounds walked every live edge for a few stragglers
-DROP_LARGE_PAIRS = True
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, DROP_LARGE_PAIRS)
+            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -996,9 +995,7 @@ class ClumpGraph:
         bound = self.edge_bound
         flags, scan = self.head[:bound], self.head_scan[:bound]
         moved_u, moved_v, moved_cost = self.key_values[:bound], self.edge_source[:bound], self.previous_cost[:bound]
-        small_below = self.small_below if DROP_LARGE_PAIRS else 0
-        wp.launch(ak.flag_live_edges, dim=bound,
-                  inputs=[self.edge_total, self.edge_u, self.edge_v, self.size, small_below], outputs=[flags],
+        wp.launch(ak.flag_live_edges, dim=bound, inputs=[self.edge_total, self.edge_u], outputs=[flags],
                   device=device)
         replay.inclusive_scan(flags, scan)
         wp.launch(ak.gather_live_edges, dim=bound, inputs=[flags, scan, self.edge_u, self.edge_v, self.cost],
