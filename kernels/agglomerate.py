@@ -106,6 +106,76 @@ def accumulate_members(
 
 
 @wp.kernel
+def reset_graph_state(
+    label: wp.array(dtype=wp.int32),
+    clear_buffers: int,
+    # outputs
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    spread: wp.array(dtype=wp.float32),
+    merged_now: wp.array(dtype=wp.int32),
+    has_edge: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    reach: wp.array(dtype=wp.int32),
+    dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    own_core: wp.array(dtype=wp.int32),
+    current: wp.array(dtype=wp.int32),
+    key_values: wp.array(dtype=wp.int32),
+    edge_source: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int64),
+    lowest: wp.array(dtype=wp.int64),
+    edge_total: wp.array(dtype=wp.int32),
+):
+    """A clump graph's state made afresh in its buffers, one launch of at least the largest
+    buffer's threads (it was 21 fills and copies: as many graph nodes a call): every clump its own
+    parent, the curves' clumps ``label``, and with ``clear_buffers`` (buffers used before) the sums,
+    counts and flags as a new graph's."""
+    t = wp.tid()
+    k0 = parent.shape[0]
+    if t < k0:
+        parent[t] = t
+    if t < current.shape[0]:
+        current[t] = label[t]
+    if clear_buffers == 0:
+        return
+    slices = slice_hits.shape[1]
+    if t < k0 * slices * 3:
+        slice_sum[t / (slices * 3), (t / 3) % slices, t % 3] = wp.int64(0)
+    if t < k0 * slices:
+        slice_hits[t / slices, t % slices] = 0
+        centroid[t / slices, t % slices] = wp.vec3(0.0)
+    if t < k0:
+        size[t] = 0
+        longest[t] = 0.0
+        spread[t] = 0.0
+        merged_now[t] = 0
+        has_edge[t] = 0
+        attached[t] = 0
+        reach[t] = 1
+        dirty[t] = 1
+        changed[t] = 1
+    if t < own_core.shape[0]:
+        own_core[t] = 1
+    if t < key_values.shape[0]:
+        key_values[t] = 0
+    if t < edge_source.shape[0]:
+        edge_source[t] = 0
+    if t < counts.shape[0]:
+        counts[t] = 0
+    if t < status.shape[0]:
+        status[t] = wp.int64(0)
+    if t == 0:
+        lowest[0] = wp.int64(0)
+        edge_total[0] = 0
+
+
+@wp.kernel
 def finish_clump_centroids(
     slice_sum: wp.array3d(dtype=wp.int64),
     slice_hits: wp.array2d(dtype=wp.int32),

@@ -698,24 +698,21 @@ class ClumpGraph:
         costs of an earlier reset over the same curves serve again (:class:`FirstEdges`)."""
         device = self.device
         k0 = self.count
-        if not self.fresh:
-            for array in (self.slice_sum, self.slice_hits, self.size, self.longest, self.centroid, self.spread,
-                          self.merged_now, self.has_edge, self.counts, self.lowest, self.status, self.attached,
-                          self.key_values, self.edge_source, self.edge_total):
-                array.zero_()
-            for array in (self.reach, self.dirty, self.changed, self.own_core):
-                array.fill_(1)
+        buffers = (self.slice_sum, self.slice_hits, self.centroid, self.size, self.longest, self.spread,
+                   self.merged_now, self.has_edge, self.attached, self.reach, self.dirty, self.changed, self.parent,
+                   self.own_core, self.current, self.key_values, self.edge_source, self.counts, self.status,
+                   self.lowest, self.edge_total)
+        wp.launch(ak.reset_graph_state, dim=max(array.size for array in buffers),
+                  inputs=[label, int(not self.fresh)], outputs=list(buffers), device=device)
         self.fresh = False
         self.label = label
         self.live = k0
         self.sliced = sliced
         self.sample_start = float(sample_start)
         self.window = int(window)
-        wp.launch(label_kernels.iota, dim=k0, inputs=[self.parent], device=device)
         self.curve_length = curve_length
         self.refined = None
         self.core = core if core is not None else self.own_core
-        wp.copy(self.current, label)
         self.min_size = 0
         # while the minimum-size rounds run: only edges with an end under this size are costed
         self.small_below = 0
