@@ -84,7 +84,6 @@ ROUND_VARIANTS = (
     ("term rows 2^18", {"SLICE_RECOST_ROWS": 1 << 18}),
     ("term rows 2^20", {"SLICE_RECOST_ROWS": 1 << 20}),
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
-    ("a copy each into the read buffer", {"readback.GATHER_IN_ONE_LAUNCH": False}),
     ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
     ("proposals in launches of their own", {"PROPOSE_IN_RECOST": False}),

@@ -459,30 +459,16 @@ def test_torch_tensors_on_cuda(groom, host_results):
     assert_same_result(wc.extract_clumps(resident), host_results["select"])
 
 
-@pytest.mark.parametrize("kind", ["words", "bytes", "many"])
-def test_read_together_gives_each_array_as_numpy_would_in_one_read(device, kind, monkeypatch):
-    # (whole words gathered in one launch; a bool array of 3 bytes, or 17 arrays, a copy each)
-    from warp_clumps import readback
+def test_read_together_gives_each_array_as_numpy_would_in_one_read():
     from warp_clumps.readback import read_together
 
     rng = np.random.default_rng(5)
-    arrays = [wp.array(np.arange(5, dtype=np.int32), device=device),
-              wp.array(rng.random((7, 3)).astype(np.float32), dtype=wp.vec3, device=device),
-              wp.array(rng.random((4, 2)), device=device), wp.empty(0, dtype=wp.float32, device=device),
-              wp.array(rng.random((3, 4)).astype(np.float32), device=device),
-              wp.array(np.array([2**40, -3], dtype=np.int64), device=device)]
-    if kind == "bytes":
-        arrays.insert(2, wp.array(np.array([True, False, True]), device=device))
-    if kind == "many":
-        arrays += [wp.array(np.full(i + 1, i, np.int32), device=device) for i in range(12)]
-        assert sum(array.size > 0 for array in arrays) > readback.readback_kernels.GATHER_SOURCES
-    gathers = []
-    real = readback._gather_words
-    monkeypatch.setattr(readback, "_gather_words", lambda *a: (gathers.append(1), real(*a)))
+    arrays = [wp.array(np.arange(5, dtype=np.int32)), wp.array(rng.random((7, 3)).astype(np.float32), dtype=wp.vec3),
+              wp.array(np.array([True, False, True])), wp.array(rng.random((4, 2))), wp.empty(0, dtype=wp.float32),
+              wp.array(rng.random((3, 4)).astype(np.float32)), wp.array(np.array([2**40, -3], dtype=np.int64))]
     with count_device_work() as work:
         got = read_together(*arrays)
     assert work.reads == 1
-    assert len(gathers) == (kind == "words")
     for array, host in zip(arrays, got):
         want = array.numpy()
         assert host.dtype == want.dtype and host.shape == want.shape

@@ -566,7 +566,8 @@ class _QueuedResults:
             guide_point_count = int(selected.groom.point_count)
             # the width buffer holds room for the longest curves; its tail is unused
             width_host = width_host[:guide_point_count]
-            width = width[:guide_point_count]
+            if device_arrays:
+                width = width[:guide_point_count]
             if not device_arrays:
                 is_guide = np.zeros(dg.curve_count, dtype=bool)
                 is_guide[selected.curve] = True

@@ -11,13 +11,8 @@ import numpy as np
 import warp as wp
 from warp.types import type_size_in_bytes
 
-from .kernels import readback as readback_kernels
-
 __all__ = ["read_together", "stage_together", "StagedRead", "PinnedReads"]
 
-# the arrays are copied into the buffer by one launch (gather_words) where each is whole words and
-# there are at most GATHER_SOURCES of them, else by a copy each (a graph node each)
-GATHER_IN_ONE_LAUNCH = True
 # every array starts at a multiple of this in the shared buffer (the widest scalar, a vec of
 # float64, is 8-aligned; 16 keeps vectors aligned as Warp allocates them)
 _ALIGN = 16
@@ -141,32 +136,11 @@ def stage_together(*arrays: wp.array) -> StagedRead:
         offsets.append(at)
         at += -(-array.size * type_size_in_bytes(array.dtype) // _ALIGN) * _ALIGN
     buffer = wp.empty(max(at, 1), dtype=wp.uint8, device=device)
-    filled = [(array, offset) for array, offset in zip(arrays, offsets) if array.size]
-    sizes = [array.size * type_size_in_bytes(array.dtype) for array, _ in filled]
-    if GATHER_IN_ONE_LAUNCH and filled and len(filled) <= readback_kernels.GATHER_SOURCES and all(
-            size % 4 == 0 for size in sizes):
-        _gather_words(filled, sizes, buffer, at)
-    else:
-        for array, offset in filled:
+    for array, offset in zip(arrays, offsets):
+        if array.size:
             alias = wp.array(ptr=buffer.ptr + offset, dtype=array.dtype, shape=array.shape, device=device)
             wp.copy(alias, array)
     return StagedRead(tuple(arrays), buffer, layouts, offsets)
-
-
-def _gather_words(filled: list, sizes: list[int], buffer: wp.array, at: int) -> None:
-    """Copy ``filled`` (``(array, byte offset)``, sizes in whole words) into ``buffer`` in one
-    launch (``gather_words``)."""
-    pointers, starts, placed = (readback_kernels.source_pointers(), readback_kernels.source_starts(),
-                                readback_kernels.source_offsets())
-    total = 0
-    for i, ((array, offset), size) in enumerate(zip(filled, sizes)):
-        pointers[i], starts[i], placed[i] = wp.uint64(array.ptr), total, offset // 4
-        total += size // 4
-    for i in range(len(filled), readback_kernels.GATHER_SOURCES + 1):
-        starts[i] = total
-    words = wp.array(ptr=buffer.ptr, dtype=wp.uint32, shape=(at // 4,), device=buffer.device)
-    wp.launch(readback_kernels.gather_words, dim=total, inputs=[pointers, starts, placed, len(filled)],
-              outputs=[words], device=buffer.device)
 
 
 def read_together(*arrays: wp.array) -> list[np.ndarray]:
