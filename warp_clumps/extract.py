@@ -6,7 +6,6 @@ import functools
 import logging
 import weakref
 from dataclasses import dataclass, field, replace
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -267,15 +266,14 @@ def _search_cost_warning(samples: int, search_window: int) -> str | None:
         return samples * segments, segments
 
     defaults = ClumpParams()
-    params = SimpleNamespace(samples=samples, search_window=search_window)
     (ours, segments), (base, _) = work(samples, search_window), work(defaults.samples, defaults.search_window)
     if ours <= SLOW_SEARCH_FACTOR * base:
         return None
-    wider = segments > min(params.samples - 1, 2 * defaults.search_window + 1)
+    wider = segments > min(samples - 1, 2 * defaults.search_window + 1)
     window = defaults.search_window
     cut = (f"a window bounds it (search_window={window} searches {2 * window + 1} segments)" if wider
            else f"fewer samples cut it (samples={defaults.samples} at the defaults)")
-    return (f"search_window={params.search_window} with samples={params.samples} compares each sample with "
+    return (f"search_window={search_window} with samples={samples} compares each sample with "
             f"{segments} segments of the other curve: about {ours / base:.0f}x a curve pair's work at the defaults "
             f"(samples={defaults.samples}, search_window={defaults.search_window}), so a large groom takes far "
             f"longer; {cut}")

@@ -80,7 +80,8 @@ class _HostBuffer:
 
 
 class PinnedReads:
-    """Pinned host buffers that a replayed call's read lands in (see :meth:`StagedRead.fetch`).
+    """Host buffers (pinned for a CUDA read) that a replayed call's read lands in (see
+    :meth:`StagedRead.fetch`).
 
     A read takes a buffer that no array of an earlier read still uses, and its arrays are views of
     that buffer: no copy (at 1M curves a warm call's 12 MB copy out of a single reused buffer took
