@@ -92,7 +92,13 @@ def test_replayed_host_results_stay_the_callers(groom, device):
     results = [wc.extract_clumps(resident) for _ in range(PinnedReads.SHARED + 3)]
     results[2].clumpid[:] = -1
     results[-1].member_distance[:] = 7.0
+    # (the guides' points and offsets are gathered once for the replays: each result has its own)
+    results[3].guides.points[:] = 0.0
+    results[3].guides.curve_offsets[:] = 0
     results += [wc.extract_clumps(resident) for _ in range(3)]
+    for result in results[4:]:
+        np.testing.assert_array_equal(result.guides.points, want.guides.points)
+        np.testing.assert_array_equal(result.guides.curve_offsets, want.guides.curve_offsets)
     for i, result in enumerate(results):
         for name in FIELDS:
             got = getattr(result, name)

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
@@ -100,6 +100,8 @@ class SelectedGuides:
     device_groom: DeviceGroom
     curve_device: wp.array
     counts_device: wp.array
+    # (curves, counts, offsets, point indices, points) of the last host groom made, for replays
+    _made: tuple | None = field(default=None, repr=False, compare=False)
 
     def host_reads(self) -> list[wp.array]:
         """The device arrays :meth:`finish` needs on the host, in its order."""
@@ -112,10 +114,17 @@ class SelectedGuides:
         dg = self.device_groom
         curve = np.asarray(host[0], dtype=np.int32)
         if dg.groom is not None:
-            counts = dg.groom.curve_vertex_counts[curve].astype(np.int32)
-            offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int32)
-            point_index = dg.groom._subset_point_index(curve, offsets)
-            guides = dg.groom._subset(curve, offsets, np.take(dg.groom.points, point_index, axis=0), point_index)
+            made = self._made
+            if made is None or not np.array_equal(made[0], curve):
+                # (a replayed call selects the same curves: their points are gathered once)
+                counts = dg.groom.curve_vertex_counts[curve].astype(np.int32)
+                offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int32)
+                point_index = dg.groom._subset_point_index(curve, offsets)
+                made = self._made = (curve.copy(), counts, offsets, point_index,
+                                     np.take(dg.groom.points, point_index, axis=0))
+            _, counts, offsets, point_index, points = made
+            counts = counts.copy()
+            guides = dg.groom._subset(curve, offsets.copy(), points.copy(), point_index)
         else:
             counts = np.asarray(host[1], dtype=np.int32)
             total = int(counts.sum(dtype=np.int64))
