@@ -206,6 +206,16 @@ def finish_clump_slices(
 
 
 @wp.func
+def slice_centroid(slice_sum: wp.array3d(dtype=wp.int64), k: int, j: int, hits: int, inv_quantum: float) -> wp.vec3:
+    """Clump ``k``'s mean position at slice ``j`` from its fixed-point sums over ``hits`` members."""
+    return wp.vec3(
+        from_fixed(slice_sum[k, j, 0], hits, inv_quantum),
+        from_fixed(slice_sum[k, j, 1], hits, inv_quantum),
+        from_fixed(slice_sum[k, j, 2], hits, inv_quantum),
+    )
+
+
+@wp.func
 def finish_clump_centroid_at(
     k: int,
     slice_sum: wp.array3d(dtype=wp.int64),
@@ -221,11 +231,7 @@ def finish_clump_centroid_at(
     for j in range(centroid.shape[1]):
         h = slice_hits[k, j]
         if h > 0:
-            centroid[k, j] = wp.vec3(
-                from_fixed(slice_sum[k, j, 0], h, inv_quantum),
-                from_fixed(slice_sum[k, j, 1], h, inv_quantum),
-                from_fixed(slice_sum[k, j, 2], h, inv_quantum),
-            )
+            centroid[k, j] = slice_centroid(slice_sum, k, j, h, inv_quantum)
             n = j + 1
     reach[k] = wp.max(n, 1)
     dirty[k] = 0
@@ -250,11 +256,8 @@ def finish_clump_slice_at(
         return
     h = slice_hits[k, j]
     if h > 0:
-        centroid[k, j] = wp.vec3(
-            from_fixed(slice_sum[k, j, 0], h, inv_quantum),
-            from_fixed(slice_sum[k, j, 1], h, inv_quantum),
-            from_fixed(slice_sum[k, j, 2], h, inv_quantum),
-        )
+        centroid[k, j] = slice_centroid(slice_sum, k, j, h, inv_quantum)
+        # (two tests, not one with ``or``: slice j + 1 is read only where it exists)
         if j + 1 == slice_hits.shape[1]:
             reach[k] = j + 1
         elif slice_hits[k, j + 1] == 0:

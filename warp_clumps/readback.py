@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import math
 import weakref
 from dataclasses import dataclass
@@ -110,8 +109,7 @@ class PinnedReads:
         if self.private is None:
             array = self._allocate()
             # a view made once over its memory (no numpy() call: the device-work counter counts those)
-            view = np.ctypeslib.as_array(ctypes.cast(array.ptr, ctypes.POINTER(ctypes.c_uint8)), shape=(self.size,))
-            self.private = (array, view)
+            self.private = (array, np.asarray(_HostBuffer(array)))
         return self.private[0], self.private[1], True
 
     def _hand_out(self, i: int, array: wp.array) -> tuple[wp.array, np.ndarray, bool]:
