@@ -85,6 +85,8 @@ ROUND_VARIANTS = (
     ("term rows 2^20", {"SLICE_RECOST_ROWS": 1 << 20}),
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
     ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
+    ("slab sums a point at a time", {"width.SLAB_LOADS_AT_ONCE": False}),
+    ("small clumps go with their nearest to a large one", {"MIN_SIZE_CHAIN": 1}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
     ("proposals in launches of their own", {"PROPOSE_IN_RECOST": False}),
     ("hooks and folds in one launch", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": False}),

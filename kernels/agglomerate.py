@@ -791,6 +791,36 @@ def propose_merges(
 
 
 @wp.func
+def min_size_target(k: int, key: wp.int64, best: wp.array(dtype=wp.int64), size_start: wp.array(dtype=wp.int32),
+                    min_size: int, chain: int) -> int:
+    """Where small clump ``k``, proposing ``key``, hooks in a minimum-size round (-1: it does not
+    hook this round): onto its nearest clump if that one is large; in a mutual pair of small
+    clumps, the higher id onto the lower. With ``chain``, a small clump whose nearest is a small
+    clump hooking onto a large one this round goes with it to that large clump (what the next
+    round would do from the joined clump's centroid, a round early); with ``chain`` 2 also one
+    whose nearest small clump pairs up this round joins the pair (at the pair's lower id).
+    Every target hooks onto nothing this round (large clumps do not propose), so each clump
+    that hooks points at its root."""
+    partner = key_partner(key, k)
+    back = best[partner]
+    if size_start[partner] >= min_size:
+        return partner
+    # the partner proposes back at the same cost: its key is this one (the tie bits are symmetric)
+    if back == key:
+        if k > partner:
+            return partner
+        return -1
+    if chain == 0 or back == NO_KEY:
+        return -1
+    onward = key_partner(back, partner)
+    if size_start[onward] >= min_size:
+        return onward
+    if chain >= 2 and best[onward] == back:
+        return wp.min(partner, onward)
+    return -1
+
+
+@wp.func
 def hook_clump(
     k: int,
     best: wp.array(dtype=wp.int64),
@@ -799,6 +829,7 @@ def hook_clump(
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
+    chain: int,
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
     counts: wp.array(dtype=wp.int32),
@@ -838,9 +869,10 @@ def hook_clump(
     if mode == 0:
         # a small clump joins its nearest clump if that one is large; two small clumps join only
         # as a mutual pair (the higher id into the lower), so small clumps pair up into clumps
-        # near the minimum size rather than growing into long chains
-        if size[partner] >= min_size or (mutual and k > partner):
-            parent[k] = partner
+        # near the minimum size rather than growing into long chains (min_size_target)
+        target = min_size_target(k, key, best, size, min_size, chain)
+        if target >= 0:
+            parent[k] = target
             merged_now[k] = 1
             wp.atomic_add(counts, 0, 1)
         return
@@ -858,6 +890,7 @@ def hook_clumps(
     mode: int,
     key_cutoff: wp.int64,
     min_size: int,
+    chain: int,
     # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
@@ -867,8 +900,8 @@ def hook_clumps(
     spread_before: wp.array(dtype=wp.float32),
 ):
     """Hook clumps onto their proposals (see :func:`hook_clump`)."""
-    hook_clump(wp.tid(), best, size, spread, mode, key_cutoff, min_size, parent, mutual_key, counts, merged_now,
-               size_before, spread_before)
+    hook_clump(wp.tid(), best, size, spread, mode, key_cutoff, min_size, chain, parent, mutual_key, counts,
+               merged_now, size_before, spread_before)
 
 
 @wp.kernel
@@ -886,7 +919,7 @@ def hook_mutual_pairs_up_to(
     spread_before: wp.array(dtype=wp.float32),
 ):
     """Mode 1 of :func:`hook_clump` with the cutoff read on the device (a budget's device loop)."""
-    hook_clump(wp.tid(), best, size, spread, 1, key_cutoff[0], 0, parent, mutual_key, counts, merged_now,
+    hook_clump(wp.tid(), best, size, spread, 1, key_cutoff[0], 0, 0, parent, mutual_key, counts, merged_now,
                size_before, spread_before)
 
 
@@ -983,6 +1016,7 @@ def hook_and_merge(
     level: wp.array(dtype=wp.int32),
     use_level: int,
     fold: int,
+    chain: int,
     # outputs
     parent: wp.array(dtype=wp.int32),
     mutual_key: wp.array(dtype=wp.int64),
@@ -1021,8 +1055,10 @@ def hook_and_merge(
         partner = key_partner(key, k)
         mutual = best[partner] == key
         if mode == 0:
-            if size_before[partner] >= min_size or (mutual and k > partner):
+            target = min_size_target(k, key, best, size_before, min_size, chain)
+            if target >= 0:
                 hooks = 1
+                partner = target
         elif mutual and k > partner:
             hooks = 1
     mutual_key[k] = NO_KEY

@@ -53,6 +53,88 @@ def nearer(nearest: float, r: float) -> float:
     return nearest
 
 
+@wp.func
+def slab_visit(nearest: float, d: wp.vec3, along: float, before: wp.vec3, before_along: float, crossing: bool,
+               t: wp.vec3, half: float) -> float:
+    """``nearest`` (-1 for none yet) after a member point at ``d`` from the guide point, ``along``
+    the tangent ``t``: its distance in the slab's plane if it lies in the slab, and where the
+    segment from the point before (``before``, ``before_along``; with ``crossing``) crosses the
+    slab's middle plane."""
+    if wp.abs(along) <= half:
+        # measured in the slab's plane, so the slab's own thickness does not widen the clump
+        nearest = nearer(nearest, wp.length(d - along * t))
+    if crossing and ((before_along < 0.0 and along > 0.0) or (before_along > 0.0 and along < 0.0)):
+        cross = before + (before_along / (before_along - along)) * (d - before)
+        nearest = nearer(nearest, wp.length(cross - wp.dot(cross, t) * t))
+    return nearest
+
+
+@wp.func
+def nearest_in_slab(points: wp.array(dtype=wp.vec3), origin: wp.vec3, start: int, stop: int, centre: wp.vec3,
+                    t: wp.vec3, half: float) -> float:
+    """The distance of a member's (points ``start..stop``) nearest place in the slab of the guide
+    point ``centre`` (tangent ``t``, half thickness ``half``), -1 if none: a point at a time."""
+    nearest = float(-1.0)
+    before = wp.vec3(0.0)
+    before_along = float(0.0)
+    for i in range(start, stop):
+        d = local_point(points, i, origin) - centre
+        along = wp.dot(d, t)
+        nearest = slab_visit(nearest, d, along, before, before_along, i > start, t, half)
+        before = d
+        before_along = along
+    return nearest
+
+
+@wp.func
+def nearest_in_slab_eight(points: wp.array(dtype=wp.vec3), origin: wp.vec3, start: int, stop: int,
+                          centre: wp.vec3, t: wp.vec3, half: float) -> float:
+    """:func:`nearest_in_slab` with eight points loaded before the first is visited, where the loop
+    waits for each load in turn (the latency of a member's points in a row bounded the launch).
+    The points are visited in the same order with the same operations, so the same float."""
+    nearest = float(-1.0)
+    before = wp.vec3(0.0)
+    before_along = float(0.0)
+    last = stop - 1
+    i = start
+    while i < stop:
+        d0 = local_point(points, i, origin) - centre
+        d1 = local_point(points, wp.min(i + 1, last), origin) - centre
+        d2 = local_point(points, wp.min(i + 2, last), origin) - centre
+        d3 = local_point(points, wp.min(i + 3, last), origin) - centre
+        d4 = local_point(points, wp.min(i + 4, last), origin) - centre
+        d5 = local_point(points, wp.min(i + 5, last), origin) - centre
+        d6 = local_point(points, wp.min(i + 6, last), origin) - centre
+        d7 = local_point(points, wp.min(i + 7, last), origin) - centre
+        a0 = wp.dot(d0, t)
+        a1 = wp.dot(d1, t)
+        a2 = wp.dot(d2, t)
+        a3 = wp.dot(d3, t)
+        a4 = wp.dot(d4, t)
+        a5 = wp.dot(d5, t)
+        a6 = wp.dot(d6, t)
+        a7 = wp.dot(d7, t)
+        nearest = slab_visit(nearest, d0, a0, before, before_along, i > start, t, half)
+        if i + 1 < stop:
+            nearest = slab_visit(nearest, d1, a1, d0, a0, True, t, half)
+        if i + 2 < stop:
+            nearest = slab_visit(nearest, d2, a2, d1, a1, True, t, half)
+        if i + 3 < stop:
+            nearest = slab_visit(nearest, d3, a3, d2, a2, True, t, half)
+        if i + 4 < stop:
+            nearest = slab_visit(nearest, d4, a4, d3, a3, True, t, half)
+        if i + 5 < stop:
+            nearest = slab_visit(nearest, d5, a5, d4, a4, True, t, half)
+        if i + 6 < stop:
+            nearest = slab_visit(nearest, d6, a6, d5, a5, True, t, half)
+        if i + 7 < stop:
+            nearest = slab_visit(nearest, d7, a7, d6, a6, True, t, half)
+        before = d7
+        before_along = a7
+        i += 8
+    return nearest
+
+
 # threads per chunk of members: each takes every GUIDE_LANES-th point of the clump's guide
 GUIDE_LANES = wp.constant(32)
 
@@ -76,6 +158,7 @@ def slab_sums(
     inv_quantum: float,
     root_inv_quantum_sq: float,
     parts: int,
+    loads_at_once: int,
     # outputs
     distance_sum: wp.array(dtype=wp.int64),
     distance_sq_sum: wp.array(dtype=wp.int64),
@@ -94,7 +177,9 @@ def slab_sums(
     members adding to the same guide point's sums. With ``parts`` > 1 a chunk's members are shared
     among that many threads a lane (thread ``part`` takes members ``part``, ``part + parts``, ...):
     a small groom's chunks are too few to fill the GPU, and one thread's 32 members of 32 points
-    in a row bound the launch. The sums are fixed point, so their order does not matter."""
+    in a row bound the launch. With ``loads_at_once``, a member's points are loaded eight at a time
+    (:func:`nearest_in_slab_eight`, the same floats). The sums are fixed point, so their order
+    does not matter."""
     q, part, lane = wp.tid()
     if q >= chunk_total[0]:
         return
@@ -115,20 +200,12 @@ def slab_sums(
                 continue
             curve = curve_order[row]
             start = curve_offsets[curve]
+            stop = curve_offsets[curve + 1]
             nearest = float(-1.0)
-            before = wp.vec3(0.0)
-            before_along = float(0.0)
-            for i in range(start, curve_offsets[curve + 1]):
-                d = local_point(points, i, origin) - centre
-                along = wp.dot(d, t)
-                if wp.abs(along) <= half:
-                    # measured in the slab's plane, so the slab's own thickness does not widen the clump
-                    nearest = nearer(nearest, wp.length(d - along * t))
-                if i > start and ((before_along < 0.0 and along > 0.0) or (before_along > 0.0 and along < 0.0)):
-                    cross = before + (before_along / (before_along - along)) * (d - before)
-                    nearest = nearer(nearest, wp.length(cross - wp.dot(cross, t) * t))
-                before = d
-                before_along = along
+            if loads_at_once != 0:
+                nearest = nearest_in_slab_eight(points, origin, start, stop, centre, t, half)
+            else:
+                nearest = nearest_in_slab(points, origin, start, stop, centre, t, half)
             if nearest >= 0.0:
                 total += to_fixed(nearest, inv_quantum)
                 total_sq += square_to_fixed(nearest, root_inv_quantum_sq)

@@ -508,6 +508,23 @@ def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps, 
     np.testing.assert_allclose(result.clump_radius, radius, rtol=2e-3, atol=1e-4)
 
 
+@pytest.mark.parametrize("points", [(2, 2), (3, 9), (8, 8), (9, 17), (32, 32)])
+def test_slab_sums_give_the_same_widths_eight_points_at_a_time(points, device, monkeypatch):
+    """A member's points loaded eight at a time (its last group partly past its end, or a member
+    shorter than eight) give the widths and radii of one point at a time, to the bit."""
+    from warp_clumps import width
+
+    groom = synthetic.head_hair(300, seed=4, points_per_curve=points).groom
+    ids = np.arange(300) % 7
+    runs = []
+    for eight in (True, False):
+        monkeypatch.setattr(width, "SLAB_LOADS_AT_ONCE", eight)
+        runs.append(extract_clumps(groom, device=device, clump_ids=ids, slab_fraction=0.08))
+    np.testing.assert_array_equal(runs[0].clump_width, runs[1].clump_width)
+    np.testing.assert_array_equal(runs[0].clump_radius, runs[1].clump_radius)
+    assert np.count_nonzero(runs[0].clump_width) > 0
+
+
 def test_generation_is_deterministic_and_binning_is_validated(device):
     groom = synthetic.make_groom("head_hair", 1500, seed=5).groom
     runs = [extract_clumps(groom, device=device, mode="generate", generate_binning=b) for b in ("arc", "arc", "planes")]

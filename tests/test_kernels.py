@@ -572,3 +572,59 @@ def test_centroids_finished_a_thread_a_slice_match_a_thread_a_clump(device):
     np.testing.assert_array_equal(out[1][1], out[0][1])
     np.testing.assert_array_equal(out[0][1][dirty == 1], np.maximum(extent, 1)[dirty == 1])
     np.testing.assert_array_equal(out[0][1][dirty == 0], start_reach[dirty == 0])
+
+
+@pytest.mark.parametrize("chain", [0, 1, 2])
+def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
+    # clumps 0-6, clump 2 large (10 curves), the rest single curves; edges and costs:
+    #   0-1 0.2, 1-2 0.1 (1's nearest is large 2; 0's is 1, which joins 2 this round)
+    #   3-4 0.1 (a mutual pair: 4 onto 3), 4-5 0.3 (5's nearest is 4, which pairs up this round)
+    #   6-0 0.25 (6's nearest is 0, whose nearest 1 is small and not paired)
+    # chain 0: small clumps join a large nearest or pair up; 1: 0 goes with 1 to 2; 2: also 5 joins
+    # the pair at 3; in both hook and fold launches (hook_and_merge), the same parents
+    from warp_clumps.kernels import agglomerate as ak
+
+    edges = np.array([(0, 1), (1, 2), (3, 4), (4, 5), (6, 0)], np.int32)
+    costs = np.array([0.2, 0.1, 0.1, 0.3, 0.25], np.float32)
+    size = np.array([1, 1, 10, 1, 1, 1, 1], np.int32)
+    n = len(size)
+    expected = np.arange(n)
+    expected[1], expected[4] = 2, 3
+    if chain >= 1:
+        expected[0] = 2
+    if chain >= 2:
+        expected[5] = 3
+
+    def array(values, dtype):
+        return wp.array(np.asarray(values), dtype=dtype, device=device)
+
+    best = array(np.full(n, np.iinfo(np.int64).max), wp.int64)
+    wp.launch(ak.propose_merges, dim=len(edges),
+              inputs=[array([len(edges)], wp.int32), len(edges), 1, array(edges[:, 0], wp.int32),
+                      array(edges[:, 1], wp.int32), array(costs, wp.float32), array(size, wp.int32),
+                      array(np.zeros(n), wp.float32), 0, 5, 0.0, 0.0],
+              outputs=[best], device=device)
+    parents = []
+    for launch in ("hook_clumps", "hook_and_merge"):
+        parent = array(np.arange(n), wp.int32)
+        counts = array(np.zeros(4), wp.int32)
+        flags = [array(np.zeros(n), wp.int32) for _ in range(4)]
+        if launch == "hook_clumps":
+            wp.launch(ak.hook_clumps, dim=n,
+                      inputs=[best, array(size, wp.int32), array(np.zeros(n), wp.float32), 0, wp.int64(ak.NO_KEY),
+                              5, chain],
+                      outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0], array(size, wp.int32),
+                               array(np.zeros(n), wp.float32)], device=device)
+        else:
+            slices = 2
+            wp.launch(ak.hook_and_merge, dim=n,
+                      inputs=[best, array(size, wp.int32), array(np.zeros(n), wp.float32), 0, 5, 5, 3.4e38, 0,
+                              array([0], wp.int64), array([0], wp.int32), 0, 1, chain],
+                      outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0],
+                               array(np.zeros((n, slices, 3)), wp.int64), array(np.zeros((n, slices)), wp.int32),
+                               array(size, wp.int32), array(np.zeros(n), wp.float32), flags[1], flags[2], flags[3],
+                               array(np.zeros(n), wp.float32)], device=device)
+        parents.append(parent.numpy())
+        assert counts.numpy()[0] == np.count_nonzero(expected != np.arange(n))
+    np.testing.assert_array_equal(parents[0], expected)
+    np.testing.assert_array_equal(parents[1], expected)

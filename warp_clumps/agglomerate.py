@@ -143,6 +143,10 @@ FLAT_FINISH_MAX_THREADS = 1 << 22
 LOADS_AT_ONCE = True
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
+# minimum-size rounds: a small clump whose nearest small clump joins a large one this round goes
+# with it (1), or also joins a small pair forming this round (2); 0: small clumps join a large one
+# or pair up, nothing else (see kernels.agglomerate.min_size_target)
+MIN_SIZE_CHAIN = 0
 COMPACT_MIN_EDGES = 1 << 20
 
 
@@ -150,7 +154,7 @@ def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR)
+            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -876,7 +880,8 @@ class ClumpGraph:
         wp.copy(self.parent_before, self.parent)
         self.counts.zero_()
         wp.launch(ak.hook_clumps, dim=self.count,
-                  inputs=[self.best, self.size, self.spread, mode, wp.int64(key_cutoff), int(min_size)],
+                  inputs=[self.best, self.size, self.spread, mode, wp.int64(key_cutoff), int(min_size),
+                          MIN_SIZE_CHAIN if mode == 0 else 0],
                   outputs=[*self._hook_outputs()], device=self.device)
         if not read:
             return -1, -1, -1
@@ -949,7 +954,8 @@ class ClumpGraph:
                   inputs=[self.best, self.size_before, self.spread_before, mode,
                           self.min_size if mode == 0 else 0, self.min_size if mode == 0 else 0, self.attach_cost,
                           int(mode == 1), rung_q if use_level else self.lowest,
-                          level if use_level else self.loop_level, int(use_level), int(fold)],
+                          level if use_level else self.loop_level, int(use_level), int(fold),
+                          MIN_SIZE_CHAIN if mode == 0 else 0],
                   outputs=[self.parent, self.mutual_key, self.counts, self.merged_now, self.slice_sum,
                            self.slice_hits, self.size, self.longest, self.dirty, self.changed, self.attached,
                            self.spread], max_blocks=self.max_blocks, device=self.device)
@@ -1155,7 +1161,7 @@ class ClumpGraph:
                       max_blocks=self.max_blocks, device=device)
             wp.launch(ak.hook_clumps, dim=k0,
                       inputs=[self.best, self.size, self.spread, mode, wp.int64(_NO_KEY),
-                              0 if mode == 1 else self.min_size],
+                              0 if mode == 1 else self.min_size, MIN_SIZE_CHAIN if mode == 0 else 0],
                       outputs=[*self._hook_outputs()], device=device)
 
         def fold_and_recost():
@@ -1297,7 +1303,7 @@ class ClumpGraph:
                           inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.cost, self.size, self.spread,
                                   rung_f, level],
                           outputs=[self.best], max_blocks=self.max_blocks, device=device)
-                wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, self.spread, 1, wp.int64(-1), 0],
+                wp.launch(ak.hook_clumps, dim=k0, inputs=[self.best, self.size, self.spread, 1, wp.int64(-1), 0, 0],
                           outputs=[*self._hook_outputs()], device=device)
                 wp.launch(ak.check_budget_round, dim=1, inputs=[self.counts, live, target, cutoff, last],
                           device=device)
@@ -1398,7 +1404,7 @@ class ClumpGraph:
                 self._fold_and_recost(1, folded=True)
             else:
                 wp.launch(ak.hook_clumps, dim=k0,
-                          inputs=[self.best, self.size, self.spread, 1, wp.int64(_NO_KEY), 0],
+                          inputs=[self.best, self.size, self.spread, 1, wp.int64(_NO_KEY), 0, 0],
                           outputs=[*self._hook_outputs()], device=device)
                 self._fold_and_recost(1)
             wp.launch(ak.end_merge_round, dim=self._round_tail_threads(),

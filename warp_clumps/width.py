@@ -21,6 +21,8 @@ __all__ = ["ClumpWidths", "measure_widths", "distance_scale", "squared_distance_
 # the rule; a number: that many parts on every device (tests)
 SLAB_THREADS = 1 << 20
 SLAB_PARTS = None
+# a member's points loaded eight at a time in the slab sums (the same floats as one at a time)
+SLAB_LOADS_AT_ONCE = True
 
 
 def slab_parts(chunk_bound: int, device) -> int:
@@ -115,7 +117,8 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     parts = slab_parts(members.chunk_bound, device)
     wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, parts, int(width_kernels.GUIDE_LANES)),
               inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
-                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq, parts],
+                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq, parts,
+                      int(SLAB_LOADS_AT_ONCE)],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
