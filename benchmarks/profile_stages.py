@@ -44,6 +44,9 @@ def print_phases(results, top: int = 12) -> None:
                         ("second graph and merge rounds", results[merge_at:after_at]),
                         ("after the merges", results[after_at:])):
         print_activity(part, f"### {title}", top)
+    # the first graph's work before its first round ends: the clump graph's making and round 1
+    first_end = next((i for i in range(merge_at) if "finish_min_size_round" in names[i]), merge_at)
+    print_activity(results[:first_end + 1], "### the first graph up to the end of round 1", 40)
     print_rounds(results[:merge_at], "finish_min_size_round", "minimum-size round")
     print_rounds(results[merge_at:after_at], "end_merge_round", "merge round")
 
@@ -86,7 +89,9 @@ ROUND_VARIANTS = (
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
     ("slab sums of 2^21 threads", {"width.SLAB_THREADS": 1 << 21}),
     ("slab sums a point at a time", {"width.SLAB_LOADS_AT_ONCE": False}),
+    ("slab sums visiting every group", {"width.SLAB_SKIP_FAR": False}),
     ("small clumps go with their nearest to a large one", {"MIN_SIZE_CHAIN": 1}),
+    ("small clumps join a large nearest or pair up", {"MIN_SIZE_CHAIN": 0}),
     ("recosts a thread an edge", {"SLICED_RECOSTS": False}),
     ("proposals in launches of their own", {"PROPOSE_IN_RECOST": False}),
     ("hooks and folds in one launch", {"FUSED_HOOKS": True, "PROPOSE_IN_RECOST": False}),

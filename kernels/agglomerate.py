@@ -2412,11 +2412,6 @@ def end_merge_round(
 
 
 @wp.kernel
-def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32)):
-    wp.atomic_add(size, label[wp.tid()], 1)
-
-
-@wp.kernel
 def split_candidate_keys(
     size: wp.array(dtype=wp.int32),
     min_size: int,

@@ -7,17 +7,21 @@ from typing import Any
 
 import warp as wp
 
+from .reduce import keep_min
+
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 # members a thread of a per-clump sum takes at most (``warp_clumps.labels.ClumpMembers``)
 MEMBER_CHUNK = wp.constant(32)
+# rows a thread of count_members counts at most
+COUNT_RUN = wp.constant(32)
 
 
 @wp.kernel
 def mark_smallest_member(label: wp.array(dtype=wp.int32), smallest_member: wp.array(dtype=wp.int32)):
     i = wp.tid()
-    wp.atomic_min(smallest_member, label[i], i)
+    keep_min(smallest_member, label[i], i)
 
 
 @wp.kernel
@@ -41,8 +45,20 @@ def apply_dense_labels(
 
 @wp.kernel
 def count_members(label: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32)):
+    """``size[k]`` += the rows labelled ``k`` (zeroed first). Rows in root order hold a clump's
+    members in runs: the thread at the start of a run (or of every ``COUNT_RUN`` rows) counts it
+    and adds it at once, where an atomic a row had a large clump's thousands of rows contend for
+    one address."""
     i = wp.tid()
-    wp.atomic_add(size, label[i], 1)
+    k = label[i]
+    if i % COUNT_RUN != 0 and label[i - 1] == k:
+        return
+    n = int(1)
+    j = i + 1
+    while j < label.shape[0] and j % COUNT_RUN != 0 and label[j] == k:
+        n += 1
+        j += 1
+    wp.atomic_add(size, k, n)
 
 
 @wp.kernel

@@ -135,6 +135,94 @@ def nearest_in_slab_eight(points: wp.array(dtype=wp.vec3), origin: wp.vec3, star
     return nearest
 
 
+@wp.func
+def visit_eight(nearest: float, points: wp.array(dtype=wp.vec3), origin: wp.vec3, i: int, start: int, last: int,
+                centre: wp.vec3, t: wp.vec3, half: float, before: wp.vec3, before_along: float) -> float:
+    """``nearest`` after visiting points ``i..min(i + 7, last)`` (the point before at ``before``,
+    ``before_along``), all eight loaded first, as :func:`nearest_in_slab_eight` does."""
+    d0 = local_point(points, i, origin) - centre
+    d1 = local_point(points, wp.min(i + 1, last), origin) - centre
+    d2 = local_point(points, wp.min(i + 2, last), origin) - centre
+    d3 = local_point(points, wp.min(i + 3, last), origin) - centre
+    d4 = local_point(points, wp.min(i + 4, last), origin) - centre
+    d5 = local_point(points, wp.min(i + 5, last), origin) - centre
+    d6 = local_point(points, wp.min(i + 6, last), origin) - centre
+    d7 = local_point(points, wp.min(i + 7, last), origin) - centre
+    a0 = wp.dot(d0, t)
+    a1 = wp.dot(d1, t)
+    a2 = wp.dot(d2, t)
+    a3 = wp.dot(d3, t)
+    a4 = wp.dot(d4, t)
+    a5 = wp.dot(d5, t)
+    a6 = wp.dot(d6, t)
+    a7 = wp.dot(d7, t)
+    nearest = slab_visit(nearest, d0, a0, before, before_along, i > start, t, half)
+    if i + 1 <= last:
+        nearest = slab_visit(nearest, d1, a1, d0, a0, True, t, half)
+    if i + 2 <= last:
+        nearest = slab_visit(nearest, d2, a2, d1, a1, True, t, half)
+    if i + 3 <= last:
+        nearest = slab_visit(nearest, d3, a3, d2, a2, True, t, half)
+    if i + 4 <= last:
+        nearest = slab_visit(nearest, d4, a4, d3, a3, True, t, half)
+    if i + 5 <= last:
+        nearest = slab_visit(nearest, d5, a5, d4, a4, True, t, half)
+    if i + 6 <= last:
+        nearest = slab_visit(nearest, d6, a6, d5, a5, True, t, half)
+    if i + 7 <= last:
+        nearest = slab_visit(nearest, d7, a7, d6, a6, True, t, half)
+    return nearest
+
+
+@wp.func
+def nearest_in_slab_skipping(points: wp.array(dtype=wp.vec3), origin: wp.vec3, point_arc: wp.array(dtype=wp.float32),
+                             start: int, stop: int, centre: wp.vec3, t: wp.vec3, half: float,
+                             tolerance: float) -> float:
+    """:func:`nearest_in_slab_eight`, passing over the groups of eight points that cannot reach
+    the slab. A point of a group lies no further along the tangent from the point before the
+    group (the first point, for the first group) nor from the group's last point than the arc
+    between them, so a point between two at ``a`` and ``b`` along it, ``S`` of arc apart, lies at
+    least ``(a + b - S) / 2`` along (both positive; the same below for both negative): where that
+    exceeds the slab's half thickness and the floats' rounding (``tolerance`` for the distances',
+    a share of the arc for the arc lengths'), no point of the group is in the slab and no segment
+    crosses its middle plane. A thread passes over its far groups before it visits its next near
+    one, so the threads of a warp, each at its own guide point, visit their near groups together
+    (a guide point's slab meets one or two of a member's groups; visited in step, a warp visited
+    every group that any of its guide points' slabs met). The near groups' visits are those of
+    :func:`nearest_in_slab_eight`, so the same float."""
+    nearest = float(-1.0)
+    last = stop - 1
+    # the arc lengths' rounding, a share of the arc (a prefix sum's error grows with its terms)
+    arc_rounding = 1.0e-6 * float(stop - start + 7)
+    before = local_point(points, start, origin) - centre
+    before_along = wp.dot(before, t)
+    before_arc = point_arc[start]
+    i = start
+    while i < stop:
+        # pass over the far groups
+        far = bool(True)
+        while far and i < stop:
+            end = wp.min(i + 7, last)
+            d_end = local_point(points, end, origin) - centre
+            a_end = wp.dot(d_end, t)
+            room = 2.0 * (half + tolerance + arc_rounding * point_arc[end]) + (point_arc[end] - before_arc)
+            far = (before_along > 0.0 and a_end > 0.0 and before_along + a_end > room) or (
+                before_along < 0.0 and a_end < 0.0 and -(before_along + a_end) > room)
+            if far:
+                before = d_end
+                before_along = a_end
+                before_arc = point_arc[end]
+                i += 8
+        if i < stop:
+            end = wp.min(i + 7, last)
+            nearest = visit_eight(nearest, points, origin, i, start, last, centre, t, half, before, before_along)
+            before = local_point(points, end, origin) - centre
+            before_along = wp.dot(before, t)
+            before_arc = point_arc[end]
+            i += 8
+    return nearest
+
+
 # threads per chunk of members: each takes every GUIDE_LANES-th point of the clump's guide
 GUIDE_LANES = wp.constant(32)
 
@@ -159,6 +247,9 @@ def slab_sums(
     root_inv_quantum_sq: float,
     parts: int,
     loads_at_once: int,
+    skip_far: int,
+    point_arc: wp.array(dtype=wp.float32),
+    tolerance: float,
     # outputs
     distance_sum: wp.array(dtype=wp.int64),
     distance_sq_sum: wp.array(dtype=wp.int64),
@@ -178,8 +269,10 @@ def slab_sums(
     among that many threads a lane (thread ``part`` takes members ``part``, ``part + parts``, ...):
     a small groom's chunks are too few to fill the GPU, and one thread's 32 members of 32 points
     in a row bound the launch. With ``loads_at_once``, a member's points are loaded eight at a time
-    (:func:`nearest_in_slab_eight`, the same floats). The sums are fixed point, so their order
-    does not matter."""
+    (:func:`nearest_in_slab_eight`, the same floats); with ``skip_far`` too, groups of eight that
+    cannot reach the slab are passed over (:func:`nearest_in_slab_skipping`, the same floats;
+    ``point_arc`` the points' arc lengths, ``tolerance`` a bound on their rounding and the
+    distances'). The sums are fixed point, so their order does not matter."""
     q, part, lane = wp.tid()
     if q >= chunk_total[0]:
         return
@@ -202,7 +295,9 @@ def slab_sums(
             start = curve_offsets[curve]
             stop = curve_offsets[curve + 1]
             nearest = float(-1.0)
-            if loads_at_once != 0:
+            if skip_far != 0:
+                nearest = nearest_in_slab_skipping(points, origin, point_arc, start, stop, centre, t, half, tolerance)
+            elif loads_at_once != 0:
                 nearest = nearest_in_slab_eight(points, origin, start, stop, centre, t, half)
             else:
                 nearest = nearest_in_slab(points, origin, start, stop, centre, t, half)

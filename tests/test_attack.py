@@ -557,7 +557,7 @@ def test_cli_warnings_name_the_flags(tmp_path):
         "/runs/min_clump_size/clump_count.tfx: line 3: lower --min-clump-size")
     report = tmp_path / "r.json"
     done = subprocess.run([sys.executable, "-m", "warp_clumps", "demo", "-o", str(tmp_path / "out"), "--kind",
-                           "sparse_guides", "--curves", "400", "--min-clump-size", "40", "--report", str(report)],
+                           "sparse_guides", "--curves", "400", "--min-clump-size", "80", "--report", str(report)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     warned = [line for line in done.stderr.splitlines() if line.startswith("WARNING:")]

@@ -511,18 +511,61 @@ def test_width_and_radius_match_the_oracle_for_clumps_of_any_size(mode, clumps, 
 @pytest.mark.parametrize("points", [(2, 2), (3, 9), (8, 8), (9, 17), (32, 32)])
 def test_slab_sums_give_the_same_widths_eight_points_at_a_time(points, device, monkeypatch):
     """A member's points loaded eight at a time (its last group partly past its end, or a member
-    shorter than eight) give the widths and radii of one point at a time, to the bit."""
+    shorter than eight), and the groups that cannot reach a slab passed over, give the widths and
+    radii of one point at a time, to the bit."""
     from warp_clumps import width
 
     groom = synthetic.head_hair(300, seed=4, points_per_curve=points).groom
-    ids = np.arange(300) % 7
-    runs = []
-    for eight in (True, False):
-        monkeypatch.setattr(width, "SLAB_LOADS_AT_ONCE", eight)
-        runs.append(extract_clumps(groom, device=device, clump_ids=ids, slab_fraction=0.08))
-    np.testing.assert_array_equal(runs[0].clump_width, runs[1].clump_width)
-    np.testing.assert_array_equal(runs[0].clump_radius, runs[1].clump_radius)
+    runs = _slab_variant_runs(groom, device, monkeypatch)
+    for run in runs[1:]:
+        np.testing.assert_array_equal(run.clump_width, runs[0].clump_width)
+        np.testing.assert_array_equal(run.clump_radius, runs[0].clump_radius)
     assert np.count_nonzero(runs[0].clump_width) > 0
+    assert width.SLAB_SKIP_FAR and width.SLAB_LOADS_AT_ONCE
+
+
+@pytest.mark.parametrize("kind", ["curly_hair", "coil", "far_from_origin"])
+@pytest.mark.parametrize("mode", ["select", "generate"])
+def test_slab_sums_passing_over_far_groups_change_no_width(kind, mode, device, monkeypatch):
+    """Coils (whose turns leave a slab and come back to it, crossing it many times), curves of
+    hundreds of points and a groom far from the origin (where a float's rounding is largest
+    against the slab's thickness): passing over the groups of eight points that cannot reach a
+    slab changes no width or radius, to the bit, from one point at a time."""
+    if kind == "curly_hair":
+        groom = synthetic.curly_hair(400, seed=3).groom
+    elif kind == "coil":
+        # 40 coils of 6 turns, 300 points each, in clumps of 8 around each other
+        t = np.linspace(0.0, 12.0 * np.pi, 300)
+        rng = np.random.default_rng(2)
+        curves = []
+        for c in range(40):
+            centre = np.array([c // 8 * 3.0, 0.0, 0.0]) + rng.normal(0.0, 0.05, 3)
+            curves.append(np.stack([centre[0] + 0.3 * np.cos(t), centre[1] + 0.3 * np.sin(t),
+                                    centre[2] + t / (12.0 * np.pi) * 2.0], axis=1))
+        groom = Groom(np.concatenate(curves).astype(np.float32), np.full(40, 300))
+    else:
+        made = synthetic.head_hair(300, seed=6).groom
+        groom = Groom((made.points.astype(np.float64) + 4.0e4).astype(np.float32), made.curve_vertex_counts)
+    runs = _slab_variant_runs(groom, device, monkeypatch, mode=mode)
+    for run in runs[1:]:
+        np.testing.assert_array_equal(run.clump_width, runs[0].clump_width)
+        np.testing.assert_array_equal(run.clump_radius, runs[0].clump_radius)
+    assert np.count_nonzero(runs[0].clump_width) > 0
+
+
+def _slab_variant_runs(groom, device, monkeypatch, mode="select"):
+    """The same clumps' widths one point at a time, eight at a time, and eight at a time with the
+    far groups passed over."""
+    from warp_clumps import width
+
+    ids = np.arange(groom.curve_count) % 7 if groom.curve_count > 40 else np.arange(groom.curve_count) // 8
+    runs = []
+    for eight, skip in ((False, False), (True, False), (True, True)):
+        monkeypatch.setattr(width, "SLAB_LOADS_AT_ONCE", eight)
+        monkeypatch.setattr(width, "SLAB_SKIP_FAR", skip)
+        runs.append(extract_clumps(groom, device=device, clump_ids=ids, slab_fraction=0.08, mode=mode))
+    monkeypatch.undo()
+    return runs
 
 
 def test_generation_is_deterministic_and_binning_is_validated(device):

@@ -628,3 +628,39 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
         assert counts.numpy()[0] == np.count_nonzero(expected != np.arange(n))
     np.testing.assert_array_equal(parents[0], expected)
     np.testing.assert_array_equal(parents[1], expected)
+
+
+def test_clump_sizes_counted_by_runs_and_extremes_kept_match_numpy(device):
+    # labels in runs of 1 to 100 rows (runs longer than a thread counts, clumps in many runs) and
+    # single rows: the sizes are numpy's bincount; per-clump maxima and minima kept from every
+    # row are numpy's
+    from warp_clumps.kernels import labels as label_kernels
+    from warp_clumps.kernels.reduce import keep_max, keep_min
+
+    @wp.kernel
+    def extremes(label: wp.array(dtype=wp.int32), value: wp.array(dtype=wp.float32),
+                 high: wp.array(dtype=wp.float32), low: wp.array(dtype=wp.float32)):
+        i = wp.tid()
+        keep_max(high, label[i], value[i])
+        keep_min(low, label[i], value[i])
+
+    rng = np.random.default_rng(11)
+    runs = rng.integers(1, 100, 400)
+    runs[::7] = 1
+    label = np.repeat(rng.integers(0, 50, len(runs)), runs).astype(np.int32)
+    value = rng.normal(0.0, 1.0, len(label)).astype(np.float32)
+    size = wp.zeros(50, dtype=wp.int32, device=device)
+    wp.launch(label_kernels.count_members, dim=len(label), inputs=[wp.array(label, device=device), size],
+              device=device)
+    np.testing.assert_array_equal(size.numpy(), np.bincount(label, minlength=50))
+    high = wp.full(50, -np.inf, dtype=wp.float32, device=device)
+    low = wp.full(50, np.inf, dtype=wp.float32, device=device)
+    wp.launch(extremes, dim=len(label), inputs=[wp.array(label, device=device), wp.array(value, device=device), high,
+                                                low], device=device)
+    present = np.bincount(label, minlength=50) > 0
+    expected_high = np.full(50, -np.inf, np.float32)
+    expected_low = np.full(50, np.inf, np.float32)
+    np.maximum.at(expected_high, label, value)
+    np.minimum.at(expected_low, label, value)
+    np.testing.assert_array_equal(high.numpy()[present], expected_high[present])
+    np.testing.assert_array_equal(low.numpy()[present], expected_low[present])

@@ -146,7 +146,7 @@ EDGE_THREADS_FLOOR = 256
 # minimum-size rounds: a small clump whose nearest small clump joins a large one this round goes
 # with it (1), or also joins a small pair forming this round (2); 0: small clumps join a large one
 # or pair up, nothing else (see kernels.agglomerate.min_size_target)
-MIN_SIZE_CHAIN = 0
+MIN_SIZE_CHAIN = 1
 COMPACT_MIN_EDGES = 1 << 20
 
 
@@ -426,7 +426,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
     limit = target
     while clump_count < target and rounds < _MAX_ROUNDS:
         size = wp.zeros(clump_count, dtype=wp.int32, device=device)
-        wp.launch(ak.count_members, dim=c, inputs=[label, size], device=device)
+        wp.launch(label_kernels.count_members, dim=c, inputs=[label, size], device=device)
         keys = wp.empty(2 * clump_count, dtype=wp.int64, device=device)
         values = wp.empty(2 * clump_count, dtype=wp.int32, device=device)
         counts.zero_()
@@ -512,7 +512,7 @@ def split_clumps(dg: DeviceGroom, label: wp.array, clump_count: int, neighbour_i
         slot_order = wp.empty(2 * c, dtype=wp.int32, device=device)
         for fill in range(2 * _FILL_PASSES + 1):
             size = wp.zeros(clump_count + take, dtype=wp.int32, device=device)
-            wp.launch(ak.count_members, dim=c, inputs=[out, size], device=device)
+            wp.launch(label_kernels.count_members, dim=c, inputs=[out, size], device=device)
             counts.zero_()
             wp.launch(ak.shortfall, dim=take, inputs=[size, clump_count, int(min_size), chosen, missing, counts],
                       device=device)

@@ -411,7 +411,8 @@ def extract_clumps(
                 and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
             # (and the module settings the recorded launches were shaped by)
             key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU, agglomerate._round_settings(),
-                   width_stage.SLAB_THREADS, width_stage.SLAB_PARTS, width_stage.SLAB_LOADS_AT_ONCE)
+                   width_stage.SLAB_THREADS, width_stage.SLAB_PARTS, width_stage.SLAB_LOADS_AT_ONCE,
+                   width_stage.SLAB_SKIP_FAR)
         result, replayed = replay.run_call(
             dg.derived, key, dev,
             lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),

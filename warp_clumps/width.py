@@ -23,6 +23,8 @@ SLAB_THREADS = 1 << 20
 SLAB_PARTS = None
 # a member's points loaded eight at a time in the slab sums (the same floats as one at a time)
 SLAB_LOADS_AT_ONCE = True
+# and its groups of eight that cannot reach a slab passed over (the same floats)
+SLAB_SKIP_FAR = True
 
 
 def slab_parts(chunk_bound: int, device) -> int:
@@ -48,6 +50,12 @@ class ClumpWidths:
 def _largest_distance(dg: DeviceGroom) -> float:
     """A bound on the distance between any two points of the groom, from its fixed-point scale."""
     return 2.0**31 / dg.inv_quantum * 3.5
+
+
+def _distance_rounding(dg: DeviceGroom) -> float:
+    """A bound, with room to spare, on the rounding of a distance along a guide's tangent between
+    two points of the groom in float32 (about 5 x 2**-24 of the largest distance)."""
+    return 1.0e-5 * _largest_distance(dg)
 
 
 def _term_room(dg: DeviceGroom, terms: int | None = None) -> float:
@@ -118,7 +126,8 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, parts, int(width_kernels.GUIDE_LANES)),
               inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
                       guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq, parts,
-                      int(SLAB_LOADS_AT_ONCE)],
+                      int(SLAB_LOADS_AT_ONCE), int(SLAB_LOADS_AT_ONCE and SLAB_SKIP_FAR), dg.point_arc,
+                      _distance_rounding(dg)],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
