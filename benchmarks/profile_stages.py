@@ -99,6 +99,7 @@ ROUND_VARIANTS = (
     ("blocks not capped", {"CAP_LAUNCH_BLOCKS": False}),
     ("a ladder of 8 rungs an octave", {"LADDER_STEPS": 8}),
     ("a ladder of 4 rungs an octave", {"LADDER_STEPS": 4}),
+    ("a ladder of 1 rung an octave", {"LADDER_STEPS": 1}),
     ("4 rungs and proposals in launches of their own", {"LADDER_STEPS": 4, "PROPOSE_IN_RECOST": False}),
     ("live edges not moved to the front", {"COMPACT_AFTER_ROUNDS": ()}),
     ("live edges to the front after rounds 1 and 4", {"COMPACT_AFTER_ROUNDS": (1, 4)}),

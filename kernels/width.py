@@ -228,6 +228,38 @@ GUIDE_LANES = wp.constant(32)
 
 
 @wp.kernel
+def member_point_ranges(
+    chunk_total: wp.array(dtype=wp.int32),
+    chunk_first: wp.array(dtype=wp.int32),
+    chunk_clump: wp.array(dtype=wp.int32),
+    member_start: wp.array(dtype=wp.int32),
+    member_rows: wp.array(dtype=wp.int32),
+    curve_offsets: wp.array(dtype=wp.int32),
+    curve_order: wp.array(dtype=wp.int32),
+    skip_curve: wp.array(dtype=wp.int32),
+    # outputs
+    member_points: wp.array(dtype=wp.vec2i),
+):
+    """The points of the member at each member position (start, stop), none for the curve left
+    out of its clump (``skip_curve``): one load for :func:`slab_sums` where the member's row, its
+    curve and the curve's offsets were three in a row."""
+    q, i = wp.tid()
+    if q >= chunk_total[0]:
+        return
+    k = chunk_clump[q]
+    m = chunk_first[q] + i
+    if m >= chunk_stop(chunk_first, member_start, q, k):
+        return
+    row = member_rows[m]
+    curve = curve_order[row]
+    start = curve_offsets[curve]
+    stop = curve_offsets[curve + 1]
+    if row == skip_curve[k]:
+        stop = start
+    member_points[m] = wp.vec2i(start, stop)
+
+
+@wp.kernel
 def slab_sums(
     chunk_total: wp.array(dtype=wp.int32),
     chunk_first: wp.array(dtype=wp.int32),
@@ -236,9 +268,7 @@ def slab_sums(
     member_rows: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
-    curve_offsets: wp.array(dtype=wp.int32),
-    curve_order: wp.array(dtype=wp.int32),
-    skip_curve: wp.array(dtype=wp.int32),
+    member_points: wp.array(dtype=wp.vec2i),
     guide_points: wp.array(dtype=wp.vec3),
     guide_offsets: wp.array(dtype=wp.int32),
     tangent: wp.array(dtype=wp.vec3),
@@ -258,10 +288,11 @@ def slab_sums(
     """For a guide point ``g`` and a chunk of its clump's members: the sums, over the members that
     reach ``g``'s slab, of each member's distance to ``g`` (measured perpendicular to the guide's
     tangent there) and of its square, and how many members there are, added to ``g``'s (zeroed
-    first). A member's distance is that of its nearest place in the slab: its points inside it and
+    first). ``member_points``: each member position's points (:func:`member_point_ranges`). A
+    member's distance is that of its nearest place in the slab: its points inside it and
     the points where its segments cross the slab's middle plane (so a member whose points all
     step over a thin slab still counts, and the other turns of a coil, which cross the same plane
-    further away, do not). The guide curve itself (``skip_curve``, selection mode) is left out. A
+    further away, do not). The guide curve itself (selection mode) has no points there. A
     thread per (chunk, lane) takes the guide points ``lane``, ``lane + GUIDE_LANES``, ... (see
     ``warp_clumps.labels.ClumpMembers``): the threads of a warp read the same member point at
     once, and a few threads add to each sum, where a thread per point had all of a clump's
@@ -277,7 +308,6 @@ def slab_sums(
     if q >= chunk_total[0]:
         return
     k = chunk_clump[q]
-    skip = skip_curve[k]
     first = chunk_first[q]
     last = chunk_stop(chunk_first, member_start, q, k)
     for g in range(guide_offsets[k] + lane, guide_offsets[k + 1], GUIDE_LANES):
@@ -287,13 +317,19 @@ def slab_sums(
         total = wp.int64(0)
         total_sq = wp.int64(0)
         hits = int(0)
-        for m in range(first + part, last, parts):
-            row = member_rows[m]
-            if row == skip:
+        m = first + part
+        span = wp.vec2i(0, 0)
+        if m < last:
+            span = member_points[m]
+        while m < last:
+            start = span[0]
+            stop = span[1]
+            # the next member's points, loaded while this one's are visited
+            m += parts
+            if m < last:
+                span = member_points[m]
+            if stop <= start:
                 continue
-            curve = curve_order[row]
-            start = curve_offsets[curve]
-            stop = curve_offsets[curve + 1]
             nearest = float(-1.0)
             if skip_far != 0:
                 nearest = nearest_in_slab_skipping(points, origin, point_arc, start, stop, centre, t, half, tolerance)

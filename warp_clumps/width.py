@@ -123,11 +123,14 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     dist_sq_sum = wp.zeros(n, dtype=wp.int64, device=device)
     hits = wp.zeros(n, dtype=wp.int32, device=device)
     parts = slab_parts(members.chunk_bound, device)
+    member_points = wp.empty(dg.curve_count, dtype=wp.vec2i, device=device)
+    wp.launch(width_kernels.member_point_ranges, dim=(members.chunk_bound, MEMBER_CHUNK),
+              inputs=[*members.chunk_inputs(), dg.curve_offsets, dg.curve_order, skip_curve], outputs=[member_points],
+              device=device)
     wp.launch(width_kernels.slab_sums, dim=(members.chunk_bound, parts, int(width_kernels.GUIDE_LANES)),
-              inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, dg.curve_offsets, dg.curve_order, skip_curve,
-                      guide_points, guide_offsets, tangent, half, inv_q, root_inv_q_sq, parts,
-                      int(SLAB_LOADS_AT_ONCE), int(SLAB_LOADS_AT_ONCE and SLAB_SKIP_FAR), dg.point_arc,
-                      _distance_rounding(dg)],
+              inputs=[*members.chunk_inputs(), dg.points, dg.origin_vec, member_points, guide_points, guide_offsets,
+                      tangent, half, inv_q, root_inv_q_sq, parts, int(SLAB_LOADS_AT_ONCE),
+                      int(SLAB_LOADS_AT_ONCE and SLAB_SKIP_FAR), dg.point_arc, _distance_rounding(dg)],
               outputs=[dist_sum, dist_sq_sum, hits], device=device)
     width = wp.empty(n, dtype=wp.float32, device=device)
     radius = wp.empty(clump_count, dtype=wp.float32, device=device)
