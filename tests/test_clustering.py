@@ -231,7 +231,7 @@ def test_captured_merge_rounds_replay_the_host_loop_exactly(device, kind):
     np.testing.assert_array_equal(looped.guideid, captured.guideid)
     np.testing.assert_array_equal(looped.member_distance, captured.member_distance)
     assert looped.stats["rounds"] == captured.stats["rounds"]
-    assert captured.stats["rounds"]["merge"] > 5 and captured.stats["rounds"]["min_size"] > 2
+    assert captured.stats["rounds"]["merge"] > 3 and captured.stats["rounds"]["min_size"] > 2
     # each loop ran as one graph launch: the host issued none of their kernels (run from the host,
     # Warp's capture_while reads the flag each round and launches every round's kernels)
     assert work.graph_launches == 2

@@ -5,11 +5,13 @@ distance between their centroid trajectories, in parallel rounds over a graph wh
 clump pairs that the K nearest roots connect:
 
 1. **Minimum size** (Borůvka rounds): every clump under ``min_clump_size`` hooks onto its nearest
-   clump; rounds repeat until none is left (or one clump holds the groom). Nothing vetoes these.
+   clump if that one is large, small ones pair up, and one whose nearest small clump joins a large
+   one goes with it (``MIN_SIZE_CHAIN``); rounds repeat until none is left (or one clump holds the
+   groom). Nothing vetoes these.
 2. **Threshold** (mutual-nearest rounds): clumps whose centroid trajectories lie within a level merge
    in mutual pairs, while the merged clump's spread bound stays under the guard. The level is the
-   rung of a fixed ladder (``2**(k/8)``) just above the cheapest edge, one round a rung below the
-   threshold's (what a rung's later rounds would merge, the next rung's round merges), and the
+   rung of a fixed ladder (``2**(k / LADDER_STEPS)``) just above the cheapest edge, one round a
+   rung below the threshold's (what a rung's later rounds would merge, the next rung's round merges), and the
    threshold's own rung runs until no pair under it is left. Every call runs the same rounds up
    to its threshold's rung and the threshold only says where to stop; a larger threshold gave
    fewer or as many clumps in every sweep tried (that rung's last rounds depend on the threshold,
@@ -51,12 +53,11 @@ __all__ = ["ClumpGraph", "Agglomeration", "agglomerate", "split_clumps"]
 _log = logging.getLogger(__name__)
 
 # rungs of the level ladder per doubling of the distance; a threshold's top rung is the threshold
-# itself (_threshold_rungs). 2: about half the merge rounds of 4 at 20k-100k (a round a rung; 27 ->
-# 14 at 20k head hair, 28 -> 19 at 100k), with the same threshold ARI on every synthetic family and
-# the same clumps on the real grooms, the budget's at the true K within 0.0005 (4, not 8, had
-# halved them before, the ARI within 0.005); at 1M head hair the same ARI (0.9790) in 82 rounds
-# against 67, most at the threshold's own rung (benchmarks/RESULTS.md, fifteenth session)
-LADDER_STEPS = 2
+# itself (_threshold_rungs). 1: fewer merge rounds than 2 (14 -> 9 at 20k head hair, 19 -> 17 at
+# 100k), the same threshold ARI on every synthetic family and the same clumps on the real grooms,
+# the budget's at the true K within 0.003; the same clumps as 2 on the H100's head hair at 10k,
+# 100k and 1M (2 had halved 4's rounds, 4 had halved 8's; benchmarks/RESULTS.md, sixteenth session)
+LADDER_STEPS = 1
 # a round count no groom reaches (each round merges at least one pair); a bound against bugs
 _MAX_ROUNDS = 100000
 _NO_KEY = 9223372036854775807
@@ -143,11 +144,14 @@ FLAT_FINISH_MAX_THREADS = 1 << 22
 LOADS_AT_ONCE = True
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
+COMPACT_MIN_EDGES = 1 << 20
 # minimum-size rounds: a small clump whose nearest small clump joins a large one this round goes
 # with it (1), or also joins a small pair forming this round (2); 0: small clumps join a large one
-# or pair up, nothing else (see kernels.agglomerate.min_size_target)
+# or pair up, nothing else (kernels.agglomerate.min_size_target). 1: 12 -> 8 rounds at 100k head
+# hair (the tail's rounds hooked a few stragglers each), the same threshold ARI within 0.001 on
+# every family but partial fur (0.9356 -> 0.9311) and sparse guides (0.8422 -> 0.8237), the real
+# grooms' clump counts within 6%; 2 pairs small clumps into threes (ARI 0.9733 -> 0.9687 at 100k)
 MIN_SIZE_CHAIN = 1
-COMPACT_MIN_EDGES = 1 << 20
 
 
 def _round_settings() -> tuple:
