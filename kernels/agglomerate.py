@@ -795,12 +795,13 @@ def min_size_target(k: int, key: wp.int64, best: wp.array(dtype=wp.int64), size_
                     min_size: int, chain: int) -> int:
     """Where small clump ``k``, proposing ``key``, hooks in a minimum-size round (-1: it does not
     hook this round): onto its nearest clump if that one is large; in a mutual pair of small
-    clumps, the higher id onto the lower. With ``chain``, a small clump whose nearest is a small
-    clump hooking onto a large one this round goes with it to that large clump (what the next
-    round would do from the joined clump's centroid, a round early); with ``chain`` 2 also one
-    whose nearest small clump pairs up this round joins the pair (at the pair's lower id).
-    Every target hooks onto nothing this round (large clumps do not propose), so each clump
-    that hooks points at its root."""
+    clumps, the higher id onto the lower. With ``chain`` > 0, a small clump whose nearest is a
+    small clump that hooks onto a large one this round (through at most ``chain - 1`` more small
+    clumps, each the last one's nearest) goes with it to that large clump: what the next rounds
+    would do from the joined clumps' centroids, rounds early. Nearest clumps along such a walk
+    propose at falling costs, so it ends in a large clump, a mutual pair (no large end: it does
+    not hook) or no proposal. Every target hooks onto nothing this round (large clumps do not
+    propose), so each clump that hooks points at its root."""
     partner = key_partner(key, k)
     back = best[partner]
     if size_start[partner] >= min_size:
@@ -810,14 +811,24 @@ def min_size_target(k: int, key: wp.int64, best: wp.array(dtype=wp.int64), size_
         if k > partner:
             return partner
         return -1
-    if chain == 0 or back == NO_KEY:
-        return -1
-    onward = key_partner(back, partner)
-    if size_start[onward] >= min_size:
-        return onward
-    if chain >= 2 and best[onward] == back:
-        return wp.min(partner, onward)
-    return -1
+    target = int(-1)
+    here = partner
+    here_key = back
+    hops = int(0)
+    while hops < chain and here_key != NO_KEY:
+        onward = key_partner(here_key, here)
+        onward_key = best[onward]
+        if size_start[onward] >= min_size:
+            target = onward
+            hops = chain
+        elif onward_key == here_key:
+            # here and onward pair up: the walk has no large end
+            hops = chain
+        else:
+            here = onward
+            here_key = onward_key
+            hops += 1
+    return target
 
 
 @wp.func

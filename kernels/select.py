@@ -22,6 +22,9 @@ from .trajectory import length_ratio
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
+# threads a guide curve is copied by (gather_curves)
+GATHER_LANES = wp.constant(32)
+
 # score of a member that is not eligible (shorter than min_length_ratio x longest)
 NOT_ELIGIBLE = wp.constant(3.0e38)
 
@@ -147,10 +150,12 @@ def gather_curves(
     # outputs
     out_points: wp.array(dtype=wp.vec3),
 ):
-    """Copies groom curve ``source_curve[k]`` to ``out_points[out_offsets[k]:]``, in local coordinates."""
-    k = wp.tid()
+    """Copies groom curve ``source_curve[k]`` to ``out_points[out_offsets[k]:]``, in local
+    coordinates: thread ``(k, lane)`` copies points ``lane``, ``lane + GATHER_LANES``, ... (a
+    thread a curve copied its points one after another, a 32-point curve's loads in a row)."""
+    k, lane = wp.tid()
     source = source_curve[k]
     start = curve_offsets[source]
     first = out_offsets[k]
-    for i in range(curve_offsets[source + 1] - start):
+    for i in range(lane, curve_offsets[source + 1] - start, GATHER_LANES):
         out_points[first + i] = local_point(points, start + i, origin)

@@ -9,26 +9,74 @@ from .resample import local_point
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
+# threads per chunk of members (and per guide, for its tangents): each takes every
+# GUIDE_LANES-th point of the clump's guide
+GUIDE_LANES = wp.constant(32)
+
+
+@wp.func
+def segment_or_zero(points: wp.array(dtype=wp.vec3), i: int, end: int) -> float:
+    """The length of segment ``i - 1 .. i`` of a curve ending before ``end``, 0 past it."""
+    length = wp.length(points[wp.min(i, end - 1)] - points[wp.min(i - 1, end - 1)])
+    if i >= end:
+        length = 0.0
+    return length
+
+
+@wp.kernel
+def guide_half_thickness(
+    guide_points: wp.array(dtype=wp.vec3),
+    guide_offsets: wp.array(dtype=wp.int32),
+    slab_fraction: float,
+    # outputs
+    half: wp.array(dtype=wp.float32),
+):
+    """Half the slab thickness of guide ``k``: ``slab_fraction`` x its arc length / 2, the
+    segments added root to tip, eight loaded before the first is added (adding 0.0 past the tip
+    changes no bit of the non-negative sum, so it is the loop's)."""
+    k = wp.tid()
+    start = guide_offsets[k]
+    end = guide_offsets[k + 1]
+    length = float(0.0)
+    i = start + 1
+    while i < end:
+        s0 = segment_or_zero(guide_points, i, end)
+        s1 = segment_or_zero(guide_points, i + 1, end)
+        s2 = segment_or_zero(guide_points, i + 2, end)
+        s3 = segment_or_zero(guide_points, i + 3, end)
+        s4 = segment_or_zero(guide_points, i + 4, end)
+        s5 = segment_or_zero(guide_points, i + 5, end)
+        s6 = segment_or_zero(guide_points, i + 6, end)
+        s7 = segment_or_zero(guide_points, i + 7, end)
+        length += s0
+        length += s1
+        length += s2
+        length += s3
+        length += s4
+        length += s5
+        length += s6
+        length += s7
+        i += 8
+    half[k] = 0.5 * slab_fraction * length
+
 
 @wp.kernel
 def guide_tangents(
     guide_points: wp.array(dtype=wp.vec3),
     guide_offsets: wp.array(dtype=wp.int32),
-    slab_fraction: float,
+    guide_half: wp.array(dtype=wp.float32),
     # outputs
     tangent: wp.array(dtype=wp.vec3),
     half_thickness: wp.array(dtype=wp.float32),
 ):
     """Central-difference unit tangents (between the nearest distinct points either side where
-    points repeat; +z for a guide of one place); every point of guide k gets half the slab
-    thickness (``slab_fraction`` x the guide's arc length / 2)."""
-    k = wp.tid()
+    points repeat; +z for a guide of one place); every point of guide k gets its half slab
+    thickness (:func:`guide_half_thickness`). Thread ``(k, lane)`` takes points ``lane``,
+    ``lane + GUIDE_LANES``, ..."""
+    k, lane = wp.tid()
     start = guide_offsets[k]
     end = guide_offsets[k + 1]
-    length = float(0.0)
-    for i in range(start + 1, end):
-        length += wp.length(guide_points[i] - guide_points[i - 1])
-    for i in range(start, end):
+    for i in range(start + lane, end, GUIDE_LANES):
         low = wp.max(i - 1, start)
         high = wp.min(i + 1, end - 1)
         d = guide_points[high] - guide_points[low]
@@ -42,7 +90,7 @@ def guide_tangents(
             tangent[i] = wp.normalize(d)
         else:
             tangent[i] = wp.vec3(0.0, 0.0, 1.0)
-        half_thickness[i] = 0.5 * slab_fraction * length
+        half_thickness[i] = guide_half[k]
 
 
 @wp.func
@@ -223,8 +271,6 @@ def nearest_in_slab_skipping(points: wp.array(dtype=wp.vec3), origin: wp.vec3, p
     return nearest
 
 
-# threads per chunk of members: each takes every GUIDE_LANES-th point of the clump's guide
-GUIDE_LANES = wp.constant(32)
 
 
 @wp.kernel

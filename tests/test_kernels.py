@@ -574,14 +574,15 @@ def test_centroids_finished_a_thread_a_slice_match_a_thread_a_clump(device):
     np.testing.assert_array_equal(out[0][1][dirty == 0], start_reach[dirty == 0])
 
 
-@pytest.mark.parametrize("chain", [0, 1, 2])
+@pytest.mark.parametrize("chain", [0, 1, 2, 5])
 def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
     # clumps 0-6, clump 2 large (10 curves), the rest single curves; edges and costs:
     #   0-1 0.2, 1-2 0.1 (1's nearest is large 2; 0's is 1, which joins 2 this round)
     #   3-4 0.1 (a mutual pair: 4 onto 3), 4-5 0.3 (5's nearest is 4, which pairs up this round)
-    #   6-0 0.25 (6's nearest is 0, whose nearest 1 is small and not paired)
-    # chain 0: small clumps join a large nearest or pair up; 1: 0 goes with 1 to 2; 2: also 5 joins
-    # the pair at 3; in both hook and fold launches (hook_and_merge), the same parents
+    #   6-0 0.25 (6's nearest is 0, whose nearest 1 joins 2)
+    # chain 0: small clumps join a large nearest or pair up; 1: 0 goes with 1 to 2; 2: also 6, two
+    # small clumps from 2; 5 never (its walk ends in a pair); in both hook and fold launches
+    # (hook_and_merge), the same parents
     from warp_clumps.kernels import agglomerate as ak
 
     edges = np.array([(0, 1), (1, 2), (3, 4), (4, 5), (6, 0)], np.int32)
@@ -593,7 +594,7 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
     if chain >= 1:
         expected[0] = 2
     if chain >= 2:
-        expected[5] = 3
+        expected[6] = 2
 
     def array(values, dtype):
         return wp.array(np.asarray(values), dtype=dtype, device=device)

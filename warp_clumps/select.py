@@ -155,7 +155,7 @@ def selected_guides(dg: DeviceGroom, guide_curve: wp.array, points_on_host: bool
     scene = wp.empty(bound, dtype=wp.vec3, device=device) if dg.groom is None else None
     for origin, out in ((dg.origin_vec, local), (wp.vec3(0.0, 0.0, 0.0), scene)):
         if out is not None and k:
-            wp.launch(select_kernels.gather_curves, dim=k,
+            wp.launch(select_kernels.gather_curves, dim=(k, int(select_kernels.GATHER_LANES)),
                       inputs=[dg.points, origin, dg.curve_offsets, guide_curve, offsets], outputs=[out],
                       device=device)
     selected = SelectedGuides(None, None, local, offsets, scene, None, dg, guide_curve, counts)

@@ -115,8 +115,11 @@ def measure_widths(dg: DeviceGroom, members: ClumpMembers, clump_count: int,
     n = guide_points.shape[0]
     tangent = wp.empty(n, dtype=wp.vec3, device=device)
     half = wp.empty(n, dtype=wp.float32, device=device)
-    wp.launch(width_kernels.guide_tangents, dim=clump_count,
-              inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[tangent, half], device=device)
+    guide_half = wp.empty(clump_count, dtype=wp.float32, device=device)
+    wp.launch(width_kernels.guide_half_thickness, dim=clump_count,
+              inputs=[guide_points, guide_offsets, float(params.slab_fraction)], outputs=[guide_half], device=device)
+    wp.launch(width_kernels.guide_tangents, dim=(clump_count, int(width_kernels.GUIDE_LANES)),
+              inputs=[guide_points, guide_offsets, guide_half], outputs=[tangent, half], device=device)
     inv_q = distance_scale(dg)
     root_inv_q_sq = squared_distance_scale(dg)
     dist_sum = wp.zeros(n, dtype=wp.int64, device=device)
