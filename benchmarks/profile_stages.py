@@ -80,7 +80,8 @@ def setting_owner(name: str):
 ROUND_VARIANTS = (
     ("defaults", {}),
     ("centroids finished a thread a clump", {"FLAT_CENTROID_FINISH": False}),
-    ("centroids finished a thread a slice at any size", {"FLAT_FINISH_MAX_THREADS": 1 << 40}),
+    ("folds and finishes over 2^18 threads", {"LISTED_THREADS": 1 << 18}),
+    ("folds and finishes over 2^22 threads", {"LISTED_THREADS": 1 << 22}),
     ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
     ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),

@@ -832,6 +832,14 @@ def min_size_target(k: int, key: wp.int64, best: wp.array(dtype=wp.int64), size_
 
 
 @wp.func
+def note_hooked(k: int, counts: wp.array(dtype=wp.int32), hooked: wp.array(dtype=wp.int32)):
+    """List clump ``k`` among the round's hooked clumps (``counts[4]`` of them): the fold and the
+    centroids' finish walk the list, not every clump and slice of the graph. The list's order
+    varies between runs; what is done for each listed clump does not depend on it."""
+    hooked[wp.atomic_add(counts, 4, 1)] = k
+
+
+@wp.func
 def hook_clump(
     k: int,
     best: wp.array(dtype=wp.int64),
@@ -847,6 +855,7 @@ def hook_clump(
     merged_now: wp.array(dtype=wp.int32),
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
+    hooked: wp.array(dtype=wp.int32),
 ):
     """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
     partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
@@ -855,7 +864,8 @@ def hook_clump(
     ``mutual_key`` gets each mutual pair's key at its lower id (the higher's proposal, which the
     cutoff is compared with; for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
-    ``min_size`` with no proposal (no edge left).
+    ``min_size`` with no proposal (no edge left); the clumps that hook are listed in ``hooked``
+    (``counts[4]`` of them, in any order: :func:`note_hooked`).
 
     It also readies the fold: ``merged_now`` flags the clumps that hooked, and sizes and spread
     bounds are kept as they were. A clump hooks only onto one that
@@ -886,11 +896,13 @@ def hook_clump(
             parent[k] = target
             merged_now[k] = 1
             wp.atomic_add(counts, 0, 1)
+            note_hooked(k, counts, hooked)
         return
     if mutual and k > partner and key <= key_cutoff:
         parent[k] = partner
         merged_now[k] = 1
         wp.atomic_add(counts, 0, 1)
+        note_hooked(k, counts, hooked)
 
 
 @wp.kernel
@@ -909,10 +921,11 @@ def hook_clumps(
     merged_now: wp.array(dtype=wp.int32),
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
+    hooked: wp.array(dtype=wp.int32),
 ):
     """Hook clumps onto their proposals (see :func:`hook_clump`)."""
     hook_clump(wp.tid(), best, size, spread, mode, key_cutoff, min_size, chain, parent, mutual_key, counts,
-               merged_now, size_before, spread_before)
+               merged_now, size_before, spread_before, hooked)
 
 
 @wp.kernel
@@ -928,10 +941,11 @@ def hook_mutual_pairs_up_to(
     merged_now: wp.array(dtype=wp.int32),
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
+    hooked: wp.array(dtype=wp.int32),
 ):
     """Mode 1 of :func:`hook_clump` with the cutoff read on the device (a budget's device loop)."""
     hook_clump(wp.tid(), best, size, spread, 1, key_cutoff[0], 0, 0, parent, mutual_key, counts, merged_now,
-               size_before, spread_before)
+               size_before, spread_before, hooked)
 
 
 @wp.func
@@ -958,7 +972,7 @@ def fold_into(
     """Clump ``k`` (``size_k`` members), hooked at ``cost`` onto ``r``, adds its slice ``j`` sums to
     ``r``'s (and, for slice 0, its size, longest curve, flags and, with ``update_spread``, the
     merged spread bound, from the sizes the round started with), or is attached (see
-    :func:`merge_into_parents`)."""
+    :func:`merge_listed_into_parents`)."""
     if attach_min_size > 0 and size_start[r] >= attach_min_size and cost > attach_cost:
         if j == 0:
             wp.atomic_add(size, r, size_k)
@@ -981,9 +995,11 @@ def fold_into(
 
 
 @wp.kernel
-def merge_into_parents(
+def merge_listed_into_parents(
+    counts: wp.array(dtype=wp.int32),
+    hooked: wp.array(dtype=wp.int32),
+    threads: int,
     parent: wp.array(dtype=wp.int32),
-    merged_now: wp.array(dtype=wp.int32),
     size_start: wp.array(dtype=wp.int32),
     attach_min_size: int,
     best: wp.array(dtype=wp.int64),
@@ -1000,17 +1016,22 @@ def merge_into_parents(
     attached: wp.array(dtype=wp.int32),
     spread: wp.array(dtype=wp.float32),
 ):
-    """Add the sums of every clump that hooked this round into the clump it now belongs to
-    (integer atomics: the same totals in any order); with ``update_spread`` (merge rounds: one
-    giver per receiver), the receiver's spread bound becomes the merged pair's. A small clump that hooked, further than
-    ``attach_cost``, onto a clump already of ``attach_min_size`` or more (minimum-size rounds) is
-    attached: it adds its members to the size but not to the centroid, so strays brought in to
-    reach the minimum do not pull the centroid that later merges are judged by."""
-    k, j = wp.tid()
-    if merged_now[k] == 0:
-        return
-    fold_into(k, parent[k], j, size[k], size_start, key_cost(best[k]), attach_min_size, attach_cost, update_spread,
-              spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
+    """Add the sums of every clump that hooked this round (``hooked``, ``counts[4]`` of them) into
+    the clump it now belongs to (integer atomics: the same totals in any order), ``threads``
+    threads taking every ``threads``-th (hooked clump, slice), so a late round's few hooks do not
+    take a thread for every clump and slice of the graph; with ``update_spread`` (merge rounds: one
+    giver per receiver), the receiver's spread bound becomes the merged pair's. A small clump that
+    hooked, further than ``attach_cost``, onto a clump already of ``attach_min_size`` or more
+    (minimum-size rounds) is attached: it adds its members to the size but not to the centroid,
+    so strays brought in to reach the minimum do not pull the centroid that later merges are
+    judged by."""
+    t = wp.tid()
+    slices = slice_hits.shape[1]
+    for i in range(t, counts[4] * slices, threads):
+        k = hooked[i / slices]
+        fold_into(k, parent[k], i % slices, size[k], size_start, key_cost(best[k]), attach_min_size, attach_cost,
+                  update_spread, spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached,
+                  spread)
 
 
 @wp.kernel
@@ -1041,8 +1062,9 @@ def hook_and_merge(
     changed: wp.array(dtype=wp.int32),
     attached: wp.array(dtype=wp.int32),
     spread: wp.array(dtype=wp.float32),
+    hooked: wp.array(dtype=wp.int32),
 ):
-    """:func:`hook_clumps` (``key_cutoff`` NO_KEY) and :func:`merge_into_parents` in one launch of a
+    """:func:`hook_clumps` (``key_cutoff`` NO_KEY) and :func:`merge_listed_into_parents` in one launch of a
     device loop's round: a thread a clump decides its hook from the proposals and the sizes and
     spread bounds the round started with (``size_before``, ``spread_before``, kept by the last
     round's end), which no thread of this launch writes, and folds its slices in turn; a clump that
@@ -1084,8 +1106,9 @@ def hook_and_merge(
         if hooks != 0:
             parent[k] = partner
             wp.atomic_add(counts, 0, 1)
+            note_hooked(k, counts, hooked)
     if hooks == 0 or fold == 0:
-        # (with ``fold`` 0 the hooks only: merge_into_parents folds, a thread a (clump, slice))
+        # (with ``fold`` 0 the hooks only: merge_listed_into_parents folds, a thread a (clump, slice))
         return
     cost = key_cost(key)
     for j in range(slice_hits.shape[1]):
@@ -1407,6 +1430,7 @@ def start_next_round(t: int, clumps: int, best: wp.array(dtype=wp.int64), size: 
         counts[1] = 0
         counts[2] = 0
         counts[3] = 0
+        counts[4] = 0
     if t < clumps:
         if keep_best == 0:
             best[t] = NO_KEY
@@ -1632,6 +1656,9 @@ def relabel_and_finish_clumps(
     attached: wp.array(dtype=wp.int32),
     reset_best: int,
     flat_slices: int,
+    counts: wp.array(dtype=wp.int32),
+    hooked: wp.array(dtype=wp.int32),
+    list_threads: int,
     # outputs
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
@@ -1646,13 +1673,16 @@ def relabel_and_finish_clumps(
     point at their root again (one step: their old root was live this round and points at its
     root; the others read only the parents of clumps live before the round, which this leaves as
     they are). None of these reads what another writes. With ``flat_slices`` (the slices), the
-    centroids are finished a thread a (clump, slice) (:func:`finish_clump_slice_at`; the launch
-    has at least ``clumps x flat_slices`` threads and the round's end clears ``dirty``)."""
+    centroids are finished a thread a (clump, slice) of the clumps the round's hooked clumps
+    joined (``hooked``, ``counts[4]`` of them; only those are dirty), the first ``list_threads``
+    threads taking every ``list_threads``-th (:func:`finish_clump_slice_at`: a clump joined by
+    many is finished as often, to the same floats; the round's end clears ``dirty``). A hooked
+    clump's parent is its root from the hooks on, which the pointer jumps here leave as it is."""
     t = wp.tid()
-    if flat_slices != 0:
-        if t < clumps * flat_slices:
-            finish_clump_slice_at(t / flat_slices, t % flat_slices, slice_sum, slice_hits, inv_quantum, dirty,
-                                  centroid, reach)
+    if flat_slices != 0 and t < list_threads:
+        for i in range(t, counts[4] * flat_slices, list_threads):
+            finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
+                                  inv_quantum, dirty, centroid, reach)
     if t < clumps:
         parent[t] = parent[parent[t]]
         if flat_slices == 0:

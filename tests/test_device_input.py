@@ -567,7 +567,7 @@ ROUND_VARIANTS = (
     {"SLICED_RECOSTS": False, "PROPOSE_IN_RECOST": False, "FUSED_HOOKS": False, "LIST_RECOSTS_MIN_THREADS": 0},
     # centroids finished a thread a clump; windows and terms loaded one at a time
     {"FLAT_CENTROID_FINISH": False},
-    {"FLAT_FINISH_MAX_THREADS": 0},
+    {"LISTED_THREADS": 1},
     # proposals made in launches of their own, not by the recost launches
     {"PROPOSE_IN_RECOST": False},
     {"LOADS_AT_ONCE": False},

@@ -608,14 +608,15 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
     parents = []
     for launch in ("hook_clumps", "hook_and_merge"):
         parent = array(np.arange(n), wp.int32)
-        counts = array(np.zeros(4), wp.int32)
+        counts = array(np.zeros(5), wp.int32)
+        hooked = array(np.full(n, -1), wp.int32)
         flags = [array(np.zeros(n), wp.int32) for _ in range(4)]
         if launch == "hook_clumps":
             wp.launch(ak.hook_clumps, dim=n,
                       inputs=[best, array(size, wp.int32), array(np.zeros(n), wp.float32), 0, wp.int64(ak.NO_KEY),
                               5, chain],
                       outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0], array(size, wp.int32),
-                               array(np.zeros(n), wp.float32)], device=device)
+                               array(np.zeros(n), wp.float32), hooked], device=device)
         else:
             slices = 2
             wp.launch(ak.hook_and_merge, dim=n,
@@ -624,9 +625,12 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
                       outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0],
                                array(np.zeros((n, slices, 3)), wp.int64), array(np.zeros((n, slices)), wp.int32),
                                array(size, wp.int32), array(np.zeros(n), wp.float32), flags[1], flags[2], flags[3],
-                               array(np.zeros(n), wp.float32)], device=device)
+                               array(np.zeros(n), wp.float32), hooked], device=device)
         parents.append(parent.numpy())
-        assert counts.numpy()[0] == np.count_nonzero(expected != np.arange(n))
+        moved = np.flatnonzero(expected != np.arange(n))
+        assert counts.numpy()[0] == len(moved) and counts.numpy()[4] == len(moved)
+        # the hooked clumps listed once each, in any order
+        np.testing.assert_array_equal(np.sort(hooked.numpy()[: len(moved)]), moved)
     np.testing.assert_array_equal(parents[0], expected)
     np.testing.assert_array_equal(parents[1], expected)
 

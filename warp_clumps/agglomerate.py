@@ -87,7 +87,7 @@ LIST_RECOSTS_MIN_THREADS = 1 << 17
 SLICED_RECOSTS = True
 # a device loop's recost launches also make the next round's proposals (at no level: the hooks apply
 # the rung), so a round has no proposal launch (with FUSED_HOOKS off, the hooks in a launch of
-# their own, the fold in merge_into_parents). On an H100 (round_ab.py, 412247b) 10k 2.05 ms against
+# their own, the fold in merge_listed_into_parents). On an H100 (round_ab.py, 412247b) 10k 2.05 ms against
 # 2.12 with a launch of their own, 100k 5.19 against 5.25, 1M 35.16 against 35.05
 PROPOSE_IN_RECOST = True
 # the terms' rows: the first SLICE_RECOST_ROWS edges a round lists are costed a term a thread, the
@@ -134,11 +134,11 @@ COMPACT_AFTER_ROUNDS = (4,)
 # thread a clump walking its slices: on CUDA a thread's 32 slices in a row (two loads each, one
 # after the other) bound the launch at small grooms, where the GPU has threads to spare
 FLAT_CENTROID_FINISH = True
-# ... in a round, for graphs of at most this many (clump, slice) threads: a round finishes few
-# clumps, and at 1M curves (32M threads, most finding their clump clean) the minimum-size rounds'
-# launch took 0.157 ms a round against 0.104 a thread a clump on an H100; the first finish, where
-# every clump is dirty, takes a thread a (clump, slice) at any size
-FLAT_FINISH_MAX_THREADS = 1 << 22
+# a round's fold and centroids' finish walk the clumps it hooked (and the clumps they joined) and
+# their slices with this many threads on CUDA (fewer on small graphs; on the CPU a thread each), not
+# a thread for every clump and slice of the graph: at 1M curves 32M threads a round, most finding
+# their clump clean (a minimum-size round's finish took 0.157 ms on an H100 that way)
+LISTED_THREADS = 1 << 20
 # the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
@@ -158,7 +158,7 @@ def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, FLAT_FINISH_MAX_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN)
+            FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -652,11 +652,12 @@ class ClumpGraph:
         self.parent = wp.empty(k0, dtype=wp.int32, device=device)
         self.parent_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.merged_now = wp.zeros(k0, dtype=wp.int32, device=device)
+        self.hooked = wp.zeros(k0, dtype=wp.int32, device=device)
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
         # hooks, mutual pairs, stranded small clumps, and the edges listed to cost again this round
-        self.counts = wp.zeros(4, dtype=wp.int32, device=device)
+        self.counts = wp.zeros(5, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
@@ -894,7 +895,8 @@ class ClumpGraph:
 
     def _hook_outputs(self) -> list:
         """The outputs of the hook launches (see ``hook_clump``)."""
-        return [self.parent, self.mutual_key, self.counts, self.merged_now, self.size_before, self.spread_before]
+        return [self.parent, self.mutual_key, self.counts, self.merged_now, self.size_before, self.spread_before,
+                self.hooked]
 
     def _fold_hooked(self, mode: int, finish: bool = True) -> None:
         """Point every clump at its new root and fold the sums, sizes and spread bounds of the clumps
@@ -908,9 +910,11 @@ class ClumpGraph:
         if finish:
             # (a device loop's round leaves this to its relabelling launch)
             wp.launch(ak.settle_hooked, dim=k0, outputs=[self.parent], device=device)
-        wp.launch(ak.merge_into_parents, dim=(k0, self.slice_hits.shape[1]),
-                  inputs=[self.parent, self.merged_now, self.size_before, self.min_size if mode == 0 else 0,
-                          self.best, self.attach_cost, self.spread_before, int(mode == 1)],
+        threads = self._listed_threads()
+        wp.launch(ak.merge_listed_into_parents, dim=threads,
+                  inputs=[self.counts, self.hooked, threads, self.parent, self.size_before,
+                          self.min_size if mode == 0 else 0, self.best, self.attach_cost, self.spread_before,
+                          int(mode == 1)],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
                            self.attached, self.spread],
                   max_blocks=self.max_blocks, device=device)
@@ -921,6 +925,12 @@ class ClumpGraph:
                       inputs=[self.merged_now, self.attached, self.parent], outputs=[self.current, self.core],
                       device=device)
         self._finish_centroids()
+
+    def _listed_threads(self) -> int:
+        """Threads of the launches over a round's hooked clumps and their slices: one each of the
+        graph's (clump, slice) pairs on the CPU, at most ``LISTED_THREADS`` on CUDA."""
+        pairs = max(self.count * self.slice_hits.shape[1], 1)
+        return pairs if not self.cuda_rounds else min(pairs, LISTED_THREADS)
 
     def _apply(self, mode: int, hooks: int | None) -> None:
         """Fold the clumps that hooked into their new clumps and rebuild the graph (``hooks``: how
@@ -962,7 +972,7 @@ class ClumpGraph:
                           MIN_SIZE_CHAIN if mode == 0 else 0],
                   outputs=[self.parent, self.mutual_key, self.counts, self.merged_now, self.slice_sum,
                            self.slice_hits, self.size, self.longest, self.dirty, self.changed, self.attached,
-                           self.spread], max_blocks=self.max_blocks, device=self.device)
+                           self.spread, self.hooked], max_blocks=self.max_blocks, device=self.device)
 
     def _fold_and_recost(self, mode: int, folded: bool = False, propose: tuple | None = None) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
@@ -980,13 +990,14 @@ class ClumpGraph:
         curves = self.label.shape[0] if mode == 0 else 0
         table = self.pair_table
         slices = self.slice_hits.shape[1]
-        flat = FLAT_CENTROID_FINISH and self.cuda_rounds and self.count * slices <= FLAT_FINISH_MAX_THREADS
+        flat = FLAT_CENTROID_FINISH and self.cuda_rounds
         flat_slices = slices if flat else 0
-        wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count * max(flat_slices, 1), curves, 1),
+        listed = self._listed_threads() if flat else 0
+        wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, listed, curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
                           self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached,
-                          int(propose is not None), flat_slices],
+                          int(propose is not None), flat_slices, self.counts, self.hooked, listed],
                   outputs=[self.centroid, self.reach, self.current, self.core, self.best], max_blocks=self.max_blocks,
                   device=device)
         self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose)
