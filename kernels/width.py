@@ -135,59 +135,11 @@ def nearest_in_slab(points: wp.array(dtype=wp.vec3), origin: wp.vec3, start: int
 
 
 @wp.func
-def nearest_in_slab_eight(points: wp.array(dtype=wp.vec3), origin: wp.vec3, start: int, stop: int,
-                          centre: wp.vec3, t: wp.vec3, half: float) -> float:
-    """:func:`nearest_in_slab` with eight points loaded before the first is visited, where the loop
-    waits for each load in turn (the latency of a member's points in a row bounded the launch).
-    The points are visited in the same order with the same operations, so the same float."""
-    nearest = float(-1.0)
-    before = wp.vec3(0.0)
-    before_along = float(0.0)
-    last = stop - 1
-    i = start
-    while i < stop:
-        d0 = local_point(points, i, origin) - centre
-        d1 = local_point(points, wp.min(i + 1, last), origin) - centre
-        d2 = local_point(points, wp.min(i + 2, last), origin) - centre
-        d3 = local_point(points, wp.min(i + 3, last), origin) - centre
-        d4 = local_point(points, wp.min(i + 4, last), origin) - centre
-        d5 = local_point(points, wp.min(i + 5, last), origin) - centre
-        d6 = local_point(points, wp.min(i + 6, last), origin) - centre
-        d7 = local_point(points, wp.min(i + 7, last), origin) - centre
-        a0 = wp.dot(d0, t)
-        a1 = wp.dot(d1, t)
-        a2 = wp.dot(d2, t)
-        a3 = wp.dot(d3, t)
-        a4 = wp.dot(d4, t)
-        a5 = wp.dot(d5, t)
-        a6 = wp.dot(d6, t)
-        a7 = wp.dot(d7, t)
-        nearest = slab_visit(nearest, d0, a0, before, before_along, i > start, t, half)
-        if i + 1 < stop:
-            nearest = slab_visit(nearest, d1, a1, d0, a0, True, t, half)
-        if i + 2 < stop:
-            nearest = slab_visit(nearest, d2, a2, d1, a1, True, t, half)
-        if i + 3 < stop:
-            nearest = slab_visit(nearest, d3, a3, d2, a2, True, t, half)
-        if i + 4 < stop:
-            nearest = slab_visit(nearest, d4, a4, d3, a3, True, t, half)
-        if i + 5 < stop:
-            nearest = slab_visit(nearest, d5, a5, d4, a4, True, t, half)
-        if i + 6 < stop:
-            nearest = slab_visit(nearest, d6, a6, d5, a5, True, t, half)
-        if i + 7 < stop:
-            nearest = slab_visit(nearest, d7, a7, d6, a6, True, t, half)
-        before = d7
-        before_along = a7
-        i += 8
-    return nearest
-
-
-@wp.func
 def visit_eight(nearest: float, points: wp.array(dtype=wp.vec3), origin: wp.vec3, i: int, start: int, last: int,
                 centre: wp.vec3, t: wp.vec3, half: float, before: wp.vec3, before_along: float) -> float:
     """``nearest`` after visiting points ``i..min(i + 7, last)`` (the point before at ``before``,
-    ``before_along``), all eight loaded first, as :func:`nearest_in_slab_eight` does."""
+    ``before_along``; a crossing from it is looked for past ``start``), all eight loaded before
+    the first is visited, in the order and with the operations of :func:`nearest_in_slab`."""
     d0 = local_point(points, i, origin) - centre
     d1 = local_point(points, wp.min(i + 1, last), origin) - centre
     d2 = local_point(points, wp.min(i + 2, last), origin) - centre
@@ -219,6 +171,25 @@ def visit_eight(nearest: float, points: wp.array(dtype=wp.vec3), origin: wp.vec3
         nearest = slab_visit(nearest, d6, a6, d5, a5, True, t, half)
     if i + 7 <= last:
         nearest = slab_visit(nearest, d7, a7, d6, a6, True, t, half)
+    return nearest
+
+
+@wp.func
+def nearest_in_slab_eight(points: wp.array(dtype=wp.vec3), origin: wp.vec3, start: int, stop: int,
+                          centre: wp.vec3, t: wp.vec3, half: float) -> float:
+    """:func:`nearest_in_slab` with eight points loaded before the first is visited, where the loop
+    waits for each load in turn (the latency of a member's points in a row bounded the launch).
+    The points are visited in the same order with the same operations, so the same float."""
+    nearest = float(-1.0)
+    before = wp.vec3(0.0)
+    before_along = float(0.0)
+    last = stop - 1
+    i = start
+    while i < stop:
+        nearest = visit_eight(nearest, points, origin, i, start, last, centre, t, half, before, before_along)
+        before = local_point(points, wp.min(i + 7, last), origin) - centre
+        before_along = wp.dot(before, t)
+        i += 8
     return nearest
 
 
