@@ -1108,7 +1108,7 @@ def hook_and_merge(
             wp.atomic_add(counts, 0, 1)
             note_hooked(k, counts, hooked)
     if hooks == 0 or fold == 0:
-        # (with ``fold`` 0 the hooks only: merge_listed_into_parents folds, a thread a (clump, slice))
+        # (with ``fold`` 0 the hooks only: merge_listed_into_parents folds, a thread a (hooked clump, slice))
         return
     cost = key_cost(key)
     for j in range(slice_hits.shape[1]):

@@ -11,8 +11,8 @@ clump pairs that the K nearest roots connect:
 2. **Threshold** (mutual-nearest rounds): clumps whose centroid trajectories lie within a level merge
    in mutual pairs, while the merged clump's spread bound stays under the guard. The level is the
    rung of a fixed ladder (``2**(k / LADDER_STEPS)``) just above the cheapest edge, one round a
-   rung below the threshold's (what a rung's later rounds would merge, the next rung's round merges), and the
-   threshold's own rung runs until no pair under it is left. Every call runs the same rounds up
+   rung below the threshold's (what a rung's later rounds would merge, the next rung's round
+   merges), and the threshold's own rung runs until no pair under it is left. Every call runs the same rounds up
    to its threshold's rung and the threshold only says where to stop; a larger threshold gave
    fewer or as many clumps in every sweep tried (that rung's last rounds depend on the threshold,
    so it is not guaranteed by construction).
@@ -146,11 +146,12 @@ LOADS_AT_ONCE = True
 EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
 # minimum-size rounds: a small clump whose nearest small clump joins a large one this round goes
-# with it (1), or also joins a small pair forming this round (2); 0: small clumps join a large one
-# or pair up, nothing else (kernels.agglomerate.min_size_target). 1: 12 -> 8 rounds at 100k head
-# hair (the tail's rounds hooked a few stragglers each), the same threshold ARI within 0.001 on
-# every family but partial fur (0.9356 -> 0.9311) and sparse guides (0.8422 -> 0.8237), the real
-# grooms' clump counts within 6%; 2 pairs small clumps into threes (ARI 0.9733 -> 0.9687 at 100k)
+# with it, through at most this many small clumps (kernels.agglomerate.min_size_target); 0: small
+# clumps join a large nearest or pair up, nothing else. 1: 12 -> 8 rounds at 100k head hair (the
+# tail's rounds hooked a few stragglers each), the same threshold ARI within 0.001 on every family
+# but partial fur (0.9356 -> 0.9311) and sparse guides (0.8422 -> 0.8237), the real grooms' clump
+# counts within 6%; 3 took one round more off at 20k only and moved Bangs' member distance 0.166
+# -> 0.182; joining pairs forming the same round made threes (ARI 0.9733 -> 0.9687 at 100k)
 MIN_SIZE_CHAIN = 1
 
 
