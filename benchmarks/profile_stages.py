@@ -81,6 +81,7 @@ ROUND_VARIANTS = (
     ("defaults", {}),
     ("centroids finished a thread a clump", {"FLAT_CENTROID_FINISH": False}),
     ("folds and finishes over 2^18 threads", {"LISTED_THREADS": 1 << 18}),
+    ("minimum-size rounds to the empty one", {"MIN_SIZE_STOP_EARLY": False}),
     ("folds and finishes over 2^22 threads", {"LISTED_THREADS": 1 << 22}),
     ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),

@@ -1431,6 +1431,7 @@ def start_next_round(t: int, clumps: int, best: wp.array(dtype=wp.int64), size: 
         counts[2] = 0
         counts[3] = 0
         counts[4] = 0
+        counts[5] = 0
     if t < clumps:
         if keep_best == 0:
             best[t] = NO_KEY
@@ -1449,17 +1450,22 @@ def finish_min_size_round_at(
     status: wp.array(dtype=wp.int32),
     compact_round: int,
     compact: wp.array(dtype=wp.int32),
+    proposed: int,
 ):
     """Count a minimum-size round's hooks; go on while it hooked any and more than one clump is
     left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end.
-    After round ``compact_round`` (0: never) the loop pauses, with ``compact`` 1 if it would have
-    gone on (the caller compacts the edges and resumes)."""
+    With ``proposed`` (the round's recost launches made the next round's proposals), the loop also
+    stops where no small clump proposed (``counts[5]`` 0: the next round would hook nothing);
+    every live small clump is stranded then, ``status[2]`` -1 until :func:`count_stranded` counts
+    them after the loop. After round ``compact_round`` (0: never) the loop pauses, with ``compact``
+    1 if it would have gone on (the caller compacts the edges and resumes)."""
     hooks = counts[0]
     live[0] = live[0] - hooks
     if hooks > 0:
         rounds[0] = rounds[0] + 1
     go[0] = 0
-    if hooks > 0 and live[0] > 1 and rounds[0] < max_rounds:
+    none_proposed = proposed != 0 and counts[5] == 0
+    if hooks > 0 and live[0] > 1 and rounds[0] < max_rounds and not none_proposed:
         go[0] = 1
     if go[0] == 1 and hooks > 0 and rounds[0] == compact_round:
         go[0] = 0
@@ -1467,6 +1473,8 @@ def finish_min_size_round_at(
     status[0] = live[0]
     status[1] = rounds[0]
     status[2] = counts[2]
+    if hooks > 0 and none_proposed:
+        status[2] = -1
 
 
 @wp.kernel
@@ -1494,14 +1502,33 @@ def finish_min_size_round(
     keep_best: int,
     compact_round: int,
     compact: wp.array(dtype=wp.int32),
+    stop_early: int,
 ):
-    """:func:`finish_min_size_round_at` in thread 0; every thread also ends the round's relabelling
-    (:func:`round_tail`) and starts the next round (:func:`start_next_round`), one launch for all."""
+    """:func:`finish_min_size_round_at` in thread 0 (``stop_early`` its ``proposed``); every
+    thread also ends the round's relabelling (:func:`round_tail`) and starts the next round
+    (:func:`start_next_round`), one launch for all."""
     t = wp.tid()
     if t == 0:
-        finish_min_size_round_at(counts, live, rounds, max_rounds, go, status, compact_round, compact)
+        finish_min_size_round_at(counts, live, rounds, max_rounds, go, status, compact_round, compact, stop_early)
     round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
+
+
+@wp.kernel
+def count_stranded(parent: wp.array(dtype=wp.int32), size: wp.array(dtype=wp.int32), min_size: int,
+                   status: wp.array(dtype=wp.int32), stranded: wp.array(dtype=wp.int32)):
+    """Where the minimum-size loop stopped for want of proposals (``status[2]`` -1): the live
+    clumps under ``min_size``, counted into ``stranded`` (zeroed first; :func:`set_stranded`)."""
+    k = wp.tid()
+    if status[2] < 0 and parent[k] == k and size[k] < min_size:
+        wp.atomic_add(stranded, 0, 1)
+
+
+@wp.kernel
+def set_stranded(status: wp.array(dtype=wp.int32), stranded: wp.array(dtype=wp.int32)):
+    """``status[2]`` from :func:`count_stranded`'s count where the loop left it -1."""
+    if status[2] < 0:
+        status[2] = stranded[0]
 
 
 @wp.kernel
@@ -1741,12 +1768,18 @@ def drop_duplicate_edges(
 
 @wp.func
 def propose_next(a: int, b: int, d: float, mode: int, min_size: int, size: wp.array(dtype=wp.int32),
-                 spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64)):
+                 spread: wp.array(dtype=wp.float32), spread_bound: float, best: wp.array(dtype=wp.int64),
+                 counts: wp.array(dtype=wp.int32)):
     """The next round's proposal along live edge ``(a, b)`` of cost ``d``, at no level (see
     :func:`hook_and_merge`): mode 0 as :func:`propose_merges` mode 0, mode 1 its mode 1 with every
-    cost eligible, -1 none."""
+    cost eligible, -1 none. Mode 0 sets ``counts[5]`` where a small clump proposes: a round after
+    one that set none would hook nothing (a small clump's proposals lead, at falling costs, to a
+    large clump or a mutual pair, and one of them hooks), so the loop stops there
+    (:func:`finish_min_size_round_at`)."""
     if mode == 0:
         propose_from_small_ends(a, b, d, min_size, size, best)
+        if (size[a] < min_size or size[b] < min_size) and counts[5] == 0:
+            counts[5] = 1
     elif mode == 1:
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
 
@@ -1778,6 +1811,7 @@ def drop_duplicates_and_cost(
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
     best: wp.array(dtype=wp.int64),
+    counts: wp.array(dtype=wp.int32),
 ):
     """:func:`drop_duplicate_edges` then :func:`edge_costs` (with ``all_changed`` 0) on each edge, in
     one launch of a device loop's round: an edge reads only its own pair slot, which no thread
@@ -1789,14 +1823,15 @@ def drop_duplicates_and_cost(
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
                           scale_floor, small_below, cost, lowest)
             if mode >= 0 and edge_u[t] >= 0:
-                propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best)
+                propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best,
+                             counts)
         return
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
                       scale_floor, small_below, cost, lowest)
         if mode >= 0 and edge_u[e] >= 0:
-            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
+            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best, counts)
 
 
 @wp.func
@@ -1846,7 +1881,7 @@ def drop_duplicates_and_list_at(
         # the edges costed in the list launch add their own keys there
         keep_lowest_key(d, e, lowest)
     if mode >= 0:
-        propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best)
+        propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best, counts)
 
 
 @wp.kernel
@@ -2129,7 +2164,7 @@ def sum_listed_slice_costs(
             cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward, scale_floor,
                              small_below, cost, lowest)
         if mode >= 0:
-            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best)
+            propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best, counts)
 
 
 @wp.func

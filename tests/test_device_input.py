@@ -568,6 +568,7 @@ ROUND_VARIANTS = (
     # centroids finished a thread a clump; windows and terms loaded one at a time
     {"FLAT_CENTROID_FINISH": False},
     {"LISTED_THREADS": 1},
+    {"MIN_SIZE_STOP_EARLY": False},
     # proposals made in launches of their own, not by the recost launches
     {"PROPOSE_IN_RECOST": False},
     {"LOADS_AT_ONCE": False},
@@ -678,3 +679,39 @@ def test_parameter_sets_of_two_sample_starts_used_in_turn_both_replay(cuda_read_
     graph = next(graph for trajectories in resident.derived.values() if hasattr(trajectories, "clump_graphs")
                  for graph in trajectories.clump_graphs.values() if graph.first_edges)
     assert sorted(graph.first_edges) == [0.25, 0.5]
+
+
+@pytest.mark.parametrize("stranded", [False, True])
+def test_minimum_size_loop_stops_where_no_small_clump_proposed(monkeypatch, stranded):
+    """The CUDA-shaped minimum-size loop, whose recost launches make the next round's proposals,
+    stops after the round where no small clump proposed (the next would hook nothing) where the
+    CPU's loop runs that empty round: one round launch fewer, the same results; with a tight trio
+    of curves far from the rest that its root neighbours leave isolated (stranded small clumps,
+    counted after the loop and given edges on the host), too."""
+    from warp_clumps import agglomerate
+
+    groom = synthetic.head_hair(2000, seed=3).groom
+    kwargs = {}
+    if stranded:
+        trio = groom.points[:groom.curve_vertex_counts[0]]
+        far = [trio + np.float32(50.0) + np.float32(0.001 * i) for i in range(3)]
+        groom = wc.Groom(np.concatenate([groom.points, *far]),
+                         np.concatenate([groom.curve_vertex_counts, [len(trio)] * 3]))
+        kwargs = {"neighbours": 2}
+    real_launch = wp.launch
+    ends = []
+
+    def launch(kernel, *args, **kw):
+        if kernel.key == "finish_min_size_round":
+            ends.append(kernel.key)
+        return real_launch(kernel, *args, **kw)
+
+    monkeypatch.setattr(wp, "launch", launch)
+    want = wc.extract_clumps(groom, capture=False, **kwargs)
+    cpu_rounds = len(ends)
+    ends.clear()
+    monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
+    got = wc.extract_clumps(groom, capture=False, **kwargs)
+    assert_same_result(got, want)
+    assert got.stats["rounds"] == want.stats["rounds"] and got.stats["clumps_under_min_size"] == 0
+    assert len(ends) == cpu_rounds - 1 and cpu_rounds > 3

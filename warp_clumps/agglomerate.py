@@ -153,13 +153,17 @@ COMPACT_MIN_EDGES = 1 << 20
 # counts within 6%; 3 took one round more off at 20k only and moved Bangs' member distance 0.166
 # -> 0.182; joining pairs forming the same round made threes (ARI 0.9733 -> 0.9687 at 100k)
 MIN_SIZE_CHAIN = 1
+# the minimum-size loop stops after a round in which no small clump proposed (the next would hook
+# none: the CPU's loop, proposing at the next round's start, runs that empty round)
+MIN_SIZE_STOP_EARLY = True
 
 
 def _round_settings() -> tuple:
     """The module settings a recorded loop's launches depend on (part of the key it is kept under)."""
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
-            FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN)
+            FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN,
+            MIN_SIZE_STOP_EARLY)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -657,8 +661,9 @@ class ClumpGraph:
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
-        # hooks, mutual pairs, stranded small clumps, and the edges listed to cost again this round
-        self.counts = wp.zeros(5, dtype=wp.int32, device=device)
+        # hooks, mutual pairs, stranded small clumps, the edges listed to cost again this round, the
+        # clumps hooked (listed in hooked), and whether a small clump proposed for the next round
+        self.counts = wp.zeros(6, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
@@ -685,6 +690,7 @@ class ClumpGraph:
         self.loop_flag = wp.zeros(1, dtype=wp.int32, device=device)
         self.loop_status = wp.zeros(3, dtype=wp.int32, device=device)
         self.loop_compact = wp.zeros(1, dtype=wp.int32, device=device)
+        self.loop_stranded = wp.zeros(1, dtype=wp.int32, device=device)
         cuda = wp.get_device(device).is_cuda
         # the round kernels shaped for CUDA (see CUDA_ROUNDS_ON_CPU), fixed for the graph's life
         self.cuda_rounds = cuda or CUDA_ROUNDS_ON_CPU
@@ -1095,7 +1101,8 @@ class ClumpGraph:
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
                               self.size, int(self.ward), self.scale_floor, self.small_below, mode, int(min_size),
                               self.spread, float(spread_bound)],
-                      outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
+                      outputs=[self.cost, self.lowest, self.best, self.counts], max_blocks=self.max_blocks,
+                      device=device)
         else:
             wp.launch(ak.drop_duplicate_edges, dim=dim,
                       inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, table.owner, table.edge_slot],
@@ -1184,6 +1191,8 @@ class ClumpGraph:
             self._fold_and_recost(0)
 
         propose_early = PROPOSE_IN_RECOST and self.cuda_rounds and not pair_first
+        # the recost launches' proposals say whether the next round would hook any clump
+        stop_early = propose_early and MIN_SIZE_STOP_EARLY
 
         def join_round(restart: bool):
             if restart:
@@ -1224,7 +1233,7 @@ class ClumpGraph:
             wp.launch(ak.finish_min_size_round, dim=self._round_tail_threads(),
                       inputs=[*self._round_tail_inputs(), self.counts, live, rounds, _MAX_ROUNDS, go, status,
                               self.best, self.size, self.spread, self.size_before, self.spread_before,
-                              int(propose_early), compact_round, self.loop_compact],
+                              int(propose_early), compact_round, self.loop_compact, int(stop_early)],
                       max_blocks=self.max_blocks, device=device)
 
         self._allocate_pair_table()
@@ -1256,6 +1265,12 @@ class ClumpGraph:
                 self.loop_compact.zero_()
             _run_loop(device, go, round_body, capture, "minimum-size rounds", watch,
                       recorded=(self.recorded, (*settings, pauses, loop), alive))
+        if stop_early:
+            # a loop that stopped for want of proposals counts its stranded small clumps here
+            self.loop_stranded.zero_()
+            wp.launch(ak.count_stranded, dim=k0, inputs=[self.parent, self.size, self.min_size, status,
+                                                          self.loop_stranded], device=device)
+            wp.launch(ak.set_stranded, dim=1, inputs=[status, self.loop_stranded], device=device)
         self.live, done, stranded = (int(v) for v in replay.read(status))
         self.small_below = 0
         if stranded and self.live > 1:
