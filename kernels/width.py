@@ -216,6 +216,10 @@ def nearest_in_slab_skipping(points: wp.array(dtype=wp.vec3), origin: wp.vec3, p
     before = local_point(points, start, origin) - centre
     before_along = wp.dot(before, t)
     before_arc = point_arc[start]
+    # the last group tested's last point (the group visited next, where the test found it near)
+    d_end = before
+    a_end = before_along
+    end = start
     i = start
     while i < stop:
         # pass over the far groups
@@ -233,10 +237,9 @@ def nearest_in_slab_skipping(points: wp.array(dtype=wp.vec3), origin: wp.vec3, p
                 before_arc = point_arc[end]
                 i += 8
         if i < stop:
-            end = wp.min(i + 7, last)
             nearest = visit_eight(nearest, points, origin, i, start, last, centre, t, half, before, before_along)
-            before = local_point(points, end, origin) - centre
-            before_along = wp.dot(before, t)
+            before = d_end
+            before_along = a_end
             before_arc = point_arc[end]
             i += 8
     return nearest
