@@ -87,6 +87,7 @@ ROUND_VARIANTS = (
     ("windows searched afresh each slice", {"SLIDING_WINDOWS": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
     ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),
+    ("term rows 2^14", {"SLICE_RECOST_ROWS": 1 << 14}),
     ("term rows 2^18", {"SLICE_RECOST_ROWS": 1 << 18}),
     ("term rows 2^20", {"SLICE_RECOST_ROWS": 1 << 20}),
     ("slab sums a thread a chunk and lane", {"width.SLAB_PARTS": 1}),
