@@ -25,6 +25,11 @@ NO_KEY = wp.constant(wp.int64(9223372036854775807))
 # quantum of edge costs in keys: relative distances are compared to 1e-7 of a curve length
 COST_SCALE = wp.constant(1.0e7)
 LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
+# where a round's counts note that a small clump proposed: 160 bytes past the counts that the
+# round's atomics add to, so the many edges that read it do not read the cache line those
+# atomics hold
+SMALL_PROPOSED = wp.constant(40)
+COUNTS_SIZE = 48
 
 
 @wp.func
@@ -1539,7 +1544,7 @@ def start_next_round(t: int, clumps: int, best: wp.array(dtype=wp.int64), size: 
         counts[2] = 0
         counts[3] = 0
         counts[4] = 0
-        counts[5] = 0
+        counts[SMALL_PROPOSED] = 0
     if t < clumps:
         if keep_best == 0:
             best[t] = NO_KEY
@@ -1563,7 +1568,7 @@ def finish_min_size_round_at(
     """Count a minimum-size round's hooks; go on while it hooked any and more than one clump is
     left. ``status`` gets (live clumps, rounds, stranded small clumps) for the one read at the end.
     With ``proposed`` (the round's recost launches made the next round's proposals), the loop also
-    stops where no small clump proposed (``counts[5]`` 0: the next round would hook nothing);
+    stops where no small clump proposed (``counts[SMALL_PROPOSED]`` 0: the next round would hook nothing);
     every live small clump is stranded then, ``status[2]`` -1 until :func:`count_stranded` counts
     them after the loop. After round ``compact_round`` (0: never) the loop pauses, with ``compact``
     1 if it would have gone on (the caller compacts the edges and resumes)."""
@@ -1572,7 +1577,7 @@ def finish_min_size_round_at(
     if hooks > 0:
         rounds[0] = rounds[0] + 1
     go[0] = 0
-    none_proposed = proposed != 0 and counts[5] == 0
+    none_proposed = proposed != 0 and counts[SMALL_PROPOSED] == 0
     if hooks > 0 and live[0] > 1 and rounds[0] < max_rounds and not none_proposed:
         go[0] = 1
     if go[0] == 1 and hooks > 0 and rounds[0] == compact_round:
@@ -1880,14 +1885,15 @@ def propose_next(a: int, b: int, d: float, mode: int, min_size: int, size: wp.ar
                  counts: wp.array(dtype=wp.int32)):
     """The next round's proposal along live edge ``(a, b)`` of cost ``d``, at no level (see
     :func:`hook_and_merge`): mode 0 as :func:`propose_merges` mode 0, mode 1 its mode 1 with every
-    cost eligible, -1 none. Mode 0 sets ``counts[5]`` where a small clump proposes: a round after
+    cost eligible, -1 none. Mode 0 sets ``counts[SMALL_PROPOSED]`` where a small clump proposes (read
+    first: most edges find it set and write nothing): a round after
     one that set none would hook nothing (a small clump's proposals lead, at falling costs, to a
     large clump or a mutual pair, and one of them hooks), so the loop stops there
     (:func:`finish_min_size_round_at`)."""
     if mode == 0:
         propose_from_small_ends(a, b, d, min_size, size, best)
-        if (size[a] < min_size or size[b] < min_size) and counts[5] == 0:
-            counts[5] = 1
+        if (size[a] < min_size or size[b] < min_size) and counts[SMALL_PROPOSED] == 0:
+            counts[SMALL_PROPOSED] = 1
     elif mode == 1:
         propose_within_guard(a, b, d, size, spread, spread_bound, best)
 

@@ -667,8 +667,9 @@ class ClumpGraph:
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
         # hooks, mutual pairs, stranded small clumps, the edges listed to cost again this round, the
-        # clumps hooked (listed in hooked), and whether a small clump proposed for the next round
-        self.counts = wp.zeros(6, dtype=wp.int32, device=device)
+        # clumps hooked (listed in hooked), and at ak.SMALL_PROPOSED whether a small clump proposed
+        # for the next round
+        self.counts = wp.zeros(ak.COUNTS_SIZE, dtype=wp.int32, device=device)
         self.lowest = wp.zeros(1, dtype=wp.int64, device=device)
         self.status = wp.zeros(4, dtype=wp.int64, device=device)
         self.size_before = wp.empty(k0, dtype=wp.int32, device=device)
