@@ -84,7 +84,6 @@ ROUND_VARIANTS = (
     ("minimum-size rounds to the empty one", {"MIN_SIZE_STOP_EARLY": False}),
     ("folds and finishes over 2^22 threads", {"LISTED_THREADS": 1 << 22}),
     ("windows and terms loaded one at a time", {"LOADS_AT_ONCE": False}),
-    ("windows searched afresh each slice", {"SLIDING_WINDOWS": False}),
     ("both as at ef9bea6", {"FLAT_CENTROID_FINISH": False, "LOADS_AT_ONCE": False}),
     ("edge launches of at least 2^18 threads", {"EDGE_THREADS_FLOOR": 1 << 18}),
     ("term rows 2^14", {"SLICE_RECOST_ROWS": 1 << 14}),

@@ -334,103 +334,6 @@ def distance_to_window(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, co
 
 
 @wp.func
-def segment_dist2(p: wp.vec3, a: wp.vec3, ab: wp.vec3, denom: float, searched: bool) -> float:
-    """:func:`point_segment_dist2` of ``p`` and the segment from ``a`` along ``ab`` (``denom`` its
-    squared length, made as that function makes them: the same float), or the largest float for
-    a segment past the window's end."""
-    u = float(0.0)
-    if denom > 0.0:
-        u = wp.clamp(wp.dot(p - a, ab) / denom, 0.0, 1.0)
-    d = wp.length_sq(p - (a + u * ab))
-    if not searched:
-        d = 3.4e38
-    return d
-
-
-@wp.func
-def add_window_distances(
-    total: float,
-    centroid: wp.array2d(dtype=wp.vec3),
-    p_clump: int,
-    q_clump: int,
-    first: int,
-    n: int,
-    count: int,
-    window: int,
-) -> float:
-    """``total`` plus :func:`distance_to_path` of slices ``first..n-1`` of ``p_clump``'s centroid
-    to ``q_clump``'s path (a window of 1 to 3, a path of two points or more), added in slice order:
-    the window's eight points and seven segments stay in registers from one slice to the next,
-    which slides them by at most one point, so a slice loads one point of the path, not eight,
-    and tests the segments it shares with the last slice without making them again. The same
-    segments, so the same floats."""
-    last = count - 1
-    lo = wp.max(0, wp.min(first, count - 2) - window)
-    q0 = wp.vec3(centroid[q_clump, wp.min(lo, last)])
-    q1 = wp.vec3(centroid[q_clump, wp.min(lo + 1, last)])
-    q2 = wp.vec3(centroid[q_clump, wp.min(lo + 2, last)])
-    q3 = wp.vec3(centroid[q_clump, wp.min(lo + 3, last)])
-    q4 = wp.vec3(centroid[q_clump, wp.min(lo + 4, last)])
-    q5 = wp.vec3(centroid[q_clump, wp.min(lo + 5, last)])
-    q6 = wp.vec3(centroid[q_clump, wp.min(lo + 6, last)])
-    q7 = wp.vec3(centroid[q_clump, wp.min(lo + 7, last)])
-    ab0 = q1 - q0
-    ab1 = q2 - q1
-    ab2 = q3 - q2
-    ab3 = q4 - q3
-    ab4 = q5 - q4
-    ab5 = q6 - q5
-    ab6 = q7 - q6
-    dd0 = wp.dot(ab0, ab0)
-    dd1 = wp.dot(ab1, ab1)
-    dd2 = wp.dot(ab2, ab2)
-    dd3 = wp.dot(ab3, ab3)
-    dd4 = wp.dot(ab4, ab4)
-    dd5 = wp.dot(ab5, ab5)
-    dd6 = wp.dot(ab6, ab6)
-    loaded = int(lo)
-    for j in range(first, n):
-        centre = wp.min(j, count - 2)
-        lo = wp.max(0, centre - window)
-        hi = wp.min(count - 2, centre + window)
-        if lo > loaded:
-            # the window moved on by one point (lo rises by at most one a slice)
-            q0 = wp.vec3(q1)
-            q1 = wp.vec3(q2)
-            q2 = wp.vec3(q3)
-            q3 = wp.vec3(q4)
-            q4 = wp.vec3(q5)
-            q5 = wp.vec3(q6)
-            q6 = wp.vec3(q7)
-            q7 = wp.vec3(centroid[q_clump, wp.min(lo + 7, last)])
-            ab0 = wp.vec3(ab1)
-            ab1 = wp.vec3(ab2)
-            ab2 = wp.vec3(ab3)
-            ab3 = wp.vec3(ab4)
-            ab4 = wp.vec3(ab5)
-            ab5 = wp.vec3(ab6)
-            ab6 = q7 - q6
-            dd0 = float(dd1)
-            dd1 = float(dd2)
-            dd2 = float(dd3)
-            dd3 = float(dd4)
-            dd4 = float(dd5)
-            dd5 = float(dd6)
-            dd6 = wp.dot(ab6, ab6)
-            loaded = int(lo)
-        p = centroid[p_clump, j]
-        best = segment_dist2(p, q0, ab0, dd0, True)
-        best = wp.min(best, segment_dist2(p, q1, ab1, dd1, lo + 1 <= hi))
-        best = wp.min(best, segment_dist2(p, q2, ab2, dd2, lo + 2 <= hi))
-        best = wp.min(best, segment_dist2(p, q3, ab3, dd3, lo + 3 <= hi))
-        best = wp.min(best, segment_dist2(p, q4, ab4, dd4, lo + 4 <= hi))
-        best = wp.min(best, segment_dist2(p, q5, ab5, dd5, lo + 5 <= hi))
-        best = wp.min(best, segment_dist2(p, q6, ab6, dd6, lo + 6 <= hi))
-        total += wp.sqrt(best)
-    return total
-
-
-@wp.func
 def first_compared_slice(n: int, sample_start: float) -> int:
     """The first of ``n`` slices at or past ``sample_start`` of their extent."""
     return wp.clamp(int(wp.ceil(sample_start * float(n - 1) - 1.0e-6)), 0, n - 1)
@@ -459,13 +362,10 @@ def centroid_distance(
     window: int,
     ward: int,
     scale_floor: float,
-    slide: int,
 ) -> float:
     """Distance between two clumps' centroid trajectories: the mean of the two directions' mean
     nearest distance, relative to :func:`pair_scale`, over the slices both reach (so a clump of
-    members cut short is compared along the part it shares with a long one). With ``slide``, a
-    window of 1 to 3 slides along the other path in registers (:func:`add_window_distances`: the
-    same floats)."""
+    members cut short is compared along the part it shares with a long one)."""
     n = wp.min(reach[a], reach[b])
     scale = pair_scale(longest, a, b, ward, scale_floor)
     first = first_compared_slice(n, sample_start)
@@ -476,12 +376,8 @@ def centroid_distance(
         if direction == 1:
             p_clump = b
             q_clump = a
-        count = reach[q_clump]
-        if slide != 0 and window > 0 and window <= 3 and count >= 2:
-            total = add_window_distances(total, centroid, p_clump, q_clump, first, n, count, window)
-        else:
-            for j in range(first, n):
-                total += distance_to_path(centroid[p_clump, j], centroid, q_clump, count, j, window)
+        for j in range(first, n):
+            total += distance_to_path(centroid[p_clump, j], centroid, q_clump, reach[q_clump], j, window)
     return total / (2.0 * float(n - first) * scale)
 
 
@@ -709,11 +605,10 @@ def clump_pair_cost(
     size: wp.array(dtype=wp.int32),
     ward: int,
     scale_floor: float,
-    slide: int,
 ) -> float:
     """The cost of an edge between clumps ``a`` and ``b`` (see :func:`edge_costs`)."""
-    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, ward, scale_floor,
-                                           slide), a, b, size, ward)
+    return ward_weighted(centroid_distance(centroid, reach, longest, a, b, sample_start, window, ward, scale_floor),
+                         a, b, size, ward)
 
 
 @wp.func
@@ -752,7 +647,6 @@ def edge_costs_at(
     ward: int,
     scale_floor: float,
     small_below: int,
-    slide: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
@@ -763,8 +657,7 @@ def edge_costs_at(
     if small_below > 0 and size[a] >= small_below and size[b] >= small_below:
         return
     if all_changed != 0 or changed[a] != 0 or changed[b] != 0:
-        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward, scale_floor,
-                                  slide)
+        cost[e] = clump_pair_cost(a, b, centroid, reach, longest, sample_start, window, size, ward, scale_floor)
     # minimum-size rounds do not read the cheapest edge: every edge of the first graph would
     # contend for this one atomic in each of them
     if small_below == 0:
@@ -789,7 +682,6 @@ def edge_costs(
     ward: int,
     scale_floor: float,
     small_below: int,
-    slide: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -807,11 +699,11 @@ def edge_costs(
         # the CPU: a thread per edge (its threads run one after another; a loop costs more)
         if t < edge_total[0]:
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed,
-                          size, ward, scale_floor, small_below, slide, cost, lowest)
+                          size, ward, scale_floor, small_below, cost, lowest)
         return
     for e in range(t, edge_total[0], threads):
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, all_changed, size,
-                      ward, scale_floor, small_below, slide, cost, lowest)
+                      ward, scale_floor, small_below, cost, lowest)
 
 
 @wp.func
@@ -1921,7 +1813,6 @@ def drop_duplicates_and_cost(
     min_size: int,
     spread: wp.array(dtype=wp.float32),
     spread_bound: float,
-    slide: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -1936,7 +1827,7 @@ def drop_duplicates_and_cost(
         if t < edge_total[0]:
             drop_duplicate_edges_at(t, edge_u, edge_v, table_owner, edge_slot)
             edge_costs_at(t, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                          scale_floor, small_below, slide, cost, lowest)
+                          scale_floor, small_below, cost, lowest)
             if mode >= 0 and edge_u[t] >= 0:
                 propose_next(edge_u[t], edge_v[t], cost[t], mode, min_size, size, spread, spread_bound, best,
                              counts)
@@ -1944,7 +1835,7 @@ def drop_duplicates_and_cost(
     for e in range(t, edge_total[0], threads):
         drop_duplicate_edges_at(e, edge_u, edge_v, table_owner, edge_slot)
         edge_costs_at(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, changed, 0, size, ward,
-                      scale_floor, small_below, slide, cost, lowest)
+                      scale_floor, small_below, cost, lowest)
         if mode >= 0 and edge_u[e] >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best, counts)
 
@@ -2054,12 +1945,10 @@ def cost_listed_edge(
     ward: int,
     scale_floor: float,
     small_below: int,
-    slide: int,
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
 ):
-    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward, scale_floor,
-                        slide)
+    d = clump_pair_cost(edge_u[e], edge_v[e], centroid, reach, longest, sample_start, window, size, ward, scale_floor)
     cost[e] = d
     if small_below == 0:
         keep_lowest_key(d, e, lowest)
@@ -2082,7 +1971,6 @@ def cost_listed_edges(
     ward: int,
     scale_floor: float,
     small_below: int,
-    slide: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -2094,11 +1982,11 @@ def cost_listed_edges(
     if contiguous != 0:
         if t < listed:
             cost_listed_edge(recost_list[t], edge_u, edge_v, centroid, reach, longest, sample_start, window, size,
-                             ward, scale_floor, small_below, slide, cost, lowest)
+                             ward, scale_floor, small_below, cost, lowest)
         return
     for i in range(t, listed, threads):
         cost_listed_edge(recost_list[i], edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward,
-                         scale_floor, small_below, slide, cost, lowest)
+                         scale_floor, small_below, cost, lowest)
 
 
 @wp.func
@@ -2256,7 +2144,6 @@ def sum_listed_slice_costs(
     spread: wp.array(dtype=wp.float32),
     spread_bound: float,
     loads_at_once: int,
-    slide: int,
     # outputs
     cost: wp.array(dtype=wp.float32),
     lowest: wp.array(dtype=wp.int64),
@@ -2281,7 +2168,7 @@ def sum_listed_slice_costs(
                 keep_lowest_key(d, e, lowest)
         else:
             cost_listed_edge(e, edge_u, edge_v, centroid, reach, longest, sample_start, window, size, ward, scale_floor,
-                             small_below, slide, cost, lowest)
+                             small_below, cost, lowest)
         if mode >= 0:
             propose_next(edge_u[e], edge_v[e], cost[e], mode, min_size, size, spread, spread_bound, best, counts)
 

@@ -501,44 +501,6 @@ def test_window_loaded_at_once_is_the_loops_distance_to_the_bit(device):
             assert abs(loop[row, j, 0] - want) < 1e-4
 
 
-@pytest.mark.parametrize("window", [1, 2, 3])
-def test_window_slid_along_the_path_is_the_loops_sum_to_the_bit(device, window):
-    # an edge direction's distances with the window's points and segments kept in registers from
-    # slice to slice: the loop's float32 sum of distance_to_path, bit for bit, for every path
-    # length from two points, every first slice and every end (the window cut short at both ends)
-    from warp_clumps.kernels import agglomerate as ak
-
-    @wp.kernel
-    def sums(centroid: wp.array2d(dtype=wp.vec3), count: wp.array(dtype=wp.int32), window: int,
-             loop: wp.array3d(dtype=wp.float32), slid: wp.array3d(dtype=wp.float32)):
-        row, first, n = wp.tid()
-        q = row + 1
-        m = count[q]
-        if first >= n or n > m or n > count[0]:
-            return
-        total = float(0.5)
-        for j in range(first, n):
-            total += ak.distance_to_path(centroid[0, j], centroid, q, m, j, window)
-        loop[row, first, n] = total
-        slid[row, first, n] = ak.add_window_distances(float(0.5), centroid, 0, q, first, n, m, window)
-
-    rng = np.random.default_rng(11 + window)
-    rows, slices = 24, 20
-    counts = np.concatenate([[slices], np.arange(2, 2 + rows)]).clip(2, slices).astype(np.int32)
-    counts[-4:] = rng.integers(2, slices + 1, 4)
-    centroid = np.cumsum(rng.normal(0, 0.1, (rows + 1, slices, 3)), axis=1).astype(np.float32)
-    centroid[1:] += rng.normal(0, 0.05, (rows, 1, 3)).astype(np.float32)
-    centroid[5, 3:6] = centroid[5, 3]  # repeated points: segments of no length
-    shape = (rows, slices + 1, slices + 1)
-    loop = wp.full(shape, -1.0, dtype=wp.float32, device=device)
-    slid = wp.full(shape, -1.0, dtype=wp.float32, device=device)
-    wp.launch(sums, dim=shape, inputs=[wp.array(centroid, dtype=wp.vec3, device=device),
-              wp.array(counts, device=device), window, loop, slid], device=device)
-    loop, slid = loop.numpy(), slid.numpy()
-    assert (loop >= 0).sum() > 1000
-    np.testing.assert_array_equal(slid, loop)
-
-
 def test_terms_added_eight_at_a_time_are_the_loops_sum_to_the_bit(device):
     # the listed edges' terms, loaded eight at a time and added in order with 0.0 past the slices
     # compared: the loop's float32 sum, bit for bit, from every first slice to every end

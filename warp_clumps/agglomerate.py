@@ -142,11 +142,6 @@ LISTED_THREADS = 1 << 20
 # the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
-# an edge's cost walks each direction's slices with the other path's window of 1 to 3 segments
-# kept in registers (kernels.agglomerate.add_window_distances: a slice loads one point, not the
-# window's eight, and makes no segment twice; the same floats), where each slice searched its
-# window afresh
-SLIDING_WINDOWS = True
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
@@ -168,7 +163,7 @@ def _round_settings() -> tuple:
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
             FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN,
-            MIN_SIZE_STOP_EARLY, SLIDING_WINDOWS)
+            MIN_SIZE_STOP_EARLY)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -859,7 +854,7 @@ class ClumpGraph:
         wp.launch(ak.edge_costs, dim=self.edge_threads,
                   inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
                           self.sample_start, self.window, self.changed, int(self.all_changed), self.size,
-                          int(self.ward), self.scale_floor, self.small_below, int(SLIDING_WINDOWS)],
+                          int(self.ward), self.scale_floor, self.small_below],
                   outputs=[self.cost, self.lowest], device=self.device)
         self.all_changed = False
         self.changed.zero_()
@@ -1093,20 +1088,20 @@ class ClumpGraph:
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
                               int(self.ward), self.scale_floor, self.small_below, self.slice_dist, mode, int(min_size),
-                              self.spread, float(spread_bound), int(LOADS_AT_ONCE), int(SLIDING_WINDOWS)],
+                              self.spread, float(spread_bound), int(LOADS_AT_ONCE)],
                       outputs=[self.cost, self.lowest, self.best], max_blocks=self.max_blocks, device=device)
         elif listed:
             wp.launch(ak.cost_listed_edges, dim=dim,
                       inputs=[self.counts, *self._edge_inputs()[1:], self.recost_list, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.size,
-                              int(self.ward), self.scale_floor, self.small_below, int(SLIDING_WINDOWS)],
+                              int(self.ward), self.scale_floor, self.small_below],
                       outputs=[self.cost, self.lowest], max_blocks=self.max_blocks, device=device)
         elif recost:
             wp.launch(ak.drop_duplicates_and_cost, dim=dim,
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v,
                               self.centroid, self.reach, self.longest, self.sample_start, self.window, self.changed,
                               self.size, int(self.ward), self.scale_floor, self.small_below, mode, int(min_size),
-                              self.spread, float(spread_bound), int(SLIDING_WINDOWS)],
+                              self.spread, float(spread_bound)],
                       outputs=[self.cost, self.lowest, self.best, self.counts], max_blocks=self.max_blocks,
                       device=device)
         else:
