@@ -1160,6 +1160,7 @@ def start_round(
     k = wp.tid()
     start_next_round(k, best.shape[0], best, size, spread, size_before, spread_before, counts, 0)
     if k == 0:
+        counts[3] = 0
         lowest[0] = NO_KEY
 
 
@@ -1406,11 +1407,16 @@ def flag_hooks(counts: wp.array(dtype=wp.int32), hooked: wp.array(dtype=wp.int32
 @wp.func
 def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot: wp.array(dtype=wp.int32),
                table_key: wp.array(dtype=wp.int64), table_owner: wp.array(dtype=wp.int32),
-               changed: wp.array(dtype=wp.int32), dirty: wp.array(dtype=wp.int32), clumps: int):
+               changed: wp.array(dtype=wp.int32), dirty: wp.array(dtype=wp.int32), clumps: int, clear_share: int,
+               counts: wp.array(dtype=wp.int32)):
     """A device loop round's last work, thread ``t`` of at least ``max(threads, clumps)``: the pair
     slots its edges claimed emptied (as :func:`release_pair_slots`) and clump ``t``'s changed flag
     cleared (the round's recosting has read them), and its dirty flag (the centroids finished a
-    thread a slice leave it)."""
+    thread a slice leave it). Where the round listed more edges (``counts[3]``, which no thread of
+    the launch writes) than ``1 / clear_share`` of the table's slots (0: never), every slot is
+    emptied in order and every edge's slot forgotten, the same clean table as releasing the claimed
+    slots one by one, which scatters two writes a claim over the table (the first minimum-size
+    round claims a slot for every edge)."""
     if t < clumps:
         changed[t] = 0
         dirty[t] = 0
@@ -1419,8 +1425,16 @@ def round_tail(t: int, edge_total: int, threads: int, contiguous: int, edge_slot
             release_pair_slots_at(t, edge_slot, table_key, table_owner)
         return
     if t < threads:
-        for e in range(t, edge_total, threads):
-            release_pair_slots_at(e, edge_slot, table_key, table_owner)
+        slots = table_key.shape[0]
+        if clear_share > 0 and counts[3] > slots / clear_share:
+            for s in range(t, slots, threads):
+                table_key[s] = NO_KEY
+                table_owner[s] = 2147483647
+            for e in range(t, edge_total, threads):
+                edge_slot[e] = -1
+        else:
+            for e in range(t, edge_total, threads):
+                release_pair_slots_at(e, edge_slot, table_key, table_owner)
 
 
 @wp.func
@@ -1429,12 +1443,13 @@ def start_next_round(t: int, clumps: int, best: wp.array(dtype=wp.int64), size: 
                      spread_before: wp.array(dtype=wp.float32), counts: wp.array(dtype=wp.int32),
                      keep_best: int):
     """Thread ``t``'s share of the next round's start (as :func:`start_round`; thread 0 zeroes the
-    counts once it has read them, and a merge round's end resets the cheapest edge)."""
+    counts once it has read them, but for the listed edges' count, which the round tail beside it
+    reads and the next round's relabelling launch zeroes; a merge round's end resets the cheapest
+    edge)."""
     if t == 0:
         counts[0] = 0
         counts[1] = 0
         counts[2] = 0
-        counts[3] = 0
         counts[4] = 0
         counts[SMALL_PROPOSED] = 0
     if t < clumps:
@@ -1493,6 +1508,7 @@ def finish_min_size_round(
     changed: wp.array(dtype=wp.int32),
     dirty: wp.array(dtype=wp.int32),
     clumps: int,
+    clear_share: int,
     counts: wp.array(dtype=wp.int32),
     live: wp.array(dtype=wp.int32),
     rounds: wp.array(dtype=wp.int32),
@@ -1515,7 +1531,8 @@ def finish_min_size_round(
     t = wp.tid()
     if t == 0:
         finish_min_size_round_at(counts, live, rounds, max_rounds, go, status, compact_round, compact, stop_early)
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps,
+               clear_share, counts)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 
@@ -1711,6 +1728,9 @@ def relabel_and_finish_clumps(
     many is finished as often, to the same floats; the round's end clears ``dirty``). A hooked
     clump's parent is its root from the hooks on, which the pointer jumps here leave as it is."""
     t = wp.tid()
+    if t == 0:
+        # the count of edges this round lists to cost again (the last round's tail read it)
+        counts[3] = 0
     if flat_slices != 0 and t < list_threads:
         for i in range(t, counts[4] * flat_slices, list_threads):
             finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
@@ -2353,6 +2373,7 @@ def end_budget_round(
     changed: wp.array(dtype=wp.int32),
     dirty: wp.array(dtype=wp.int32),
     clumps: int,
+    clear_share: int,
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
@@ -2370,7 +2391,8 @@ def end_budget_round(
     t = wp.tid()
     if t == 0:
         end_budget_round_at(counts, lowest, rung_q, target, max_rounds, last, live, rounds, level, go, status)
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps,
+               clear_share, counts)
 
 
 @wp.kernel
@@ -2463,6 +2485,7 @@ def end_merge_round(
     changed: wp.array(dtype=wp.int32),
     dirty: wp.array(dtype=wp.int32),
     clumps: int,
+    clear_share: int,
     counts: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
     rung_q: wp.array(dtype=wp.int64),
@@ -2485,7 +2508,8 @@ def end_merge_round(
     if t == 0:
         end_merge_round_at(counts, lowest, rung_q, max_rounds, rung_rounds, live, rounds, level, go)
         lowest[0] = NO_KEY
-    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps)
+    round_tail(t, edge_total[0], threads, contiguous, edge_slot, table_key, table_owner, changed, dirty, clumps,
+               clear_share, counts)
     start_next_round(t, clumps, best, size, spread, size_before, spread_before, counts, keep_best)
 
 

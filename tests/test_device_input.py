@@ -569,6 +569,10 @@ ROUND_VARIANTS = (
     {"FLAT_CENTROID_FINISH": False},
     {"LISTED_THREADS": 1},
     {"MIN_SIZE_STOP_EARLY": False},
+    # the pair table's claimed slots released one by one at every round's end; the whole table
+    # emptied wherever a round listed any edge
+    {"PAIR_TABLE_CLEAR_SHARE": 0},
+    {"PAIR_TABLE_CLEAR_SHARE": 1 << 30},
     # proposals made in launches of their own, not by the recost launches
     {"PROPOSE_IN_RECOST": False},
     {"LOADS_AT_ONCE": False},
@@ -598,6 +602,32 @@ def test_round_kernel_settings_give_the_same_results(monkeypatch, read_edge_coun
         got = wc.extract_clumps(g, **kwargs)
         assert got.clump_count > 10
         assert_same_result(got, expected)
+
+
+@pytest.mark.parametrize("clear_share", [0, 16, 1 << 30])
+def test_pair_tables_are_clean_after_the_rounds(monkeypatch, clear_share):
+    """Every round's end leaves the pair table empty (each slot free, no edge holding one), whether
+    it released the claimed slots one by one or emptied the whole table (a round that listed more
+    edges than ``1 / PAIR_TABLE_CLEAR_SHARE`` of the slots): a later round, graph or call relies on
+    it. Checked on the pooled graphs after recorded and replayed calls, a threshold and a budget."""
+    from warp_clumps import agglomerate
+    from warp_clumps.extract import _kept_trajectories
+
+    monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+    monkeypatch.setattr(agglomerate, "PAIR_TABLE_CLEAR_SHARE", clear_share)
+    resident = device_groom.upload_groom(synthetic.head_hair(2500, seed=6).groom, "cpu")
+    for kwargs in ({}, {}, {"clump_count": 40}):
+        wc.extract_clumps(resident, **kwargs)
+        graphs = [graph for kept in _kept_trajectories(resident) for graph in kept.clump_graphs.values()]
+        assert graphs
+        for graph in graphs:
+            table = graph.pair_table
+            assert table is not None
+            assert (table.key.numpy() == np.iinfo(np.int64).max).all()
+            assert (table.owner.numpy() == np.iinfo(np.int32).max).all()
+            edges = int(graph.edge_total.numpy()[0])
+            assert (table.edge_slot.numpy()[:edges] == -1).all()
 
 
 def test_loop_bodies_allocate_nothing_as_the_gpu_records_them(monkeypatch):

@@ -142,6 +142,10 @@ LISTED_THREADS = 1 << 20
 # the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
+# a device loop round's end empties the whole pair table, slot after slot, where the round listed
+# more edges than this share of its slots (0: never), not the claimed slots one by one
+# (kernels.agglomerate.round_tail; the same clean table)
+PAIR_TABLE_CLEAR_SHARE = 16
 # a CUDA launch over a graph's edges has at least this many threads (or one an edge slot, if fewer)
 EDGE_THREADS_FLOOR = 256
 COMPACT_MIN_EDGES = 1 << 20
@@ -163,7 +167,7 @@ def _round_settings() -> tuple:
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
             FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN,
-            MIN_SIZE_STOP_EARLY)
+            MIN_SIZE_STOP_EARLY, PAIR_TABLE_CLEAR_SHARE)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -1033,7 +1037,8 @@ class ClumpGraph:
         """The leading inputs of a device loop's end-of-round launch, which also ends the round's
         relabelling (``round_tail``: pair slots emptied, changed flags cleared)."""
         table = self.pair_table
-        return [*self._edge_inputs(), table.edge_slot, table.key, table.owner, self.changed, self.dirty, self.count]
+        return [*self._edge_inputs(), table.edge_slot, table.key, table.owner, self.changed, self.dirty, self.count,
+                PAIR_TABLE_CLEAR_SHARE]
 
     def _round_tail_threads(self) -> int:
         return max(self.edge_threads, self.count, 1)
