@@ -861,6 +861,8 @@ def hook_clump(
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
     hooked: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    hook_cost: wp.array(dtype=wp.float32),
 ):
     """Hook clumps onto their proposal. Mode 0 (minimum size): a small clump hooks onto a large
     partner, or, in a mutual pair of small clumps, the higher id onto the lower (no cycle forms).
@@ -870,7 +872,10 @@ def hook_clump(
     cutoff is compared with; for a budget's last round);
     ``counts[0]`` counts hooks, ``counts[1]`` mutual pairs, ``counts[2]`` live clumps under
     ``min_size`` with no proposal (no edge left); the clumps that hook are listed in ``hooked``
-    (``counts[4]`` of them, in any order: :func:`note_hooked`).
+    (``counts[4]`` of them, in any order: :func:`note_hooked`), each with the cost it hooked at
+    (``hook_cost``, which the fold reads: the proposals may be cleared before it), and the clump it
+    hooked onto is flagged ``changed`` (as the fold flags it: set before the fold, so a launch that
+    folds beside the edges' relabelling reads the flags final).
 
     It also readies the fold: ``merged_now`` flags the clumps that hooked, and sizes and spread
     bounds are kept as they were. A clump hooks only onto one that
@@ -900,12 +905,16 @@ def hook_clump(
         if target >= 0:
             parent[k] = target
             merged_now[k] = 1
+            changed[target] = 1
+            hook_cost[k] = key_cost(key)
             wp.atomic_add(counts, 0, 1)
             note_hooked(k, counts, hooked)
         return
     if mutual and k > partner and key <= key_cutoff:
         parent[k] = partner
         merged_now[k] = 1
+        changed[partner] = 1
+        hook_cost[k] = key_cost(key)
         wp.atomic_add(counts, 0, 1)
         note_hooked(k, counts, hooked)
 
@@ -927,10 +936,12 @@ def hook_clumps(
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
     hooked: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    hook_cost: wp.array(dtype=wp.float32),
 ):
     """Hook clumps onto their proposals (see :func:`hook_clump`)."""
     hook_clump(wp.tid(), best, size, spread, mode, key_cutoff, min_size, chain, parent, mutual_key, counts,
-               merged_now, size_before, spread_before, hooked)
+               merged_now, size_before, spread_before, hooked, changed, hook_cost)
 
 
 @wp.kernel
@@ -947,10 +958,12 @@ def hook_mutual_pairs_up_to(
     size_before: wp.array(dtype=wp.int32),
     spread_before: wp.array(dtype=wp.float32),
     hooked: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    hook_cost: wp.array(dtype=wp.float32),
 ):
     """Mode 1 of :func:`hook_clump` with the cutoff read on the device (a budget's device loop)."""
     hook_clump(wp.tid(), best, size, spread, 1, key_cutoff[0], 0, 0, parent, mutual_key, counts, merged_now,
-               size_before, spread_before, hooked)
+               size_before, spread_before, hooked, changed, hook_cost)
 
 
 @wp.func
@@ -999,6 +1012,37 @@ def fold_into(
                                       cost)
 
 
+@wp.func
+def fold_listed(
+    t: int,
+    counts: wp.array(dtype=wp.int32),
+    hooked: wp.array(dtype=wp.int32),
+    threads: int,
+    parent: wp.array(dtype=wp.int32),
+    size_start: wp.array(dtype=wp.int32),
+    attach_min_size: int,
+    hook_cost: wp.array(dtype=wp.float32),
+    attach_cost: float,
+    spread_before: wp.array(dtype=wp.float32),
+    update_spread: int,
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    dirty: wp.array(dtype=wp.int32),
+    changed: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
+    spread: wp.array(dtype=wp.float32),
+):
+    """Thread ``t``'s share of :func:`merge_listed_into_parents`."""
+    slices = slice_hits.shape[1]
+    for i in range(t, counts[4] * slices, threads):
+        k = hooked[i / slices]
+        fold_into(k, parent[k], i % slices, size[k], size_start, hook_cost[k], attach_min_size, attach_cost,
+                  update_spread, spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached,
+                  spread)
+
+
 @wp.kernel
 def merge_listed_into_parents(
     counts: wp.array(dtype=wp.int32),
@@ -1007,7 +1051,7 @@ def merge_listed_into_parents(
     parent: wp.array(dtype=wp.int32),
     size_start: wp.array(dtype=wp.int32),
     attach_min_size: int,
-    best: wp.array(dtype=wp.int64),
+    hook_cost: wp.array(dtype=wp.float32),
     attach_cost: float,
     spread_before: wp.array(dtype=wp.float32),
     update_spread: int,
@@ -1030,13 +1074,8 @@ def merge_listed_into_parents(
     (minimum-size rounds) is attached: it adds its members to the size but not to the centroid,
     so strays brought in to reach the minimum do not pull the centroid that later merges are
     judged by."""
-    t = wp.tid()
-    slices = slice_hits.shape[1]
-    for i in range(t, counts[4] * slices, threads):
-        k = hooked[i / slices]
-        fold_into(k, parent[k], i % slices, size[k], size_start, key_cost(best[k]), attach_min_size, attach_cost,
-                  update_spread, spread_before, slice_sum, slice_hits, size, longest, dirty, changed, attached,
-                  spread)
+    fold_listed(wp.tid(), counts, hooked, threads, parent, size_start, attach_min_size, hook_cost, attach_cost,
+                spread_before, update_spread, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
 
 
 @wp.kernel
@@ -1068,6 +1107,7 @@ def hook_and_merge(
     attached: wp.array(dtype=wp.int32),
     spread: wp.array(dtype=wp.float32),
     hooked: wp.array(dtype=wp.int32),
+    hook_cost: wp.array(dtype=wp.float32),
 ):
     """:func:`hook_clumps` (``key_cutoff`` NO_KEY) and :func:`merge_listed_into_parents` in one launch of a
     device loop's round: a thread a clump decides its hook from the proposals and the sizes and
@@ -1110,6 +1150,8 @@ def hook_and_merge(
             wp.atomic_add(counts, 1, 1)
         if hooks != 0:
             parent[k] = partner
+            changed[partner] = 1
+            hook_cost[k] = key_cost(key)
             wp.atomic_add(counts, 0, 1)
             note_hooked(k, counts, hooked)
     if hooks == 0 or fold == 0:
@@ -1708,12 +1750,22 @@ def relabel_and_finish_clumps(
     counts: wp.array(dtype=wp.int32),
     hooked: wp.array(dtype=wp.int32),
     list_threads: int,
+    fold: int,
+    size_start: wp.array(dtype=wp.int32),
+    attach_min_size: int,
+    hook_cost: wp.array(dtype=wp.float32),
+    attach_cost: float,
+    spread_before: wp.array(dtype=wp.float32),
+    update_spread: int,
     # outputs
     centroid: wp.array2d(dtype=wp.vec3),
     reach: wp.array(dtype=wp.int32),
     current: wp.array(dtype=wp.int32),
     core: wp.array(dtype=wp.int32),
     best: wp.array(dtype=wp.int64),
+    size: wp.array(dtype=wp.int32),
+    longest: wp.array(dtype=wp.float32),
+    spread: wp.array(dtype=wp.float32),
 ):
     """A device loop round's work after the fold, in one launch of at least
     ``max(threads, clumps, curves)`` threads: :func:`relabel_and_claim_pairs` over the edges,
@@ -1726,11 +1778,22 @@ def relabel_and_finish_clumps(
     joined (``hooked``, ``counts[4]`` of them; only those are dirty), the first ``list_threads``
     threads taking every ``list_threads``-th (:func:`finish_clump_slice_at`: a clump joined by
     many is finished as often, to the same floats; the round's end clears ``dirty``). A hooked
-    clump's parent is its root from the hooks on, which the pointer jumps here leave as it is."""
+    clump's parent is its root from the hooks on, which the pointer jumps here leave as it is.
+
+    With ``fold``, the first ``list_threads`` threads also fold the round's hooked clumps into
+    their roots (:func:`merge_listed_into_parents`, one launch fewer a round; the centroids'
+    finish and the curves' follow, which read what the fold writes, are then left to the listing
+    launch: ``flat_slices`` and ``curves`` 0). The relabelling reads the ``changed`` flags that
+    the fold sets, which the hooks set before it, and no proposal (the fold reads the hooks'
+    costs), so none of this reads what another part writes."""
     t = wp.tid()
     if t == 0:
         # the count of edges this round lists to cost again (the last round's tail read it)
         counts[3] = 0
+    if fold != 0 and t < list_threads:
+        fold_listed(t, counts, hooked, list_threads, parent, size_start, attach_min_size, hook_cost, attach_cost,
+                    spread_before, update_spread, slice_sum, slice_hits, size, longest, dirty, changed, attached,
+                    spread)
     if flat_slices != 0 and t < list_threads:
         for i in range(t, counts[4] * flat_slices, list_threads):
             finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
@@ -1927,11 +1990,26 @@ def drop_duplicates_and_list(
     min_size: int,
     spread: wp.array(dtype=wp.float32),
     spread_bound: float,
+    flat_slices: int,
+    list_threads: int,
+    hooked: wp.array(dtype=wp.int32),
+    parent: wp.array(dtype=wp.int32),
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    curves: int,
+    merged_now: wp.array(dtype=wp.int32),
+    attached: wp.array(dtype=wp.int32),
     # outputs
     counts: wp.array(dtype=wp.int32),
     recost_list: wp.array(dtype=wp.int32),
     lowest: wp.array(dtype=wp.int64),
     best: wp.array(dtype=wp.int64),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+    current: wp.array(dtype=wp.int32),
+    core: wp.array(dtype=wp.int32),
 ):
     """:func:`drop_duplicate_edges` on each edge, then the live edges whose cost must be made
     again (an end changed) listed for :func:`cost_listed_edges` or :func:`sum_listed_slice_costs`
@@ -1939,16 +2017,29 @@ def drop_duplicates_and_list(
     the cheapest key of the others; with ``mode`` 0 or more, the next round's proposals along the
     edges not listed (:func:`propose_next`; the listed ones propose once costed). Costs made in a
     second launch over a dense list keep a warp's threads on edges that need the work: inline,
-    one edge of 32 to recost holds its warp as long as 32 would."""
+    one edge of 32 to recost holds its warp as long as 32 would.
+
+    Where the relabelling launch folded the round's hooks (its ``fold``), this launch finishes the
+    centroids of the clumps they joined (``flat_slices``, the first ``list_threads`` threads, as
+    :func:`relabel_and_finish_clumps` would) and moves the curves (``curves``; 0 for none): none of
+    that reads what the edges' part writes, nor the other way."""
     t = wp.tid()
+    if flat_slices != 0 and t < list_threads:
+        for i in range(t, counts[4] * flat_slices, list_threads):
+            finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
+                                  inv_quantum, dirty, centroid, reach)
+    if t < curves:
+        follow_curve_at(t, merged_now, attached, parent, current, core)
     if contiguous != 0:
         if t < edge_total[0]:
             drop_duplicates_and_list_at(t, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
                                         mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
         return
-    for e in range(t, edge_total[0], threads):
-        drop_duplicates_and_list_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size, small_below,
-                                    mode, min_size, spread, spread_bound, counts, recost_list, lowest, best)
+    if t < threads:
+        for e in range(t, edge_total[0], threads):
+            drop_duplicates_and_list_at(e, edge_u, edge_v, table_owner, edge_slot, cost, changed, size,
+                                        small_below, mode, min_size, spread, spread_bound, counts, recost_list,
+                                        lowest, best)
 
 
 @wp.func

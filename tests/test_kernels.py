@@ -611,12 +611,14 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
         counts = array(np.zeros(5), wp.int32)
         hooked = array(np.full(n, -1), wp.int32)
         flags = [array(np.zeros(n), wp.int32) for _ in range(4)]
+        hook_cost = array(np.full(n, -1.0), wp.float32)
         if launch == "hook_clumps":
+            changed = flags[2]
             wp.launch(ak.hook_clumps, dim=n,
                       inputs=[best, array(size, wp.int32), array(np.zeros(n), wp.float32), 0, wp.int64(ak.NO_KEY),
                               5, chain],
                       outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0], array(size, wp.int32),
-                               array(np.zeros(n), wp.float32), hooked], device=device)
+                               array(np.zeros(n), wp.float32), hooked, changed, hook_cost], device=device)
         else:
             slices = 2
             wp.launch(ak.hook_and_merge, dim=n,
@@ -625,10 +627,14 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
                       outputs=[parent, array(np.zeros(n), wp.int64), counts, flags[0],
                                array(np.zeros((n, slices, 3)), wp.int64), array(np.zeros((n, slices)), wp.int32),
                                array(size, wp.int32), array(np.zeros(n), wp.float32), flags[1], flags[2], flags[3],
-                               array(np.zeros(n), wp.float32), hooked], device=device)
+                               array(np.zeros(n), wp.float32), hooked, hook_cost], device=device)
         parents.append(parent.numpy())
         moved = np.flatnonzero(expected != np.arange(n))
         assert counts.numpy()[0] == len(moved) and counts.numpy()[4] == len(moved)
+        # the clumps hooked onto flagged changed (no other), each hooked clump's cost its proposal's
+        np.testing.assert_array_equal(flags[2].numpy(), np.isin(np.arange(n), expected[moved]).astype(np.int32))
+        proposed = (best.numpy()[moved] >> 32).astype(np.float32) / np.float32(1.0e7)
+        np.testing.assert_array_equal(hook_cost.numpy()[moved], proposed)
         # the hooked clumps listed once each, in any order
         np.testing.assert_array_equal(np.sort(hooked.numpy()[: len(moved)]), moved)
     np.testing.assert_array_equal(parents[0], expected)

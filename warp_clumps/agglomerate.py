@@ -142,6 +142,9 @@ LISTED_THREADS = 1 << 20
 # the term-a-thread recosts load a window's points and an edge's terms eight at a time, where a
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
+# a device loop's round folds its hooked clumps in its relabelling launch (the centroids' finish and
+# the curves' follow then in its listing launch), not in a launch of their own before it
+FOLD_IN_RELABEL = True
 # a device loop round's end empties the whole pair table, slot after slot, where the round listed
 # more edges than this share of its slots (0: never), not the claimed slots one by one
 # (kernels.agglomerate.round_tail; the same clean table)
@@ -167,7 +170,7 @@ def _round_settings() -> tuple:
     return (LIST_RECOSTS, LIST_RECOSTS_MIN_THREADS, SLICED_RECOSTS, PROPOSE_IN_RECOST, FUSED_HOOKS, CAP_LAUNCH_BLOCKS,
             CUDA_ROUNDS_ON_CPU, SLICE_THREAD_ROWS, COMPACT_AFTER_ROUNDS, COMPACT_MIN_EDGES, LADDER_STEPS,
             FLAT_CENTROID_FINISH, LISTED_THREADS, LOADS_AT_ONCE, EDGE_THREADS_FLOOR, MIN_SIZE_CHAIN,
-            MIN_SIZE_STOP_EARLY, PAIR_TABLE_CLEAR_SHARE)
+            MIN_SIZE_STOP_EARLY, PAIR_TABLE_CLEAR_SHARE, FOLD_IN_RELABEL)
 
 
 # merge rounds between two sorted rebuilds of the edge list (in between, edges are relabelled in
@@ -662,6 +665,8 @@ class ClumpGraph:
         self.parent_before = wp.empty(k0, dtype=wp.int32, device=device)
         self.merged_now = wp.zeros(k0, dtype=wp.int32, device=device)
         self.hooked = wp.zeros(k0, dtype=wp.int32, device=device)
+        # the cost each hooked clump hooked at (the hooks write it, the fold reads it)
+        self.hook_cost = wp.zeros(k0, dtype=wp.float32, device=device)
         self.best = wp.empty(k0, dtype=wp.int64, device=device)
         self.mutual_key = wp.empty(k0, dtype=wp.int64, device=device)
         self.has_edge = wp.zeros(k0, dtype=wp.int32, device=device)
@@ -908,7 +913,7 @@ class ClumpGraph:
     def _hook_outputs(self) -> list:
         """The outputs of the hook launches (see ``hook_clump``)."""
         return [self.parent, self.mutual_key, self.counts, self.merged_now, self.size_before, self.spread_before,
-                self.hooked]
+                self.hooked, self.changed, self.hook_cost]
 
     def _fold_hooked(self, mode: int, finish: bool = True) -> None:
         """Point every clump at its new root and fold the sums, sizes and spread bounds of the clumps
@@ -925,7 +930,7 @@ class ClumpGraph:
         threads = self._listed_threads()
         wp.launch(ak.merge_listed_into_parents, dim=threads,
                   inputs=[self.counts, self.hooked, threads, self.parent, self.size_before,
-                          self.min_size if mode == 0 else 0, self.best, self.attach_cost, self.spread_before,
+                          self.min_size if mode == 0 else 0, self.hook_cost, self.attach_cost, self.spread_before,
                           int(mode == 1)],
                   outputs=[self.slice_sum, self.slice_hits, self.size, self.longest, self.dirty, self.changed,
                            self.attached, self.spread],
@@ -984,7 +989,7 @@ class ClumpGraph:
                           MIN_SIZE_CHAIN if mode == 0 else 0],
                   outputs=[self.parent, self.mutual_key, self.counts, self.merged_now, self.slice_sum,
                            self.slice_hits, self.size, self.longest, self.dirty, self.changed, self.attached,
-                           self.spread, self.hooked], max_blocks=self.max_blocks, device=self.device)
+                           self.spread, self.hooked, self.hook_cost], max_blocks=self.max_blocks, device=self.device)
 
     def _fold_and_recost(self, mode: int, folded: bool = False, propose: tuple | None = None) -> None:
         """A device loop round's end: fold the clumps that hooked (:meth:`_fold_hooked`), relabel the
@@ -996,23 +1001,28 @@ class ClumpGraph:
         changed flags (``round_tail``, :meth:`_round_tail_inputs`). Kernel launches only, so it can
         be captured."""
         device = self.device
-        if not folded:
-            self._fold_hooked(mode, finish=False)
-        # the edges' relabelling, the centroids' finish and the curves' follow in one launch
         curves = self.label.shape[0] if mode == 0 else 0
         table = self.pair_table
         slices = self.slice_hits.shape[1]
         flat = FLAT_CENTROID_FINISH and self.cuda_rounds
         flat_slices = slices if flat else 0
         listed = self._listed_threads() if flat else 0
+        # the fold in the relabelling launch, the finish and the follow in the listing launch
+        fold_here = FOLD_IN_RELABEL and flat and not folded and any(self._recost_listing(True, propose))
+        if not folded and not fold_here:
+            self._fold_hooked(mode, finish=False)
+        finish = (flat_slices, listed, curves) if fold_here else None
+        # the edges' relabelling, the centroids' finish and the curves' follow in one launch
         wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, listed, curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
-                          self.dg.inv_quantum, self.dirty, curves, self.merged_now, self.attached,
-                          int(propose is not None), flat_slices, self.counts, self.hooked, listed],
-                  outputs=[self.centroid, self.reach, self.current, self.core, self.best], max_blocks=self.max_blocks,
-                  device=device)
-        self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose)
+                          self.dg.inv_quantum, self.dirty, 0 if fold_here else curves, self.merged_now,
+                          self.attached, int(propose is not None), 0 if fold_here else flat_slices, self.counts,
+                          self.hooked, listed, int(fold_here), self.size_before, self.min_size if mode == 0 else 0,
+                          self.hook_cost, self.attach_cost, self.spread_before, int(mode == 1)],
+                  outputs=[self.centroid, self.reach, self.current, self.core, self.best, self.size, self.longest,
+                           self.spread], max_blocks=self.max_blocks, device=device)
+        self._relabel_in_place(recost=True, release=False, claimed=True, propose=propose, finish=finish)
 
     def _compact_edges(self) -> None:
         """Move the live edges to the front of the list, in their order, with their costs, and
@@ -1052,15 +1062,27 @@ class ClumpGraph:
                 replay.refuse_while_recording("a pair table kept for later calls")
             self.pair_table = PairTable.for_edges(edges, self.capacity, self.device)
 
+    def _recost_listing(self, recost: bool, propose: tuple | None) -> tuple[bool, bool]:
+        """How :meth:`_relabel_in_place` costs the edges again: (listed and costed a term a thread,
+        listed and costed an edge a thread); either true means its listing launch runs."""
+        sliced = recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1
+        least = LIST_RECOSTS_MIN_THREADS if self.cuda_rounds else 0
+        # (cost_listed_edges makes no proposals: with them the inline launch serves)
+        listed = recost and not sliced and LIST_RECOSTS and self.edge_threads >= least and propose is None
+        return sliced, listed
+
     def _relabel_in_place(self, recost: bool = False, release: bool = True, claimed: bool = False,
-                          propose: tuple | None = None) -> None:
+                          propose: tuple | None = None, finish: tuple | None = None) -> None:
         """Relabel the edges after a round's merges without a sorted rebuild: merged pairs die and,
         of the edges that became one pair, the lowest is kept (a hash table over clump pairs), so no
         pair is costed twice. With ``recost``, the launch that drops the duplicates also recosts
         the edges whose ends changed (as :meth:`_cost_edges` would, ``lowest`` included). With
         ``release=False`` the claimed slots stay for the caller to empty (a device loop's round end
         does; ``claimed``: the caller's launch relabelled the edges and claimed their slots). Kernel
-        launches only, so it can be captured once :meth:`_allocate_pair_table` has run."""
+        launches only, so it can be captured once :meth:`_allocate_pair_table` has run. ``finish``
+        (flat slices, list threads, curves): the listing launch also finishes the centroids of the
+        clumps this round's hooks joined and moves the curves (the caller's relabelling launch folded
+        the hooks: see :meth:`_fold_and_recost`)."""
         device = self.device
         table = self.pair_table
         dim = self.edge_threads
@@ -1068,20 +1090,22 @@ class ClumpGraph:
             wp.launch(ak.relabel_and_claim_pairs, dim=dim,
                       inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                               table.owner, table.edge_slot], max_blocks=self.max_blocks, device=device)
-        sliced = recost and SLICED_RECOSTS and self.cuda_rounds and self.slice_dist.shape[0] > 1
-        # (cost_listed_edges makes no proposals: with them the inline launch serves)
-        least = LIST_RECOSTS_MIN_THREADS if self.cuda_rounds else 0
-        listed = recost and not sliced and LIST_RECOSTS and dim >= least and propose is None
+        sliced, listed = self._recost_listing(recost, propose)
         # the next round's proposals, made as the costs are final: (mode, min_size, spread_bound)
         mode, min_size, spread_bound = propose if propose is not None else (-1, 0, 0.0)
         if recost and (sliced or listed):
+            flat_slices, list_threads, curves = finish if finish is not None else (0, 0, 0)
             # (with proposals only before the term-a-thread costs, which propose along what they cost)
-            wp.launch(ak.drop_duplicates_and_list, dim=dim,
+            wp.launch(ak.drop_duplicates_and_list, dim=max(dim, list_threads if flat_slices else 0, curves),
                       inputs=[*self._edge_inputs(), table.owner, table.edge_slot, self.edge_u, self.edge_v, self.cost,
                               self.changed, self.size, self.small_below, mode if sliced else -1, int(min_size),
-                              self.spread, float(spread_bound)],
-                      outputs=[self.counts, self.recost_list, self.lowest, self.best], max_blocks=self.max_blocks,
-                      device=device)
+                              self.spread, float(spread_bound), flat_slices, list_threads, self.hooked, self.parent,
+                              self.slice_sum, self.slice_hits, self.dg.inv_quantum, self.dirty, curves,
+                              self.merged_now, self.attached],
+                      outputs=[self.counts, self.recost_list, self.lowest, self.best, self.centroid, self.reach,
+                               self.current, self.core], max_blocks=self.max_blocks, device=device)
+        elif finish is not None:
+            raise RuntimeError("a fold in the relabelling launch needs the listing launch to finish the centroids")
         if recost and sliced:
             # one thread per term of an edge's cost, then the terms added in order per edge
             rows, directions, slices = self.slice_dist.shape
