@@ -11,18 +11,11 @@ INFINITE_DISTANCE = wp.constant(3.0e38)
 
 @wp.func
 def point_segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3) -> float:
-    """Squared distance from ``p`` to segment ``a``-``b``: the projection's fraction clamped to
-    [0, 1], divided out only where it falls inside (outside, the clamped quotient is 0 or 1 exactly:
-    the same float as dividing every time, without a division in most of a window's tests)."""
     ab = b - a
     denom = wp.dot(ab, ab)
     u = float(0.0)
     if denom > 0.0:
-        x = wp.dot(p - a, ab)
-        if x >= denom:
-            u = 1.0
-        elif x > 0.0:
-            u = x / denom
+        u = wp.clamp(wp.dot(p - a, ab) / denom, 0.0, 1.0)
     return wp.length_sq(p - (a + u * ab))
 
 
