@@ -83,7 +83,7 @@ ROUND_VARIANTS = (
     ("folds and finishes over 2^18 threads", {"LISTED_THREADS": 1 << 18}),
     ("minimum-size rounds to the empty one", {"MIN_SIZE_STOP_EARLY": False}),
     ("pair slots released one by one", {"PAIR_TABLE_CLEAR_SHARE": 0}),
-    ("folds in a launch of their own", {"FOLD_IN_RELABEL": False}),
+    ("folds in the relabelling launch", {"FOLD_IN_RELABEL": True}),
     ("pair table emptied past 1/4 of its slots listed", {"PAIR_TABLE_CLEAR_SHARE": 4}),
     ("pair table emptied past 1/64 of its slots listed", {"PAIR_TABLE_CLEAR_SHARE": 64}),
     ("folds and finishes over 2^22 threads", {"LISTED_THREADS": 1 << 22}),

@@ -1800,7 +1800,8 @@ def relabel_and_finish_clumps(
                                   inv_quantum, dirty, centroid, reach)
     if t < clumps:
         parent[t] = parent[parent[t]]
-        if flat_slices == 0:
+        if flat_slices == 0 and fold == 0:
+            # (with the fold here, its sums are not final: the listing launch finishes them)
             finish_clump_centroid_at(t, slice_sum, slice_hits, inv_quantum, dirty, centroid, reach)
         if reset_best != 0:
             # the hooks have read the proposals: the recost launches make the next round's

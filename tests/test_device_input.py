@@ -573,9 +573,10 @@ ROUND_VARIANTS = (
     # emptied wherever a round listed any edge
     {"PAIR_TABLE_CLEAR_SHARE": 0},
     {"PAIR_TABLE_CLEAR_SHARE": 1 << 30},
-    # the fold in a launch of its own before the relabelling (which then finishes the centroids)
-    {"FOLD_IN_RELABEL": False},
-    {"FOLD_IN_RELABEL": False, "LISTED_THREADS": 1},
+    # the fold in the relabelling launch (the centroids finished and the curves moved by the
+    # listing launch), over many threads and over one
+    {"FOLD_IN_RELABEL": True},
+    {"FOLD_IN_RELABEL": True, "LISTED_THREADS": 1},
     # proposals made in launches of their own, not by the recost launches
     {"PROPOSE_IN_RECOST": False},
     {"LOADS_AT_ONCE": False},

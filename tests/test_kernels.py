@@ -243,12 +243,20 @@ def _graph_inputs(kind, seed, device):
     return dg, params, resampled, neighbours, sliced
 
 
+@pytest.mark.parametrize("rounds", ["default", "cuda_shaped", "fold_in_relabel"])
 @pytest.mark.parametrize("kind", ["head_hair", "partial_fur"])
-def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
+def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind, rounds, monkeypatch):
     # the agglomeration adds clumps' fixed-point sums as they merge; recomputed from the final
-    # labels (the same core members) they must agree to the bit
+    # labels (the same core members) they must agree to the bit, centroids and reach too, with the
+    # rounds shaped for CUDA and with their fold in the relabelling launch
+    from warp_clumps import agglomerate
     from warp_clumps.agglomerate import ClumpGraph
     from warp_clumps.labels import iota
+
+    if rounds != "default":
+        monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
+        monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+        monkeypatch.setattr(agglomerate, "FOLD_IN_RELABEL", rounds == "fold_in_relabel")
 
     dg, params, resampled, neighbours, sliced = _graph_inputs(kind, 5, device)
     graph = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
@@ -261,6 +269,41 @@ def test_clump_sums_carried_through_merges_equal_recomputed_ones(device, kind):
                        resampled.length, params.sample_start, params.search_window, core=graph.core)
     assert 1 < live.size < dg.curve_count
     for name in ("slice_sum", "slice_hits", "size", "longest", "centroid", "reach"):
+        np.testing.assert_array_equal(getattr(graph, name).numpy()[live], getattr(fresh, name).numpy(), err_msg=name)
+
+
+@pytest.mark.parametrize("fold_in_relabel", [False, True])
+def test_a_round_finishes_a_joined_clump_from_its_whole_fold(device, fold_in_relabel, monkeypatch):
+    # one hand-made round: clump 6 hooks onto clump 2. The fold's (hooked clump, slice) items run in
+    # threads 0.. of its launch, so thread 2 folds slice 2 of 6 into 2 while slices 3.. are still to
+    # come (on the CPU, whose threads run in order, too): a finish of clump 2 in that launch would
+    # read a half-folded clump and clear its dirty flag (the fold in the relabelling launch as it
+    # first ran on CUDA). The centroids after the round are those of a graph made afresh.
+    from warp_clumps import agglomerate
+    from warp_clumps.agglomerate import ClumpGraph
+    from warp_clumps.labels import iota
+
+    monkeypatch.setattr(agglomerate, "CUDA_ROUNDS_ON_CPU", True)
+    monkeypatch.setattr(agglomerate, "READ_EDGE_COUNTS_ON_CPU", False)
+    monkeypatch.setattr(agglomerate, "FOLD_IN_RELABEL", fold_in_relabel)
+    dg, params, resampled, neighbours, sliced = _graph_inputs("head_hair", 5, device)
+    graph = ClumpGraph(dg, iota(dg.curve_count, device), dg.curve_count, neighbours, sliced, resampled.length,
+                       params.sample_start, params.search_window)
+    assert graph.slice_hits.shape[1] > 4
+    graph._allocate_pair_table()
+    graph._start_round()
+    best = np.full(graph.count, np.iinfo(np.int64).max, np.int64)
+    best[[2, 6]] = (np.int64(1000) << np.int64(32)) | np.int64(6 ^ 2)
+    graph.best.assign(best)
+    graph._hook_and_merge(1, fold=False)
+    graph._fold_and_recost(1, propose=(1, 0, 3.4e38))
+    label = np.arange(dg.curve_count)
+    label[6] = 2
+    live, dense = np.unique(label, return_inverse=True)
+    fresh = ClumpGraph(dg, wp.array(dense.astype(np.int32), device=device), live.size, neighbours, sliced,
+                       resampled.length, params.sample_start, params.search_window)
+    assert graph.size.numpy()[2] == 2
+    for name in ("slice_sum", "slice_hits", "centroid", "reach"):
         np.testing.assert_array_equal(getattr(graph, name).numpy()[live], getattr(fresh, name).numpy(), err_msg=name)
 
 

@@ -143,8 +143,12 @@ LISTED_THREADS = 1 << 20
 # loop waits for each load in turn (the same floats: a minimum, and sums in the same order)
 LOADS_AT_ONCE = True
 # a device loop's round folds its hooked clumps in its relabelling launch (the centroids' finish and
-# the curves' follow then in its listing launch), not in a launch of their own before it
-FOLD_IN_RELABEL = True
+# the curves' follow then in its listing launch), not in a launch of their own before it: one
+# launch fewer a round. Off: its first CUDA run (an H200, 64ce012) read sums the fold was still
+# adding (the relabelling launch also finished every dirty clump a thread a clump, clearing the
+# flags the listing launch's finish goes by: wrong centroids, an illegal memory access at 1M; the
+# CPU's threads, run one after another, gave the right clumps). Mended since; not yet run on a GPU
+FOLD_IN_RELABEL = False
 # a device loop round's end empties the whole pair table, slot after slot, where the round listed
 # more edges than this share of its slots (0: never), not the claimed slots one by one
 # (kernels.agglomerate.round_tail; the same clean table)
