@@ -1782,8 +1782,8 @@ def relabel_and_finish_clumps(
 
     With ``fold``, the first ``list_threads`` threads also fold the round's hooked clumps into
     their roots (:func:`merge_listed_into_parents`, one launch fewer a round; the centroids'
-    finish and the curves' follow, which read what the fold writes, are then left to the listing
-    launch: ``flat_slices`` and ``curves`` 0). The relabelling reads the ``changed`` flags that
+    finish, of either kind, and the curves' follow, which read what the fold writes, are then left
+    to the listing launch: ``curves`` 0). The relabelling reads the ``changed`` flags that
     the fold sets, which the hooks set before it, and no proposal (the fold reads the hooks'
     costs), so none of this reads what another part writes."""
     t = wp.tid()

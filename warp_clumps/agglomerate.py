@@ -1016,7 +1016,8 @@ class ClumpGraph:
         if not folded and not fold_here:
             self._fold_hooked(mode, finish=False)
         finish = (flat_slices, listed, curves) if fold_here else None
-        # the edges' relabelling, the centroids' finish and the curves' follow in one launch
+        # the edges' relabelling, the centroids' finish and the curves' follow in one launch (with
+        # the fold here: the relabelling and the fold, the rest in the listing launch)
         wp.launch(ak.relabel_and_finish_clumps, dim=max(self.edge_threads, self.count, listed, curves, 1),
                   inputs=[*self._edge_inputs(), self.parent, self.changed, self.edge_u, self.edge_v, table.key,
                           table.owner, table.edge_slot, self.count, self.slice_sum, self.slice_hits,
