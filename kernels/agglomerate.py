@@ -272,6 +272,28 @@ def finish_clump_slice_at(
 
 
 @wp.func
+def finish_listed_slices(
+    t: int,
+    counts: wp.array(dtype=wp.int32),
+    hooked: wp.array(dtype=wp.int32),
+    slices: int,
+    threads: int,
+    parent: wp.array(dtype=wp.int32),
+    slice_sum: wp.array3d(dtype=wp.int64),
+    slice_hits: wp.array2d(dtype=wp.int32),
+    inv_quantum: float,
+    dirty: wp.array(dtype=wp.int32),
+    centroid: wp.array2d(dtype=wp.vec3),
+    reach: wp.array(dtype=wp.int32),
+):
+    """Thread ``t`` of ``threads``' share of finishing the clumps this round's hooked clumps joined
+    (``hooked``, ``counts[4]`` of them), a (clump, slice) at a time (:func:`finish_clump_slice_at`)."""
+    for i in range(t, counts[4] * slices, threads):
+        finish_clump_slice_at(parent[hooked[i / slices]], i % slices, slice_sum, slice_hits, inv_quantum, dirty,
+                              centroid, reach)
+
+
+@wp.func
 def distance_to_path(p: wp.vec3, path: wp.array2d(dtype=wp.vec3), row: int, count: int, j: int, window: int) -> float:
     """Distance from ``p`` to the polyline ``path[row, :count]``, searching the segments within
     ``window`` of index ``j`` (0: all), so paths that wind or stretch a little still match."""
@@ -1795,9 +1817,8 @@ def relabel_and_finish_clumps(
                     spread_before, update_spread, slice_sum, slice_hits, size, longest, dirty, changed, attached,
                     spread)
     if flat_slices != 0 and t < list_threads:
-        for i in range(t, counts[4] * flat_slices, list_threads):
-            finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
-                                  inv_quantum, dirty, centroid, reach)
+        finish_listed_slices(t, counts, hooked, flat_slices, list_threads, parent, slice_sum, slice_hits,
+                             inv_quantum, dirty, centroid, reach)
     if t < clumps:
         parent[t] = parent[parent[t]]
         if flat_slices == 0 and fold == 0:
@@ -2026,9 +2047,8 @@ def drop_duplicates_and_list(
     that reads what the edges' part writes, nor the other way."""
     t = wp.tid()
     if flat_slices != 0 and t < list_threads:
-        for i in range(t, counts[4] * flat_slices, list_threads):
-            finish_clump_slice_at(parent[hooked[i / flat_slices]], i % flat_slices, slice_sum, slice_hits,
-                                  inv_quantum, dirty, centroid, reach)
+        finish_listed_slices(t, counts, hooked, flat_slices, list_threads, parent, slice_sum, slice_hits,
+                             inv_quantum, dirty, centroid, reach)
     if t < curves:
         follow_curve_at(t, merged_now, attached, parent, current, core)
     if contiguous != 0:
