@@ -30,6 +30,13 @@ LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
 # atomics hold
 SMALL_PROPOSED = wp.constant(40)
 COUNTS_SIZE = 48
+# a clump's ``changed`` flag: RECOST_EDGES (bit 0), its edges are costed again; JOINED (bits 0
+# and 1), a clump joined this round as well, whose edges may have become duplicates and claim
+# pair slots. A new graph's clumps and the first graph's inexact first costs are RECOST_EDGES
+# alone: the edges of two clumps that no hook joined are still one a pair, and claiming a slot
+# for each of them (every edge of the first minimum-size round) filled the table for nothing
+RECOST_EDGES = wp.constant(1)
+JOINED = wp.constant(3)
 
 
 @wp.func
@@ -164,7 +171,7 @@ def reset_graph_state(
         attached[t] = 0
         reach[t] = 1
         dirty[t] = 1
-        changed[t] = 1
+        changed[t] = RECOST_EDGES
     if t < own_core.shape[0]:
         own_core[t] = 1
     if t < key_values.shape[0]:
@@ -896,7 +903,7 @@ def hook_clump(
     ``min_size`` with no proposal (no edge left); the clumps that hook are listed in ``hooked``
     (``counts[4]`` of them, in any order: :func:`note_hooked`), each with the cost it hooked at
     (``hook_cost``, which the fold reads: the proposals may be cleared before it), and the clump it
-    hooked onto is flagged ``changed`` (as the fold flags it: set before the fold, so a launch that
+    hooked onto is flagged ``changed`` ``JOINED`` (as the fold flags it: set before the fold, so a launch that
     folds beside the edges' relabelling reads the flags final).
 
     It also readies the fold: ``merged_now`` flags the clumps that hooked, and sizes and spread
@@ -927,7 +934,7 @@ def hook_clump(
         if target >= 0:
             parent[k] = target
             merged_now[k] = 1
-            changed[target] = 1
+            changed[target] = JOINED
             hook_cost[k] = key_cost(key)
             wp.atomic_add(counts, 0, 1)
             note_hooked(k, counts, hooked)
@@ -935,7 +942,7 @@ def hook_clump(
     if mutual and k > partner and key <= key_cutoff:
         parent[k] = partner
         merged_now[k] = 1
-        changed[partner] = 1
+        changed[partner] = JOINED
         hook_cost[k] = key_cost(key)
         wp.atomic_add(counts, 0, 1)
         note_hooked(k, counts, hooked)
@@ -1018,7 +1025,7 @@ def fold_into(
             wp.atomic_add(size, r, size_k)
             attached[k] = 1
             # its centroid is unchanged, but the attached clump's edges now end at it: recost them
-            changed[r] = 1
+            changed[r] = JOINED
         return
     wp.atomic_add(slice_sum, r, j, 0, slice_sum[k, j, 0])
     wp.atomic_add(slice_sum, r, j, 1, slice_sum[k, j, 1])
@@ -1028,7 +1035,7 @@ def fold_into(
         wp.atomic_add(size, r, size_k)
         wp.atomic_max(longest, r, longest[k])
         dirty[r] = 1
-        changed[r] = 1
+        changed[r] = JOINED
         if update_spread != 0:
             spread[r] = merged_spread(float(size_start[r]), spread_before[r], float(size_start[k]), spread_before[k],
                                       cost)
@@ -1172,7 +1179,7 @@ def hook_and_merge(
             wp.atomic_add(counts, 1, 1)
         if hooks != 0:
             parent[k] = partner
-            changed[partner] = 1
+            changed[partner] = JOINED
             hook_cost[k] = key_cost(key)
             wp.atomic_add(counts, 0, 1)
             note_hooked(k, counts, hooked)
@@ -1706,7 +1713,8 @@ def relabel_and_claim_pairs_at(
     v = wp.max(a, b)
     edge_u[e] = u
     edge_v[e] = v
-    if changed[u] == 0 and changed[v] == 0:
+    if ((changed[u] | changed[v]) & 2) == 0:
+        # neither end was joined this round: the pair is still this edge's alone
         return
     key = pair_key(u, v)
     mask = table_key.shape[0] - 1
@@ -1734,7 +1742,8 @@ def relabel_and_claim_pairs(
     edge_slot: wp.array(dtype=wp.int32),
 ):
     """Edges after a round's merges, in place: an edge whose ends merged is dead (-1). Every live
-    edge with an end that changed this round (only those can have become duplicates) finds its
+    edge with an end joined this round (``JOINED``: a hooked clump's edges end at the clump it
+    joined, so only those can have become duplicates) finds its
     pair's slot in the open-addressed pair table, and the lowest such edge owns it. The table
     holds at least twice the edges, so probing ends."""
     t = wp.tid()

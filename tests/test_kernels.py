@@ -674,8 +674,8 @@ def test_minimum_size_hooks_on_hand_made_proposals(device, chain):
         parents.append(parent.numpy())
         moved = np.flatnonzero(expected != np.arange(n))
         assert counts.numpy()[0] == len(moved) and counts.numpy()[4] == len(moved)
-        # the clumps hooked onto flagged changed (no other), each hooked clump's cost its proposal's
-        np.testing.assert_array_equal(flags[2].numpy(), np.isin(np.arange(n), expected[moved]).astype(np.int32))
+        # the clumps hooked onto flagged joined (no other), each hooked clump's cost its proposal's
+        np.testing.assert_array_equal(flags[2].numpy(), np.where(np.isin(np.arange(n), expected[moved]), ak.JOINED, 0))
         proposed = (best.numpy()[moved] >> 32).astype(np.float32) / np.float32(1.0e7)
         np.testing.assert_array_equal(hook_cost.numpy()[moved], proposed)
         # the hooked clumps listed once each, in any order

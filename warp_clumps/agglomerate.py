@@ -787,7 +787,7 @@ class ClumpGraph:
         # as _cost_edges leaves a first costing slice to slice
         self.lowest.fill_(_NO_KEY)
         self.nearest_only = False
-        self.changed.fill_(1)
+        self.changed.fill_(ak.RECOST_EDGES)
 
     # -- graph upkeep ---------------------------------------------------------------------------
 
@@ -862,7 +862,7 @@ class ClumpGraph:
                       outputs=[self.cost], device=self.device)
             # inexact costs must not be carried: the next costing recomputes every edge
             self.nearest_only = False
-            self.changed.fill_(1)
+            self.changed.fill_(ak.RECOST_EDGES)
             return
         wp.launch(ak.edge_costs, dim=self.edge_threads,
                   inputs=[*self._edge_inputs(), self.edge_u, self.edge_v, self.centroid, self.reach, self.longest,
