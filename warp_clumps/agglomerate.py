@@ -148,7 +148,7 @@ LOADS_AT_ONCE = True
 # adding (the relabelling launch also finished every dirty clump a thread a clump, clearing the
 # flags the listing launch's finish goes by: wrong centroids, an illegal memory access at 1M; the
 # CPU's threads, run one after another, gave the right clumps). Mended since; not yet run on a GPU
-FOLD_IN_RELABEL = False
+FOLD_IN_RELABEL = True
 # a device loop round's end empties the whole pair table, slot after slot, where the round listed
 # more edges than this share of its slots (0: never), not the claimed slots one by one
 # (kernels.agglomerate.round_tail; the same clean table)
