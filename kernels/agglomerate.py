@@ -15,6 +15,7 @@ the host reads it and launches a thread per edge. The work of one edge is a func
 import warp as wp
 
 from .fixedpoint import add_slice_position, from_fixed, to_fixed
+from .reduce import keep_max_float
 from .trajectory import point_segment_dist2
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -111,7 +112,7 @@ def accumulate_members(
     if core[c] == 0:
         return
     if j == 0:
-        wp.atomic_max(longest, k, curve_length[c])
+        keep_max_float(longest, k, curve_length[c])
     if j >= valid_samples[c]:
         return
     add_slice_position(slice_sum, slice_hits, k, j, slice_samples[c, j], inv_quantum)
@@ -1033,7 +1034,7 @@ def fold_into(
     wp.atomic_add(slice_hits, r, j, slice_hits[k, j])
     if j == 0:
         wp.atomic_add(size, r, size_k)
-        wp.atomic_max(longest, r, longest[k])
+        keep_max_float(longest, r, longest[k])
         dirty[r] = 1
         changed[r] = JOINED
         if update_spread != 0:
@@ -2670,7 +2671,7 @@ def split_longest(label: wp.array(dtype=wp.int32), slot: wp.array(dtype=wp.int32
     c = wp.tid()
     s = slot[label[c]]
     if s >= 0:
-        wp.atomic_max(longest, s, curve_length[c])
+        keep_max_float(longest, s, curve_length[c])
 
 
 @wp.kernel

@@ -5,7 +5,7 @@ import warp as wp
 
 from .fixedpoint import from_fixed, to_fixed
 from .labels import chunk_stop
-from .reduce import keep_max
+from .reduce import keep_max_float
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -17,7 +17,7 @@ def clump_longest_length(
     label: wp.array(dtype=wp.int32), curve_length: wp.array(dtype=wp.float32), clump_length: wp.array(dtype=wp.float32)
 ):
     c = wp.tid()
-    keep_max(clump_length, label[c], curve_length[c])
+    keep_max_float(clump_length, label[c], curve_length[c])
 
 
 @wp.kernel
@@ -141,8 +141,8 @@ def member_spread(
     c = wp.tid()
     k = label[c]
     if dirty[c] == 0:
-        keep_max(clump_spread, k, spread[c])
+        keep_max_float(clump_spread, k, spread[c])
         return
     value = relative_distance_to_clump(samples, c, curve_length, centroid, clump_length, k, first_sample, window)
     spread[c] = value
-    keep_max(clump_spread, k, value)
+    keep_max_float(clump_spread, k, value)

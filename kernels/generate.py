@@ -4,7 +4,7 @@ direction), average positions and attributes per bin, smooth."""
 import warp as wp
 
 from .fixedpoint import add_slice_position, from_fixed, square_from_fixed, squared_length_to_fixed, to_fixed
-from .reduce import keep_max
+from .reduce import keep_max_float
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -45,7 +45,7 @@ def project_points(
     k = label[point_curve[i]]
     t = wp.max(wp.dot(local_point(points, i, origin) - axis_origin[k], axis_direction[k]), 0.0)
     projection[i] = t
-    keep_max(clump_extent, k, t)
+    keep_max_float(clump_extent, k, t)
 
 
 @wp.kernel

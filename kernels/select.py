@@ -15,7 +15,7 @@ The chosen curves are then gathered, bit for bit, into the guides (``gather_curv
 
 import warp as wp
 
-from .reduce import keep_max, keep_min
+from .reduce import keep_max_float, keep_min_float
 from .resample import local_point
 from .trajectory import length_ratio
 
@@ -68,9 +68,9 @@ def measure_members(
         return
     eligible[c] = 1
     bend = 1.0 - straightness[c]
-    keep_min(bend_low, k, bend)
-    keep_max(bend_high, k, bend)
-    keep_max(short_high, k, 1.0 - ratio)
+    keep_min_float(bend_low, k, bend)
+    keep_max_float(bend_high, k, bend)
+    keep_max_float(short_high, k, 1.0 - ratio)
 
 
 @wp.func
@@ -109,7 +109,7 @@ def score_members(
         p_l = spread_penalty(1.0 - length_ratio(curve_length[c], clump_length[k]), 0.0, short_high[k])
         value = distance[c] * (1.0 + straightness_bias * p_s) * (1.0 + length_bias * p_l)
     score[c] = value
-    keep_min(best_score, k, value)
+    keep_min_float(best_score, k, value)
 
 
 @wp.kernel

@@ -5,6 +5,7 @@ import pytest
 import warp as wp
 from oracles import relative_distance, resample_exact
 from warp_clumps.kernels import neighbours as nk
+from warp_clumps.kernels.reduce import keep_max_float, keep_min_float
 
 from warp_clumps import Groom
 from warp_clumps.clustering import nearest_roots, neighbour_distances, resample
@@ -718,3 +719,36 @@ def test_clump_sizes_counted_by_runs_and_extremes_kept_match_numpy(device):
     np.minimum.at(expected_low, label, value)
     np.testing.assert_array_equal(high.numpy()[present], expected_high[present])
     np.testing.assert_array_equal(low.numpy()[present], expected_low[present])
+
+
+@wp.kernel
+def _keep_extremes(label: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float32),
+                   high: wp.array(dtype=wp.float32), low: wp.array(dtype=wp.float32)):
+    i = wp.tid()
+    keep_max_float(high, label[i], values[i])
+    keep_min_float(low, label[i], values[i])
+
+
+def test_float_maxima_and_minima_of_many_threads_match_numpy(device):
+    # the float forms are one integer atomic on CUDA, on the bits as signed (new value >= 0) or as
+    # unsigned (negative) integers: values of both signs, zeros, ties, thousands a clump
+    rng = np.random.default_rng(3)
+    count = 200_000
+    label = np.sort(rng.integers(0, 40, count)).astype(np.int32)
+    values = (rng.standard_normal(count) * 10.0 ** rng.integers(-3, 4, count)).astype(np.float32)
+    values[rng.random(count) < 0.05] = 0.0
+    values[label == 7] = -np.abs(values[label == 7])  # a clump of negative values only
+    values[label == 9] = 2.5  # a clump of ties
+    start_high = np.full(40, -3.0e38, np.float32)
+    start_low = np.full(40, 3.0e38, np.float32)
+    start_high[3], start_low[3] = 1.0e6, -1.0e6  # held values no member reaches
+    high = wp.array(start_high, dtype=wp.float32, device=device)
+    low = wp.array(start_low, dtype=wp.float32, device=device)
+    wp.launch(_keep_extremes, dim=count,
+              inputs=[wp.array(label, dtype=wp.int32, device=device), wp.array(values, dtype=wp.float32, device=device),
+                      high, low], device=device)
+    expected_high, expected_low = start_high.copy(), start_low.copy()
+    np.maximum.at(expected_high, label, values)
+    np.minimum.at(expected_low, label, values)
+    np.testing.assert_array_equal(high.numpy(), expected_high)
+    np.testing.assert_array_equal(low.numpy(), expected_low)
