@@ -31,6 +31,9 @@ LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
 # atomics hold
 SMALL_PROPOSED = wp.constant(40)
 COUNTS_SIZE = 48
+# registers a thread of sum_listed_slice_costs may take on CUDA (None: the compiler's choice, 96
+# on sm_90)
+SLICE_COSTS_MAX_REGISTERS = None
 # a clump's ``changed`` flag: RECOST_EDGES (bit 0), its edges are costed again; JOINED (bits 0
 # and 1), a clump joined this round as well, whose edges may have become duplicates and claim
 # pair slots. A new graph's clumps and the first graph's inexact first costs are RECOST_EDGES
@@ -2263,7 +2266,7 @@ def add_eight_terms(total: float, slice_dist: wp.array3d(dtype=wp.float32), i: i
     return total
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=SLICE_COSTS_MAX_REGISTERS)
 def sum_listed_slice_costs(
     counts: wp.array(dtype=wp.int32),
     threads: int,

@@ -12,6 +12,10 @@ wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 # threads per chunk of members (and per guide, for its tangents): each takes every
 # GUIDE_LANES-th point of the clump's guide
 GUIDE_LANES = wp.constant(32)
+# registers a thread of slab_sums may take on CUDA (None: as many as the compiler wants, 127 on
+# sm_90 at 2 blocks of 256 threads a multiprocessor; its three ways of visiting a member's points
+# all count)
+SLAB_SUMS_MAX_REGISTERS = None
 
 
 @wp.func
@@ -279,7 +283,7 @@ def member_point_ranges(
     member_points[m] = wp.vec2i(start, stop)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=SLAB_SUMS_MAX_REGISTERS)
 def slab_sums(
     chunk_total: wp.array(dtype=wp.int32),
     chunk_first: wp.array(dtype=wp.int32),
