@@ -33,7 +33,7 @@ SMALL_PROPOSED = wp.constant(40)
 COUNTS_SIZE = 48
 # registers a thread of sum_listed_slice_costs may take on CUDA (None: the compiler's choice, 96
 # on sm_90)
-SLICE_COSTS_MAX_REGISTERS = None
+SLICE_COSTS_MAX_REGISTERS = 80
 # a clump's ``changed`` flag: RECOST_EDGES (bit 0), its edges are costed again; JOINED (bits 0
 # and 1), a clump joined this round as well, whose edges may have become duplicates and claim
 # pair slots. A new graph's clumps and the first graph's inexact first costs are RECOST_EDGES

@@ -15,7 +15,7 @@ GUIDE_LANES = wp.constant(32)
 # registers a thread of slab_sums may take on CUDA (None: as many as the compiler wants, 127 on
 # sm_90 at 2 blocks of 256 threads a multiprocessor; its three ways of visiting a member's points
 # all count)
-SLAB_SUMS_MAX_REGISTERS = None
+SLAB_SUMS_MAX_REGISTERS = 64
 
 
 @wp.func
