@@ -23,16 +23,18 @@ def keep_min(values: wp.array(dtype=Any), k: int, value: Any):
         wp.atomic_min(values, k, value)
 
 
-# A float's bits order as a signed integer's among floats >= +0 (and every negative float's bits
-# are a negative integer), and as an unsigned integer's, reversed, among negative floats (whose
-# bits are all above a non-negative float's): so the larger of two floats is the signed maximum
-# of their bits where the new value is >= 0, and the unsigned minimum where it is negative; the
-# smaller, the other way about. One hardware atomic, where Warp's float atomic_max and atomic_min
+# A float's bits order as a signed integer's among floats whose sign bit is clear (and the bits of
+# one whose sign bit is set, -0 among them, are a negative integer), and as an unsigned integer's,
+# reversed, among floats whose sign bit is set (their bits all above the others'): so the larger of
+# two floats is the signed maximum of their bits where the new value's sign bit is clear, and the
+# unsigned minimum where it is set (by the sign bit, not by ``>= 0``: -0 is the largest of the
+# negative values, which a signed maximum of its bits would never keep); the smaller, the other
+# way about. One hardware atomic, where Warp's float atomic_max and atomic_min
 # retry a compare-and-swap until no other thread changed the value between its read and its swap
 # (a clump's thousands of curves at once). The CPU runs a launch's threads one after another.
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-    if (value >= 0.0f) atomicMax((int*)address, __float_as_int(value));
+    if (__float_as_int(value) >= 0) atomicMax((int*)address, __float_as_int(value));
     else atomicMin((unsigned int*)address, __float_as_uint(value));
 #else
     float* held = (float*)address;
@@ -44,7 +46,7 @@ def atomic_max_float_at(address: wp.uint64, value: float): ...
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-    if (value >= 0.0f) atomicMin((int*)address, __float_as_int(value));
+    if (__float_as_int(value) >= 0) atomicMin((int*)address, __float_as_int(value));
     else atomicMax((unsigned int*)address, __float_as_uint(value));
 #else
     float* held = (float*)address;
