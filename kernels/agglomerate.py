@@ -16,6 +16,7 @@ import warp as wp
 
 from .fixedpoint import add_slice_position, from_fixed, to_fixed
 from .reduce import keep_max_float
+from .registers import max_registers
 from .trajectory import point_segment_dist2
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -31,9 +32,6 @@ LARGEST_COST_Q = wp.constant(wp.int64(2147483647))
 # atomics hold
 SMALL_PROPOSED = wp.constant(40)
 COUNTS_SIZE = 48
-# registers a thread of sum_listed_slice_costs may take on CUDA (None: the compiler's choice, 96
-# on sm_90)
-SLICE_COSTS_MAX_REGISTERS = 80
 # a clump's ``changed`` flag: RECOST_EDGES (bit 0), its edges are costed again; JOINED (bits 0
 # and 1), a clump joined this round as well, whose edges may have become duplicates and claim
 # pair slots. A new graph's clumps and the first graph's inexact first costs are RECOST_EDGES
@@ -92,7 +90,7 @@ def pair_key(a: int, b: int) -> wp.int64:
     return (wp.int64(lo) << wp.int64(32)) | wp.int64(hi)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("accumulate_members"))
 def accumulate_members(
     label: wp.array(dtype=wp.int32),
     slice_samples: wp.array2d(dtype=wp.vec3),
@@ -447,7 +445,7 @@ def same_slice_costs_at(
     cost[e] = same_slice_distance(centroid, reach, longest, edge_u[e], edge_v[e], sample_start)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("same_slice_costs"))
 def same_slice_costs(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,
@@ -697,7 +695,7 @@ def edge_costs_at(
         keep_lowest_key(cost[e], e, lowest)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("edge_costs"))
 def edge_costs(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,
@@ -1076,7 +1074,7 @@ def fold_listed(
                   spread)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("merge_listed_into_parents"))
 def merge_listed_into_parents(
     counts: wp.array(dtype=wp.int32),
     hooked: wp.array(dtype=wp.int32),
@@ -1111,7 +1109,7 @@ def merge_listed_into_parents(
                 spread_before, update_spread, slice_sum, slice_hits, size, longest, dirty, changed, attached, spread)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("hook_and_merge"))
 def hook_and_merge(
     best: wp.array(dtype=wp.int64),
     size_before: wp.array(dtype=wp.int32),
@@ -1219,7 +1217,7 @@ def settle_hooked(parent: wp.array(dtype=wp.int32)):
     parent[k] = root_of(parent, k)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("start_round"))
 def start_round(
     size: wp.array(dtype=wp.int32),
     spread: wp.array(dtype=wp.float32),
@@ -1572,7 +1570,7 @@ def finish_min_size_round_at(
         status[2] = -1
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("finish_min_size_round"))
 def finish_min_size_round(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,
@@ -1760,7 +1758,7 @@ def relabel_and_claim_pairs(
         relabel_and_claim_pairs_at(e, parent, changed, edge_u, edge_v, table_key, table_owner, edge_slot)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("relabel_and_finish_clumps"))
 def relabel_and_finish_clumps(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,
@@ -2008,7 +2006,7 @@ def drop_duplicates_and_list_at(
         propose_next(a, b, d, mode, min_size, size, spread, spread_bound, best, counts)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("drop_duplicates_and_list"))
 def drop_duplicates_and_list(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,
@@ -2169,7 +2167,7 @@ def listed_slice_distance(
             slice_dist[i, d, j] = distance_to_path(centroid[p_clump, j], centroid, q_clump, count, j, window)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("listed_slice_distances"))
 def listed_slice_distances(
     counts: wp.array(dtype=wp.int32),
     recost_list: wp.array(dtype=wp.int32),
@@ -2266,7 +2264,7 @@ def add_eight_terms(total: float, slice_dist: wp.array3d(dtype=wp.float32), i: i
     return total
 
 
-@wp.kernel(cuda_max_registers=SLICE_COSTS_MAX_REGISTERS)
+@wp.kernel(cuda_max_registers=max_registers("sum_listed_slice_costs"))
 def sum_listed_slice_costs(
     counts: wp.array(dtype=wp.int32),
     threads: int,
@@ -2599,7 +2597,7 @@ def end_merge_round_at(
         rounds[1] = 0
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("end_merge_round"))
 def end_merge_round(
     edge_total: wp.array(dtype=wp.int32),
     threads: int,

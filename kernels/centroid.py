@@ -6,6 +6,7 @@ import warp as wp
 from .fixedpoint import from_fixed, to_fixed
 from .labels import chunk_stop
 from .reduce import keep_max_float
+from .registers import max_registers
 from .trajectory import INFINITE_DISTANCE, length_ratio, mean_distance_to_polyline
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -119,7 +120,7 @@ def relative_distance_to_clump(
     return 0.0
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("member_spread"))
 def member_spread(
     label: wp.array(dtype=wp.int32),
     samples: wp.array2d(dtype=wp.vec3),

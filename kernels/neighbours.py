@@ -2,6 +2,8 @@
 
 import warp as wp
 
+from .registers import max_registers
+
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -163,7 +165,7 @@ def follow_own_place(
     return n
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("nearest_grouped_roots"))
 def nearest_grouped_roots(
     grid: wp.uint64,
     group_position: wp.array(dtype=wp.vec3),

@@ -16,6 +16,7 @@ The chosen curves are then gathered, bit for bit, into the guides (``gather_curv
 import warp as wp
 
 from .reduce import keep_max_float, keep_min_float
+from .registers import max_registers
 from .resample import local_point
 from .trajectory import length_ratio
 
@@ -29,7 +30,7 @@ GATHER_LANES = wp.constant(32)
 NOT_ELIGIBLE = wp.constant(3.0e38)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("measure_members"))
 def measure_members(
     label: wp.array(dtype=wp.int32),
     slice_samples: wp.array2d(dtype=wp.vec3),
@@ -81,7 +82,7 @@ def spread_penalty(value: float, low: float, high: float) -> float:
     return 0.0
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=max_registers("score_members"))
 def score_members(
     label: wp.array(dtype=wp.int32),
     distance: wp.array(dtype=wp.float32),

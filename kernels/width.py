@@ -4,6 +4,7 @@ import warp as wp
 
 from .fixedpoint import from_fixed, square_from_fixed, square_to_fixed, to_fixed
 from .labels import chunk_stop
+from .registers import max_registers
 from .resample import local_point
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -12,10 +13,6 @@ wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 # threads per chunk of members (and per guide, for its tangents): each takes every
 # GUIDE_LANES-th point of the clump's guide
 GUIDE_LANES = wp.constant(32)
-# registers a thread of slab_sums may take on CUDA (None: as many as the compiler wants, 127 on
-# sm_90 at 2 blocks of 256 threads a multiprocessor; its three ways of visiting a member's points
-# all count)
-SLAB_SUMS_MAX_REGISTERS = 64
 
 
 @wp.func
@@ -283,7 +280,7 @@ def member_point_ranges(
     member_points[m] = wp.vec2i(start, stop)
 
 
-@wp.kernel(cuda_max_registers=SLAB_SUMS_MAX_REGISTERS)
+@wp.kernel(cuda_max_registers=max_registers("slab_sums"))
 def slab_sums(
     chunk_total: wp.array(dtype=wp.int32),
     chunk_first: wp.array(dtype=wp.int32),

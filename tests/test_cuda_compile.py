@@ -25,3 +25,12 @@ def test_kernel_module_compiles_for_cuda(aot_available, tmp_path, name):
     module = importlib.import_module(f"warp_clumps.kernels.{name}")
     cubins = wp.compile_aot_module(module, device=None, arch=90, module_dir=tmp_path)
     assert cubins and all(path.stat().st_size > 0 for path in cubins)
+
+
+def test_register_caps_from_the_environment_keep_valid_entries_only(caplog):
+    from warp_clumps.kernels.registers import caps_from
+
+    caps = caps_from(" slab_sums=0, relabel_and_finish_clumps=32,,bogus=40,edge_costs=x,hook_and_merge=8,"
+                     "nearest_grouped_roots=256,listed_slice_distances=64")
+    assert caps == {"slab_sums": 0, "relabel_and_finish_clumps": 32, "listed_slice_distances": 64}
+    assert sum("left out" in record.getMessage() for record in caplog.records) == 4
