@@ -905,8 +905,8 @@ def hook_clump(
     ``min_size`` with no proposal (no edge left); the clumps that hook are listed in ``hooked``
     (``counts[4]`` of them, in any order: :func:`note_hooked`), each with the cost it hooked at
     (``hook_cost``, which the fold reads: the proposals may be cleared before it), and the clump it
-    hooked onto is flagged ``changed`` ``JOINED`` (as the fold flags it: set before the fold, so a launch that
-    folds beside the edges' relabelling reads the flags final).
+    hooked onto is flagged ``JOINED`` in ``changed`` (as the fold flags it: set before the fold, so
+    a launch that folds beside the edges' relabelling reads the flags final).
 
     It also readies the fold: ``merged_now`` flags the clumps that hooked, and sizes and spread
     bounds are kept as they were. A clump hooks only onto one that
