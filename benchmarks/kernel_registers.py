@@ -3,7 +3,10 @@ with no GPU: each kernel module is compiled ahead of time for one architecture (
 ``compile_aot_module`` through NVRTC) and the counts are read from the cubin's ``.nv.info``
 attributes (EIATTR_REGCOUNT, EIATTR_FRAME_SIZE). A kernel's registers bound its blocks on a
 multiprocessor (65,536 registers: 2 blocks of 256 threads at 128 a thread, 3 at 80, 4 at 64); a
-frame over 0 is local memory, spilled registers among it.
+frame over 0 is local memory, spilled registers among it. Kernel names are printed without
+Warp's hash suffix, with the cap in force (``kernels/registers.py``, ``WARP_CLUMPS_MAX_REGISTERS``);
+generic kernels with no overload (``labels.gather``) are not compiled ahead of time and are not
+listed. Warp's own start-up output goes to stderr.
 
 Usage: python benchmarks/kernel_registers.py [--arch 90] [--min-registers 0]
 """
@@ -11,8 +14,11 @@ Usage: python benchmarks/kernel_registers.py [--arch 90] [--min-registers 0]
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import re
 import struct
+import sys
 import tempfile
 from pathlib import Path
 
@@ -73,22 +79,33 @@ def parse(path: Path) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--arch", type=int, default=90)
+    parser.add_argument("--arch", type=int, default=90, help="compute capability as a number: 80, 90, 100, ...")
     parser.add_argument("--min-registers", type=int, default=0, help="list only kernels with at least this many")
     args = parser.parse_args()
-    import warp as wp
+    with contextlib.redirect_stdout(sys.stderr):
+        import warp as wp
 
-    wp.config.quiet = True
+        wp.config.quiet = True
+        wp.init()
+        from warp_clumps.kernels.registers import CAPS
     with tempfile.TemporaryDirectory() as out:
         print(f"# kernel registers, sm_{args.arch}, Warp {wp.config.version}")
+        print(f"# {'module':12s} {'kernel':36s} registers  frame (bytes)  cap")
         for name in MODULES:
             module = importlib.import_module(f"warp_clumps.kernels.{name}")
-            for cubin in wp.compile_aot_module(module, device=None, arch=args.arch, module_dir=Path(out) / name):
+            try:
+                with contextlib.redirect_stdout(sys.stderr):
+                    cubins = wp.compile_aot_module(module, device=None, arch=args.arch, module_dir=Path(out) / name)
+            except Exception as error:  # an architecture NVRTC does not know, no NVRTC
+                print(f"kernel_registers.py: cannot compile {name} for sm_{args.arch}: {error}", file=sys.stderr)
+                return 2
+            for cubin in cubins:
                 for symbol, counts in sorted(parse(cubin).items()):
-                    kernel = symbol.split("_cuda_kernel_forward")[0]
-                    if "_cuda_kernel_forward" in symbol and counts.get("regs", 0) >= args.min_registers:
-                        print(f"{name:12s} {kernel:50s} {counts.get('regs', 0):4d} registers, "
-                              f"frame {counts.get('frame', 0):4d} bytes")
+                    if "_cuda_kernel_forward" not in symbol or counts.get("regs", 0) < args.min_registers:
+                        continue
+                    kernel = re.sub(r"_[0-9a-f]{8}$", "", symbol.split("_cuda_kernel_forward")[0])
+                    cap = CAPS.get(kernel) or "-"
+                    print(f"  {name:12s} {kernel:36s} {counts.get('regs', 0):9d}  {counts.get('frame', 0):13d}  {cap}")
     return 0
 
 

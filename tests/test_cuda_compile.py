@@ -30,7 +30,11 @@ def test_kernel_module_compiles_for_cuda(aot_available, tmp_path, name):
 def test_register_caps_from_the_environment_keep_valid_entries_only(caplog):
     from warp_clumps.kernels.registers import caps_from
 
-    caps = caps_from(" slab_sums=0, relabel_and_finish_clumps=32,,bogus=40,edge_costs=x,hook_and_merge=8,"
-                     "nearest_grouped_roots=256,listed_slice_distances=64")
-    assert caps == {"slab_sums": 0, "relabel_and_finish_clumps": 32, "listed_slice_distances": 64}
-    assert sum("left out" in record.getMessage() for record in caplog.records) == 4
+    caps = caps_from(" slab_sums = 0, relabel_and_finish_clumps=32,,bogus=40,edge_costs=x,hook_and_merge=16,"
+                     "nearest_grouped_roots=256,listed_slice_distances=64,slab_sum=80,relabel_and_finish_clumps=40,"
+                     "member_spread=1_00,accumulate_members=\u0666\u0664,start_round=24")
+    assert caps == {"slab_sums": 0, "relabel_and_finish_clumps": 32, "listed_slice_distances": 64, "start_round": 24}
+    messages = [record.getMessage() for record in caplog.records]
+    assert sum("left out" in message for message in messages) == 8
+    assert any("did you mean slab_sums?" in message for message in messages)
+    assert any("relabel_and_finish_clumps is given a cap already (32)" in message for message in messages)
