@@ -25,57 +25,51 @@ from pathlib import Path
 MODULES = ("agglomerate", "centroid", "device_groom", "extract", "generate", "labels", "link", "neighbours",
            "replay", "resample", "select", "width")
 
+
+# .nv.info attribute formats (their payload sizes) and the two attributes read
+_NO_VALUE, _BYTE_VALUE, _HALF_VALUE, _SIZED_VALUE = 0x01, 0x02, 0x03, 0x04
+_ATTRIBUTES = {0x2F: "regs", 0x12: "frame"}  # EIATTR_REGCOUNT, EIATTR_FRAME_SIZE
+
+
 def parse(path: Path) -> dict:
-    """``{symbol: {"regs": n, "frame": bytes, "stack": bytes}}`` from a cubin's ``.nv.info`` sections."""
+    """``{symbol: {"regs": n, "frame": bytes}}`` from a cubin's ``.nv.info`` sections (64-bit ELF)."""
     data = Path(path).read_bytes()
-    assert data[:4] == b'\x7fELF'
-    is64 = data[4] == 2
-    assert is64
-    e_shoff, = struct.unpack_from('<Q', data, 0x28)
-    e_shentsize, e_shnum, e_shstrndx = struct.unpack_from('<HHH', data, 0x3A)
-    secs = []
-    for i in range(e_shnum):
-        off = e_shoff + i * e_shentsize
-        name, typ, flags, addr, offset, size, link, info, align, entsize = struct.unpack_from('<IIQQQQIIQQ', data, off)
-        secs.append(dict(name=name, type=typ, offset=offset, size=size, link=link, info=info, entsize=entsize))
-    shstr = secs[e_shstrndx]
-    def sname(o):
-        s = data[shstr['offset'] + o:]
-        return s[:s.index(b'\0')].decode()
-    for s in secs:
-        s['sname'] = sname(s['name'])
-    symtab = next(s for s in secs if s['sname'] == '.symtab')
-    strtab = secs[symtab['link']]
-    syms = []
-    for i in range(symtab['size'] // 24):
-        st_name = struct.unpack_from('<IBBHQQ', data, symtab['offset'] + 24 * i)[0]
-        n = data[strtab['offset'] + st_name:]
-        syms.append(n[:n.index(b'\0')].decode())
-    result = {}
-    for s in secs:
-        if not s['sname'].startswith('.nv.info'):
+    if data[:5] != b"\x7fELF\x02":
+        raise ValueError(f"{path} is not a 64-bit ELF cubin")
+    section_offset = struct.unpack_from("<Q", data, 0x28)[0]
+    entry_size, count, names_index = struct.unpack_from("<HHH", data, 0x3A)
+    # (name, offset, size, link) of each section header: sh_name at 0, sh_offset, sh_size, sh_link at 24
+    headers = [section_offset + i * entry_size for i in range(count)]
+    sections = [struct.unpack_from("<I", data, h) + struct.unpack_from("<QQI", data, h + 24) for h in headers]
+
+    def text(table_offset: int, at: int) -> str:
+        start = table_offset + at
+        return data[start:data.index(b"\0", start)].decode()
+
+    names_offset = sections[names_index][1]
+    named = [(text(names_offset, name), offset, size, link) for name, offset, size, link in sections]
+    _, symbols_offset, symbols_size, strings_index = next(s for s in named if s[0] == ".symtab")
+    strings_offset = sections[strings_index][1]
+    symbols = [text(strings_offset, struct.unpack_from("<I", data, symbols_offset + 24 * i)[0])
+               for i in range(symbols_size // 24)]
+    result: dict = {}
+    for name, offset, size, _ in named:
+        if not name.startswith(".nv.info"):
             continue
-        o, end = s['offset'], s['offset'] + s['size']
-        while o < end:
-            fmt, attr = data[o], data[o + 1]
-            if fmt == 0x04:  # EIFMT_SVAL
-                size, = struct.unpack_from('<H', data, o + 2)
-                payload = data[o + 4:o + 4 + size]
-                o += 4 + size
-            elif fmt == 0x03:  # EIFMT_HVAL
-                payload = data[o + 2:o + 4]
-                o += 4
-            elif fmt == 0x02:  # EIFMT_BVAL
-                payload = data[o + 2:o + 3]
-                o += 3
-            else:  # EIFMT_NVAL
-                payload = b''
-                o += 2
-            if attr in (0x2f, 0x23, 0x12) and len(payload) >= 8:  # REGCOUNT, MAX_STACK_SIZE, FRAME_SIZE
-                sym, val = struct.unpack_from('<II', payload)
-                key = {0x2f: 'regs', 0x23: 'stack', 0x12: 'frame'}[attr]
-                result.setdefault(syms[sym], {})[key] = val
+        at, end = offset, offset + size
+        while at < end:
+            form, attribute = data[at], data[at + 1]
+            if form == _SIZED_VALUE:
+                length = struct.unpack_from("<H", data, at + 2)[0]
+                payload, at = data[at + 4:at + 4 + length], at + 4 + length
+            else:
+                at += {_NO_VALUE: 2, _BYTE_VALUE: 3, _HALF_VALUE: 4}.get(form, 2)
+                continue
+            if attribute in _ATTRIBUTES and len(payload) >= 8:
+                symbol, value = struct.unpack_from("<II", payload)
+                result.setdefault(symbols[symbol], {})[_ATTRIBUTES[attribute]] = value
     return result
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
