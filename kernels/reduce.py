@@ -2,18 +2,12 @@
 atomic, and skips the atomic when it cannot change it (maxima only grow, minima only fall, so the
 result is the atomics' in any order). Thousands of a large clump's curves contending for one
 address made float atomics, a compare-and-swap loop on CUDA, the cost of their launches; the float
-forms here are one integer atomic each on CUDA instead (:func:`keep_max_float`)."""
+forms here are one integer atomic each on CUDA instead (:func:`keep_max_float`); :func:`keep_min`
+serves integer arrays (a hardware atomic already)."""
 
 from typing import Any
 
 import warp as wp
-
-
-@wp.func
-def keep_max(values: wp.array(dtype=Any), k: int, value: Any):
-    """``values[k] = max(values[k], value)``, atomically, where it can change it."""
-    if value > values[k]:
-        wp.atomic_max(values, k, value)
 
 
 @wp.func
@@ -58,7 +52,8 @@ def atomic_min_float_at(address: wp.uint64, value: float): ...
 
 @wp.func
 def keep_max_float(values: wp.array(dtype=wp.float32), k: int, value: float):
-    """:func:`keep_max` of a float32 array (finite values): one integer atomic on CUDA."""
+    """``values[k] = max(values[k], value)`` on a float32 array (finite values), atomically, where it
+    can change it: one integer atomic on CUDA."""
     if value > values[k]:
         atomic_max_float_at(wp.address_of(values[k]), value)
 

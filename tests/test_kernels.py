@@ -690,14 +690,6 @@ def test_clump_sizes_counted_by_runs_and_extremes_kept_match_numpy(device):
     # single rows: the sizes are numpy's bincount; per-clump maxima and minima kept from every
     # row are numpy's
     from warp_clumps.kernels import labels as label_kernels
-    from warp_clumps.kernels.reduce import keep_max, keep_min
-
-    @wp.kernel
-    def extremes(label: wp.array(dtype=wp.int32), value: wp.array(dtype=wp.float32),
-                 high: wp.array(dtype=wp.float32), low: wp.array(dtype=wp.float32)):
-        i = wp.tid()
-        keep_max(high, label[i], value[i])
-        keep_min(low, label[i], value[i])
 
     rng = np.random.default_rng(11)
     runs = rng.integers(1, 100, 400)
@@ -710,8 +702,8 @@ def test_clump_sizes_counted_by_runs_and_extremes_kept_match_numpy(device):
     np.testing.assert_array_equal(size.numpy(), np.bincount(label, minlength=50))
     high = wp.full(50, -np.inf, dtype=wp.float32, device=device)
     low = wp.full(50, np.inf, dtype=wp.float32, device=device)
-    wp.launch(extremes, dim=len(label), inputs=[wp.array(label, device=device), wp.array(value, device=device), high,
-                                                low], device=device)
+    wp.launch(_keep_extremes, dim=len(label),
+              inputs=[wp.array(label, device=device), wp.array(value, device=device), high, low], device=device)
     present = np.bincount(label, minlength=50) > 0
     expected_high = np.full(50, -np.inf, np.float32)
     expected_low = np.full(50, np.inf, np.float32)
