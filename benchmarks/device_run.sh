@@ -3,7 +3,7 @@
 # resident calls, the speed benchmark on cuda:0, parity decisions, a profile of one warm call and
 # the quality figures, most important first. Results go under $OUT. WARP_CLUMPS_DATA points at a
 # copy of shared/data carried along; WARP_CLUMPS_COMMIT names the commit. STEPS picks the steps
-# (default: "capture input tests speed parity profile"; also "rounds", "floor", "upload", "overhead" and "neighbours"; one call may run at most 10 minutes);
+# (default: "capture input tests speed parity profile"; also "rounds", "floor", "upload", "register", "overhead" and "neighbours"; one call may run at most 10 minutes);
 # INPUT_TIMEOUT, TESTS_TIMEOUT, PARITY_TIMEOUT and PROFILE_TIMEOUT bound those steps (seconds).
 set -uo pipefail
 STEPS=" ${STEPS:-capture input tests speed parity profile} "
@@ -20,6 +20,8 @@ step rounds && timeout "${ROUNDS_TIMEOUT:-240}" python3 round_ab.py --device cud
 # what one node of a replayed graph costs (empty kernels of 1 to 2^20 threads, small memsets)
 step floor && timeout 60 python3 graph_floor.py --device cuda:0 > "$OUT/graph_floor.txt" 2>&1
 step upload && timeout 120 python3 upload_ab.py --device cuda:0 > "$OUT/upload_ab.txt" 2>&1
+# the host's fill of pinned buffers against registering the caller's own pages with the driver
+step register && timeout 120 python3 host_register.py --device cuda:0 > "$OUT/host_register.txt" 2>&1
 # a warm call's wall time on the host against its graph's device time
 step overhead && timeout 150 python3 call_overhead.py --device cuda:0 --sizes "${OVERHEAD_SIZES:-10000,100000,1000000}" > "$OUT/call_overhead.txt" 2>&1
 # the root-neighbour search launch by launch: the defaults, dense queries falling 5 levels, a grid
@@ -42,6 +44,6 @@ step profile && for curves in ${PROFILE_SIZES:-1000000 100000}; do
   timeout "${PROFILE_TIMEOUT:-90}" python3 profile_stages.py --device cuda:0 --curves "$curves" --top 40 ${PROFILE_ARGS:-} > "$OUT/profile_$curves.txt" 2>&1
 done
 [ -n "${QUALITY:-}" ] && timeout 120 python3 quality.py --device cuda:0 --json "$OUT/quality_cuda.json" > "$OUT/quality_cuda.txt" 2>&1
-cd "$OUT" && cat gpu.txt && tail -n 30 graph_floor.txt round_ab.txt call_overhead.txt upload_ab.txt neighbours.txt capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
+cd "$OUT" && cat gpu.txt && tail -n 30 graph_floor.txt round_ab.txt call_overhead.txt upload_ab.txt host_register.txt neighbours.txt capture_cuda.txt device_input.txt speed_cuda.txt parity.txt 2>/dev/null
 grep -h -A22 "device activity\|^## upload\|warm call\|^graphs in" profile_*.txt 2>/dev/null | cut -c1-150
 true

@@ -7,6 +7,8 @@
 #   git archive <commit> warp_clumps kernels pyproject.toml README.md | tar -x -C .device/var/<name>
 # then, on the GPU machine, with Warp on PYTHONPATH's $HOME/site (shared/device/README.md):
 #   VARIANTS="base new" PASSES=2 bash benchmarks/variants_ab.sh > variants.txt
+# VARIANT_SCRIPT runs another benchmark in each version instead (the arguments after the script's
+# name, run in benchmarks/), e.g. VARIANT_SCRIPT="neighbours_profile.py --device cuda:0".
 set -uo pipefail
 VARIANTS=${VARIANTS:?names of directories under .device/var}
 PASSES=${PASSES:-1}
@@ -21,8 +23,13 @@ failed=0
 for pass in $(seq "$PASSES"); do
   for v in $VARIANTS; do
     echo "== variant $v pass $pass"
-    PYTHONPATH="$HOME/site_$v:$HOME/site" timeout "${VARIANT_TIMEOUT:-100}" python3 round_ab.py --device cuda:0 \
-      --sizes "${SIZES:-100000,1000000}" --turns 1 --repeats 5 --arms defaults 2>&1
+    if [ -n "${VARIANT_SCRIPT:-}" ]; then
+      # shellcheck disable=SC2086  # the script's name and its arguments, split on spaces
+      PYTHONPATH="$HOME/site_$v:$HOME/site" timeout "${VARIANT_TIMEOUT:-100}" python3 $VARIANT_SCRIPT 2>&1
+    else
+      PYTHONPATH="$HOME/site_$v:$HOME/site" timeout "${VARIANT_TIMEOUT:-100}" python3 round_ab.py --device cuda:0 \
+        --sizes "${SIZES:-100000,1000000}" --turns 1 --repeats 5 --arms defaults 2>&1
+    fi
     status=$?
     [ $status -eq 0 ] || { echo "== variant $v pass $pass: exit status $status"; failed=1; }
   done

@@ -2,6 +2,7 @@
 
 import warp as wp
 
+from .device_groom import spread_bits
 from .registers import max_registers
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -46,39 +47,13 @@ def insert_nearest(
 # the density subset's threads keep their list of nearest roots as their own, for K up to
 # NEAR_SLOTS (thread-local memory), not in their row of the scratch arrays, where every comparison
 # and shift of an insertion was a round trip to the device's L2: 1.21 ms against 1.70 on an H100
-# (512 threads). The queries keep theirs in the output rows: held by the threads (the lists passed
-# by value through a function) their first launch took 22.9 ms at 1M curves against 8.1
+# (512 threads; the insertion was then a function taking the lists and giving them back by value,
+# a copy through local memory a call: it is now written out in the kernel). The queries keep
+# theirs in the output rows: held by the threads (passed by value through a function) their first
+# launch took 22.9 ms at 1M curves against 8.1
 NEAR_SLOTS = 32
 near_dist2_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.float32)
 near_index_list = wp.types.vector(length=NEAR_SLOTS, dtype=wp.int32)
-
-
-@wp.func
-def insert_nearest_held(
-    dist2: near_dist2_list,
-    index: near_index_list,
-    k: int,
-    held: int,
-    d2: float,
-    j: int,
-):
-    """:func:`insert_nearest` on a thread's own list of width ``k`` (at most ``NEAR_SLOTS``):
-    returns the list and how many it holds now."""
-    pos = held
-    count = held
-    if held < k:
-        count = held + 1
-    else:
-        if not precedes(d2, j, dist2[k - 1], index[k - 1]):
-            return dist2, index, count
-        pos = k - 1
-    while pos > 0 and precedes(d2, j, dist2[pos - 1], index[pos - 1]):
-        dist2[pos] = dist2[pos - 1]
-        index[pos] = index[pos - 1]
-        pos -= 1
-    dist2[pos] = d2
-    index[pos] = j
-    return dist2, index, count
 
 
 # ``found`` of a curve whose query met more candidates than its budget: it is asked again smaller
@@ -98,6 +73,24 @@ def sort_keys_by_axis(
     """Key of each entry of ``order`` for a stable sort on one coordinate (``+ 0.0`` folds -0 into +0)."""
     t = wp.tid()
     keys[t] = roots[order[t]][axis] + 0.0
+
+
+@wp.kernel
+def morton_keys_by_order(
+    roots: wp.array(dtype=wp.vec3),
+    order: wp.array(dtype=wp.int32),
+    cells_per_unit: float,
+    # outputs
+    keys: wp.array(dtype=wp.int32),
+):
+    """30-bit Morton code of each entry of ``order``'s root on a 1024^3 grid over the roots'
+    bounding box (local roots start at its origin): coincident roots share one."""
+    t = wp.tid()
+    q = roots[order[t]] * cells_per_unit
+    x = wp.clamp(int(q[0]), 0, 1023)
+    y = wp.clamp(int(q[1]), 0, 1023)
+    z = wp.clamp(int(q[2]), 0, 1023)
+    keys[t] = spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
 
 
 @wp.kernel
@@ -206,6 +199,13 @@ def nearest_grouped_roots(
     n = follow_own_place(members, place_of_row, neighbour_index, neighbour_dist2, c, first, size, 1,
                          wp.min(size, per_group + 1), 0)
     r2 = radius * radius
+    # the list's last entry once it is full, held by the thread: a group farther than it is passed
+    # over without reading its members or the list
+    worst_d2 = float(FAR)
+    worst_j = int(-1)
+    if n == k:
+        worst_d2 = neighbour_dist2[c, k - 1]
+        worst_j = neighbour_index[c, k - 1]
     met = int(0)
     query = wp.hash_grid_query(grid, p, radius)
     g = int(0)
@@ -217,14 +217,18 @@ def nearest_grouped_roots(
             found[c] = DENSE
             return
         d2 = wp.length_sq(group_position[g] - p)
-        if d2 > r2:
+        if d2 > r2 or d2 > worst_d2:
             continue
-        for m in range(group_start[g], wp.min(group_start[g + 1], group_start[g] + per_group)):
+        first_member = group_start[g]
+        for m in range(first_member, wp.min(group_start[g + 1], first_member + per_group)):
             j = members[m]
             if n == k:
-                if not precedes(d2, j, neighbour_dist2[c, k - 1], neighbour_index[c, k - 1]):
+                if not precedes(d2, j, worst_d2, worst_j):
                     break  # the group's later members have larger indices: none enters
             n = insert_nearest(neighbour_index, neighbour_dist2, c, n, d2, j)
+            if n == k:
+                worst_d2 = neighbour_dist2[c, k - 1]
+                worst_j = neighbour_index[c, k - 1]
     if covers_all != 0:
         # the radius covers every root and the list is not full: the curve's own place gives more,
         # as they follow in row order (a million curves at one root each take the 16 that follow)
@@ -293,12 +297,27 @@ def subset_kth_distance(
     k = nearest_dist2.shape[1]
     n = int(0)
     if k <= NEAR_SLOTS:
-        # the list held by the thread (see insert_nearest_held), its k-th entry read at the end
+        # the list held by the thread (see NEAR_SLOTS), its k-th entry read at the end
         dist2 = near_dist2_list()
         index = near_index_list()
         for other in range(rows.shape[0]):
-            if other != t:
-                dist2, index, n = insert_nearest_held(dist2, index, k, n, wp.length_sq(roots[rows[other]] - p), other)
+            if other == t:
+                continue
+            d2 = wp.length_sq(roots[rows[other]] - p)
+            # insert_nearest on the thread's own list, written out (see NEAR_SLOTS)
+            pos = n
+            if n < k:
+                n += 1
+            elif precedes(d2, other, dist2[k - 1], index[k - 1]):
+                pos = k - 1
+            else:
+                continue
+            while pos > 0 and precedes(d2, other, dist2[pos - 1], index[pos - 1]):
+                dist2[pos] = dist2[pos - 1]
+                index[pos] = index[pos - 1]
+                pos -= 1
+            dist2[pos] = d2
+            index[pos] = other
         kth_dist2[t] = FAR
         if n == k:
             kth_dist2[t] = dist2[k - 1]

@@ -42,7 +42,7 @@ _UNBOUNDED = 2**31 - 1
 
 
 class RootGroups:
-    """Roots grouped by exact position: ``members`` lists the rows in (position, row) order,
+    """Roots grouped by exact position: ``members`` lists the rows in (Morton code, position, row) order,
     group ``g`` owning ``members[group_start[g]:group_start[g + 1]]`` (rows ascending) at
     ``position[g]``; ``group_of_row`` is each row's group, ``place_of_row`` its place in
     ``members``."""
@@ -53,11 +53,18 @@ class RootGroups:
         keys = wp.empty(2 * count, dtype=wp.float32, device=device)
         order = wp.empty(2 * count, dtype=wp.int32, device=device)
         wp.copy(order, iota(count, device), count=count)
-        # three stable sorts, least significant axis first: (x, y, z) order, ties by row
+        # four stable sorts, least significant key first: (Morton code, x, y, z) order, ties by
+        # row. Coincident roots share a code, so each place's rows are contiguous; the codes put
+        # groups that are near in space near in memory, as the grid's queries read them
         for axis in (2, 1, 0):
             wp.launch(neighbour_kernels.sort_keys_by_axis, dim=count, inputs=[dg.roots, order, axis], outputs=[keys],
                       device=device)
             wp.utils.radix_sort_pairs(keys, order, count)
+        extent = float(dg.roots_extent.max())
+        codes = wp.empty(2 * count, dtype=wp.int32, device=device)
+        wp.launch(neighbour_kernels.morton_keys_by_order, dim=count,
+                  inputs=[dg.roots, order, 1023.0 / extent if extent > 0.0 else 0.0], outputs=[codes], device=device)
+        wp.utils.radix_sort_pairs(codes, order, count)
         members = wp.clone(order[:count])
         starts = wp.empty(count, dtype=wp.int32, device=device)
         wp.launch(neighbour_kernels.mark_position_starts, dim=count, inputs=[dg.roots, members], outputs=[starts],
