@@ -24,9 +24,12 @@ step upload && timeout 120 python3 upload_ab.py --device cuda:0 > "$OUT/upload_a
 step register && timeout 120 python3 host_register.py --device cuda:0 > "$OUT/host_register.txt" 2>&1
 # a warm call's wall time on the host against its graph's device time
 step overhead && timeout 150 python3 call_overhead.py --device cuda:0 --sizes "${OVERHEAD_SIZES:-10000,100000,1000000}" > "$OUT/call_overhead.txt" 2>&1
-# the root-neighbour search launch by launch: the defaults, dense queries falling 5 levels, a grid
-# of up to 256 cells an axis
-step neighbours && for setting in "" "--dense-jump 5" "--grid-dim 256"; do
+# the root-neighbour search launch by launch, in each of NEIGHBOUR_SETTINGS (neighbours_profile.py's
+# options, settings separated by ";"; default: the defaults, two hash cells a radius, dense queries
+# falling 5 levels)
+IFS=';' read -ra neighbour_settings <<< "${NEIGHBOUR_SETTINGS:-;--cells-per-radius 2;--dense-jump 5}"
+step neighbours && for setting in "${neighbour_settings[@]}"; do
+  # shellcheck disable=SC2086  # a setting is options separated by spaces
   timeout 90 python3 neighbours_profile.py --device cuda:0 --curves "${NEIGHBOUR_CURVES:-1000000}" $setting >> "$OUT/neighbours.txt" 2>&1
 done
 # issue 15 first: warm calls on a resident groom, calls from host memory (pinned staging against

@@ -22,6 +22,8 @@ def main() -> int:
     parser.add_argument("--k", type=int, default=16)
     parser.add_argument("--dense-jump", type=int, default=None, help="levels a dense query falls (module default)")
     parser.add_argument("--grid-dim", type=int, default=None, help="largest hash grid cells an axis (module default)")
+    parser.add_argument("--cells-per-radius", type=int, default=None,
+                        help="hash cells across a query's radius (module default)")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
@@ -32,12 +34,14 @@ def main() -> int:
         neighbours._DENSE_JUMP = args.dense_jump
     if args.grid_dim is not None:
         neighbours._GRID_DIM = args.grid_dim
+    if args.cells_per_radius is not None:
+        neighbours._CELLS_PER_RADIUS = args.cells_per_radius
 
     groom = wc.synthetic.head_hair(args.curves, seed=0, points_per_curve=(32, 32)).groom
     dg = wc.upload_groom(groom, args.device)
     print(f"# neighbours, {stamp()}, commit {commit()}, device: {device_name(args.device)}, {args.curves} curves, "
           f"k {args.k}, dense queries fall {neighbours._DENSE_JUMP} levels, grid of at most "
-          f"{neighbours._GRID_DIM} cells an axis")
+          f"{neighbours._GRID_DIM} cells an axis, {neighbours._CELLS_PER_RADIUS} a radius")
     nearest_roots(dg, args.k)
     wp.synchronize_device(args.device)
     best = float("inf")

@@ -88,9 +88,10 @@ def test_subset_kth_distance_matches_brute_force(device, k):
     np.testing.assert_allclose(kth.numpy(), np.sort(d2, axis=1)[:, k - 1], rtol=1e-5)
 
 
-def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall(device, monkeypatch):
+def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_size(device, monkeypatch):
     """A query that meets more groups than its budget is asked again some levels narrower
-    (``_DENSE_JUMP``): that changes the launches, never the answers, on head hair with a third of
+    (``_DENSE_JUMP``), and the hash cells may be finer than the radius (``_CELLS_PER_RADIUS``):
+    that changes the launches, never the answers, on head hair with a third of
     its roots twice and a patch of 1,500 roots far denser than the rest."""
     from warp_clumps import neighbours as neighbour_stage
     from warp_clumps import synthetic
@@ -102,8 +103,9 @@ def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall(device, monke
     dg = upload_groom(Groom(np.concatenate(points + points[:1000] + patch),
                             np.concatenate([counts, counts[:1000], counts[:1500]])), device)
     answers = []
-    for jump in (1, 2, 5):
+    for jump, cells in ((1, 1), (2, 1), (5, 1), (2, 2), (2, 3)):
         monkeypatch.setattr(neighbour_stage, "_DENSE_JUMP", jump)
+        monkeypatch.setattr(neighbour_stage, "_CELLS_PER_RADIUS", cells)
         found = nearest_roots(dg, 16)
         answers.append((found.index.numpy(), found.dist2.numpy()))
     for index, dist2 in answers[1:]:

@@ -21,6 +21,10 @@ _log = logging.getLogger(__name__)
 
 # largest resolution of the root hash grid per axis; cells hash into it, so it only bounds memory
 _GRID_DIM = 128
+# hash cells across a query's radius: a query reads every group in the cells its box touches, a
+# box of about (2 + 2 / n) radii a side for n cells a radius (3 radii at 1, 2.5 at 2): smaller cells
+# meet fewer groups outside the radius, more of them empty
+_CELLS_PER_RADIUS = 1
 # strided subset of root positions whose K-th neighbour distances estimate the density
 _DENSITY_SUBSET = 512
 # a query that meets more than this many groups per neighbour wanted (and _BUDGET_FLOOR) is
@@ -202,7 +206,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             query = parts[0] if len(parts) == 1 else _concatenate(parts, device)
             radius = min(start * 2.0**level, full_radius)
             if built != radius:
-                grid.build(groups.position, radius)
+                grid.build(groups.position, radius / _CELLS_PER_RADIUS)
                 built = radius
             wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
