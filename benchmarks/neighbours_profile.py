@@ -41,7 +41,7 @@ def main() -> int:
     dg = wc.upload_groom(groom, args.device)
     print(f"# neighbours, {stamp()}, commit {commit()}, device: {device_name(args.device)}, {args.curves} curves, "
           f"k {args.k}, dense queries fall {neighbours._DENSE_JUMP} levels, grid of at most "
-          f"{neighbours._GRID_DIM} cells an axis, {neighbours._CELLS_PER_RADIUS} a radius")
+          f"{neighbours._GRID_DIM} cells an axis, {getattr(neighbours, '_CELLS_PER_RADIUS', 1)} a radius")
     nearest_roots(dg, args.k)
     wp.synchronize_device(args.device)
     best = float("inf")

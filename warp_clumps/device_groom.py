@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from . import replay
+from . import host_pages, replay
 from .errors import GroomError
 from .groom import Groom, _as_attribute
 from .kernels import device_groom as upload_kernels
@@ -32,6 +32,9 @@ _CHECK_THREADS = 16384
 # with 32 MiB (16 threads), 22.0 with 64 MiB (8 threads; 21.9 with 16), benchmarks/upload_ab.py
 _STAGING_BYTES = 64 << 20
 _STAGING_THREADS = max(1, min(8, os.cpu_count() or 1))
+# a host upload to CUDA copies from the groom's own pages, registered with the driver
+# (warp_clumps.host_pages), where the driver allows it; else through the staging buffers
+_REGISTER_HOST_PAGES = False
 
 
 @dataclass
@@ -358,13 +361,15 @@ def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | N
     """A host groom's points on ``dev``: shared with the groom on the CPU; through pinned
     staging on CUDA (``staged=None`` or True); by one plain copy from pageable memory with
     ``staged=False``. ``staged=True`` on the CPU runs the chunked path with plain buffers."""
+    register = staged is None and _REGISTER_HOST_PAGES and dev.is_cuda
     if staged is None:
         staged = dev.is_cuda
     if not staged:
         # on the CPU the device array shares the groom's buffer instead of copying it
         return wp.array(points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
     dest = wp.empty(points.shape[0], dtype=wp.vec3, device=dev)
-    _staged_copy(points, dest)
+    if not (register and host_pages.registered_copy(points, dest, dev.stream)):
+        _staged_copy(points, dest)
     return dest
 
 
