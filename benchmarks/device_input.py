@@ -7,8 +7,7 @@ the ``DeviceGroom``), the same with device results as a first call (those forgot
 call), and the host reads and launches of one warm call
 (``warp_clumps.instrument``). At ``--host-sizes``: the whole call from a groom in host memory,
 through pinned staging (the default on CUDA) and from pageable memory in one copy
-(``staged=False``) and from the groom's own pages registered with the driver
-(``warp_clumps.host_pages``), and ``upload_groom`` alone in each way. With PyTorch present: the groom as
+(``staged=False``), and ``upload_groom`` alone both ways. With PyTorch present: the groom as
 CUDA tensors through DLPack (``upload_groom(points, curve_vertex_counts=...)``), its upload and
 its warm calls. Every variant's clump ids are checked equal to the host path's.
 
@@ -91,31 +90,23 @@ def measure_resident(wc, wp, groom, device, repeats, row):
 
 def measure_from_host(wc, wp, groom, device, repeats, row, want):
     """The whole call from host memory, and the upload alone, staged and from pageable memory."""
-    from warp_clumps import device_groom
+    for staged in (True, False):
+        key = "staged" if staged else "pageable"
 
-    kept = device_groom._REGISTER_HOST_PAGES
-    try:
-        for key, staged, register in (("staged", True, False), ("pageable", False, False),
-                                      ("registered", None, True)):
-            device_groom._REGISTER_HOST_PAGES = register
+        def upload(staged=staged):
+            return wc.upload_groom(groom, device, staged=staged)
 
-            def upload(staged=staged):
-                return wc.upload_groom(groom, device, staged=staged)
+        def from_host(staged=staged):
+            return wc.extract_clumps(wc.upload_groom(groom, device, staged=staged))
 
-            def from_host(staged=staged):
-                return wc.extract_clumps(wc.upload_groom(groom, device, staged=staged))
-
-            row[f"upload_{key}_s"], uploaded = best_of(repeats, upload, wp, device)
-            np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
-            del uploaded
-            row[f"from_host_{key}_s"], result = best_of(repeats, from_host, wp, device)
-            assert np.array_equal(result.clumpid, want.clumpid)
-    finally:
-        device_groom._REGISTER_HOST_PAGES = kept
+        row[f"upload_{key}_s"], uploaded = best_of(repeats, upload, wp, device)
+        np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
+        del uploaded
+        row[f"from_host_{key}_s"], result = best_of(repeats, from_host, wp, device)
+        assert np.array_equal(result.clumpid, want.clumpid)
     print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged, "
-          f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable, {row['from_host_registered_s'] * 1e3:8.2f} ms "
-          f"from registered pages; upload alone {row['upload_staged_s'] * 1e3:8.2f} / "
-          f"{row['upload_pageable_s'] * 1e3:8.2f} / {row['upload_registered_s'] * 1e3:8.2f} ms", flush=True)
+          f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable; upload alone "
+          f"{row['upload_staged_s'] * 1e3:8.2f} / {row['upload_pageable_s'] * 1e3:8.2f} ms", flush=True)
 
 
 def measure_torch(wc, wp, groom, device, repeats, row, want):

@@ -1,6 +1,5 @@
-"""Settings of a host upload in turn (``warp_clumps.device_groom``: fill threads, chunk bytes,
-the groom's own pages registered with the driver instead of staging), on one 1M-curve head-hair
-groom: ``upload_groom`` alone, best of ``--repeats``, each
+"""Staging settings of a host upload in turn (``warp_clumps.device_groom``: fill threads, chunk
+bytes), on one 1M-curve head-hair groom: ``upload_groom`` alone, best of ``--repeats``, each
 setting taken ``--turns`` times in turn, and the device points checked equal to the host's.
 
 Usage (a machine with CUDA): python benchmarks/upload_ab.py --device cuda:0 [--curves 1000000]
@@ -14,14 +13,14 @@ import time
 import numpy as np
 from common import commit, device_name, quiet_warp, stamp
 
-# (name, fill threads, chunk bytes, the groom's own pages registered instead of staging)
+# (name, fill threads, chunk bytes)
 SETTINGS = (
-    ("defaults", None, None, None),
-    ("registered pages", None, None, True),
-    ("staging buffers", None, None, False),
-    ("16 fill threads, 128 MiB chunks", 16, 128 << 20, False),
-    ("16 fill threads", 16, None, False),
-    ("4 fill threads", 4, None, False),
+    ("defaults", None, None),
+    ("64 MiB chunks", None, 64 << 20),
+    ("8 fill threads", 8, None),
+    ("64 MiB chunks, 8 fill threads (the defaults before 2026-12-25)", 8, 64 << 20),
+    ("32 MiB chunks", None, 32 << 20),
+    ("4 fill threads", 4, None),
 )
 
 
@@ -36,17 +35,16 @@ def main() -> int:
     import warp_clumps as wc
     from warp_clumps import device_groom
 
-    kept = (device_groom._STAGING_THREADS, device_groom._STAGING_BYTES, device_groom._REGISTER_HOST_PAGES)
+    kept = (device_groom._STAGING_THREADS, device_groom._STAGING_BYTES)
     groom = wc.synthetic.head_hair(args.curves, seed=0, points_per_curve=(32, 32)).groom
     print(f"# upload A/B, {stamp()}, commit {commit()}, device: {device_name(args.device)}, "
           f"{args.curves} curves, {groom.points.nbytes / 2**20:.0f} MiB of points")
-    best = {name: float("inf") for name, *_ in SETTINGS}
+    best = {name: float("inf") for name, _, _ in SETTINGS}
     try:
         for _ in range(args.turns):
-            for name, threads, chunk, register in SETTINGS:
+            for name, threads, chunk in SETTINGS:
                 device_groom._STAGING_THREADS = threads or kept[0]
                 device_groom._STAGING_BYTES = chunk or kept[1]
-                device_groom._REGISTER_HOST_PAGES = kept[2] if register is None else register
                 device_groom._fill_pool = None  # a pool of the setting's threads
                 for _ in range(args.repeats):
                     wp.synchronize_device(args.device)
@@ -57,9 +55,9 @@ def main() -> int:
                 assert np.array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
                 del uploaded
     finally:
-        device_groom._STAGING_THREADS, device_groom._STAGING_BYTES, device_groom._REGISTER_HOST_PAGES = kept
+        device_groom._STAGING_THREADS, device_groom._STAGING_BYTES = kept
         device_groom._fill_pool = None
-    for name, *_ in SETTINGS:
+    for name, threads, chunk in SETTINGS:
         print(f"{name}: upload_groom {best[name] * 1000:.2f} ms (best of {args.turns} x {args.repeats})")
     return 0
 

@@ -8,7 +8,7 @@ import warp as wp
 from warp_clumps.kernels import device_groom as upload_kernels
 
 import warp_clumps as wc
-from warp_clumps import device_groom, host_pages, synthetic
+from warp_clumps import device_groom, synthetic
 from warp_clumps.instrument import count_device_work
 
 ARRAY_FIELDS = ("clumpid", "guideid", "is_guide", "clump_width", "clump_radius", "clump_color", "member_distance")
@@ -249,41 +249,6 @@ def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch, d
     if device == "cpu":
         plain = wc.upload_groom(groom, "cpu", staged=False)
         assert plain.points.ptr == groom.points.ctypes.data  # on the CPU the plain path shares the buffer
-
-
-@pytest.mark.parametrize("address", [0, 16, 4095, 4096 * 7 + 12])
-@pytest.mark.parametrize("nbytes", [1, 4096, 12 * 1001, 3 * 4096 + 5, 40 * 4096])
-def test_registration_chunks_cut_on_page_boundaries(address, nbytes):
-    """Chunks cover the range once, in order, each inner edge on a page boundary (so no page is
-    in two chunks' registrations), none empty and none much over the chunk size."""
-    page, chunk = 4096, 3 * 4096
-    edges = host_pages.chunk_edges(address, nbytes, chunk, page)
-    assert edges[0] == address and edges[-1] == address + nbytes
-    assert all(b > a for a, b in zip(edges[:-1], edges[1:], strict=True))
-    assert all(edge % page == 0 for edge in edges[1:-1])
-    assert all(b - a <= chunk + page for a, b in zip(edges[:-1], edges[1:], strict=True))
-
-
-def test_upload_from_registered_pages_moves_every_byte(groom, monkeypatch, device):
-    """With registration on, a CUDA upload copies from the groom's own pages, chunk by chunk (small
-    chunks here, none on a row boundary); twice in a row (the second waits for the first's pages
-    to be unregistered), the same device groom as a staged upload. On the CPU the registration
-    declines and the upload stages, the same bytes."""
-    monkeypatch.setattr(host_pages, "CHUNK_BYTES", 3 * 4096 + 100)
-    monkeypatch.setattr(device_groom, "_REGISTER_HOST_PAGES", True)
-    answers = []
-    real = host_pages.registered_copy
-    monkeypatch.setattr(host_pages, "registered_copy", lambda *args: answers.append(real(*args)) or answers[-1])
-    points = groom.points.copy()
-    points[5] = [-0.0, np.finfo(np.float32).tiny / 2, 1e6]  # signed zero, subnormal
-    odd = wc.Groom(points, groom.curve_vertex_counts)
-    want = wc.upload_groom(odd, device, staged=True)
-    for _ in range(2):
-        got = wc.upload_groom(odd, device)
-        np.testing.assert_array_equal(got.points.numpy().view(np.uint32).reshape(-1, 3), points.view(np.uint32))
-        assert_same_device_groom(got, want)
-    host_pages.wait_for_unregistering()
-    assert answers == ([True, True] if wp.get_device(device).is_cuda else [])
 
 
 def test_released_upload_buffers_are_made_again(groom, monkeypatch, device):

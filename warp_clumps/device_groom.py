@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from . import host_pages, replay
+from . import replay
 from .errors import GroomError
 from .groom import Groom, _as_attribute
 from .kernels import device_groom as upload_kernels
@@ -29,12 +29,12 @@ _CHECK_THREADS = 16384
 # staging of a host upload: two buffers of this size (or of the groom's points, if fewer), filled
 # in turn while the other one's copy to the device runs; host threads that fill one (numpy's copy
 # releases the GIL). On an H100 host, 1M curves x 32 points: 31.8 ms with 16 MiB buffers, 26.3
-# with 32 MiB (16 threads), 22.0 with 64 MiB (8 threads; 21.9 with 16), benchmarks/upload_ab.py
-_STAGING_BYTES = 64 << 20
-_STAGING_THREADS = max(1, min(8, os.cpu_count() or 1))
-# a host upload to CUDA copies from the groom's own pages, registered with the driver
-# (warp_clumps.host_pages), where the driver allows it; else through the staging buffers
-_REGISTER_HOST_PAGES = False
+# with 32 MiB (16 threads), 22.0 with 64 MiB (8 threads; 21.9 with 16), 29.2 against 31.0 with
+# 128 MiB in a slower run; on an H200 host 26.4 ms with 128 MiB and 16 threads against 31.8 with
+# 64 MiB and 8 (benchmarks/upload_ab.py). The host's memory bandwidth bounds the fill, not the
+# copies (7.0 ms from a pinned buffer; the fill 12.6 ms on 8 threads, 9.0 on 16: host_register.py)
+_STAGING_BYTES = 128 << 20
+_STAGING_THREADS = max(1, min(16, os.cpu_count() or 1))
 
 
 @dataclass
@@ -293,7 +293,7 @@ _fill_pool: ThreadPoolExecutor | None = None
 @one_at_a_time
 def release_upload_buffers() -> int:
     """Free the staging buffers that uploads from host memory keep for later ones (two pinned
-    buffers of up to 64 MiB per CUDA device), once their last copies are done. The next staged
+    buffers of up to 128 MiB per CUDA device), once their last copies are done. The next staged
     upload makes them again.
 
     Returns:
@@ -361,15 +361,13 @@ def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | N
     """A host groom's points on ``dev``: shared with the groom on the CPU; through pinned
     staging on CUDA (``staged=None`` or True); by one plain copy from pageable memory with
     ``staged=False``. ``staged=True`` on the CPU runs the chunked path with plain buffers."""
-    register = staged is None and _REGISTER_HOST_PAGES and dev.is_cuda
     if staged is None:
         staged = dev.is_cuda
     if not staged:
         # on the CPU the device array shares the groom's buffer instead of copying it
         return wp.array(points, dtype=wp.vec3, device=dev, copy=not dev.is_cpu)
     dest = wp.empty(points.shape[0], dtype=wp.vec3, device=dev)
-    if not (register and host_pages.registered_copy(points, dest, dev.stream)):
-        _staged_copy(points, dest)
+    _staged_copy(points, dest)
     return dest
 
 
