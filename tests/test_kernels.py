@@ -90,7 +90,8 @@ def test_subset_kth_distance_matches_brute_force(device, k):
 
 def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_size(device, monkeypatch):
     """A query that meets more groups than its budget is asked again some levels narrower
-    (``_DENSE_JUMP``), and the hash cells may be finer than the radius (``_CELLS_PER_RADIUS``):
+    (``_DENSE_JUMP``; how many groups it may meet: ``_BUDGET_PER_NEIGHBOUR``), and the hash cells
+    may be finer than the radius (``_CELLS_PER_RADIUS``):
     that changes the launches, never the answers, on head hair with a third of
     its roots twice and a patch of 1,500 roots far denser than the rest."""
     from warp_clumps import neighbours as neighbour_stage
@@ -103,9 +104,11 @@ def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_s
     dg = upload_groom(Groom(np.concatenate(points + points[:1000] + patch),
                             np.concatenate([counts, counts[:1000], counts[:1500]])), device)
     answers = []
-    for jump, cells in ((1, 1), (2, 1), (5, 1), (2, 2), (2, 3)):
+    for jump, cells, budget in ((1, 1, 32), (2, 1, 32), (5, 1, 32), (2, 2, 32), (2, 3, 32), (2, 1, 2), (2, 1, 128)):
         monkeypatch.setattr(neighbour_stage, "_DENSE_JUMP", jump)
         monkeypatch.setattr(neighbour_stage, "_CELLS_PER_RADIUS", cells)
+        monkeypatch.setattr(neighbour_stage, "_BUDGET_PER_NEIGHBOUR", budget)
+        monkeypatch.setattr(neighbour_stage, "_BUDGET_FLOOR", 1)  # a budget of 32 groups at 2 a neighbour
         found = nearest_roots(dg, 16)
         answers.append((found.index.numpy(), found.dist2.numpy()))
     for index, dist2 in answers[1:]:
