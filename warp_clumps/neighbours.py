@@ -193,39 +193,43 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     dense_at = wp.full(count, top_level + 2, dtype=wp.int32, device=device)
     # about as many hash cells as groups: more only costs memory (two int32 per cell)
     dim = int(min(_GRID_DIM, max(8, round(groups.group_count ** (1.0 / 3.0) * 1.5))))
-    grid = wp.HashGrid(dim, dim, dim, device=device)
-    next_curves = wp.empty((4, count), dtype=wp.int32, device=device)
-    next_count = wp.zeros(4, dtype=wp.int32, device=device)
+    # one grid a radius, each built once: a round's launches at several radii are queued together
+    grids: dict[float, wp.HashGrid] = {}
     # work still to do, by (level, unbounded): lists of curves; a level's radius is start * 2**level.
-    # Each round asks every pending list once, the lists of one level in one launch.
+    # Each round asks every pending list once, the lists of one level in one launch, each launch
+    # routing its curves into lists of its own; the host reads the round's counts once all are queued
     pending: dict[tuple[int, bool], list[wp.array]] = {(0, False): [iota(count, device)]}
-    built = None
     while pending:
-        arriving: dict[tuple[int, bool], list[wp.array]] = {}
+        queued = []
         for (level, unbounded), parts in sorted(pending.items()):
             query = parts[0] if len(parts) == 1 else _concatenate(parts, device)
             radius = min(start * 2.0**level, full_radius)
-            if built != radius:
+            grid = grids.get(radius)
+            if grid is None:
+                grid = grids[radius] = wp.HashGrid(dim, dim, dim, device=device)
                 grid.build(groups.position, radius / _CELLS_PER_RADIUS)
-                built = radius
             wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
                               groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget,
                               per_group, int(radius >= full_radius)],
                       outputs=[index, dist2, found], device=device)
-            next_count.zero_()
+            next_curves = wp.empty((4, query.shape[0]), dtype=wp.int32, device=device)
+            next_count = wp.zeros(4, dtype=wp.int32, device=device)
             wp.launch(neighbour_kernels.route_queries, dim=query.shape[0],
                       inputs=[query, found, wanted, level, lowest_level, int(level >= top_level)],
                       outputs=[short_at, dense_at, next_curves, next_count], device=device)
+            queued.append((level, radius, query.shape[0], next_curves, next_count))
+        arriving: dict[tuple[int, bool], list[wp.array]] = {}
+        for level, radius, asked, next_curves, next_count in queued:
             routed = next_count.numpy()
             destinations = ((level + 1, False), (level + 1, True), (max(level - _DENSE_JUMP, lowest_level), False),
                             (level, True))
             for route, destination in enumerate(destinations):
                 if routed[route]:
-                    arriving.setdefault(destination, []).append(wp.clone(next_curves[route, :int(routed[route])]))
+                    arriving.setdefault(destination, []).append(next_curves[route, :int(routed[route])])
             if routed.any():
                 _log.debug("root radius %g: of %d curves, %s go wider, wider without a budget, narrower, "
-                           "again without a budget", radius, query.shape[0], routed.tolist())
+                           "again without a budget", radius, asked, routed.tolist())
         pending = arriving
         left = sum(part.shape[0] for parts in pending.values() for part in parts)
         if pending:
