@@ -158,6 +158,15 @@ def spread_bits(x: int) -> int:
     return x
 
 
+@wp.func
+def morton_code(cell: wp.vec3) -> int:
+    """30-bit Morton code of a point given in cells of a 1024^3 grid (clamped into it)."""
+    x = wp.clamp(int(cell[0]), 0, 1023)
+    y = wp.clamp(int(cell[1]), 0, 1023)
+    z = wp.clamp(int(cell[2]), 0, 1023)
+    return spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+
+
 @wp.kernel
 def morton_codes(
     points: wp.array(dtype=wp.vec3),
@@ -170,11 +179,7 @@ def morton_codes(
 ):
     """30-bit Morton code of each root on a 1024^3 grid over the roots' bounding box."""
     c = wp.tid()
-    p = local_point(points, curve_offsets[c], origin) * cells_per_unit
-    x = wp.clamp(int(p[0]), 0, 1023)
-    y = wp.clamp(int(p[1]), 0, 1023)
-    z = wp.clamp(int(p[2]), 0, 1023)
-    codes[c] = spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+    codes[c] = morton_code(local_point(points, curve_offsets[c], origin) * cells_per_unit)
     curve[c] = c
 
 

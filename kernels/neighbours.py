@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from .device_groom import spread_bits
+from .device_groom import morton_code
 from .registers import max_registers
 
 # no fused multiply-add: CUDA would fuse where the CPU does not, and the two must agree to the bit
@@ -86,11 +86,7 @@ def morton_keys_by_order(
     """30-bit Morton code of each entry of ``order``'s root on a 1024^3 grid over the roots'
     bounding box (local roots start at its origin): coincident roots share one."""
     t = wp.tid()
-    q = roots[order[t]] * cells_per_unit
-    x = wp.clamp(int(q[0]), 0, 1023)
-    y = wp.clamp(int(q[1]), 0, 1023)
-    z = wp.clamp(int(q[2]), 0, 1023)
-    keys[t] = spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
+    keys[t] = morton_code(roots[order[t]] * cells_per_unit)
 
 
 @wp.kernel
