@@ -165,6 +165,7 @@ def nearest_grouped_roots(
     roots: wp.array(dtype=wp.vec3),
     query_curves: wp.array(dtype=wp.int32),
     radius: float,
+    query_radius: float,
     budget: int,
     per_group: int,
     covers_all: int,
@@ -174,6 +175,11 @@ def nearest_grouped_roots(
     found: wp.array(dtype=wp.int32),
 ):
     """Keeps the K nearest other roots within ``radius``, sorted by (distance, index).
+
+    The grid is asked for the box of ``query_radius``, a little wider than ``radius``: the grid
+    finds its cells in float32, and a box of ``radius`` itself can leave out a group whose
+    float32 squared distance is within ``radius ** 2`` (the answer would then depend on the radii
+    a curve was asked at). The squared distance decides.
 
     The grid holds one point per group of coincident roots, and a group's members are listed in
     index order; a group adds at most its first ``per_group`` members, so the list reaches
@@ -197,13 +203,13 @@ def nearest_grouped_roots(
     r2 = radius * radius
     # the list's last entry once it is full, held by the thread: a group farther than it is passed
     # over without reading its members or the list
-    worst_d2 = float(FAR)
+    worst_d2 = float(0.0)
     worst_j = int(-1)
     if n == k:
         worst_d2 = neighbour_dist2[c, k - 1]
         worst_j = neighbour_index[c, k - 1]
     met = int(0)
-    query = wp.hash_grid_query(grid, p, radius)
+    query = wp.hash_grid_query(grid, p, query_radius)
     g = int(0)
     while wp.hash_grid_query_next(query, g):
         if g == own:
@@ -213,7 +219,7 @@ def nearest_grouped_roots(
             found[c] = DENSE
             return
         d2 = wp.length_sq(group_position[g] - p)
-        if d2 > r2 or d2 > worst_d2:
+        if d2 > r2 or (n == k and d2 > worst_d2):
             continue
         first_member = group_start[g]
         for m in range(first_member, wp.min(group_start[g + 1], first_member + per_group)):

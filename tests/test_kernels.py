@@ -116,6 +116,60 @@ def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_s
         np.testing.assert_array_equal(dist2, answers[0][1])
 
 
+def nearest_by_float32_distance(roots, k):
+    """Brute force: each row's k nearest other rows by (float32 squared distance, row), the sum
+    taken as the kernel takes it ((x * x + y * y) + z * z, no fused multiply-add)."""
+    gap = (roots[:, None] - roots[None]).astype(np.float32)
+    with np.errstate(over="ignore"):
+        d2 = (gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]) + gap[..., 2] * gap[..., 2]
+    np.fill_diagonal(d2, np.inf)
+    rows = np.arange(roots.shape[0])
+    return np.stack([np.lexsort((rows, d2[r]))[:k] for r in rows])
+
+
+@pytest.mark.parametrize("layout", ["box_edge", "box_edge_far_lattice"])
+def test_nearest_roots_at_the_edge_of_a_query_box(device, monkeypatch, layout):
+    """A root at a float32 hair's breadth inside a query's radius is found whatever radii the
+    search takes and however fine its cells: the grid, which finds its cells in float32, is asked
+    for a box a little wider than the radius (made by an outside review: at the radius the search
+    starts with here, 0.79888, the box of the radius itself left out the root at distance
+    0.7988843 and the list took a farther-ranked tie)."""
+    from warp_clumps import neighbours as neighbour_stage
+
+    f = np.float32
+    if layout == "box_edge":
+        r = f(0.7988842725753784)
+        u = np.spacing(r)
+        grid = np.stack(np.meshgrid(*[np.arange(11)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.86 + [10, 0, 0]
+        roots = np.concatenate([[[u / 2, 0, 0], [r + u, 0, 0], [u / 2, r, 0], [0, 5, 5]], grid]).astype(f)
+    else:
+        grid = np.stack(np.meshgrid(*[np.arange(7)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.0 + [30, 0, 0]
+        roots = np.concatenate([[[2.25, 0, 0], [0.75 - 2**-24, 0, 0], [2.25, 1.5, 0], [0, 20, 20]], grid]).astype(f)
+    pts = np.repeat(roots, 2, axis=0)
+    pts[1::2, 2] += f(0.5)
+    dg = upload_groom(Groom(pts, np.full(len(roots), 2)), device)
+    want = nearest_by_float32_distance(dg.roots_host, 1)
+    for cells in (1, 2, 3):
+        monkeypatch.setattr(neighbour_stage, "_CELLS_PER_RADIUS", cells)
+        got = nearest_roots(dg, 1).index.numpy()
+        np.testing.assert_array_equal(got, want, err_msg=f"{cells} cells a radius")
+
+
+def test_nearest_roots_of_roots_far_apart_in_device_memory(device):
+    """Roots handed over in device memory are not bounded as a Groom's are: squared distances
+    past 3e38 (or infinite in float32) still fill the list (an outside review found the list's
+    held last entry, started at the padding's 3e38, turning such roots away)."""
+    roots = np.array([[0, 0, 0], [1.8e19, 0, 0], [0, 1, 0]], np.float32)
+    dg = upload_groom(wp.array(np.repeat(roots, 2, axis=0), dtype=wp.vec3, device=device),
+                      curve_vertex_counts=wp.array([2, 2, 2], dtype=wp.int32, device=device))
+    index = nearest_roots(dg, 2).index.numpy()
+    rows = dg.curve_order_host
+    as_curves = rows[index]
+    want = {0: [2, 1], 1: [0, 2], 2: [0, 1]}
+    for row, curve in enumerate(rows):
+        np.testing.assert_array_equal(as_curves[row], want[curve])
+
+
 def test_nearest_roots_with_fewer_curves_than_k(device):
     groom = Groom(np.array([[0, 0, 0], [1, 0, 0], [5, 0, 0]], np.float32), [1, 1, 1])
     dg = upload_groom(groom, device)

@@ -38,6 +38,11 @@ _PLACES_PER_LIST = 8
 # radius and short at 1/4 of it, and a fall of 5 took three more launches (of about 0.1 ms each on
 # an H100) to climb back up: 11 launches and 17.8 ms for the search, 8 and 17.6 with a fall of 2
 _DENSE_JUMP = 2
+# a query's box is this much wider than its radius, relative to the radius and to the roots'
+# extent: a few float32 roundings of a coordinate, so that the grid's float32 cell arithmetic
+# never leaves out a group within the radius
+_QUERY_PAD_RELATIVE = 1.0 + 2.0**-20
+_QUERY_PAD_OF_EXTENT = 2.0**-22
 # smallest radius as a fraction of the roots' diagonal (a dense query there runs without a
 # budget); finer cells than the coordinates' float32 resolution only merge, which is still exact
 _SMALLEST_RADIUS = 2.0**-60
@@ -193,6 +198,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     dense_at = wp.full(count, top_level + 2, dtype=wp.int32, device=device)
     # about as many hash cells as groups: more only costs memory (two int32 per cell)
     dim = int(min(_GRID_DIM, max(8, round(groups.group_count ** (1.0 / 3.0) * 1.5))))
+    extent = float(dg.roots_extent.max())
     # one grid a radius, each built once: a round's launches at several radii are queued together
     grids: dict[float, wp.HashGrid] = {}
     # work still to do, by (level, unbounded): lists of curves; a level's radius is start * 2**level.
@@ -210,7 +216,9 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
                 grid.build(groups.position, radius / _CELLS_PER_RADIUS)
             wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
-                              groups.place_of_row, dg.roots, query, float(radius), _UNBOUNDED if unbounded else budget,
+                              groups.place_of_row, dg.roots, query, float(radius),
+                              radius * _QUERY_PAD_RELATIVE + extent * _QUERY_PAD_OF_EXTENT,
+                              _UNBOUNDED if unbounded else budget,
                               per_group, int(radius >= full_radius)],
                       outputs=[index, dist2, found], device=device)
             next_curves = wp.empty((4, query.shape[0]), dtype=wp.int32, device=device)
