@@ -4,7 +4,8 @@ The staged upload (``upload_groom``'s default on CUDA) spends most of its time f
 pinned buffers on the host, not copying. This measures, on the same ``[P, 3]`` float32 array:
 
 * the staged copy (``device_groom._staged_copy``) and one plain copy from pageable memory;
-* the host's fill alone: ``np.copyto`` of the array into a pinned buffer, on 1, 8 and 16 threads;
+* the host's fill alone: the upload's own fill (``device_groom._fill``) of the array into a pinned
+  buffer, on 1, 8 and 16 threads;
 * the array's own pages registered with the driver (``cuMemHostRegister``, through ctypes), one
   copy from them, and their unregistration, each timed: if registering costs less than the fill,
   an upload could copy from the caller's memory directly.
@@ -18,7 +19,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from common import commit, device_name, quiet_warp, stamp
@@ -33,12 +33,6 @@ def best(repeats, call, sync):
         sync()
         times.append(time.perf_counter() - start)
     return min(times) * 1e3, float(np.median(times)) * 1e3
-
-
-def threaded_copy(pool, threads, dest, source):
-    bounds = np.linspace(0, dest.shape[0], threads + 1).astype(np.int64)
-    list(pool.map(lambda k: np.copyto(dest[bounds[k]:bounds[k + 1]], source[bounds[k]:bounds[k + 1]]),
-                  range(threads)))
 
 
 def main() -> int:
@@ -74,10 +68,15 @@ def main() -> int:
     print(f"one copy from pageable memory:           {row[0]:8.2f} / {row[1]:8.2f}")
     pinned = wp.empty(rows, dtype=wp.vec3, device="cpu", pinned=dev.is_cuda)
     view = pinned.numpy()
-    with ThreadPoolExecutor(16) as pool:
+    kept = device_groom._STAGING_THREADS
+    try:
         for threads in (1, 8, 16):
-            row = best(args.repeats, lambda threads=threads: threaded_copy(pool, threads, view, source), sync)
+            # the upload's own fill (device_groom._fill), on a pool of this many threads
+            device_groom._STAGING_THREADS, device_groom._fill_pool = threads, None
+            row = best(args.repeats, lambda: device_groom._fill(view, source), sync)
             print(f"host fill of a pinned buffer, {threads:2d} threads: {row[0]:8.2f} / {row[1]:8.2f}")
+    finally:
+        device_groom._STAGING_THREADS, device_groom._fill_pool = kept, None
     row = best(args.repeats, lambda: wp.copy(dest, pinned), sync)
     print(f"one copy from a pinned buffer:           {row[0]:8.2f} / {row[1]:8.2f}")
     view = pinned = None  # the pinned buffer freed before the registration
