@@ -6,8 +6,9 @@ best of ``--repeats`` warm calls of ``extract_clumps`` on it, with numpy results
 the ``DeviceGroom``), the same with device results as a first call (those forgotten before each
 call), and the host reads and launches of one warm call
 (``warp_clumps.instrument``). At ``--host-sizes``: the whole call from a groom in host memory,
-through pinned staging (the default on CUDA) and from pageable memory in one copy
-(``staged=False``), and ``upload_groom`` alone both ways. With PyTorch present: the groom as
+through pinned staging with the roots sent first (the default on CUDA) and with the points
+first, and from pageable memory in one copy (``staged=False``), and ``upload_groom`` alone both
+ways. With PyTorch present: the groom as
 CUDA tensors through DLPack (``upload_groom(points, curve_vertex_counts=...)``), its upload and
 its warm calls. Every variant's clump ids are checked equal to the host path's.
 
@@ -89,22 +90,36 @@ def measure_resident(wc, wp, groom, device, repeats, row):
 
 
 def measure_from_host(wc, wp, groom, device, repeats, row, want):
-    """The whole call from host memory, and the upload alone, staged and from pageable memory."""
+    """The whole call from host memory (``extract_clumps(groom, device=...)``, whose upload sends
+    the roots first and copies the points from a host thread while the neighbours are found; then
+    with the points copied first, ``device_groom.ROOTS_FIRST = False``, in turn), a call on
+    ``upload_groom(staged=False)`` (one copy from pageable memory), and ``upload_groom`` alone
+    both ways."""
+    from warp_clumps import device_groom
+
+    def from_host(roots_first):
+        device_groom.ROOTS_FIRST = roots_first
+        try:
+            return wc.extract_clumps(groom, device=device)
+        finally:
+            device_groom.ROOTS_FIRST = True
+
+    for arm in range(2):  # each arm twice, in turn, so that drift on the host falls on both
+        for roots_first, key in ((True, "from_host_staged_s"), (False, "from_host_points_first_s")):
+            elapsed, result = best_of(repeats, lambda roots_first=roots_first: from_host(roots_first), wp, device)
+            assert np.array_equal(result.clumpid, want.clumpid)
+            row[key] = elapsed if arm == 0 else min(row[key], elapsed)
+    row["from_host_pageable_s"], result = best_of(
+        repeats, lambda: wc.extract_clumps(wc.upload_groom(groom, device, staged=False)), wp, device)
+    assert np.array_equal(result.clumpid, want.clumpid)
     for staged in (True, False):
         key = "staged" if staged else "pageable"
-
-        def upload(staged=staged):
-            return wc.upload_groom(groom, device, staged=staged)
-
-        def from_host(staged=staged):
-            return wc.extract_clumps(wc.upload_groom(groom, device, staged=staged))
-
-        row[f"upload_{key}_s"], uploaded = best_of(repeats, upload, wp, device)
+        row[f"upload_{key}_s"], uploaded = best_of(
+            repeats, lambda staged=staged: wc.upload_groom(groom, device, staged=staged), wp, device)
         np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
         del uploaded
-        row[f"from_host_{key}_s"], result = best_of(repeats, from_host, wp, device)
-        assert np.array_equal(result.clumpid, want.clumpid)
-    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged, "
+    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged with "
+          f"the roots first, {row['from_host_points_first_s'] * 1e3:8.2f} ms staged with the points first, "
           f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable; upload alone "
           f"{row['upload_staged_s'] * 1e3:8.2f} / {row['upload_pageable_s'] * 1e3:8.2f} ms", flush=True)
 

@@ -167,11 +167,22 @@ def morton_code(cell: wp.vec3) -> int:
     return spread_bits(x) | (spread_bits(y) << 1) | (spread_bits(z) << 2)
 
 
+@wp.func
+def root_of(points: wp.array(dtype=wp.vec3), curve_offsets: wp.array(dtype=wp.int32), c: int,
+            roots_only: int) -> int:
+    """Index of curve ``c``'s root in ``points``: the curve's first point, or ``c`` itself when
+    ``points`` holds the roots alone (``roots_only``, an upload that sends the roots first)."""
+    if roots_only != 0:
+        return c
+    return curve_offsets[c]
+
+
 @wp.kernel
 def morton_codes(
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
     curve_offsets: wp.array(dtype=wp.int32),
+    roots_only: int,
     cells_per_unit: float,
     # outputs
     codes: wp.array(dtype=wp.int32),
@@ -179,7 +190,8 @@ def morton_codes(
 ):
     """30-bit Morton code of each root on a 1024^3 grid over the roots' bounding box."""
     c = wp.tid()
-    codes[c] = morton_code(local_point(points, curve_offsets[c], origin) * cells_per_unit)
+    codes[c] = morton_code(local_point(points, root_of(points, curve_offsets, c, roots_only), origin)
+                           * cells_per_unit)
     curve[c] = c
 
 
@@ -194,13 +206,14 @@ def gather_roots(
     points: wp.array(dtype=wp.vec3),
     origin: wp.vec3,
     curve_offsets: wp.array(dtype=wp.int32),
+    roots_only: int,
     curve_order: wp.array(dtype=wp.int32),
     # outputs
     sorted_roots: wp.array(dtype=wp.vec3),
 ):
     """Local root of curve ``curve_order[t]`` into row ``t``."""
     t = wp.tid()
-    sorted_roots[t] = local_point(points, curve_offsets[curve_order[t]], origin)
+    sorted_roots[t] = local_point(points, root_of(points, curve_offsets, curve_order[t], roots_only), origin)
 
 
 @wp.kernel

@@ -2,6 +2,8 @@
 of launches and host reads. The host path (a ``Groom``, numpy results) is the oracle: the device
 paths must give the same bytes."""
 
+import time
+
 import numpy as np
 import pytest
 import warp as wp
@@ -263,6 +265,93 @@ def test_released_upload_buffers_are_made_again(groom, monkeypatch, device):
     assert wc.release_upload_buffers() > 0
 
 
+def roots_first(groom, device):
+    """The upload extract_clumps makes on CUDA (roots first, the points copied from a host
+    thread), asked for on any device."""
+    return device_groom._upload_host_groom(groom, wp.get_device(device), True, roots_first=True)
+
+
+def test_roots_first_upload_gives_the_same_device_groom_and_result(groom, host_results, monkeypatch, device):
+    """The roots go first and the points follow from a host thread: the groom holds its points in
+    flight (the fixed-point scale waits for them) and ends up the same as a plain upload's, with
+    the same result."""
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)  # many chunks
+    early = roots_first(groom, device)
+    assert early._arriving is not None and early._inv_quantum is None
+    plain = wc.upload_groom(groom, device, staged=False)
+    # the frame and the roots' order come from the roots alone, before the points are asked for
+    np.testing.assert_array_equal(early.curve_order.numpy(), plain.curve_order.numpy())
+    np.testing.assert_array_equal(early.roots.numpy(), plain.roots.numpy())
+    assert early._arriving is not None
+    assert_same_device_groom(early, plain)
+    assert early._arriving is None
+    assert_same_result(wc.extract_clumps(roots_first(groom, device)), host_results["select"])
+    assert_same_result(wc.extract_clumps(roots_first(groom, device), mode="generate"), host_results["generate"])
+
+
+def test_extract_clumps_on_a_host_groom_settles_its_copy_in_flight(groom, host_results, monkeypatch, device):
+    """extract_clumps's own upload of a host groom (roots first) gives the host path's result; a
+    call that fails while the points are on their way has stopped reading the groom's memory
+    when it returns."""
+    from warp_clumps import extract as extract_module
+    from warp_clumps import neighbours as neighbour_module
+
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)
+    monkeypatch.setattr(extract_module, "upload_for_call", lambda g, dev: roots_first(g, dev))
+    assert_same_result(wc.extract_clumps(groom, device=device), host_results["select"])
+    fills = []
+
+    def slow_fill(dest, source):
+        time.sleep(0.01)
+        fills.append(source.shape[0])
+        np.copyto(dest, source)
+
+    def failing_search(dg, k, progress=None):
+        raise wc.GroomError("the search failed")
+
+    monkeypatch.setattr(device_groom, "_fill", slow_fill)
+    monkeypatch.setattr(neighbour_module, "nearest_roots", failing_search)
+    from warp_clumps import clustering
+    monkeypatch.setattr(clustering, "nearest_roots", failing_search)
+    with pytest.raises(wc.GroomError, match="the search failed"):
+        wc.extract_clumps(groom, device=device)
+    staging = device_groom._staging[str(wp.get_device(device))]
+    assert staging.transfer.thread is None  # joined before the call returned
+    assert sum(fills) == groom.point_count  # every chunk filled
+
+
+def test_a_copy_that_fails_in_flight_is_raised_where_the_points_are_asked_for(groom, monkeypatch):
+    def broken_fill(dest, source):
+        raise MemoryError("no staging memory")
+
+    monkeypatch.setattr(device_groom, "_fill", broken_fill)
+    early = roots_first(groom, "cpu")
+    for _ in range(2):  # every time: the points were never all copied
+        with pytest.raises(MemoryError, match="no staging memory"):
+            early.points  # noqa: B018 - the property waits for the copy
+    monkeypatch.undo()
+    assert_same_device_groom(roots_first(groom, "cpu"), wc.upload_groom(groom, "cpu", staged=False))
+
+
+def test_an_upload_while_another_is_in_flight_waits_for_its_buffers(groom, monkeypatch, device):
+    """Two uploads share the staging buffers: the second waits for the first's host thread before
+    filling them, and both end up with the groom's points."""
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)
+    real_fill = device_groom._fill
+
+    def slow_fill(dest, source):
+        time.sleep(0.005)
+        real_fill(dest, source)
+
+    monkeypatch.setattr(device_groom, "_fill", slow_fill)
+    first = roots_first(groom, device)
+    second = roots_first(groom, device)
+    third = wc.upload_groom(groom, device, staged=True)
+    plain = wc.upload_groom(groom, device, staged=False)
+    for got in (third, second, first):
+        assert_same_device_groom(got, plain)
+
+
 def test_counter_counts_launches_and_reads():
     values = wp.array(np.array([2, 0, 1], np.int32))
     rank = wp.empty(3, dtype=wp.int32)
@@ -429,6 +518,7 @@ def test_resident_groom_keeps_its_trajectories_and_gives_the_same_result(groom, 
     with count_device_work() as work:
         again = wc.extract_clumps(resident)
     assert_same_result(again, host_results["select"])
+    assert any(site.startswith("neighbours.py") for site in first.read_sites)
     assert not any(site.startswith("neighbours.py") for site in work.read_sites)
     assert "nearest_grouped_roots" not in work.kernels and first.kernels["nearest_grouped_roots"] > 0
     # the clump slices still resample once; the two resamplings of the trajectories are kept
@@ -476,6 +566,30 @@ def test_read_together_gives_each_array_as_numpy_would_in_one_read():
     assert read_together() == []
     with pytest.raises(ValueError, match="contiguous"):
         read_together(wp.array(np.arange(12, dtype=np.float32).reshape(3, 4))[:, 1])
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=pytest.mark.skipif(
+    wp.get_cuda_device_count() == 0, reason="needs a CUDA device"))])
+def test_read_now_gives_each_array_as_numpy_would_in_one_read(device):
+    """The reads of a call run from the host copy on the device's own stream (read_now): the
+    same arrays as numpy(), one counted read each (none for an empty array on CUDA)."""
+    from warp_clumps.readback import read_now
+
+    rng = np.random.default_rng(6)
+    with wp.ScopedDevice(device):
+        arrays = [wp.array(np.arange(5, dtype=np.int32)),
+                  wp.array(rng.random((7, 3)).astype(np.float32), dtype=wp.vec3),
+                  wp.array(np.array([True, False, True])), wp.array(rng.random((4, 2))),
+                  wp.array(rng.random((3, 4)).astype(np.float32)), wp.array(np.array([2**40, -3], dtype=np.int64)),
+                  wp.array(np.arange(12, dtype=np.float32).reshape(3, 4))[:, 1]]  # not contiguous
+    for array in arrays:
+        with count_device_work() as work:
+            got = read_now(array)
+        assert work.reads == 1, array
+        want = array.numpy()
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    assert read_now(wp.empty(0, dtype=wp.float32, device=device)).shape == (0,)
 
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=pytest.mark.skipif(

@@ -129,15 +129,17 @@ def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
     key = ("trajectories", int(samples), int(neighbours))
     kept = dg.derived.get(key)
     if kept is not None:
-        report(progress, "resample", 1.0)
         report(progress, "neighbours", 1.0)
+        report(progress, "resample", 1.0)
         return kept
     replay.refuse_while_recording("the groom's trajectories")
     device = dg.device
-    resampled = resample(dg, samples)
-    report(progress, "resample", 1.0)
+    # the neighbours first: they need only the roots, which an upload from host memory sends
+    # before the points (the search runs while the points are still on their way)
     found = nearest_roots(dg, neighbours, progress=progress)
     report(progress, "neighbours", 1.0)
+    resampled = resample(dg, samples)
+    report(progress, "resample", 1.0)
     spacing, long_length = groom_scales(found.dist2, resampled.length, 0.95)
     # every curve is sliced at one arc step, so slice j lies at the same arc length on every curve
     # (a member cut short reaches fewer slices); the step spans the 95th-percentile curve length

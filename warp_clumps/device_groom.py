@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,6 +36,9 @@ _CHECK_THREADS = 16384
 # copies (7.0 ms from a pinned buffer; the fill 12.6 ms on 8 threads, 9.0 on 16: host_register.py)
 _STAGING_BYTES = 128 << 20
 _STAGING_THREADS = max(1, min(16, os.cpu_count() or 1))
+# extract_clumps on a host groom sends its roots first and copies the points from a host thread
+# meanwhile (upload_for_call); False copies the points first, as upload_groom does
+ROOTS_FIRST = True
 
 
 @dataclass
@@ -85,7 +89,7 @@ class DeviceGroom:
 
     groom: Groom | None
     device: wp.context.Device
-    points: wp.array
+    _points: wp.array = field(repr=False)
     curve_offsets: wp.array
     curve_order: wp.array
     curve_rank: wp.array
@@ -93,12 +97,41 @@ class DeviceGroom:
     origin_vec: wp.vec3
     roots_extent: np.ndarray
     origin: np.ndarray
-    inv_quantum: float
+    _inv_quantum: float | None
     curve_count: int
     point_count: int
     curve_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    # the points' staged copy while a host thread still feeds it (an upload that sent the roots first)
+    _arriving: _Transfer | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def points(self) -> wp.array:
+        """``[P]`` wp.vec3, scene coordinates (see the class's attributes). While the upload that
+        made this groom still copies them (roots sent first), the device's later work waits for
+        the last chunk from here on."""
+        if self._arriving is not None:
+            replay.refuse_while_recording("the wait for the groom's points")
+            self._arriving.finish()  # raises what the copy raised, every time it is asked
+            self._arriving = None
+        return self._points
+
+    @property
+    def inv_quantum(self) -> float:
+        """Scale for order-independent fixed-point sums of positions: ``2**31`` over the largest
+        coordinate of any point, from the groom's origin (found on first use when the upload sent
+        the roots first)."""
+        if self._inv_quantum is None:
+            replay.refuse_while_recording("the groom's fixed-point scale")
+            boxes = _bounds(self.points, self.curve_offsets, self.device)
+            self._inv_quantum = _fixed_point_scale(boxes, self.origin.astype(np.float32))
+        return self._inv_quantum
+
+    def settle_upload(self) -> None:
+        """Wait for the host thread that may still copy the points (no device wait, no error)."""
+        if self._arriving is not None:
+            self._arriving.join()
 
     def forget_derived(self) -> None:
         """Free what earlier calls kept in :attr:`derived` (the next call computes it again)."""
@@ -276,7 +309,8 @@ def _checked_offsets(points: wp.array, counts: Any, offsets: Any) -> wp.array:
 
 
 class _Staging:
-    """Two host buffers (pinned on CUDA) and a copy stream of one device, kept between uploads."""
+    """Two host buffers (pinned on CUDA) and a copy stream of one device, kept between uploads,
+    and the transfer that last used them (which a host thread may still be feeding)."""
 
     def __init__(self, dev: wp.context.Device, rows: int):
         self.rows = rows
@@ -284,6 +318,18 @@ class _Staging:
         self.views = [buffer.numpy() for buffer in self.buffers]
         self.stream = wp.Stream(dev) if dev.is_cuda else None
         self.pending: list[Any] = [None, None]
+        self.transfer: _Transfer | None = None
+
+    def settle(self) -> None:
+        """Wait for the host thread of the last transfer (its buffers are then free to fill) and
+        for the buffers' copies."""
+        if self.transfer is not None:
+            self.transfer.join()
+            self.transfer = None
+        for k, event in enumerate(self.pending):
+            if event is not None:
+                wp.synchronize_event(event)
+                self.pending[k] = None
 
 
 _staging: dict[str, _Staging] = {}
@@ -302,59 +348,124 @@ def release_upload_buffers() -> int:
     freed = 0
     for key in list(_staging):
         staging = _staging.pop(key)
-        for event in staging.pending:
-            if event is not None:
-                wp.synchronize_event(event)
+        staging.settle()
         freed += sum(buffer.capacity for buffer in staging.buffers)
     return freed
 
 
+def _pool() -> ThreadPoolExecutor:
+    global _fill_pool
+    if _fill_pool is None:
+        _fill_pool = ThreadPoolExecutor(_STAGING_THREADS, thread_name_prefix="warp-clumps-staging")
+    return _fill_pool
+
+
 def _fill(dest: np.ndarray, source: np.ndarray) -> None:
     """``dest[:] = source``, in slices on a few host threads when it is large."""
-    global _fill_pool
     pieces = min(_STAGING_THREADS, max(1, dest.nbytes >> 21))  # at least 2 MiB a thread
     if pieces == 1:
         np.copyto(dest, source)
         return
-    if _fill_pool is None:
-        _fill_pool = ThreadPoolExecutor(_STAGING_THREADS, thread_name_prefix="warp-clumps-staging")
     bounds = np.linspace(0, dest.shape[0], pieces + 1).astype(np.int64)
-    list(_fill_pool.map(lambda k: np.copyto(dest[bounds[k]:bounds[k + 1]], source[bounds[k]:bounds[k + 1]]),
-                        range(pieces)))
+    list(_pool().map(lambda k: np.copyto(dest[bounds[k]:bounds[k + 1]], source[bounds[k]:bounds[k + 1]]),
+                     range(pieces)))
 
 
-def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None) -> None:
-    """Copy host points ``source`` ``[P, 3]`` float32 into ``dest`` ``[P]`` vec3 in chunks,
-    through two staging buffers taken in turn: while one chunk's copy to the device runs on a
-    second stream, the host fills the other buffer. Work queued afterwards on the device's
-    stream waits for the last chunk (an event, not a host sync). On the CPU the buffers are plain
-    memory and each copy finishes before the next fill, the same bytes as a plain copy."""
+def _gather_rows(source: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``source[rows]``, in slices on the fill threads when there are many rows (a million roots
+    spread over a groom's points: 12-20 ms on one core, bound by memory latency)."""
+    out = np.empty((rows.shape[0], *source.shape[1:]), dtype=source.dtype)
+    pieces = min(_STAGING_THREADS, max(1, rows.shape[0] >> 15))
+    bounds = np.linspace(0, rows.shape[0], pieces + 1).astype(np.int64)
+    list(_pool().map(lambda k: np.take(source, rows[bounds[k]:bounds[k + 1]], axis=0,
+                                       out=out[bounds[k]:bounds[k + 1]]), range(pieces)))
+    return out
+
+
+class _Transfer:
+    """One staged copy of host points into a device array, in chunks through two staging
+    buffers taken in turn: while one chunk's copy to the device runs on the staging stream, the
+    host fills the other buffer. :meth:`run` does it in the calling thread, :meth:`start` on a
+    host thread of its own (the device meanwhile works on what does not need the points);
+    :meth:`finish` makes the device's stream wait for the last chunk (an event, not a host sync)."""
+
+    def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunk: int):
+        self.staging, self.source, self.dest, self.chunk = staging, source, dest, chunk
+        self.done: Any = None
+        self.error: BaseException | None = None
+        self.thread: threading.Thread | None = None
+        if staging.stream is not None:
+            # dest was allocated in the device's stream order; waited for here, in the caller's
+            # thread, before the device's stream takes later work
+            staging.stream.wait_stream(dest.device.stream)
+
+    def run(self) -> None:
+        staging, source, dest, chunk = self.staging, self.source, self.dest, self.chunk
+        stream = staging.stream
+        for k, start in enumerate(range(0, source.shape[0], chunk)):
+            slot = k % 2
+            if staging.pending[slot] is not None:  # the buffer's previous copy must be done
+                wp.synchronize_event(staging.pending[slot])
+                staging.pending[slot] = None
+            stop = min(source.shape[0], start + chunk)
+            _fill(staging.views[slot][: stop - start], source[start:stop])
+            wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
+            if stream is not None:
+                staging.pending[slot] = stream.record_event()
+        if stream is not None:
+            self.done = stream.record_event()
+
+    def start(self) -> None:
+        def run_keeping_error():
+            try:
+                self.run()
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread by finish()
+                self.error = exc
+
+        self.thread = threading.Thread(target=run_keeping_error, name="warp-clumps-upload", daemon=True)
+        self.thread.start()
+
+    def join(self) -> None:
+        """Wait for the host thread, if one runs the copy (the chunks are then all queued)."""
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+
+    def finish(self) -> None:
+        """Wait for the chunks to be queued; work queued on the device's stream from now on runs
+        after the last one. Raises what the copy raised."""
+        self.join()
+        if self.error is not None:
+            raise self.error  # (kept: every later ask fails too, the points never all arrived)
+        if self.done is not None:
+            self.dest.device.stream.wait_event(self.done)
+            self.done = None
+
+
+def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None,
+                 background: bool = False) -> _Transfer | None:
+    """Copy host points ``source`` ``[P, 3]`` float32 into ``dest`` ``[P]`` vec3 in chunks (see
+    :class:`_Transfer`). Work queued afterwards on the device's stream waits for the last chunk.
+    With ``background``, a host thread feeds the copy and the transfer is returned: the caller
+    calls its ``finish()`` before queuing work that reads ``dest``. On the CPU the buffers are
+    plain memory and each copy finishes before the next fill, the same bytes as a plain copy."""
     dev = dest.device
     rows = source.shape[0]
     chunk = max(1, min(rows, chunk_rows or _STAGING_BYTES // 12))
     key = str(dev)
     staging = _staging.get(key)
+    if staging is not None:
+        staging.settle()  # its buffers may still feed an earlier upload
     if staging is None or staging.rows < chunk:
-        if staging is not None:  # a buffer may still feed an earlier upload's copy
-            for event in staging.pending:
-                if event is not None:
-                    wp.synchronize_event(event)
         staging = _staging[key] = _Staging(dev, chunk)
-    stream = staging.stream
-    if stream is not None:
-        stream.wait_stream(dev.stream)  # dest was allocated in the device's stream order
-    for k, start in enumerate(range(0, rows, chunk)):
-        slot = k % 2
-        if staging.pending[slot] is not None:  # the buffer's previous copy must be done
-            wp.synchronize_event(staging.pending[slot])
-            staging.pending[slot] = None
-        stop = min(rows, start + chunk)
-        _fill(staging.views[slot][: stop - start], source[start:stop])
-        wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
-        if stream is not None:
-            staging.pending[slot] = stream.record_event()
-    if stream is not None:
-        dev.stream.wait_stream(stream)
+    transfer = staging.transfer = _Transfer(staging, source, dest, chunk)
+    if background:
+        transfer.start()
+        return transfer
+    transfer.run()
+    transfer.finish()
+    staging.transfer = None
+    return None
 
 
 def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | None) -> wp.array:
@@ -369,6 +480,37 @@ def _host_points_on(points: np.ndarray, dev: wp.context.Device, staged: bool | N
     dest = wp.empty(points.shape[0], dtype=wp.vec3, device=dev)
     _staged_copy(points, dest)
     return dest
+
+
+def _upload_host_groom(groom: Groom, dev: wp.context.Device, staged: bool | None, roots_first: bool) -> DeviceGroom:
+    """A host groom on ``dev`` (see :func:`upload_groom`). With ``roots_first`` and a staged
+    upload, the roots (gathered on the host) go first and the points follow from a host thread:
+    the groom returned holds them in flight (:attr:`DeviceGroom.points` waits for them), so the
+    device can order the roots and find their neighbours while the host fills the staging buffers."""
+    offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
+    if staged is None:
+        staged = dev.is_cuda
+    if not (staged and roots_first):
+        points = _host_points_on(groom.points, dev, staged)
+        return _place(groom, dev, points, offsets, groom.curve_attributes, groom.point_attributes)
+    # gathered before the copy starts: the fill would hold the host threads the gather runs on
+    host_roots = _gather_rows(groom.points, groom.curve_offsets[:-1])
+    points = wp.empty(groom.points.shape[0], dtype=wp.vec3, device=dev)
+    arriving = _staged_copy(groom.points, points, background=True)
+    try:
+        return _place(groom, dev, points, offsets, groom.curve_attributes, groom.point_attributes,
+                      host_roots=host_roots, arriving=arriving)
+    except BaseException:
+        arriving.join()
+        raise
+
+
+def upload_for_call(groom: Groom, dev: wp.context.Device) -> DeviceGroom:
+    """The upload that ``extract_clumps`` makes of a host groom: on CUDA (where it is staged) with
+    the roots first and the points in flight while the call's first stages need only the roots
+    (:data:`ROOTS_FIRST`). The call settles the copy (:meth:`DeviceGroom.settle_upload`) before
+    it returns, so the groom's memory is not read after it."""
+    return _upload_host_groom(groom, dev, None, roots_first=ROOTS_FIRST)
 
 
 @with_quiet_warp
@@ -425,9 +567,7 @@ def upload_groom(
             raise GroomError("curve_vertex_counts, curve_offsets and curve_attributes are for points in device "
                              "memory; a Groom carries its own")
         dev = _get_device("cpu" if device is None else device)
-        points = _host_points_on(groom.points, dev, staged)
-        offsets = wp.array(groom.curve_offsets, dtype=wp.int32, device=dev)
-        return _place(groom, dev, points, offsets, groom.curve_attributes, groom.point_attributes)
+        return _upload_host_groom(groom, dev, staged, roots_first=False)
     if (isinstance(groom, (DeviceGroom, list, tuple)) or np.isscalar(groom) or groom is None
             or (curve_vertex_counts is None and curve_offsets is None)):
         raise GroomError(f"upload_groom expects a warp_clumps.Groom, or device points [P, 3] with "
@@ -441,54 +581,78 @@ def upload_groom(
     return _place(None, points.device, points, offsets, attributes, {})
 
 
-def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_offsets: wp.array,
-           curve_attributes: dict, point_attributes: dict) -> DeviceGroom:
-    """The device groom over ``points`` and ``curve_offsets``: local frame, scales, root order."""
+def _bounds(points: wp.array, curve_offsets: wp.array, dev: wp.context.Device) -> np.ndarray:
+    """Partial boxes ``[T, 4]`` of the roots and of all points (``groom_bounds``), read back."""
     count = curve_offsets.shape[0] - 1
-    # one read back for the origin, the roots' extent and the fixed-point scale
     partial = wp.empty((min(count, _PARTIAL_BOXES), 4), dtype=wp.vec3, device=dev)
     wp.launch(upload_kernels.groom_bounds, dim=partial.shape[0], inputs=[points, curve_offsets, int(dev.is_cpu)],
               outputs=[partial], device=dev)
-    boxes = partial.numpy()
-    origin32 = boxes[:, 0].min(axis=0)
+    return partial.numpy()
+
+
+def _fixed_point_scale(boxes: np.ndarray, origin32: np.ndarray) -> float:
+    """``2**31`` over the largest coordinate of any point from ``origin32``: int64 sums of up to
+    ``2**31`` terms of at most ``2**31`` each cannot overflow."""
+    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(),
+                        np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
+    return float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
+
+
+def _place(groom: Groom | None, dev: wp.context.Device, points: wp.array, curve_offsets: wp.array,
+           curve_attributes: dict, point_attributes: dict, host_roots: np.ndarray | None = None,
+           arriving: _Transfer | None = None) -> DeviceGroom:
+    """The device groom over ``points`` and ``curve_offsets``: local frame, scales, root order.
+
+    With ``host_roots`` (``[C, 3]`` float32, each curve's first point; an upload that sends the
+    roots first while ``arriving`` still copies the points), the frame and the order come from
+    the roots alone and the fixed-point scale waits for its first use."""
+    count = curve_offsets.shape[0] - 1
+    if host_roots is None:
+        # one read back for the origin, the roots' extent and the fixed-point scale
+        boxes = _bounds(points, curve_offsets, dev)
+        root_low, root_high = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+        root_source, roots_only = points, 0
+    else:
+        root_low, root_high = host_roots.min(axis=0), host_roots.max(axis=0)
+        root_source, roots_only = wp.array(host_roots, dtype=wp.vec3, device=dev), 1
+    # (+0: a root at -0 and one at +0 give the same origin whichever the reduction met first)
+    origin32 = root_low + np.float32(0.0)
     # kernels subtract the origin as they read a point: it is itself a float32 value, so the
     # float32 difference is the correctly rounded exact difference, as it would be in float64;
     # rounding is monotonic, so the extremes of the differences are the differences of the extremes
-    roots_extent = boxes[:, 1].max(axis=0) - origin32
-    max_abs = float(max(np.abs(boxes[:, 2].min(axis=0) - origin32).max(),
-                        np.abs(boxes[:, 3].max(axis=0) - origin32).max()))
+    roots_extent = root_high - origin32
+    inv_quantum = _fixed_point_scale(boxes, origin32) if host_roots is None else None
     origin = origin32.astype(np.float64)
     origin_vec = wp.vec3(*origin32.tolist())
-    # int64 sums of up to 2**31 terms of at most 2**31 each cannot overflow
-    inv_quantum = float(2.0**31 / max_abs) if max_abs > 0.0 else 1.0
     # Morton order of the roots, ties by curve index (the radix sort is stable)
     extent = float(roots_extent.max())
     codes = wp.empty(2 * count, dtype=wp.int32, device=dev)
     order = wp.empty(2 * count, dtype=wp.int32, device=dev)
     wp.launch(upload_kernels.morton_codes, dim=count,
-              inputs=[points, origin_vec, curve_offsets, 1023.0 / extent if extent > 0.0 else 0.0],
+              inputs=[root_source, origin_vec, curve_offsets, roots_only, 1023.0 / extent if extent > 0.0 else 0.0],
               outputs=[codes, order], device=dev)
     wp.utils.radix_sort_pairs(codes, order, count)
     curve_order = wp.clone(order[:count])
     curve_rank = wp.empty(count, dtype=wp.int32, device=dev)
     wp.launch(upload_kernels.invert_order, dim=count, inputs=[curve_order, curve_rank], device=dev)
     roots = wp.empty(count, dtype=wp.vec3, device=dev)
-    wp.launch(upload_kernels.gather_roots, dim=count, inputs=[points, origin_vec, curve_offsets, curve_order],
-              outputs=[roots], device=dev)
+    wp.launch(upload_kernels.gather_roots, dim=count,
+              inputs=[root_source, origin_vec, curve_offsets, roots_only, curve_order], outputs=[roots], device=dev)
     return DeviceGroom(
         groom=groom,
         device=dev,
         curve_order=curve_order,
         curve_rank=curve_rank,
-        points=points,
+        _points=points,
         origin_vec=origin_vec,
         curve_offsets=curve_offsets,
         roots=roots,
         roots_extent=roots_extent,
         origin=origin,
-        inv_quantum=inv_quantum,
+        _inv_quantum=inv_quantum,
         curve_count=count,
         point_count=points.shape[0],
         curve_attributes=curve_attributes,
         point_attributes=point_attributes,
+        _arriving=arriving,
     )

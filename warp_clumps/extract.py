@@ -15,7 +15,7 @@ from . import agglomerate, replay
 from . import width as width_stage
 from .centroid import clump_slices, member_spread
 from .clustering import cluster
-from .device_groom import DeviceGroom, upload_groom
+from .device_groom import DeviceGroom, upload_for_call
 from .errors import GroomError
 from .generate import generate_guides
 from .groom import Groom
@@ -403,22 +403,33 @@ def extract_clumps(
     if slow is not None:
         _log.warning(slow)  # before the job, which it says will be long (the result's warnings hold it too)
     with wp.ScopedDevice(dev):
-        dg = resident if resident is not None else upload_groom(groom, dev)
-        # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
-        key = None
-        # (generate mode makes the guides' attributes on the host: not with attributes)
-        if (resident is not None and capture and clump_ids is None and progress is None
-                and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
-            # (and the module settings the recorded launches were shaped by)
-            key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU, agglomerate._round_settings(),
-                   width_stage.SLAB_THREADS, width_stage.SLAB_PARTS, width_stage.SLAB_LOADS_AT_ONCE,
-                   width_stage.SLAB_SKIP_FAR)
-        result, replayed = replay.run_call(
-            dg.derived, key, dev,
-            lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),
-            lambda: _recording_buffers(dg), lambda: _forget_clump_graphs(dg))
-        # the replayed result's device arrays are the recording's buffers: the next replay overwrites them
-        return result.detached() if replayed and device_arrays else result
+        dg = resident if resident is not None else upload_for_call(groom, dev)
+        try:
+            return _run_call(dg, resident, groom, params, clump_ids, progress, device_arrays, capture, dev)
+        finally:
+            # (a host groom's points may still be on their way when the call fails early: the copy
+            # reads the caller's memory, so it ends before the call does)
+            dg.settle_upload()
+
+
+def _run_call(dg: DeviceGroom, resident: DeviceGroom | None, groom: Groom | None, params: ClumpParams,
+              clump_ids: Any, progress: ProgressCallback, device_arrays: bool, capture: bool, dev) -> ClumpResult:
+    """The call on its device groom: a warm call on a resident groom replays its recording."""
+    # a warm call on a resident groom replays the recording of the same call (warp_clumps.replay)
+    key = None
+    # (generate mode makes the guides' attributes on the host: not with attributes)
+    if (resident is not None and capture and clump_ids is None and progress is None
+            and (params.mode == "select" or not (dg.point_attributes or dg.curve_attributes))):
+        # (and the module settings the recorded launches were shaped by)
+        key = (params, bool(device_arrays), agglomerate.READ_EDGE_COUNTS_ON_CPU, agglomerate._round_settings(),
+               width_stage.SLAB_THREADS, width_stage.SLAB_PARTS, width_stage.SLAB_LOADS_AT_ONCE,
+               width_stage.SLAB_SKIP_FAR)
+    result, replayed = replay.run_call(
+        dg.derived, key, dev,
+        lambda: _queue_device_work(dg, groom, params, clump_ids, progress, device_arrays, capture, dev),
+        lambda: _recording_buffers(dg), lambda: _forget_clump_graphs(dg))
+    # the replayed result's device arrays are the recording's buffers: the next replay overwrites them
+    return result.detached() if replayed and device_arrays else result
 
 
 def _recording_buffers(dg: DeviceGroom) -> list:

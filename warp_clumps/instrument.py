@@ -64,12 +64,14 @@ class DeviceWork:
 
 
 _WARP_DIR = os.path.dirname(os.path.abspath(wp.__file__))
-# frames that only pass a read on: this module and the replay's read function
-_PASSING = {os.path.abspath(__file__), os.path.join(os.path.dirname(os.path.abspath(__file__)), "replay.py")}
+# frames that only pass a read on: this module, the replay's read function and the read helpers
+_PASSING = {os.path.abspath(__file__)} | {os.path.join(os.path.dirname(os.path.abspath(__file__)), name)
+                                          for name in ("replay.py", "readback.py")}
 
 
 def _caller() -> str:
-    """``file:line`` of the innermost frame outside Warp, this module and :mod:`warp_clumps.replay`."""
+    """``file:line`` of the innermost frame outside Warp, this module, :mod:`warp_clumps.replay` and
+    :mod:`warp_clumps.readback`."""
     frame = sys._getframe(2)
     while frame is not None:
         path = os.path.abspath(frame.f_code.co_filename)

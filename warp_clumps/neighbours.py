@@ -14,6 +14,7 @@ from .device_groom import DeviceGroom
 from .kernels import neighbours as neighbour_kernels
 from .labels import iota
 from .progress import ProgressCallback, report
+from .readback import read_now
 
 __all__ = ["RootNeighbours", "nearest_roots", "root_spacing", "RootGroups", "group_roots"]
 
@@ -80,7 +81,7 @@ class RootGroups:
                   device=device)
         number = wp.empty(count, dtype=wp.int32, device=device)
         wp.utils.array_scan(starts, number, inclusive=True)
-        self.group_count = int(number[count - 1:].numpy()[0])
+        self.group_count = int(read_now(number[count - 1:])[0])
         self.group_of_row = wp.empty(count, dtype=wp.int32, device=device)
         self.place_of_row = wp.empty(count, dtype=wp.int32, device=device)
         self.group_start = wp.empty(self.group_count + 1, dtype=wp.int32, device=device)
@@ -116,7 +117,7 @@ def _initial_radius(positions: wp.array, k: int) -> float:
     kth = wp.empty(take, dtype=wp.float32, device=positions.device)
     wp.launch(neighbour_kernels.subset_kth_distance, dim=take, inputs=[positions, rows],
               outputs=[nearest_index, nearest_dist2, kth], device=positions.device)
-    kth = kth.numpy().astype(np.float64)
+    kth = read_now(kth).astype(np.float64)
     return float(np.median(np.sqrt(kth)) * np.sqrt(take / count) * 1.5)
 
 
@@ -229,7 +230,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             queued.append((level, radius, query.shape[0], next_curves, next_count))
         arriving: dict[tuple[int, bool], list[wp.array]] = {}
         for level, radius, asked, next_curves, next_count in queued:
-            routed = next_count.numpy()
+            routed = read_now(next_count)
             destinations = ((level + 1, False), (level + 1, True), (max(level - _DENSE_JUMP, lowest_level), False),
                             (level, True))
             for route, destination in enumerate(destinations):
@@ -284,7 +285,7 @@ def groom_scales(neighbour_dist2: wp.array, curve_length: wp.array,
     wp.utils.radix_sort_pairs(ratio_keys, ratio_values, c)
     wp.launch(neighbour_kernels.pick_order_statistics, dim=1,
               inputs=[ratio_keys, ratio_count, length_keys, below, above], outputs=[picked], device=device)
-    host = picked.numpy()
+    host = read_now(picked)
     # the same arithmetic as numpy's over the whole arrays: the mean of the two middle values, and
     # the linear interpolation between the two places at the same fraction
     lengths = np.array(host[2:4], dtype=np.float32)

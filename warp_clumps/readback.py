@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 from warp.types import type_size_in_bytes
 
-__all__ = ["read_together", "stage_together", "StagedRead", "PinnedReads"]
+__all__ = ["read_now", "read_together", "stage_together", "StagedRead", "PinnedReads"]
 
 # every array starts at a multiple of this in the shared buffer (the widest scalar, a vec of
 # float64, is 8-aligned; 16 keeps vectors aligned as Warp allocates them)
@@ -23,6 +23,24 @@ def _host_layout(array: wp.array) -> tuple[np.dtype, tuple[int, ...]]:
     if hasattr(dtype, "_wp_scalar_type_"):
         return np.dtype(wp.dtype_to_numpy(dtype._wp_scalar_type_)), (*array.shape, *dtype._shape_)
     return np.dtype(wp.dtype_to_numpy(dtype)), tuple(array.shape)
+
+
+def read_now(array: wp.array) -> np.ndarray:
+    """``array.numpy()``, on CUDA copied on the device's own stream and waited for there.
+
+    ``numpy()`` copies on CUDA's legacy default stream, which waits for the work of every other
+    stream of the device first: an upload's chunks still on their way (roots sent first) would
+    hold each read of the neighbour search. Non-contiguous arrays and the CPU take ``numpy()``.
+    """
+    if not array.device.is_cuda or not array.is_contiguous:
+        return array.numpy()
+    dtype, shape = _host_layout(array)
+    out = np.empty(shape, dtype)
+    if out.size:
+        host = wp.array(ptr=out.ctypes.data, dtype=array.dtype, shape=array.shape, device="cpu")
+        wp.copy(host, array)
+        wp.synchronize_stream(wp.get_stream(array.device))
+    return out
 
 
 @dataclass

@@ -36,7 +36,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import replay as replay_kernels
-from .readback import StagedRead, stage_together
+from .readback import StagedRead, read_now, stage_together
 
 __all__ = ["CallReads", "RecordedCall", "NotReplayable", "RecordLater", "refuse_while_recording", "read",
            "recording", "sort_pairs", "inclusive_scan", "forget", "run_call", "KEPT_CALLS", "DEFERRALS"]
@@ -92,7 +92,7 @@ class CallReads:
         if not self.recording:
             self.inside_read = True
             try:
-                value = array.numpy()
+                value = read_now(array)
             finally:
                 self.inside_read = False
             self.values.append(np.array(value, copy=True))
@@ -118,10 +118,11 @@ _depth = 0
 
 
 def read(array: wp.array) -> np.ndarray:
-    """``array.numpy()``, through the active call's :class:`CallReads` when there is one: a call
-    that may be recorded reads the device here, not with ``numpy()`` itself."""
+    """``array.numpy()`` (:func:`~warp_clumps.readback.read_now`: on CUDA on the device's own stream),
+    through the active call's :class:`CallReads` when there is one: a call that may be recorded
+    reads the device here, not with ``numpy()`` itself."""
     if _active is None:
-        return array.numpy()
+        return read_now(array)
     return _active.read(array)
 
 
