@@ -377,7 +377,7 @@ def _gather_rows(source: np.ndarray, rows: np.ndarray) -> np.ndarray:
     out = np.empty((rows.shape[0], *source.shape[1:]), dtype=source.dtype)
     pieces = min(_STAGING_THREADS, max(1, rows.shape[0] >> 15))
     bounds = np.linspace(0, rows.shape[0], pieces + 1).astype(np.int64)
-    list(_pool().map(lambda k: np.take(source, rows[bounds[k]:bounds[k + 1]], axis=0,
+    list(_pool().map(lambda k: np.take(source, rows[bounds[k]:bounds[k + 1]], axis=0, mode="clip",
                                        out=out[bounds[k]:bounds[k + 1]]), range(pieces)))
     return out
 
