@@ -97,18 +97,23 @@ def measure_from_host(wc, wp, groom, device, repeats, row, want):
     both ways."""
     from warp_clumps import device_groom
 
-    def from_host(roots_first):
-        device_groom.ROOTS_FIRST = roots_first
+    threads = device_groom._STAGING_THREADS
+
+    def from_host(roots_first, fill_threads):
+        device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = roots_first, fill_threads
         try:
             return wc.extract_clumps(groom, device=device)
         finally:
-            device_groom.ROOTS_FIRST = True
+            device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = True, threads
 
-    for arm in range(2):  # each arm twice, in turn, so that drift on the host falls on both
-        for roots_first, key in ((True, "from_host_staged_s"), (False, "from_host_points_first_s")):
-            elapsed, result = best_of(repeats, lambda roots_first=roots_first: from_host(roots_first), wp, device)
+    # (fewer fill threads leave host cores to the thread that queues the neighbour search)
+    arms = ((True, threads, "from_host_staged_s"), (False, threads, "from_host_points_first_s"),
+            (True, max(1, threads * 3 // 4), "from_host_fewer_fill_threads_s"))
+    for turn in range(2):  # each arm twice, in turn, so that drift on the host falls on all
+        for roots_first, fill_threads, key in arms:
+            elapsed, result = best_of(repeats, lambda a=roots_first, b=fill_threads: from_host(a, b), wp, device)
             assert np.array_equal(result.clumpid, want.clumpid)
-            row[key] = elapsed if arm == 0 else min(row[key], elapsed)
+            row[key] = elapsed if turn == 0 else min(row[key], elapsed)
     row["from_host_pageable_s"], result = best_of(
         repeats, lambda: wc.extract_clumps(wc.upload_groom(groom, device, staged=False)), wp, device)
     assert np.array_equal(result.clumpid, want.clumpid)
@@ -119,7 +124,9 @@ def measure_from_host(wc, wp, groom, device, repeats, row, want):
         np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
         del uploaded
     print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged with "
-          f"the roots first, {row['from_host_points_first_s'] * 1e3:8.2f} ms staged with the points first, "
+          f"the roots first ({row['from_host_fewer_fill_threads_s'] * 1e3:.2f} with {max(1, threads * 3 // 4)} "
+          f"fill threads, not {threads}), {row['from_host_points_first_s'] * 1e3:8.2f} ms staged with the points "
+          f"first, "
           f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable; upload alone "
           f"{row['upload_staged_s'] * 1e3:8.2f} / {row['upload_pageable_s'] * 1e3:8.2f} ms", flush=True)
 
