@@ -316,7 +316,7 @@ def test_extract_clumps_on_a_host_groom_settles_its_copy_in_flight(groom, host_r
     with pytest.raises(wc.GroomError, match="the search failed"):
         wc.extract_clumps(groom, device=device)
     staging = device_groom._staging[str(wp.get_device(device))]
-    assert staging.transfer.thread is None  # joined before the call returned
+    assert staging.transfer is None  # joined and let go before the call returned
     assert sum(fills) == groom.point_count  # every chunk filled
 
 
@@ -333,23 +333,41 @@ def test_a_copy_that_fails_in_flight_is_raised_where_the_points_are_asked_for(gr
     assert_same_device_groom(roots_first(groom, "cpu"), wc.upload_groom(groom, "cpu", staged=False))
 
 
-def test_an_upload_while_another_is_in_flight_waits_for_its_buffers(groom, monkeypatch, device):
-    """Two uploads share the staging buffers: the second waits for the first's host thread before
-    filling them, and both end up with the groom's points."""
+def test_uploads_in_flight_of_different_grooms_do_not_mix(groom, monkeypatch, device):
+    """Two uploads in flight share the staging buffers: the second waits for the first's host
+    thread before filling them, and each groom ends up with its own points (fails without the wait)."""
+    other = wc.Groom(groom.points + np.float32(1.0), groom.curve_vertex_counts)
     monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)
     real_fill = device_groom._fill
 
     def slow_fill(dest, source):
-        time.sleep(0.005)
         real_fill(dest, source)
+        time.sleep(0.003)  # (widens the window between a fill and its copy)
 
     monkeypatch.setattr(device_groom, "_fill", slow_fill)
-    first = roots_first(groom, device)
-    second = roots_first(groom, device)
+    first, second = roots_first(groom, device), roots_first(other, device)
     third = wc.upload_groom(groom, device, staged=True)
-    plain = wc.upload_groom(groom, device, staged=False)
-    for got in (third, second, first):
-        assert_same_device_groom(got, plain)
+    np.testing.assert_array_equal(first.points.numpy().reshape(-1, 3), groom.points)
+    np.testing.assert_array_equal(second.points.numpy().reshape(-1, 3), other.points)
+    np.testing.assert_array_equal(third.points.numpy().reshape(-1, 3), groom.points)
+
+
+def test_a_call_lets_go_of_the_groom_it_copied(groom, monkeypatch, device):
+    """Once extract_clumps returns, nothing of the library keeps the caller's points or the
+    call's device copy of them (the staging buffers are kept, not the transfer)."""
+    import gc
+    import weakref
+
+    from warp_clumps import extract as extract_module
+
+    monkeypatch.setattr(extract_module, "upload_for_call", lambda g, dev: roots_first(g, dev))
+    copy = wc.Groom(groom.points.copy(), groom.curve_vertex_counts)
+    alive = weakref.ref(copy.points)
+    wc.extract_clumps(copy, device=device)
+    del copy
+    gc.collect()
+    assert alive() is None
+    assert device_groom._staging[str(wp.get_device(device))].transfer is None
 
 
 def test_counter_counts_launches_and_reads():
@@ -572,7 +590,7 @@ def test_read_together_gives_each_array_as_numpy_would_in_one_read():
     wp.get_cuda_device_count() == 0, reason="needs a CUDA device"))])
 def test_read_now_gives_each_array_as_numpy_would_in_one_read(device):
     """The reads of a call run from the host copy on the device's own stream (read_now): the
-    same arrays as numpy(), one counted read each (none for an empty array on CUDA)."""
+    same arrays as numpy(), one counted read each."""
     from warp_clumps.readback import read_now
 
     rng = np.random.default_rng(6)

@@ -118,7 +118,7 @@ class GroomTrajectories:
 
 def groom_trajectories(dg: DeviceGroom, samples: int, neighbours: int,
                        progress: ProgressCallback = None) -> GroomTrajectories:
-    """Resample the curves, find their root neighbours and the groom's scales, or take them from
+    """Find the curves' root neighbours, resample the curves and find the groom's scales, or take them from
     ``dg.derived`` when an earlier call on the same device groom computed them.
 
     They depend on the groom's geometry and these two parameters alone, and the geometry of a

@@ -132,6 +132,7 @@ class DeviceGroom:
         """Wait for the host thread that may still copy the points (no device wait, no error)."""
         if self._arriving is not None:
             self._arriving.join()
+            self._arriving.release()
 
     def forget_derived(self) -> None:
         """Free what earlier calls kept in :attr:`derived` (the next call computes it again)."""
@@ -422,8 +423,9 @@ class _Transfer:
             except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread by finish()
                 self.error = exc
 
-        self.thread = threading.Thread(target=run_keeping_error, name="warp-clumps-upload", daemon=True)
-        self.thread.start()
+        thread = threading.Thread(target=run_keeping_error, name="warp-clumps-upload", daemon=True)
+        thread.start()  # (one that cannot start is never joined)
+        self.thread = thread
 
     def join(self) -> None:
         """Wait for the host thread, if one runs the copy (the chunks are then all queued)."""
@@ -440,6 +442,16 @@ class _Transfer:
         if self.done is not None:
             self.dest.device.stream.wait_event(self.done)
             self.done = None
+        self.release()
+
+    def release(self) -> None:
+        """Once joined: later work on the device's stream (a free of ``dest`` among it) waits for
+        every chunk queued, and neither the caller's points nor ``dest`` are kept by the staging."""
+        if self.staging.stream is not None:
+            self.dest.device.stream.wait_stream(self.staging.stream)
+        self.source = None
+        if self.staging.transfer is self:
+            self.staging.transfer = None
 
 
 def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None,
@@ -502,6 +514,7 @@ def _upload_host_groom(groom: Groom, dev: wp.context.Device, staged: bool | None
                       host_roots=host_roots, arriving=arriving)
     except BaseException:
         arriving.join()
+        arriving.release()
         raise
 
 

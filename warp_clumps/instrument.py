@@ -21,6 +21,7 @@ import collections
 import contextlib
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -92,6 +93,7 @@ def count_device_work() -> Iterator[DeviceWork]:
     array_type = wp.array
     saved: list[tuple[object, str, Callable]] = []
     depth = [0]  # inside a counted read, Warp's own copies are part of it
+    counting_thread = threading.get_ident()  # the library's own host threads (the upload's copy) pass through
 
     def patch(owner: object, name: str, make: Callable[[Callable], Callable]) -> None:
         original = getattr(owner, name)
@@ -100,6 +102,8 @@ def count_device_work() -> Iterator[DeviceWork]:
 
     def counted_numpy(original):
         def numpy(self, *args, **kwargs):
+            if threading.get_ident() != counting_thread:
+                return original(self, *args, **kwargs)
             if depth[0] == 0:
                 work.reads += 1
                 work.read_bytes += self.size * type_size_in_bytes(self.dtype)
@@ -113,6 +117,8 @@ def count_device_work() -> Iterator[DeviceWork]:
 
     def counted_copy(original):
         def copy(dest, src, *args, **kwargs):
+            if threading.get_ident() != counting_thread:
+                return original(dest, src, *args, **kwargs)
             if depth[0] == 0 and dest.device.is_cpu and not src.device.is_cpu:
                 work.reads += 1
                 count = args[2] if len(args) > 2 else kwargs.get("count", 0)
