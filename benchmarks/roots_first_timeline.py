@@ -68,8 +68,12 @@ def main() -> int:
 
     device_groom._Transfer.finish = finish
     _ = (neighbours, resample)
-    for roots_first in (True, False, True, False):
+    default_interval = sys.getswitchinterval()
+    # (the last arm: the interpreter hands its lock between threads 10x as often)
+    for roots_first, interval in ((True, default_interval), (False, default_interval), (True, default_interval),
+                                  (False, default_interval), (True, default_interval / 10)):
         device_groom.ROOTS_FIRST = roots_first
+        sys.setswitchinterval(interval)
         for _ in range(args.repeats):
             events.clear()
             wp.synchronize_device(args.device)
@@ -77,14 +81,16 @@ def main() -> int:
             wc.extract_clumps(groom, device=args.device)
             wp.synchronize_device(args.device)
             total = time.perf_counter() - origin[0]
-        print(f"## roots first: {roots_first}, last of {args.repeats} calls: {total * 1e3:.2f} ms")
+        print(f"## roots first: {roots_first}, switch interval {interval * 1e3:g} ms, last of {args.repeats} calls: "
+              f"{total * 1e3:.2f} ms")
         fills = [t for t, what in events if what.endswith("_fill end")]
         for t, what in events:
-            if "_fill" in what and len(fills) > 6:
+            if "_fill" in what and len(fills) > 12:
                 continue
             print(f"  {t * 1e3:8.2f} ms  {what}")
-        if len(fills) > 6:
+        if len(fills) > 12:
             print(f"  ({len(fills)} fills, the last ending at {fills[-1] * 1e3:.2f} ms)")
+    sys.setswitchinterval(default_interval)
     return 0
 
 
