@@ -6,9 +6,9 @@ best of ``--repeats`` warm calls of ``extract_clumps`` on it, with numpy results
 the ``DeviceGroom``), the same with device results as a first call (those forgotten before each
 call), and the host reads and launches of one warm call
 (``warp_clumps.instrument``). At ``--host-sizes``: the whole call from a groom in host memory,
-through pinned staging with the roots sent first (the default on CUDA) and with the points
-first, and from pageable memory in one copy (``staged=False``), and ``upload_groom`` alone both
-ways. With PyTorch present: the groom as
+through pinned staging (the default on CUDA), the same with the roots sent first
+(``device_groom.ROOTS_FIRST``, with all and with 3/4 of the fill threads), and from pageable
+memory in one copy (``staged=False``), and ``upload_groom`` alone both ways. With PyTorch present: the groom as
 CUDA tensors through DLPack (``upload_groom(points, curve_vertex_counts=...)``), its upload and
 its warm calls. Every variant's clump ids are checked equal to the host path's.
 
@@ -90,24 +90,26 @@ def measure_resident(wc, wp, groom, device, repeats, row):
 
 
 def measure_from_host(wc, wp, groom, device, repeats, row, want):
-    """The whole call from host memory (``extract_clumps(groom, device=...)``, whose upload sends
-    the roots first and copies the points from a host thread while the neighbours are found; then
-    with the points copied first, ``device_groom.ROOTS_FIRST = False``, in turn), a call on
+    """The whole call from host memory (``extract_clumps(groom, device=...)``; then with its upload
+    sending the roots first and copying the points from a host thread while the neighbours are
+    found, ``device_groom.ROOTS_FIRST``, in turn), a call on
     ``upload_groom(staged=False)`` (one copy from pageable memory), and ``upload_groom`` alone
     both ways."""
     from warp_clumps import device_groom
 
     threads = device_groom._STAGING_THREADS
 
+    default = device_groom.ROOTS_FIRST
+
     def from_host(roots_first, fill_threads):
         device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = roots_first, fill_threads
         try:
             return wc.extract_clumps(groom, device=device)
         finally:
-            device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = True, threads
+            device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = default, threads
 
     # (fewer fill threads leave host cores to the thread that queues the neighbour search)
-    arms = ((True, threads, "from_host_staged_s"), (False, threads, "from_host_points_first_s"),
+    arms = ((False, threads, "from_host_staged_s"), (True, threads, "from_host_roots_first_s"),
             (True, max(1, threads * 3 // 4), "from_host_fewer_fill_threads_s"))
     for turn in range(2):  # each arm twice, in turn, so that drift on the host falls on all
         for roots_first, fill_threads, key in arms:
@@ -123,10 +125,10 @@ def measure_from_host(wc, wp, groom, device, repeats, row, want):
             repeats, lambda staged=staged: wc.upload_groom(groom, device, staged=staged), wp, device)
         np.testing.assert_array_equal(uploaded.points.numpy().reshape(-1, 3), groom.points)
         del uploaded
-    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged with "
-          f"the roots first ({row['from_host_fewer_fill_threads_s'] * 1e3:.2f} with {max(1, threads * 3 // 4)} "
-          f"fill threads, not {threads}), {row['from_host_points_first_s'] * 1e3:8.2f} ms staged with the points "
-          f"first, "
+    print(f"from host {row['curves']:>7} curves: whole call {row['from_host_staged_s'] * 1e3:8.2f} ms staged "
+          f"(the points first), {row['from_host_roots_first_s'] * 1e3:8.2f} ms with the roots first "
+          f"({row['from_host_fewer_fill_threads_s'] * 1e3:.2f} with {max(1, threads * 3 // 4)} fill threads, not "
+          f"{threads}), "
           f"{row['from_host_pageable_s'] * 1e3:8.2f} ms pageable; upload alone "
           f"{row['upload_staged_s'] * 1e3:8.2f} / {row['upload_pageable_s'] * 1e3:8.2f} ms", flush=True)
 

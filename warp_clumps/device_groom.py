@@ -36,9 +36,10 @@ _CHECK_THREADS = 16384
 # copies (7.0 ms from a pinned buffer; the fill 12.6 ms on 8 threads, 9.0 on 16: host_register.py)
 _STAGING_BYTES = 128 << 20
 _STAGING_THREADS = max(1, min(16, os.cpu_count() or 1))
-# extract_clumps on a host groom sends its roots first and copies the points from a host thread
-# meanwhile (upload_for_call); False copies the points first, as upload_groom does
-ROOTS_FIRST = True
+# extract_clumps on a host groom may send its roots first and copy the points from a host thread
+# meanwhile (upload_for_call); off by default: on an H100 at 1M curves the whole call took 181.2 ms
+# with it against 113.9 with the points copied first (benchmarks/results/cuda_0a3aa47)
+ROOTS_FIRST = False
 
 
 @dataclass
@@ -519,10 +520,10 @@ def _upload_host_groom(groom: Groom, dev: wp.context.Device, staged: bool | None
 
 
 def upload_for_call(groom: Groom, dev: wp.context.Device) -> DeviceGroom:
-    """The upload that ``extract_clumps`` makes of a host groom: on CUDA (where it is staged) with
-    the roots first and the points in flight while the call's first stages need only the roots
-    (:data:`ROOTS_FIRST`). The call settles the copy (:meth:`DeviceGroom.settle_upload`) before
-    it returns, so the groom's memory is not read after it."""
+    """The upload that ``extract_clumps`` makes of a host groom: with :data:`ROOTS_FIRST`, on CUDA
+    (where it is staged), the roots first and the points in flight while the call's first stages
+    need only the roots. The call settles the copy (:meth:`DeviceGroom.settle_upload`) before it
+    returns, so the groom's memory is not read after it."""
     return _upload_host_groom(groom, dev, None, roots_first=ROOTS_FIRST)
 
 
