@@ -389,11 +389,10 @@ class _Transfer:
     buffers taken in turn: while one chunk's copy to the device runs on the staging stream, the
     host fills the other buffer. :meth:`run` does it in the calling thread, :meth:`start` on a
     host thread of its own (the device meanwhile works on what does not need the points);
-    :meth:`finish` makes the device's stream wait for the last chunk (an event, not a host sync)."""
+    :meth:`finish` makes the device's stream wait for every chunk (an event, not a host sync)."""
 
     def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunk: int):
         self.staging, self.source, self.dest, self.chunk = staging, source, dest, chunk
-        self.done: Any = None
         self.error: BaseException | None = None
         self.thread: threading.Thread | None = None
         if staging.stream is not None:
@@ -414,8 +413,6 @@ class _Transfer:
             wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
             if stream is not None:
                 staging.pending[slot] = stream.record_event()
-        if stream is not None:
-            self.done = stream.record_event()
 
     def start(self) -> None:
         def run_keeping_error():
@@ -440,9 +437,6 @@ class _Transfer:
         self.join()
         if self.error is not None:
             raise self.error  # (kept: every later ask fails too, the points never all arrived)
-        if self.done is not None:
-            self.dest.device.stream.wait_event(self.done)
-            self.done = None
         self.release()
 
     def release(self) -> None:
@@ -477,7 +471,6 @@ def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = No
         return transfer
     transfer.run()
     transfer.finish()
-    staging.transfer = None
     return None
 
 
