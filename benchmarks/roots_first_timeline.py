@@ -1,6 +1,9 @@
 """Where the time of one call from host memory goes, with the roots sent first and with the points
 first: host timestamps of the upload's phases, the copy thread's fills and waits, the neighbour
-search and the first wait for the points (no device syncs added inside the call).
+search and the first wait for the points (no device syncs added inside the call). Arms that
+test why the roots-first call was slower on an H100 (181 ms against 114): the points waited for
+at once (the same upload without the overlap), the interpreter's switch interval at 1/10, a
+quarter of the fill threads; each arm twice in turn, the timeline printed on the second.
 
 Usage: python benchmarks/roots_first_timeline.py [--device cuda:0] [--curves 1000000] [--repeats 3]
 """
@@ -68,28 +71,49 @@ def main() -> int:
 
     device_groom._Transfer.finish = finish
     _ = (neighbours, resample)
+    from warp_clumps import extract as extract_module
+
+    plain_upload = extract_module.upload_for_call
+
+    def upload_then_wait(g, dev):
+        dg = plain_upload(g, dev)
+        _ = dg.points  # the points waited for at once: the roots-first upload without the overlap
+        return dg
+
     default_interval = sys.getswitchinterval()
-    # (the last arm: the interpreter hands its lock between threads 10x as often)
-    for roots_first, interval in ((True, default_interval), (False, default_interval), (True, default_interval),
-                                  (False, default_interval), (True, default_interval / 10)):
-        device_groom.ROOTS_FIRST = roots_first
-        sys.setswitchinterval(interval)
-        for _ in range(args.repeats):
-            events.clear()
-            wp.synchronize_device(args.device)
-            origin[0] = time.perf_counter()
-            wc.extract_clumps(groom, device=args.device)
-            wp.synchronize_device(args.device)
-            total = time.perf_counter() - origin[0]
-        print(f"## roots first: {roots_first}, switch interval {interval * 1e3:g} ms, last of {args.repeats} calls: "
-              f"{total * 1e3:.2f} ms")
-        fills = [t for t, what in events if what.endswith("_fill end")]
-        for t, what in events:
-            if "_fill" in what and len(fills) > 12:
+    threads = device_groom._STAGING_THREADS
+    few = max(1, threads // 4)
+    # arms: (roots first, switch interval, fill threads, wait for the points at once, name)
+    arms = [(True, default_interval, threads, False, "roots first"),
+            (False, default_interval, threads, False, "points first"),
+            (True, default_interval, threads, True, "roots first, the points waited for at once (no overlap)"),
+            (True, default_interval / 10, threads, False, "roots first, the switch interval at 1/10"),
+            (True, default_interval, few, False, f"roots first, {few} fill threads"),
+            (False, default_interval, few, False, f"points first, {few} fill threads")]
+    for turn in range(2):
+        for roots_first, interval, fill_threads, wait_at_once, name in arms:
+            device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = roots_first, fill_threads
+            extract_module.upload_for_call = upload_then_wait if wait_at_once else plain_upload
+            sys.setswitchinterval(interval)
+            for _ in range(args.repeats):
+                events.clear()
+                wp.synchronize_device(args.device)
+                origin[0] = time.perf_counter()
+                wc.extract_clumps(groom, device=args.device)
+                wp.synchronize_device(args.device)
+                total = time.perf_counter() - origin[0]
+            print(f"## {name} (turn {turn + 1}), the last of {args.repeats} calls: {total * 1e3:.2f} ms")
+            if turn == 0:
                 continue
-            print(f"  {t * 1e3:8.2f} ms  {what}")
-        if len(fills) > 12:
-            print(f"  ({len(fills)} fills, the last ending at {fills[-1] * 1e3:.2f} ms)")
+            fills = [t for t, what in events if what.endswith("_fill end")]
+            for t, what in events:
+                if "_fill" in what and len(fills) > 12:
+                    continue
+                print(f"  {t * 1e3:8.2f} ms  {what}")
+            if len(fills) > 12:
+                print(f"  ({len(fills)} fills, the last ending at {fills[-1] * 1e3:.2f} ms)")
+    device_groom.ROOTS_FIRST, device_groom._STAGING_THREADS = False, threads
+    extract_module.upload_for_call = plain_upload
     sys.setswitchinterval(default_interval)
     return 0
 
