@@ -132,7 +132,6 @@ class DeviceGroom:
     def settle_upload(self) -> None:
         """Wait for the host thread that may still copy the points (no device wait, no error)."""
         if self._arriving is not None:
-            self._arriving.join()
             self._arriving.release()
 
     def forget_derived(self) -> None:
@@ -326,8 +325,7 @@ class _Staging:
         """Wait for the host thread of the last transfer (its buffers are then free to fill) and
         for the buffers' copies."""
         if self.transfer is not None:
-            self.transfer.join()
-            self.transfer = None
+            self.transfer.release()
         for k, event in enumerate(self.pending):
             if event is not None:
                 wp.synchronize_event(event)
@@ -440,8 +438,10 @@ class _Transfer:
         self.release()
 
     def release(self) -> None:
-        """Once joined: later work on the device's stream (a free of ``dest`` among it) waits for
-        every chunk queued, and neither the caller's points nor ``dest`` are kept by the staging."""
+        """Wait for the host thread (no error raised); later work on the device's stream (a free
+        of ``dest`` among it) then waits for every chunk queued, and neither the caller's points
+        nor ``dest`` are kept by the staging."""
+        self.join()
         if self.staging.stream is not None:
             self.dest.device.stream.wait_stream(self.staging.stream)
         self.source = None
@@ -507,7 +507,6 @@ def _upload_host_groom(groom: Groom, dev: wp.context.Device, staged: bool | None
         return _place(groom, dev, points, offsets, groom.curve_attributes, groom.point_attributes,
                       host_roots=host_roots, arriving=arriving)
     except BaseException:
-        arriving.join()
         arriving.release()
         raise
 
