@@ -23,7 +23,7 @@ step upload && timeout 120 python3 upload_ab.py --device cuda:0 > "$OUT/upload_a
 # the host's fill of pinned buffers against registering the caller's own pages with the driver
 step register && timeout 120 python3 host_register.py --device cuda:0 > "$OUT/host_register.txt" 2>&1
 # where a call from host memory loses time with the roots sent first (device_groom.ROOTS_FIRST)
-step timeline && timeout 200 python3 roots_first_timeline.py --device cuda:0 --curves "${TIMELINE_CURVES:-1000000}" > "$OUT/roots_first_timeline.txt" 2>&1
+step timeline && timeout 200 python3 roots_first_timeline.py --device cuda:0 --curves "${TIMELINE_CURVES:-1000000}" ${TIMELINE_ARGS:-} > "$OUT/roots_first_timeline.txt" 2>&1
 # a warm call's wall time on the host against its graph's device time
 step overhead && timeout 150 python3 call_overhead.py --device cuda:0 --sizes "${OVERHEAD_SIZES:-10000,100000,1000000}" > "$OUT/call_overhead.txt" 2>&1
 # the root-neighbour search launch by launch, in each of NEIGHBOUR_SETTINGS (neighbours_profile.py's

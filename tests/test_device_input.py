@@ -240,6 +240,21 @@ def test_staged_copy_moves_every_byte(monkeypatch):
     np.testing.assert_array_equal(dest.numpy().view(np.uint32), big.view(np.uint32))
 
 
+def test_staged_chunks_start_short_and_double(monkeypatch):
+    """A staged copy's chunks tile the rows in order, the first of the first chunk's rows and each
+    later one twice the one before up to the chunk's rows; every byte arrives."""
+    assert device_groom._chunk_bounds(100, 40, 5) == [(0, 5), (5, 15), (15, 35), (35, 75), (75, 100)]
+    assert device_groom._chunk_bounds(100, 40, 80) == [(0, 40), (40, 80), (80, 100)]  # capped at the chunk
+    assert device_groom._chunk_bounds(3, 40, 5) == [(0, 3)]
+    assert device_groom._chunk_bounds(0, 40, 5) == []
+    monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)
+    monkeypatch.setattr(device_groom, "_FIRST_CHUNK_BYTES", 12 * 30)
+    source = np.random.default_rng(1).standard_normal((4321, 3)).astype(np.float32)
+    dest = wp.empty(source.shape[0], dtype=wp.vec3, device="cpu")
+    device_groom._staged_copy(source, dest)
+    np.testing.assert_array_equal(dest.numpy().view(np.uint32), source.view(np.uint32))
+
+
 def test_staged_upload_gives_the_same_result(groom, host_results, monkeypatch, device):
     monkeypatch.setattr(device_groom, "_STAGING_BYTES", 12 * 1000)  # many chunks and a short last one
     staged = wc.upload_groom(groom, device, staged=True)

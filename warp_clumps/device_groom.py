@@ -35,6 +35,11 @@ _CHECK_THREADS = 16384
 # 64 MiB and 8 (benchmarks/upload_ab.py). The host's memory bandwidth bounds the fill, not the
 # copies (7.0 ms from a pinned buffer; the fill 12.6 ms on 8 threads, 9.0 on 16: host_register.py)
 _STAGING_BYTES = 128 << 20
+# the first chunk of a staged upload, the later ones doubling up to _STAGING_BYTES: the first copy
+# waits for a whole fill, and on an H200 host the pinned copies (about 17 GB/s) are slower than the
+# fills (22 GB/s), so a short first fill starts the copy engine sooner (equal to _STAGING_BYTES:
+# every chunk the same size, as before; not yet timed on a GPU: benchmarks/upload_ab.py)
+_FIRST_CHUNK_BYTES = 128 << 20
 _STAGING_THREADS = max(1, min(16, os.cpu_count() or 1))
 # extract_clumps on a host groom may send its roots first and copy the points from a host thread
 # meanwhile (upload_for_call); off by default: on an H100 at 1M curves the whole call took 181.2 ms
@@ -416,8 +421,8 @@ class _Transfer:
     host thread of its own (the device meanwhile works on what does not need the points);
     :meth:`finish` makes the device's stream wait for every chunk (an event, not a host sync)."""
 
-    def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunk: int):
-        self.staging, self.source, self.dest, self.chunk = staging, source, dest, chunk
+    def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunk: int, first_chunk: int):
+        self.staging, self.source, self.dest, self.chunk, self.first_chunk = staging, source, dest, chunk, first_chunk
         self.error: BaseException | None = None
         self.thread: threading.Thread | None = None
         if staging.stream is not None:
@@ -426,14 +431,13 @@ class _Transfer:
             staging.stream.wait_stream(dest.device.stream)
 
     def run(self) -> None:
-        staging, source, dest, chunk = self.staging, self.source, self.dest, self.chunk
+        staging, source, dest = self.staging, self.source, self.dest
         stream = staging.stream
-        for k, start in enumerate(range(0, source.shape[0], chunk)):
+        for k, (start, stop) in enumerate(_chunk_bounds(source.shape[0], self.chunk, self.first_chunk)):
             slot = k % 2
             if staging.pending[slot] is not None:  # the buffer's previous copy must be done
                 wp.synchronize_event(staging.pending[slot])
                 staging.pending[slot] = None
-            stop = min(source.shape[0], start + chunk)
             _fill(staging.views[slot][: stop - start], source[start:stop])
             wp.copy(dest, staging.buffers[slot], dest_offset=start, src_offset=0, count=stop - start, stream=stream)
             if stream is not None:
@@ -476,6 +480,17 @@ class _Transfer:
             self.staging.transfer = None
 
 
+def _chunk_bounds(rows: int, chunk: int, first_chunk: int) -> list[tuple[int, int]]:
+    """Row ranges of a staged copy's chunks: the first of ``first_chunk`` rows (at most ``chunk``),
+    each later one twice the one before, up to ``chunk``."""
+    bounds, start, size = [], 0, max(1, min(chunk, first_chunk))
+    while start < rows:
+        stop = min(rows, start + size)
+        bounds.append((start, stop))
+        start, size = stop, min(chunk, 2 * size)
+    return bounds
+
+
 def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = None,
                  background: bool = False) -> _Transfer | None:
     """Copy host points ``source`` ``[P, 3]`` float32 into ``dest`` ``[P]`` vec3 in chunks (see
@@ -492,7 +507,8 @@ def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = No
         staging.settle()  # its buffers may still feed an earlier upload
     if staging is None or staging.rows < chunk:
         staging = _staging[key] = _Staging(dev, chunk)
-    transfer = staging.transfer = _Transfer(staging, source, dest, chunk)
+    first_chunk = chunk if chunk_rows else max(1, _FIRST_CHUNK_BYTES // 12)
+    transfer = staging.transfer = _Transfer(staging, source, dest, chunk, first_chunk)
     if background:
         transfer.start()
         return transfer
