@@ -26,6 +26,8 @@ def main() -> int:
                         help="hash cells across a query's radius (module default)")
     parser.add_argument("--budget-per-neighbour", type=int, default=None,
                         help="groups a query may meet per neighbour wanted before it is dense (module default)")
+    parser.add_argument("--held-lists", choices=("on", "off"), default=None,
+                        help="the queries' lists held by their threads (module default: neighbours.HELD_LISTS)")
     args = parser.parse_args()
     wp = quiet_warp()
     import warp_clumps as wc
@@ -40,13 +42,16 @@ def main() -> int:
         neighbours._CELLS_PER_RADIUS = args.cells_per_radius
     if args.budget_per_neighbour is not None:
         neighbours._BUDGET_PER_NEIGHBOUR = args.budget_per_neighbour
+    if args.held_lists is not None:
+        neighbours.HELD_LISTS = args.held_lists == "on"
 
     groom = wc.synthetic.head_hair(args.curves, seed=0, points_per_curve=(32, 32)).groom
     dg = wc.upload_groom(groom, args.device)
     print(f"# neighbours, {stamp()}, commit {commit()}, device: {device_name(args.device)}, {args.curves} curves, "
           f"k {args.k}, dense queries fall {neighbours._DENSE_JUMP} levels, grid of at most "
           f"{neighbours._GRID_DIM} cells an axis, {getattr(neighbours, '_CELLS_PER_RADIUS', 1)} a radius, a budget of "
-          f"{neighbours._BUDGET_PER_NEIGHBOUR} groups a neighbour")
+          f"{neighbours._BUDGET_PER_NEIGHBOUR} groups a neighbour, lists "
+          f"{'held by the threads' if neighbours.HELD_LISTS else 'in the rows'}")
     nearest_roots(dg, args.k)
     wp.synchronize_device(args.device)
     best = float("inf")

@@ -242,6 +242,114 @@ def nearest_grouped_roots(
     found[c] = n
 
 
+# the queries' lists held by the threads for K up to HELD_SLOTS (nearest_grouped_roots_held): a
+# thread's insertions then stay in its own (local, L1-cached) memory instead of its row of the
+# output arrays, which it writes once at the end
+HELD_SLOTS = 16
+held_dist2_list = wp.types.vector(length=HELD_SLOTS, dtype=wp.float32)
+held_index_list = wp.types.vector(length=HELD_SLOTS, dtype=wp.int32)
+
+
+@wp.kernel(cuda_max_registers=max_registers("nearest_grouped_roots"))
+def nearest_grouped_roots_held(
+    grid: wp.uint64,
+    group_position: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=wp.int32),
+    members: wp.array(dtype=wp.int32),
+    group_of_row: wp.array(dtype=wp.int32),
+    place_of_row: wp.array(dtype=wp.int32),
+    roots: wp.array(dtype=wp.vec3),
+    query_curves: wp.array(dtype=wp.int32),
+    radius: float,
+    query_radius: float,
+    budget: int,
+    per_group: int,
+    covers_all: int,
+    # outputs
+    neighbour_index: wp.array2d(dtype=wp.int32),
+    neighbour_dist2: wp.array2d(dtype=wp.float32),
+    found: wp.array(dtype=wp.int32),
+):
+    """:func:`nearest_grouped_roots` with the list held by the thread (K at most ``HELD_SLOTS``):
+    the same candidates in the same order and the same insertions, so the same rows; a ``DENSE``
+    curve's row is left as it was (its next query writes it)."""
+    t = wp.tid()
+    c = query_curves[t]
+    k = neighbour_index.shape[1]
+    p = roots[c]
+    own = group_of_row[c]
+    first = group_start[own]
+    size = group_start[own + 1] - first
+    dist2 = held_dist2_list()
+    index = held_index_list()
+    n = int(0)
+    r2 = radius * radius
+    # the own place's members that follow the curve (steps 1 to per_group before the query; where
+    # the radius covers every root, those after them once it is done), at distance 0
+    step_from = int(1)
+    step_to = wp.min(size, per_group + 1)
+    for phase in range(2):
+        for step in range(step_from, step_to):
+            j = members[first + (place_of_row[c] - first + step) % size]
+            # insert_nearest on the thread's list, written out (a function would copy the lists)
+            pos = n
+            if n < k:
+                n += 1
+            elif precedes(0.0, j, dist2[k - 1], index[k - 1]):
+                pos = k - 1
+            else:
+                continue
+            while pos > 0 and precedes(0.0, j, dist2[pos - 1], index[pos - 1]):
+                dist2[pos] = dist2[pos - 1]
+                index[pos] = index[pos - 1]
+                pos -= 1
+            dist2[pos] = 0.0
+            index[pos] = j
+        if phase == 1:
+            break
+        met = int(0)
+        query = wp.hash_grid_query(grid, p, query_radius)
+        g = int(0)
+        while wp.hash_grid_query_next(query, g):
+            if g == own:
+                continue
+            met += 1
+            if met > budget:
+                found[c] = DENSE
+                return
+            d2 = wp.length_sq(group_position[g] - p)
+            if d2 > r2 or (n == k and d2 > dist2[k - 1]):
+                continue
+            first_member = group_start[g]
+            for m in range(first_member, wp.min(group_start[g + 1], first_member + per_group)):
+                j = members[m]
+                pos = n
+                if n < k:
+                    n += 1
+                elif precedes(d2, j, dist2[k - 1], index[k - 1]):
+                    pos = k - 1
+                else:
+                    break  # the group's later members have larger indices: none enters
+                while pos > 0 and precedes(d2, j, dist2[pos - 1], index[pos - 1]):
+                    dist2[pos] = dist2[pos - 1]
+                    index[pos] = index[pos - 1]
+                    pos -= 1
+                dist2[pos] = d2
+                index[pos] = j
+        if covers_all == 0:
+            break
+        step_from = per_group + 1
+        step_to = wp.min(size, per_group + 1 + k - n)
+    for m in range(k):
+        if m < n:
+            neighbour_index[c, m] = index[m]
+            neighbour_dist2[c, m] = dist2[m]
+        else:
+            neighbour_index[c, m] = -1
+            neighbour_dist2[c, m] = FAR
+    found[c] = n
+
+
 @wp.kernel
 def route_queries(
     query_curves: wp.array(dtype=wp.int32),

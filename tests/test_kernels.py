@@ -93,7 +93,8 @@ def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_s
     (``_DENSE_JUMP``; how many groups it may meet: ``_BUDGET_PER_NEIGHBOUR``), and the hash cells
     may be finer than the radius (``_CELLS_PER_RADIUS``):
     that changes the launches, never the answers, on head hair with a third of
-    its roots twice and a patch of 1,500 roots far denser than the rest."""
+    its roots twice and a patch of 1,500 roots far denser than the rest; nor do lists held by
+    the queries' threads (``HELD_LISTS``)."""
     from warp_clumps import neighbours as neighbour_stage
     from warp_clumps import synthetic
 
@@ -104,7 +105,10 @@ def test_nearest_roots_do_not_depend_on_how_far_dense_queries_fall_or_the_cell_s
     dg = upload_groom(Groom(np.concatenate(points + points[:1000] + patch),
                             np.concatenate([counts, counts[:1000], counts[:1500]])), device)
     answers = []
-    for jump, cells, budget in ((1, 1, 32), (2, 1, 32), (5, 1, 32), (2, 2, 32), (2, 3, 32), (2, 1, 2), (2, 1, 128)):
+    for jump, cells, budget, held in ((1, 1, 32, False), (2, 1, 32, False), (5, 1, 32, False), (2, 2, 32, False),
+                                      (2, 3, 32, False), (2, 1, 2, False), (2, 1, 128, False), (2, 1, 32, True),
+                                      (5, 1, 2, True), (2, 2, 32, True)):
+        monkeypatch.setattr(neighbour_stage, "HELD_LISTS", held)
         monkeypatch.setattr(neighbour_stage, "_DENSE_JUMP", jump)
         monkeypatch.setattr(neighbour_stage, "_CELLS_PER_RADIUS", cells)
         monkeypatch.setattr(neighbour_stage, "_BUDGET_PER_NEIGHBOUR", budget)
@@ -389,14 +393,19 @@ def test_groom_bounds_partials_merge_to_the_exact_boxes(device, contiguous):
         np.testing.assert_array_equal(boxes[:, 3].max(0), pts.max(0))
 
 
-@pytest.mark.parametrize("k", [9, 16])
+@pytest.mark.parametrize("held", [False, True], ids=["rows", "held lists"])
+@pytest.mark.parametrize("k", [9, 16, 17])
 @pytest.mark.parametrize("layout", ["lattice", "one_point", "duplicated", "dense_patch"])
-def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout, k):
+def test_nearest_roots_with_coincident_roots_match_brute_force_exactly(device, layout, k, held, monkeypatch):
     """Roots on an integer lattice (exact squared distances, many ties), all at one point, every
     root twice, or a patch far denser than the rest: the K nearest by (distance, row), exactly,
     at most K // 8 of any one place (its first rows; of the curve's own, the rows that follow
     it in row order), so the list reaches 8 places however many copies roots have; where the
-    places cannot fill it, more of the curve's own."""
+    places cannot fill it, more of the curve's own. The same with the queries' lists held by
+    their threads (``HELD_LISTS``; K = 17 is past what they hold and runs the rows' kernel)."""
+    from warp_clumps import neighbours as neighbour_stage
+
+    monkeypatch.setattr(neighbour_stage, "HELD_LISTS", held)
     rng = np.random.default_rng(5)
     n = 600
     per = max(1, k // 8)

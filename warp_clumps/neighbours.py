@@ -49,6 +49,10 @@ _QUERY_PAD_OF_EXTENT = 2.0**-22
 _SMALLEST_RADIUS = 2.0**-60
 # no budget at all
 _UNBOUNDED = 2**31 - 1
+# for K up to neighbour_kernels.HELD_SLOTS, each query keeps its list in its thread's own memory
+# and writes its row once (nearest_grouped_roots_held) instead of inserting into the row; the same
+# answers (not yet timed on a GPU: benchmarks/neighbours_profile.py --held-lists)
+HELD_LISTS = False
 
 
 class RootGroups:
@@ -202,6 +206,8 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
     extent = float(dg.roots_extent.max())
     # one grid a radius, each built once: a round's launches at several radii are queued together
     grids: dict[float, wp.HashGrid] = {}
+    held = HELD_LISTS and k <= neighbour_kernels.HELD_SLOTS
+    query_kernel = neighbour_kernels.nearest_grouped_roots_held if held else neighbour_kernels.nearest_grouped_roots
     # work still to do, by (level, unbounded): lists of curves; a level's radius is start * 2**level.
     # Each round asks every pending list once, the lists of one level in one launch, each launch
     # routing its curves into lists of its own; the host reads the round's counts once all are queued
@@ -215,7 +221,7 @@ def nearest_roots(dg: DeviceGroom, k: int, progress: ProgressCallback = None) ->
             if grid is None:
                 grid = grids[radius] = wp.HashGrid(dim, dim, dim, device=device)
                 grid.build(groups.position, radius / _CELLS_PER_RADIUS)
-            wp.launch(neighbour_kernels.nearest_grouped_roots, dim=query.shape[0],
+            wp.launch(query_kernel, dim=query.shape[0],
                       inputs=[grid.id, groups.position, groups.group_start, groups.members, groups.group_of_row,
                               groups.place_of_row, dg.roots, query, float(radius),
                               radius * _QUERY_PAD_RELATIVE + extent * _QUERY_PAD_OF_EXTENT,
