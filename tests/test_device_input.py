@@ -520,6 +520,21 @@ def test_both_edge_count_paths_give_the_same_stats_on_unconnected_islands(monkey
     assert_same_result(results[False], results[True])
 
 
+def test_guide_point_bound_is_the_points_of_the_longest_curves():
+    """For every k, the points of the k longest curves: the sorted counts' sum (brute force), for
+    counts of many lengths, all of one length, and a groom handed over in device memory."""
+    rng = np.random.default_rng(3)
+    for counts in (rng.integers(2, 40, 500), np.full(64, 7), np.r_[np.full(9, 2), [1000]]):
+        counts = counts.astype(np.int32)
+        points = rng.standard_normal((int(counts.sum()), 3)).astype(np.float32)
+        want = np.concatenate([[0], np.cumsum(np.sort(counts.astype(np.int64))[::-1])])
+        host = wc.upload_groom(wc.Groom(points, counts))
+        handed = wc.upload_groom(wp.array(points, dtype=wp.vec3), curve_vertex_counts=counts)
+        for k in (-1, 0, 1, 2, 7, counts.size - 1, counts.size, counts.size + 5):
+            assert host.guide_point_bound(k) == want[min(max(k, 0), counts.size)], (counts.size, k)
+            assert handed.guide_point_bound(k) == host.guide_point_bound(k)
+
+
 def test_a_few_very_long_curves_do_not_size_every_guide_buffer():
     """The guide points' buffers are sized for the groom's K longest curves; where a few curves are
     far longer than the rest, the exact count is read instead, and the guides are the same."""

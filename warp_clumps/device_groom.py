@@ -183,19 +183,32 @@ class DeviceGroom:
         return self.roots.numpy()
 
     @functools.cached_property
-    def _longest_totals(self) -> np.ndarray:
-        # points of the k longest curves, for every k (a groom in device memory reads its offsets
-        # once, on first use)
+    def _length_histogram(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # the curves' point counts as a histogram, longest first: each count, how many curves have
+        # it or more, and their points (a groom in device memory reads its offsets once, on first
+        # use). A bincount, not a sort: 1M curves cost about 5 ms sorted on the host of a call
         if self.groom is not None:
             counts = self.groom.curve_vertex_counts
         else:
             counts = np.diff(self.curve_offsets.numpy())
-        return np.concatenate([[0], np.cumsum(np.sort(counts.astype(np.int64))[::-1])])
+        tally = np.bincount(np.asarray(counts, dtype=np.int64)) if len(counts) else np.zeros(1, np.int64)
+        lengths = np.flatnonzero(tally)[::-1]
+        curves = np.cumsum(tally[lengths])
+        return lengths, curves, np.cumsum(tally[lengths] * lengths)
 
     def guide_point_bound(self, k: int) -> int:
         """The most points ``k`` distinct curves of the groom can hold (its ``k`` longest): a buffer
         of guide points sized without reading the guides' choice back."""
-        return int(self._longest_totals[min(max(int(k), 0), self.curve_count)])
+        k = min(max(int(k), 0), self.curve_count)
+        lengths, curves, points = self._length_histogram
+        if k == 0 or lengths.size == 0:
+            return 0
+        # the first length whose curves, with the longer ones, reach k: the longer ones whole, k
+        # less those of that length
+        at = int(np.searchsorted(curves, k))
+        before_curves = int(curves[at - 1]) if at else 0
+        before_points = int(points[at - 1]) if at else 0
+        return before_points + (k - before_curves) * int(lengths[at])
 
 
 def _get_device(device: Any) -> wp.context.Device:
