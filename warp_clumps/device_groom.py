@@ -186,7 +186,7 @@ class DeviceGroom:
     def _length_histogram(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # the curves' point counts as a histogram, longest first: each count, how many curves have
         # it or more, and their points (a groom in device memory reads its offsets once, on first
-        # use). A bincount, not a sort: 1M curves cost about 5 ms sorted on the host of a call
+        # use). A bincount, not a sort: sorting 1M counts took 5-7 ms of a call's host time
         if self.groom is not None:
             counts = self.groom.curve_vertex_counts
         else:
@@ -434,8 +434,8 @@ class _Transfer:
     host thread of its own (the device meanwhile works on what does not need the points);
     :meth:`finish` makes the device's stream wait for every chunk (an event, not a host sync)."""
 
-    def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunk: int, first_chunk: int):
-        self.staging, self.source, self.dest, self.chunk, self.first_chunk = staging, source, dest, chunk, first_chunk
+    def __init__(self, staging: _Staging, source: np.ndarray, dest: wp.array, chunks: list[tuple[int, int]]):
+        self.staging, self.source, self.dest, self.chunks = staging, source, dest, chunks
         self.error: BaseException | None = None
         self.thread: threading.Thread | None = None
         if staging.stream is not None:
@@ -446,7 +446,7 @@ class _Transfer:
     def run(self) -> None:
         staging, source, dest = self.staging, self.source, self.dest
         stream = staging.stream
-        for k, (start, stop) in enumerate(_chunk_bounds(source.shape[0], self.chunk, self.first_chunk)):
+        for k, (start, stop) in enumerate(self.chunks):
             slot = k % 2
             if staging.pending[slot] is not None:  # the buffer's previous copy must be done
                 wp.synchronize_event(staging.pending[slot])
@@ -521,7 +521,7 @@ def _staged_copy(source: np.ndarray, dest: wp.array, chunk_rows: int | None = No
     if staging is None or staging.rows < chunk:
         staging = _staging[key] = _Staging(dev, chunk)
     first_chunk = chunk if chunk_rows else max(1, _FIRST_CHUNK_BYTES // 12)
-    transfer = staging.transfer = _Transfer(staging, source, dest, chunk, first_chunk)
+    transfer = staging.transfer = _Transfer(staging, source, dest, _chunk_bounds(rows, chunk, first_chunk))
     if background:
         transfer.start()
         return transfer
