@@ -552,6 +552,9 @@ def test_cli_warnings_name_the_flags(tmp_path):
         "lower --min-clump-size to leave them apart; --min-clump-size=5, threshold 0.1")
     assert flag_names("raise threshold (--threshold) and max_member_distance (--max-member-distance, which") == (
         "raise --threshold and --max-member-distance (which")
+    # a value out of range names the flag, one-word names too (elsewhere those are ordinary words)
+    assert flag_names("parameter threshold=-1.0 must be >= 0.0") == "parameter --threshold=-1.0 must be >= 0.0"
+    assert flag_names("parameter min_clump_size=0 must be >= 1") == "parameter --min-clump-size=0 must be >= 1"
     # a parameter's name inside a path or file name stays as it is
     assert flag_names("/runs/min_clump_size/clump_count.tfx: line 3: lower min_clump_size") == (
         "/runs/min_clump_size/clump_count.tfx: line 3: lower --min-clump-size")
@@ -564,6 +567,23 @@ def test_cli_warnings_name_the_flags(tmp_path):
     assert warned and all("min_clump_size" not in line for line in warned), done.stderr
     assert "--min-clump-size" in warned[0]
     assert any("min_clump_size" in message for message in json.loads(report.read_text())["warnings"])
+
+
+def test_cli_says_every_file_it_wrote_and_refuses_a_demo_too_large(tmp_path, capsys):
+    """The closing line names each output (the report too); a demo larger than the command makes
+    is refused in one line with status 2, before anything is made or written."""
+    from warp_clumps.cli import DEMO_MAX_CURVES
+
+    out = tmp_path / "out"
+    assert main(["demo", "-o", str(out), "--kind", "sparse_guides", "--curves", "300",
+                 "--report", str(tmp_path / "r.json")]) == 0
+    said = capsys.readouterr()
+    wrote = f"wrote {out / 'demo.usda'}, {out / 'demo.png'} and {tmp_path / 'r.json'} ("
+    assert wrote in said.out + said.err
+    assert main(["demo", "-o", str(tmp_path / "big"), "--curves", str(DEMO_MAX_CURVES + 1)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--curves {DEMO_MAX_CURVES + 1}: the demo makes 1 to" in err
+    assert not (tmp_path / "big").exists()
 
 
 def test_a_search_far_costlier_than_the_defaults_is_said_before_the_job(caplog):

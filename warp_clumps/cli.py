@@ -19,6 +19,8 @@ from .params import BINNINGS, MODES, ClumpParams
 
 __all__ = ["main"]
 
+# the demo groom's largest size (about 16 points a curve: 10M curves hold about 2 GB of points)
+DEMO_MAX_CURVES = 10_000_000
 _HELP = {
     "neighbours": "K nearest roots compared per curve",
     "samples": "arc-length samples per curve",
@@ -112,7 +114,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="use this curve attribute as external clump ids instead of clustering")
         else:
             p.add_argument("-o", "--output-dir", default="warp_clumps_demo", help="folder for demo.usda and demo.png")
-            p.add_argument("--curves", type=int, default=20000, help="curves in the demo groom (default 20000)")
+            p.add_argument("--curves", type=int, default=20000, help=f"curves in the demo groom (default 20000, at most {DEMO_MAX_CURVES})")
             p.add_argument("--kind", default="head_hair", choices=list(synthetic.KINDS),
                            help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
                                 "patch), curly_hair (helical curls), partial_fur (fur whose tips close in only "
@@ -263,8 +265,9 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
     params = _params(args)
     make_folder = None
     if args.command == "demo":
-        if args.curves < 1:
-            raise GroomError(f"--curves {args.curves}: the demo needs at least one curve")
+        if not 1 <= args.curves <= DEMO_MAX_CURVES:
+            raise GroomError(f"--curves {args.curves}: the demo makes 1 to {DEMO_MAX_CURVES:,} curves (for a "
+                             f"larger groom, extract your own file)")
         if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
             raise GroomError(f"{args.output_dir}: is a file; the demo writes into a folder (-o FOLDER)")
         make_folder = args.output_dir
@@ -348,8 +351,10 @@ def _run(args: argparse.Namespace, bar: _Bar) -> int:
                 os.remove(temp)
     total = time.perf_counter() - run_started
     clumps = f"{result.clump_count} clump{'' if result.clump_count == 1 else 's'}"
-    bar.say(f"{clumps} in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {output}"
-            + (f" and {preview}" if preview else "") + f" ({total:.1f}s in all, reading and writing included)")
+    written = list(outputs.values())
+    wrote = written[0] if len(written) == 1 else ", ".join(written[:-1]) + " and " + written[-1]
+    bar.say(f"{clumps} in {elapsed:.2f}s{_sizes_line(result, params)}; wrote {wrote}"
+            f" ({total:.1f}s in all, reading and writing included)")
     return 0
 
 
@@ -442,6 +447,9 @@ _PARAMETERS = sorted((f.name for f in dataclasses.fields(ClumpParams)), key=len,
 _FLAG_NAMES = re.compile(r"(?<![\w/\\.-])(" + "|".join(n for n in _PARAMETERS if "_" in n) + r")(?![\w/\\.-])")
 # "name (--flag)" and "name (--flag, more)", where a message names both
 _NAME_AND_FLAG = re.compile(r"(?<![\w/\\.-])(" + "|".join(_PARAMETERS) + r") \((--[a-z-]+)(\)|, )")
+# "parameter name=value", the library's message of a value out of its range: every name, one word
+# or several, is the flag there (the other rules leave one-word names, ordinary words elsewhere)
+_PARAMETER_VALUE = re.compile(r"(?<=parameter )(" + "|".join(_PARAMETERS) + r")(?==)")
 
 
 def flag_names(message: str) -> str:
@@ -451,6 +459,7 @@ def flag_names(message: str) -> str:
             return m.group(0)
         return m.group(2) if m.group(3) == ")" else m.group(2) + " ("
 
+    message = _PARAMETER_VALUE.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
     return _FLAG_NAMES.sub(lambda m: "--" + m.group(1).replace("_", "-"), _NAME_AND_FLAG.sub(both, message))
 
 
@@ -501,6 +510,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("warp-clumps: interrupted", file=sys.stderr)
         return 130
+    except MemoryError as exc:
+        if debug:
+            raise
+        print(f"warp-clumps: error: out of host memory ({exc}): the groom is too large for this machine",
+              file=sys.stderr)
+        return 1
     except Exception as exc:  # any other failure is still one line unless --debug
         if debug:
             raise

@@ -172,8 +172,8 @@ def external_clump_labels(groom: Groom | DeviceGroom, clump_ids: Any, attribute:
 # 20 curves a guide, under 0.18 (Curly_100 0.415, fur of random directions 0.42)
 LOOSE_CLUMPS = 0.25
 # a member further than this from its clump's centroid (relative, as above) is a stray joined to
-# reach the minimum size: real grooms' farthest lie under 0.85 with the defaults (1.01 on
-# Curly_100 with a budget of 50 curves a guide)
+# reach the minimum size: real grooms' farthest lie under 0.6 with the defaults and with a budget
+# of 50 curves a guide, but ct2hair's Curly_100 (1.02 and 0.99)
 FAR_MEMBER = 1.5
 # roots at fewer distinct places than this share of the curves: copies or shared follicles
 SHARED_ROOTS = 0.9
