@@ -114,7 +114,8 @@ def _parser() -> argparse.ArgumentParser:
                            help="use this curve attribute as external clump ids instead of clustering")
         else:
             p.add_argument("-o", "--output-dir", default="warp_clumps_demo", help="folder for demo.usda and demo.png")
-            p.add_argument("--curves", type=int, default=20000, help=f"curves in the demo groom (default 20000, at most {DEMO_MAX_CURVES})")
+            p.add_argument("--curves", type=int, default=20000,
+                           help=f"curves in the demo groom (default 20000, at most {DEMO_MAX_CURVES})")
             p.add_argument("--kind", default="head_hair", choices=list(synthetic.KINDS),
                            help="synthetic groom: head_hair (combed head hair), flat_fur (short fur on a flat "
                                 "patch), curly_hair (helical curls), partial_fur (fur whose tips close in only "
