@@ -586,6 +586,20 @@ def test_cli_says_every_file_it_wrote_and_refuses_a_demo_too_large(tmp_path, cap
     assert not (tmp_path / "big").exists()
 
 
+def test_cli_says_when_the_host_runs_out_of_memory(tmp_path, capsys, monkeypatch):
+    """Running out of host memory is one line that says so (status 1), not a traceback."""
+    from warp_clumps import synthetic as synthetic_module
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError("Unable to allocate 74.5 GiB")
+
+    monkeypatch.setattr(synthetic_module, "make_groom", no_memory)
+    assert main(["demo", "-o", str(tmp_path / "out"), "--curves", "100"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "out of host memory (Unable to allocate 74.5 GiB)" in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_search_far_costlier_than_the_defaults_is_said_before_the_job(caplog):
     """Every sample searched against every segment of many samples (search_window=0 grows as the
     square of samples) is warned of before the job starts and kept once in the result's warnings;

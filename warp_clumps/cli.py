@@ -460,8 +460,10 @@ def flag_names(message: str) -> str:
             return m.group(0)
         return m.group(2) if m.group(3) == ")" else m.group(2) + " ("
 
-    message = _PARAMETER_VALUE.sub(lambda m: "--" + m.group(1).replace("_", "-"), message)
-    return _FLAG_NAMES.sub(lambda m: "--" + m.group(1).replace("_", "-"), _NAME_AND_FLAG.sub(both, message))
+    def flag(m: re.Match) -> str:
+        return "--" + m.group(1).replace("_", "-")
+
+    return _FLAG_NAMES.sub(flag, _NAME_AND_FLAG.sub(both, _PARAMETER_VALUE.sub(flag, message)))
 
 
 class _FlagNames(logging.Filter):
